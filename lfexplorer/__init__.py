@@ -1,0 +1,32 @@
+"""lfexplorer: guaranteed worst-case bounds for uncertain leader-follower formations.
+
+The core (this package minus ``lfexplorer.dashboard`` and the plotting/report modules)
+imports only numpy, scipy and python-control.
+"""
+
+from .analysis import Status, WorstCaseGainResult, nominal_gain, worst_case_gain
+from .iqc import IQC, block_iqc, delay_cover
+from .riccati import RiccatiData, RiccatiSolution, solve_rde
+from .system import UncertainSystem
+from .uncertainty import DelayUncertainty, DynamicUncertainty
+from .worstcase import WorstCaseDisturbance
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "IQC",
+    "DelayUncertainty",
+    "DynamicUncertainty",
+    "RiccatiData",
+    "RiccatiSolution",
+    "Status",
+    "UncertainSystem",
+    "WorstCaseDisturbance",
+    "WorstCaseGainResult",
+    "__version__",
+    "block_iqc",
+    "delay_cover",
+    "nominal_gain",
+    "solve_rde",
+    "worst_case_gain",
+]

@@ -1,0 +1,167 @@
+r"""Multiplier optimization that uses convexity: a trust-region cutting-plane method.
+
+For fixed signals ``u = (w, d)`` the dissipation functional is affine in the multiplier
+parameters p (the entries of every ``X_j``)::
+
+    J(u) = a(u) + p . b(u) - gamma^2 c(u),   c(u) = ||d||_2^2,
+
+so ``f(p) = gamma*(p)^2 = sup_u (a(u) + p . b(u)) / c(u)`` is a convex function of p, and
+*every* signal gives a valid affine minorant ("cut") of it. The extremal signal of the RDE
+escaping just below ``gamma*(p)`` gives the tightest cut, a subgradient. A linear program over
+the cuts, inside a trust region and an outer approximation of ``X_j >= 0``, proposes the next
+p; its value is a lower bound on ``f`` there, and when the trust region is not binding a lower
+bound on the optimum of the whole IQC class.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linprog
+
+from .iqc import IQC
+
+
+class RawCoordinates:
+    """The multiplier parameters as a flat vector p of the upper-triangular entries of the X_j."""
+
+    def __init__(self, iqc: IQC):
+        self.iqc = iqc
+        self.entries = []  # (parameter j, row a, column b)
+        self.basis = []  # (nz, nz) symmetric matrix per entry of p
+        self.slices = []
+        for j, tensor in enumerate(iqc.parameters):
+            m = tensor.shape[0]
+            start = len(self.entries)
+            for a in range(m):
+                for b in range(a, m):
+                    E = tensor[a, b] if a == b else tensor[a, b] + tensor[b, a]
+                    self.entries.append((j, a, b))
+                    self.basis.append(0.5 * (E + E.T))
+            self.slices.append(slice(start, len(self.entries)))
+        self.dimension = len(self.entries)
+        self.stacked = np.array(self.basis).reshape(self.dimension, -1) if self.basis else None
+
+    def from_matrices(self, matrices) -> np.ndarray:
+        return np.array([matrices[j][a, b] for j, a, b in self.entries])
+
+    def matrices(self, p: np.ndarray) -> list[np.ndarray]:
+        out = [np.zeros((t.shape[0], t.shape[0])) for t in self.iqc.parameters]
+        for value, (j, a, b) in zip(p, self.entries, strict=True):
+            out[j][a, b] = out[j][b, a] = value
+        return out
+
+    def coefficients(self, Z: np.ndarray) -> np.ndarray:
+        """``b`` with ``p . b = <M(p), Z>`` for a symmetric (nz, nz) Z."""
+        if self.stacked is None:
+            return np.zeros(0)
+        return self.stacked @ Z.ravel()
+
+    def psd_row(self, j: int, v: np.ndarray) -> np.ndarray:
+        """Row r with ``r . p = v^T X_j v``."""
+        row = np.zeros(self.dimension)
+        for i in range(self.slices[j].start, self.slices[j].stop):
+            _, a, b = self.entries[i]
+            row[i] = v[a] * v[b] * (1.0 if a == b else 2.0)
+        return row
+
+    def project_psd(self, p: np.ndarray) -> np.ndarray:
+        matrices = []
+        for X in self.matrices(p):
+            values, vectors = np.linalg.eigh(X)
+            matrices.append((vectors * np.maximum(values, 0.0)) @ vectors.T)
+        return self.from_matrices(matrices)
+
+    def scales(self, p: np.ndarray) -> np.ndarray:
+        """A size per entry of p for the trust region: the entry's natural magnitude."""
+        matrices = self.matrices(p)
+        owner_size = {}
+        for j, X in enumerate(matrices):
+            k = self.iqc.owners[j]
+            owner_size[k] = max(owner_size.get(k, 0.0), float(np.max(np.abs(np.diag(X)))))
+        out = np.empty(self.dimension)
+        for i, (j, a, b) in enumerate(self.entries):
+            X = matrices[j]
+            floor = 1e-3 * owner_size[self.iqc.owners[j]] + 1e-12
+            out[i] = max(math.sqrt(abs(X[a, a] * X[b, b])), abs(X[a, b]), floor)
+        return out
+
+
+@dataclass
+class Cut:
+    """``(a + p . b) / c <= f(p)`` (c > 0), or the domain condition ``a + p . b < 0`` (c = 0)."""
+
+    a: float
+    b: np.ndarray
+    c: float
+
+
+class TrustRegionCuttingPlane:
+    """State of the cutting-plane iteration around the best multiplier found so far."""
+
+    def __init__(self, raw: RawCoordinates, *, radius: float = 1.0):
+        self.raw = raw
+        self.cuts: list[Cut] = []
+        self.radius = radius
+        self.psd_cuts: list[np.ndarray] = []
+
+    def add(self, cut: Cut | None) -> None:
+        if cut is not None and np.all(np.isfinite(cut.b)) and math.isfinite(cut.a):
+            self.cuts.append(cut)
+
+    def propose(self, p_best: np.ndarray) -> tuple[np.ndarray, float, bool] | None:
+        """Minimize the cut model in the trust region.
+
+        Returns ``(p, model value, trust region binding)`` or None if the LP fails.
+        """
+        raw = self.raw
+        n = raw.dimension
+        scales = raw.scales(p_best)
+        width = self.radius * scales
+        low = p_best - width
+        high = p_best + width
+        for i, (_, a, b) in enumerate(raw.entries):
+            if a == b:
+                low[i] = max(low[i], 0.0)
+        rows, rhs = [], []
+        for cut in self.cuts:
+            if cut.c > 0:
+                rows.append(np.append(cut.b / cut.c, -1.0))
+                rhs.append(-cut.a / cut.c)
+            else:
+                norm = float(np.abs(cut.b) @ np.abs(p_best)) + abs(cut.a)
+                rows.append(np.append(cut.b, 0.0))
+                rhs.append(-cut.a - 1e-6 * norm)
+        for row in self.psd_cuts:
+            rows.append(np.append(-row, 0.0))
+            rhs.append(0.0)
+        if not any(cut.c > 0 for cut in self.cuts):
+            return None
+        bounds = [(lo, hi) for lo, hi in zip(low, high, strict=True)] + [(None, None)]
+        objective = np.zeros(n + 1)
+        objective[-1] = 1.0
+        for _ in range(8):
+            result = linprog(objective, A_ub=np.array(rows), b_ub=np.array(rhs), bounds=bounds,
+                             method="highs")
+            if result.status != 0:
+                return None
+            p = result.x[:n]
+            violated = False
+            for j, X in enumerate(raw.matrices(p)):
+                if X.shape[0] < 2:
+                    continue
+                values, vectors = np.linalg.eigh(X)
+                if values[0] < -1e-9 * max(1.0, abs(values[-1])):
+                    row = raw.psd_row(j, vectors[:, 0])
+                    self.psd_cuts.append(row)
+                    rows.append(np.append(-row, 0.0))
+                    rhs.append(0.0)
+                    violated = True
+            if not violated:
+                break
+        p = raw.project_psd(p)
+        binding = bool(np.any((np.abs(p - low) < 1e-9 * scales) & (low > 0))
+                       or np.any(np.abs(p - high) < 1e-9 * scales))
+        return p, float(result.x[-1]), binding

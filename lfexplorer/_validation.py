@@ -1,0 +1,90 @@
+"""Argument checks whose error messages name the argument, its value and what is allowed."""
+
+from __future__ import annotations
+
+import math
+from numbers import Integral, Real
+
+import numpy as np
+
+
+def finite_matrix(name: str, value, *, shape: tuple[int | None, int | None]) -> np.ndarray:
+    """Return ``value`` as a read-only 2-D float array after checking shape and finiteness.
+
+    Parameters
+    ----------
+    name : str
+        Argument name used in error messages.
+    value : array_like
+        The matrix. A scalar or 1-D input is not accepted: shapes must be explicit.
+    shape : tuple of (int or None)
+        Required (rows, columns); ``None`` leaves that dimension free.
+    """
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a real matrix; got {type(value).__name__}") from exc
+    if array.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D matrix; its shape is {array.shape}")
+    for axis, (required, actual) in enumerate(zip(shape, array.shape, strict=True)):
+        if required is not None and required != actual:
+            which = "rows" if axis == 0 else "columns"
+            raise ValueError(
+                f"{name} must have {required} {which}; its shape is {array.shape}"
+            )
+    if not np.all(np.isfinite(array)):
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(array))[0])
+        raise ValueError(
+            f"{name} must contain only finite numbers; entry {bad} is {array[bad]}"
+        )
+    array.setflags(write=False)
+    return array
+
+
+def real_in_range(
+    name: str,
+    value,
+    *,
+    low: float = -math.inf,
+    high: float = math.inf,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> float:
+    """Return ``value`` as a float after checking it lies in the given interval."""
+    if isinstance(value, bool) or not isinstance(value, Real | np.floating | np.integer):
+        raise TypeError(f"{name} must be a real number; got {value!r}")
+    number = float(value)
+    allowed = (
+        f"{'(' if low_open else '['}{_fmt(low)}, {_fmt(high)}{')' if high_open else ']'}"
+    )
+    if math.isnan(number):
+        raise ValueError(f"{name} must be a number in {allowed}; got nan")
+    too_low = number < low or (low_open and number == low)
+    too_high = number > high or (high_open and number == high)
+    if too_low or too_high or math.isinf(number):
+        raise ValueError(f"{name} must be in {allowed}; got {number:g}")
+    return number
+
+
+def integer_in_range(name: str, value, *, low: int, high: int | None = None) -> int:
+    """Return ``value`` as an int after checking ``low <= value <= high``."""
+    if isinstance(value, bool) or not isinstance(value, Integral):
+        raise TypeError(f"{name} must be an integer; got {value!r}")
+    number = int(value)
+    if number < low or (high is not None and number > high):
+        upper = "inf" if high is None else str(high)
+        raise ValueError(f"{name} must be an integer in [{low}, {upper}]; got {number}")
+    return number
+
+
+def choice(name: str, value, allowed: tuple[str, ...]) -> str:
+    """Check that ``value`` is one of ``allowed`` strings."""
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}")
+    return value
+
+
+def _fmt(bound: float) -> str:
+    if math.isinf(bound):
+        return "inf" if bound > 0 else "-inf"
+    return f"{bound:g}"

@@ -1,0 +1,623 @@
+r"""Guaranteed finite-horizon worst-case gains of uncertain LTI systems.
+
+:func:`worst_case_gain` bounds, over every uncertainty in the blocks and every disturbance
+with ``||d||_2 <= 1`` on [0, T],
+
+* ``measure="terminal"``: ``||e(T)||`` (the L2-to-Euclidean gain), or
+* ``measure="energy"``: ``||e||_2`` on [0, T] (the finite-horizon induced L2 gain).
+
+Inner loop: for fixed multipliers M, a safeguarded secant/bisection search on gamma over
+"the RDE has no escape on [0, T]" (:mod:`lfexplorer.riccati`). Outer loop: the multiplier
+parameters, in the coordinates of :mod:`lfexplorer._parameters`, by a derivative-free
+optimizer started from a feasible point found by a scan over block scales.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+import scipy.linalg as sla
+from scipy.optimize import minimize
+from threadpoolctl import threadpool_limits
+
+from ._cutting_plane import Cut, RawCoordinates, TrustRegionCuttingPlane
+from ._parameters import Coordinates
+from ._validation import choice, integer_in_range, real_in_range
+from .extended import MEASURES, ExtendedSystem
+from .gramian import adjoint_worst_input, terminal_gain
+from .riccati import feasibility_margin, hamiltonian, solve_rde
+from .system import UncertainSystem
+from .worstcase import WorstCaseDisturbance, escape_trajectory, from_escape, unit_energy
+
+OPTIMIZERS = ("cutting-plane", "cobyla", "cobyqa", "nelder-mead")
+#: Largest bound / nominal gain ratio searched before declaring "not robustly stable".
+GAMMA_RANGE = 1e6
+_LOG_DECADE = 0.5 * math.log(10.0)  # theta shift that scales X by 10
+
+
+class Status(str, Enum):
+    """Outcome of a worst-case gain computation."""
+
+    BOUNDED = "bounded"
+    NOT_ROBUSTLY_STABLE = "not robustly stable"
+    R_NOT_NEGATIVE_DEFINITE = "R not negative definite"
+    STOPPED_EARLY = "optimizer stopped early"
+
+
+@dataclass(frozen=True, eq=False)
+class WorstCaseGainResult:
+    """A guaranteed upper bound on the worst-case gain, with its certificate.
+
+    Attributes
+    ----------
+    gamma : float
+        The bound (``inf`` unless ``status`` is BOUNDED or STOPPED_EARLY). For
+        ``||d||_2 = 1`` it bounds ``||e(T)||`` (terminal) or ``||e||_2`` (energy) in e's units.
+    status : Status
+    message : str
+        What happened, and what to try if it is not BOUNDED.
+    multipliers : dict of str to ndarray
+        The certificate: every multiplier parameter matrix ``X_j`` (PSD) by label.
+    elapsed : float
+        Wall time [s].
+    worst_case_disturbance : WorstCaseDisturbance or None
+        A unit-energy d on which the bound is tight for the extended system (from the RDE
+        escaping just below gamma).
+    nominal_gamma : float
+        The exact gain with all blocks removed (always <= gamma).
+    lower_gamma : float
+        Largest level at which the RDE was seen to escape for the final multipliers
+        (gamma is within the search tolerance of it).
+    horizon : float
+        T [s].
+    measure : str
+    riccati_solves : int
+        Number of RDE solves in total.
+    evaluations : int
+        Number of multiplier evaluations of the outer optimizer.
+    states : int
+        States of the extended system (plant + IQC filters).
+    """
+
+    gamma: float
+    status: Status
+    message: str
+    multipliers: dict = field(repr=False)
+    elapsed: float
+    worst_case_disturbance: WorstCaseDisturbance | None = field(repr=False)
+    nominal_gamma: float
+    lower_gamma: float
+    horizon: float
+    measure: str
+    riccati_solves: int
+    evaluations: int
+    states: int
+
+    @property
+    def bounded(self) -> bool:
+        return math.isfinite(self.gamma)
+
+
+def _check_horizon(horizon) -> float:
+    return real_in_range("horizon", horizon, low=0.0, low_open=True)
+
+
+def _check_system(system) -> UncertainSystem:
+    if not isinstance(system, UncertainSystem):
+        raise TypeError(f"system must be an lfexplorer.UncertainSystem; got {type(system).__name__}")
+    return system
+
+
+def _check_measure(system: UncertainSystem, measure) -> str:
+    choice("measure", measure, MEASURES)
+    if measure == "terminal":
+        feedthrough = np.hstack([system.D_ew, system.D_ed])
+        if np.any(feedthrough != 0):
+            raise ValueError(
+                "measure='terminal' needs no feedthrough to e (D_ew = 0 and D_ed = 0, the rows "
+                f"of D for e); max |entry| is {np.abs(feedthrough).max():g}. "
+                "Use measure='energy' or remove the feedthrough."
+            )
+    return measure
+
+
+def nominal_gain(system: UncertainSystem, horizon: float, *, measure: str = "terminal") -> float:
+    """Exact finite-horizon gain from d to e with every block removed (w = 0).
+
+    Terminal measure: ``sqrt(lambda_max(C_e W(T) C_e^T))`` from the Gramian of
+    :mod:`lfexplorer.gramian` (no Riccati equation). Energy measure: the largest level at which
+    the RDE of the nominal system escapes, located to a relative 1e-10.
+
+    Parameters
+    ----------
+    system : UncertainSystem
+    horizon : float
+        T > 0 [s].
+    measure : {"terminal", "energy"}
+
+    Returns
+    -------
+    float
+        The gain, in e's units per unit ``||d||_2``.
+    """
+    system = _check_system(system)
+    horizon = _check_horizon(horizon)
+    measure = _check_measure(system, measure)
+    if measure == "terminal":
+        return terminal_gain(system.A, system.B_d, system.C_e, horizon)[0]
+    search = _GammaSearch(ExtendedSystem.build(system.nominal(), measure), horizon, 0.0)
+    return search.gamma_star(np.zeros((0, 0)), None, tolerance=1e-10).upper
+
+
+@dataclass
+class _Evaluation:
+    upper: float  # a level at which the RDE exists (the bound); inf if none found
+    lower: float  # a level below which the bound cannot be (escape seen, or a proven floor)
+    reason: str  # "ok", "R" or "unstable"
+    escape: tuple | None = None  # (level, RiccatiData, recorded escaping RiccatiSolution)
+
+
+class _GammaSearch:
+    """The inner loop: gamma*(M) by a safeguarded secant / bisection on RDE existence."""
+
+    def __init__(self, extended: ExtendedSystem, horizon: float, nominal: float, *,
+                 riccati: str = "hamiltonian"):
+        self.extended = extended
+        self.horizon = horizon
+        self.nominal = nominal
+        self.riccati = riccati
+        self.solves = 0
+        self.steps = None  # Hamiltonian steps of the last solve: the first guess for the next
+
+    def solve(self, M: np.ndarray, gamma: float, *, disturbance: bool = True,
+              performance: bool = True, record: bool = False):
+        """``(margin, data, solution)``; margin < 0 means no solution on [0, T] (or R not < 0)."""
+        data = self.extended.riccati_data(M, gamma, disturbance=disturbance,
+                                          performance=performance)
+        if data is None:
+            return -1.0, None, None
+        self.solves += 1
+        if record or self.riccati == "hamiltonian":
+            solution = solve_rde(data, self.horizon, record=record, steps_hint=self.steps)
+            if solution.exists or solution.steps > 1:
+                self.steps = solution.steps if solution.exists else self.steps
+        else:
+            solution = solve_rde(data, self.horizon, method="ode")
+        return feasibility_margin(solution, self.horizon, data.scale), data, solution
+
+    def margin(self, M: np.ndarray, gamma: float, **kinds) -> float:
+        return self.solve(M, gamma, **kinds)[0]
+
+    def gamma_star(self, M: np.ndarray, hint: float | None, *, tolerance: float,
+                   lower: float = 0.0, record: bool = False) -> _Evaluation:
+        """Smallest level (to a relative ``tolerance``) at which the RDE exists for M.
+
+        ``hint`` is a first guess of the upper end, ``lower`` a level known to be infeasible or
+        a proven lower bound; with ``record`` the highest escaping solve is kept for cuts.
+        """
+        floor = self.extended.gamma_floor(M)
+        if math.isnan(floor):
+            return _Evaluation(math.inf, math.nan, "R")
+        lo = max(floor, self.nominal, lower)
+        reference = max(lo, 1e-12)
+        ceiling = GAMMA_RANGE * max(floor, self.nominal, 1e-12)
+        escape = None
+
+        def trial_at(gamma):
+            nonlocal escape
+            m, data, solution = self.solve(M, gamma, record=record)
+            if m <= 0 and record and data is not None:
+                escape = (gamma, data, solution)
+            return m
+
+        m_lo = None
+        if hint is not None and hint > lo * (1 + tolerance):
+            hi = hint
+        else:
+            hi = lo * (1 + 4 * tolerance) if lower > 0 else 2.0 * reference
+        m_hi = trial_at(hi)
+        if m_hi <= 0:
+            m, data, solution = self.solve(M, math.inf, disturbance=False, record=record)
+            if m <= 0:
+                domain = (math.inf, data, solution) if data is not None else None
+                return _Evaluation(math.inf, math.inf, "unstable", domain)
+        growth = 1.25
+        while m_hi <= 0:
+            lo, m_lo = hi, m_hi
+            if hi >= ceiling:
+                return _Evaluation(math.inf, lo, "unstable", escape)
+            hi = min(ceiling, growth * hi)
+            growth = min(growth**2, 16.0)
+            m_hi = trial_at(hi)
+        while hi - lo > tolerance * hi:
+            trial = math.sqrt(lo * hi) if lo > 0 else 0.5 * hi
+            m = trial_at(trial)
+            if m > 0:
+                hi, m_hi = trial, m
+            else:
+                lo, m_lo = trial, m
+        return _Evaluation(hi, lo, "ok", escape)
+
+
+def worst_case_gain(
+    system: UncertainSystem,
+    horizon: float,
+    *,
+    measure: str = "terminal",
+    tolerance: float = 1e-3,
+    optimizer: str = "cutting-plane",
+    max_evaluations: int = 150,
+    riccati: str = "hamiltonian",
+    disturbance: bool = True,
+) -> WorstCaseGainResult:
+    """Guaranteed upper bound on the finite-horizon worst-case gain of an uncertain system.
+
+    Parameters
+    ----------
+    system : UncertainSystem
+        Nominal system and uncertainty blocks (blocks with bound 0 or max_delay 0 are dropped).
+    horizon : float
+        T > 0 [s].
+    measure : {"terminal", "energy"}
+        ``sup ||e(T)|| / ||d||_2`` (needs no feedthrough to e) or ``sup ||e||_2 / ||d||_2``.
+    tolerance : float
+        Relative accuracy of the inner gamma search, in (0, 0.5].
+    optimizer : {"cutting-plane", "cobyla", "cobyqa", "nelder-mead"}
+        Optimizer of the multiplier parameters. "cutting-plane" (default) uses that
+        gamma*^2 is convex in the multiplier entries and that each RDE escape gives a cut;
+        the others are scipy's derivative-free methods on well-conditioned coordinates.
+    max_evaluations : int
+        Budget of multiplier evaluations of the outer optimizer.
+    riccati : {"hamiltonian", "ode"}
+        RDE solver: exact Hamiltonian stepping, or scipy's ODE path (slow cross-check).
+    disturbance : bool
+        Also compute the worst-case disturbance.
+
+    Returns
+    -------
+    WorstCaseGainResult
+        ``gamma`` is guaranteed: the RDE was verified to exist at that level for the reported
+        multipliers. Numerical trouble is reported in ``status`` and ``message``, not raised.
+    """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _worst_case_gain(system, horizon, measure=measure, tolerance=tolerance,
+                                optimizer=optimizer, max_evaluations=max_evaluations,
+                                riccati=riccati, disturbance=disturbance)
+
+
+def _worst_case_gain(system, horizon, *, measure, tolerance, optimizer, max_evaluations,
+                     riccati, disturbance) -> WorstCaseGainResult:
+    # Small dense matrices: one BLAS thread is several times faster than two here.
+    start = time.perf_counter()
+    system = _check_system(system)
+    horizon = _check_horizon(horizon)
+    measure = _check_measure(system, measure)
+    tolerance = real_in_range("tolerance", tolerance, low=0.0, high=0.5, low_open=True)
+    choice("optimizer", optimizer, OPTIMIZERS)
+    max_evaluations = integer_in_range("max_evaluations", max_evaluations, low=0)
+    choice("riccati", riccati, ("hamiltonian", "ode"))
+
+    reduced = system.without_trivial_blocks()
+    extended = ExtendedSystem.build(reduced, measure)
+    if measure == "terminal":
+        nominal = terminal_gain(system.A, system.B_d, system.C_e, horizon)[0]
+    else:
+        nominal = nominal_gain(system, horizon, measure=measure)
+    search = _GammaSearch(extended, horizon, nominal, riccati=riccati)
+    coordinates = Coordinates(extended.iqc.sizes, extended.iqc.owners)
+    outer = _Outer(search, coordinates, tolerance, len(reduced.blocks))
+    converged = outer.run(optimizer, max_evaluations)
+    best = outer.best
+    M = extended.iqc.multiplier(outer.best_matrices)
+    labels = extended.iqc.labels
+    multipliers = {}
+    for label, X in zip(labels, outer.best_matrices, strict=True):
+        X = X.copy()
+        X.setflags(write=False)
+        multipliers[label] = X
+    status, message = _status(best, converged, reduced, horizon, max_evaluations)
+    signal = None
+    if disturbance and status in (Status.BOUNDED, Status.STOPPED_EARLY):
+        signal = _worst_disturbance(search, reduced, M, best, tolerance)
+    return WorstCaseGainResult(
+        gamma=best.upper,
+        status=status,
+        message=message,
+        multipliers=multipliers,
+        elapsed=time.perf_counter() - start,
+        worst_case_disturbance=signal,
+        nominal_gamma=nominal,
+        lower_gamma=best.lower,
+        horizon=horizon,
+        measure=measure,
+        riccati_solves=search.solves,
+        evaluations=outer.evaluations,
+        states=extended.states,
+    )
+
+
+class _Outer:
+    """Outer loop over multiplier parameters: a scan for a feasible start, then an optimizer.
+
+    Every evaluation of a multiplier also yields a cut (see :mod:`lfexplorer._cutting_plane`),
+    whichever optimizer proposed it.
+    """
+
+    def __init__(self, search: _GammaSearch, coordinates: Coordinates, tolerance: float,
+                 blocks: int):
+        self.search = search
+        self.coordinates = coordinates
+        self.raw = RawCoordinates(search.extended.iqc)
+        self.model = TrustRegionCuttingPlane(self.raw)
+        self.tolerance = tolerance
+        self.blocks = blocks
+        self.best_matrices = coordinates.matrices(np.zeros(coordinates.dimension))
+        self.best = _Evaluation(math.inf, math.nan, "unstable")
+        self.evaluations = 0
+
+    # Evaluations -----------------------------------------------------------------------------
+    def evaluate_matrices(self, matrices, *, lower: float = 0.0) -> float:
+        self.evaluations += 1
+        M = self.search.extended.iqc.multiplier(matrices)
+        hint = self.best.upper if math.isfinite(self.best.upper) else None
+        result = self.search.gamma_star(M, hint, tolerance=self.tolerance, lower=lower,
+                                        record=True)
+        self.model.add(self._cut(M, result))
+        if result.upper < self.best.upper or (
+            not math.isfinite(self.best.upper) and self.best.reason == "unstable"
+            and result.reason == "R"
+        ):
+            self.best = result
+            self.best_matrices = [np.array(X) for X in matrices]
+        return result.upper
+
+    def objective(self, theta: np.ndarray) -> float:
+        value = self.evaluate_matrices(self.coordinates.matrices(theta))
+        if math.isfinite(value):
+            return math.log(value)
+        ref = self.best.upper if math.isfinite(self.best.upper) else 1.0
+        return math.log(ref) + 10.0
+
+    def robust_margin(self, theta: np.ndarray) -> float:
+        M = self.search.extended.iqc.multiplier(self.coordinates.matrices(theta))
+        return self.search.margin(M, math.inf, disturbance=False, performance=False)
+
+    def _cut(self, M: np.ndarray, result: _Evaluation) -> Cut | None:
+        extended = self.search.extended
+        if result.reason == "R":
+            # R_ww(p) = D11^T M(p) D11 (+ D_ew^T D_ew) must be negative definite: cut along
+            # its top eigenvector v.
+            R = extended.cost(M, 0.0, disturbance=False)[2]
+            v = np.linalg.eigh(R)[1][:, -1]
+            z = extended.D1[:, : extended.n_w] @ v
+            a = float(np.sum((extended.D2[:, : extended.n_w] @ v) ** 2)) * (
+                extended.measure == "energy")
+            return Cut(a, self.raw.coefficients(np.outer(z, z)), 0.0)
+        if result.reason == "unstable" and result.escape is not None:
+            # Domain cut from the extremal of the problem with d = 0.
+            _, data, solution = result.escape
+            gains = extended.feedback(M, math.inf, disturbance=False)
+            with_disturbance = False
+        elif result.reason == "ok" and result.escape is not None:
+            level, data, solution = result.escape
+            gains = extended.feedback(M, level)
+            with_disturbance = True
+        else:
+            return None
+        trajectory = escape_trajectory(solution, hamiltonian(data), gains, self.search.horizon)
+        if trajectory is None:
+            return None
+        t, _, u = trajectory
+        return _signal_cut(extended, self.raw, t, u, with_disturbance=with_disturbance)
+
+    # Phases ---------------------------------------------------------------------------------
+    def run(self, optimizer: str, budget: int) -> bool:
+        theta = np.zeros(self.coordinates.dimension)
+        if self.coordinates.dimension == 0:
+            self.evaluate_matrices([])
+            return True
+        theta = self._relative_scales(theta)
+        self._common_scale(theta)
+        if not math.isfinite(self.best.upper) or budget == 0:
+            return budget == 0 and math.isfinite(self.best.upper)
+        if optimizer == "cutting-plane":
+            return self._cutting_plane(budget)
+        return self._scipy(optimizer, budget)
+
+    def _relative_scales(self, theta: np.ndarray) -> np.ndarray:
+        """Pick per-block scales that best certify robust stability (gamma-free, cheap)."""
+        if self.blocks < 2:
+            return theta
+        offsets = np.zeros(self.blocks)
+        best = self.robust_margin(theta)
+        for _ in range(2):
+            for k in range(1, self.blocks):
+                for decades in (-3, -2, -1, -0.5, 0.5, 1, 2, 3):
+                    trial = offsets.copy()
+                    trial[k] += decades * _LOG_DECADE
+                    m = self.robust_margin(self.coordinates.shifted(theta, trial))
+                    if m > best:
+                        best, offsets = m, trial
+        return self.coordinates.shifted(theta, offsets)
+
+    def _common_scale(self, theta: np.ndarray) -> None:
+        """Scan the common scale of all multipliers in decades, walking downhill."""
+        ones = np.ones(self.blocks)
+        values = {0: self.objective(theta)}
+        for direction in (1, -1):
+            step = direction
+            while abs(step) <= 6:
+                values[step] = self.objective(
+                    self.coordinates.shifted(theta, ones * step * _LOG_DECADE))
+                finite = math.isfinite(self.best.upper)
+                if finite and values[step] >= values[step - direction]:
+                    break
+                step += direction
+            if direction == 1 and step > 1:
+                break
+
+    def _scipy(self, optimizer: str, budget: int) -> bool:
+        x0 = np.concatenate([
+            _theta_of(X) for X in self.best_matrices
+        ])
+        if optimizer == "nelder-mead":
+            simplex = np.vstack([x0, x0 + 0.7 * np.eye(x0.size)])
+            result = minimize(self.objective, x0, method="Nelder-Mead", options={
+                "maxfev": budget, "initial_simplex": simplex, "xatol": 0.05,
+                "fatol": 0.5 * self.tolerance})
+        elif optimizer == "cobyqa":
+            result = minimize(self.objective, x0, method="COBYQA", options={
+                "maxfev": budget, "initial_tr_radius": 0.7, "final_tr_radius": 0.02})
+        else:
+            result = minimize(self.objective, x0, method="COBYLA", options={
+                "maxiter": budget, "rhobeg": 0.7, "tol": 0.02})
+        return bool(result.success)
+
+    def _cutting_plane(self, budget: int) -> bool:
+        model = self.model
+        expansions = 0
+        for _ in range(budget):
+            p_best = self.raw.from_matrices(self.best_matrices)
+            proposal = model.propose(p_best)
+            if proposal is None:
+                return False
+            p, value, binding = proposal
+            f_best = self.best.upper**2
+            # Cuts come from levels up to a relative tolerance below the bound, so the model
+            # cannot close the gap by less than about 2 tolerance (in gamma^2).
+            if f_best - value <= 4.0 * self.tolerance * f_best:
+                if not binding or expansions >= 2 or model.radius > 64:
+                    return True
+                model.radius *= 2.0
+                expansions += 1
+                continue
+            before = self.best.upper
+            lower = math.sqrt(max(value, 0.0))
+            self.evaluate_matrices(self.raw.matrices(p), lower=lower)
+            if self.best.upper < before:
+                model.radius = min(model.radius * 2.0, 8.0)
+                expansions = 0
+            else:
+                model.radius *= 0.5
+                if model.radius < 1e-4:
+                    return True
+        return False
+
+
+def _theta_of(X: np.ndarray) -> np.ndarray:
+    """Coordinates (log-scales, unit-row Cholesky entries) of a positive definite X."""
+    m = X.shape[0]
+    d = np.sqrt(np.maximum(np.diag(X), 1e-300))
+    C = X / np.outer(d, d) + 1e-12 * np.eye(m)
+    L = np.linalg.cholesky(C)
+    L = L / np.diag(L)[:, None]
+    return np.concatenate([np.log(d), L[np.tril_indices(m, -1)]])
+
+
+def _simulate(A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """States of ``x' = A x + B u`` from x(0) = 0 for u linear between grid points (exact)."""
+    n, m = B.shape
+    x = np.zeros((t.size, n))
+    cache = {}
+    for k in range(t.size - 1):
+        dt = float(t[k + 1] - t[k])
+        if dt <= 0:
+            x[k + 1] = x[k]
+            continue
+        key = round(dt, 12)
+        if key not in cache:
+            block = np.zeros((n + 2 * m, n + 2 * m))
+            block[:n, :n] = A * dt
+            block[:n, n : n + m] = B * dt
+            block[n : n + m, n + m :] = np.eye(m)
+            E = sla.expm(block)
+            # x+ = E11 x + (E12 - E13) u_k + E13 u_{k+1}
+            cache[key] = (E[:n, :n], E[:n, n : n + m] - E[:n, n + m :], E[:n, n + m :])
+        Ad, B0, B1 = cache[key]
+        x[k + 1] = Ad @ x[k] + B0 @ u[k] + B1 @ u[k + 1]
+    return x
+
+
+def _signal_cut(extended: ExtendedSystem, raw: RawCoordinates, t, u, *,
+                with_disturbance: bool) -> Cut:
+    """The affine minorant ``(a + p . b) / c`` of gamma*(p)^2 given by one input signal.
+
+    The extended system is simulated from zero state with u (so the cut is valid whatever the
+    accuracy of u), and the integrals use the trapezoidal rule on ``t``.
+    """
+    weights = np.zeros(t.size)
+    dt = np.diff(t)
+    weights[:-1] += 0.5 * dt
+    weights[1:] += 0.5 * dt
+    nw = extended.n_w
+    if with_disturbance:
+        B, D1, D2 = extended.B, extended.D1, extended.D2
+        d = u[:, nw:]
+    else:
+        B, D1, D2 = extended.B[:, :nw], extended.D1[:, :nw], extended.D2[:, :nw]
+        d = np.zeros((t.size, 0))
+    xi = _simulate(extended.A, B, t, u)
+    z = xi @ extended.C1.T + u @ D1.T
+    e = xi @ extended.C2.T + u @ D2.T
+    Z = (z * weights[:, None]).T @ z
+    if extended.measure == "terminal":
+        a = float(e[-1] @ e[-1])
+    else:
+        a = float(weights @ np.sum(e**2, axis=1))
+    c = float(weights @ np.sum(d**2, axis=1))
+    scale = max(abs(a), c, float(np.abs(Z).max(initial=0.0)), 1e-300)
+    return Cut(a / scale, raw.coefficients(0.5 * (Z + Z.T)) / scale, c / scale)
+
+
+def _status(best: _Evaluation, converged: bool, system: UncertainSystem, horizon: float,
+            budget: int):
+    blocks = "; ".join(b.describe() for b in system.blocks) or "no uncertainty"
+    if math.isfinite(best.upper):
+        if converged:
+            return Status.BOUNDED, (
+                f"bounded: worst-case gain <= {best.upper:.6g} over T = {horizon:g} s ({blocks})"
+            )
+        return Status.STOPPED_EARLY, (
+            f"the multiplier optimizer used its {budget} evaluations before converging; "
+            f"{best.upper:.6g} is a valid bound but may be loose: raise max_evaluations"
+        )
+    if best.reason == "R":
+        return Status.R_NOT_NEGATIVE_DEFINITE, (
+            "R is not negative definite for any multiplier tried: the feedthrough from the "
+            "uncertainty outputs w back to their inputs v is too large for the uncertainty "
+            f"bounds ({blocks}); reduce the bound or the feedthrough D_vw"
+        )
+    return Status.NOT_ROBUSTLY_STABLE, (
+        f"not robustly stable with these multipliers ({blocks}): no multiplier found for which "
+        "the Riccati equation exists on the horizon; reduce the uncertainty, shorten the "
+        "horizon, or enrich the IQCs (higher basis_order, second-order delay cover)"
+    )
+
+
+def _worst_disturbance(search: _GammaSearch, system: UncertainSystem, M: np.ndarray,
+                       best: _Evaluation, tolerance: float) -> WorstCaseDisturbance | None:
+    extended = search.extended
+    horizon = search.horizon
+    if not system.blocks and extended.measure == "terminal":
+        gain, direction, _ = terminal_gain(system.A, system.B_d, system.C_e, horizon)
+        t, d = adjoint_worst_input(system.A, system.B_d, system.C_e, horizon, direction, gain,
+                                   points=801)
+        return unit_energy(t, d, gain)
+    candidates = [best.lower, best.upper * (1 - tolerance), best.upper * (1 - 4 * tolerance)]
+    for level in candidates:
+        if not (math.isfinite(level) and level > 0):
+            continue
+        data = extended.riccati_data(M, level)
+        if data is None:
+            continue
+        search.solves += 1
+        solution = solve_rde(data, horizon, record=True)
+        if solution.exists:
+            continue
+        return from_escape(solution, hamiltonian(data), extended.feedback(M, level), horizon,
+                           extended.n_w, level)
+    return None

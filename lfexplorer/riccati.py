@@ -1,0 +1,228 @@
+r"""Riccati differential equations of finite-horizon dissipation, and where they escape.
+
+In reversed time ``s = T - t`` the RDE of the dissipation condition reads
+
+.. math:: \frac{dP}{ds} = F^\top P + P F + P G P + Q, \qquad P(s = 0) = P_T,
+
+with ``G`` positive semidefinite (``G = -B R^{-1} B^T``, ``R < 0``). Its solution either exists
+on the whole horizon or escapes to ``+inf`` at a finite time. Two solvers share one result type:
+
+* :func:`solve_rde` with ``method="hamiltonian"`` (default): the exact Hamiltonian flow for
+  constant data. ``[X; Y](s + h) = e^{H h} [I; P(s)]``, ``P <- Y X^{-1}``, restarted from
+  ``X = I`` every step. An escape hidden inside a step (``P`` through infinity and back from
+  below) is caught because a true solution always stays above the solution ``P_L`` of the
+  linear part (``G`` dropped) from the same start: each step checks ``P - P_L >= 0``,
+  ``det X > 0`` and a blow-up threshold.
+* ``method="ode"``: scipy's ``solve_ivp`` on the n^2 entries, the independent cross-check.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+from scipy.integrate import solve_ivp
+
+#: Largest 1-norm of e^{Hh} accepted for one step (digits lost in a step ~ log10 of it).
+GROWTH_LIMIT = 1e8
+#: |P| beyond this many times the data's scale counts as an escape.
+BLOWUP_FACTOR = 1e12
+
+_gesv = sla.lapack.get_lapack_funcs("gesv", dtype=np.float64)
+_potrf = sla.lapack.get_lapack_funcs("potrf", dtype=np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class RiccatiData:
+    r"""Constant data of ``dP/ds = F^T P + P F + P G P + Q``, ``P(0) = P_T`` (all (n, n))."""
+
+    F: np.ndarray
+    G: np.ndarray
+    Q: np.ndarray
+    P_T: np.ndarray
+
+    @property
+    def scale(self) -> float:
+        return 1.0 + float(np.abs(self.P_T).max(initial=0.0) + np.abs(self.Q).max(initial=0.0))
+
+
+@dataclass(frozen=True, eq=False)
+class RiccatiSolution:
+    """Outcome of one RDE solve over the horizon.
+
+    Attributes
+    ----------
+    exists : bool
+        True if the solution exists on all of [0, T] (no finite escape).
+    P0 : (n, n) ndarray or None
+        ``P`` at t = 0 (the end of the backward integration) when it exists.
+    escape_time : float or None
+        Forward time t [s] of the step in which the solution escaped (None if it exists).
+    steps : int
+        Steps (Hamiltonian) or right-hand-side evaluations (ODE) used.
+    step : float
+        Hamiltonian step length [s] (nan for the ODE path).
+    trajectory : list of (n, n) ndarray
+        With ``record=True``: ``P`` at the start of each Hamiltonian step (reversed time
+        ``k * step``), up to and including the step in which it escaped.
+    propagator : (2n, 2n) ndarray or None
+        With ``record=True``: ``e^{H step}``.
+    """
+
+    exists: bool
+    P0: np.ndarray | None
+    escape_time: float | None
+    steps: int
+    step: float = math.nan
+    trajectory: list = field(default_factory=list)
+    propagator: np.ndarray | None = None
+
+
+def feasibility_margin(solution: RiccatiSolution, horizon: float, scale: float) -> float:
+    """Continuous in the parameters and zero at the boundary of existence.
+
+    Positive ``scale / (scale + ||P(0)||_F)``-like value when the solution exists (it tends to 0
+    as P(0) blows up), negative ``-(t_escape / T)`` when it escapes at ``t_escape``.
+    """
+    if solution.exists:
+        return scale / (scale + float(np.linalg.norm(solution.P0)))
+    return -float(solution.escape_time) / horizon
+
+
+def hamiltonian(data: RiccatiData) -> np.ndarray:
+    """``H = [[-F, -G], [Q, F^T]]`` so that ``d/ds [X; Y] = H [X; Y]`` and ``P = Y X^{-1}``."""
+    return np.block([[-data.F, -data.G], [data.Q, data.F.T]])
+
+
+def _propagator(H: np.ndarray, horizon: float, min_steps: int, max_steps: int):
+    steps = min_steps
+    while True:
+        h = horizon / steps
+        Phi = sla.expm(H * h)
+        growth = float(np.abs(Phi).sum(axis=0).max())
+        if not np.isfinite(growth):
+            growth = math.inf
+        if growth <= GROWTH_LIMIT or steps >= max_steps:
+            return Phi, h, steps, growth
+        factor = 2 if math.isinf(growth) else 2 ** math.ceil(
+            math.log2(math.log(growth) / math.log(GROWTH_LIMIT))
+        )
+        steps = min(max_steps, steps * max(2, factor))
+
+
+def solve_rde(
+    data: RiccatiData,
+    horizon: float,
+    *,
+    method: str = "hamiltonian",
+    min_steps: int = 16,
+    max_steps: int = 4096,
+    steps_hint: int | None = None,
+    record: bool = False,
+    rtol: float = 1e-9,
+) -> RiccatiSolution:
+    """Integrate the RDE backward over ``[0, horizon]`` and report whether it escapes.
+
+    Parameters
+    ----------
+    data : RiccatiData
+        Constant RDE data (reversed time).
+    horizon : float
+        T > 0 [s].
+    method : {"hamiltonian", "ode"}
+        Exact Hamiltonian stepping (default) or scipy's ``solve_ivp`` (cross-check).
+    min_steps, max_steps : int
+        Bounds on the number of Hamiltonian steps; the step is shortened until
+        ``||e^{H h}||_1 <= GROWTH_LIMIT``. Data that would need more than ``max_steps`` is
+        reported as escaping at once (a conservative answer: existence is never claimed
+        without the accuracy to show it).
+    steps_hint : int, optional
+        Number of steps to try first (e.g. from the previous solve of similar data).
+    record : bool
+        Keep the step-start solutions and the propagator (for worst-case signals).
+    rtol : float
+        Relative tolerance of the ODE path.
+    """
+    if method == "ode":
+        return _solve_ode(data, horizon, rtol=rtol)
+    if method != "hamiltonian":
+        raise ValueError(f"method must be 'hamiltonian' or 'ode'; got {method!r}")
+    n = data.F.shape[0]
+    H = hamiltonian(data)
+    first = min_steps if steps_hint is None else min(max(steps_hint, min_steps), max_steps)
+    Phi, h, steps, growth = _propagator(H, horizon, first, max_steps)
+    if growth > GROWTH_LIMIT:
+        # Data so stiff that even max_steps steps lose all digits: no existence is claimed.
+        return RiccatiSolution(False, None, horizon, 0, h)
+    # Linear part (G dropped): P_L(s + h) = E^T P E + W, E = e^{F h}, W its Gramian term.
+    # Van Loan: expm([[-F^T, Q], [0, F]] h) = [[., V], [0, E]], W = E^T V.
+    linear = sla.expm(np.block([[-data.F.T, data.Q], [np.zeros((n, n)), data.F]]) * h)
+    E = linear[n:, n:]
+    W = E.T @ linear[:n, n:]
+    W = 0.5 * (W + W.T)
+    Phi_left, Phi_right = Phi[:, :n], Phi[:, n:]
+    scale = data.scale
+    limit = BLOWUP_FACTOR * scale
+    P = np.array(data.P_T, dtype=float)
+    trajectory = []
+    eye = np.eye(n)
+    unpivoted = np.arange(n, dtype=np.int32)  # scipy returns 0-based pivots
+    for k in range(steps):
+        if record:
+            trajectory.append(P)
+        XY = Phi_left + Phi_right @ P
+        # X^T P_new = Y^T (P_new symmetric), solved with one LAPACK call that also gives det X.
+        lu, piv, P_new, info = _gesv(XY[:n].T, XY[n:].T)
+        if info != 0:
+            return _escaped(horizon, k, h, steps, trajectory, Phi, record)
+        diag = np.diagonal(lu)
+        negative = int(np.count_nonzero(diag < 0)) + int(np.count_nonzero(piv != unpivoted))
+        if negative % 2 == 1:
+            return _escaped(horizon, k, h, steps, trajectory, Phi, record)
+        P_new = 0.5 * (P_new + P_new.T)
+        size = float(np.abs(P_new).max())
+        if not size <= limit:
+            return _escaped(horizon, k, h, steps, trajectory, Phi, record)
+        P_lin = E.T @ P @ E + W
+        tolerance = 1e-9 * (size + float(np.abs(P_lin).max()) + scale)
+        _, info = _potrf(P_new - P_lin + tolerance * eye, lower=1, overwrite_a=1, clean=0)
+        if info != 0:
+            return _escaped(horizon, k, h, steps, trajectory, Phi, record)
+        P = P_new
+    return RiccatiSolution(
+        True, P, None, steps, h, trajectory, Phi if record else None
+    )
+
+
+def _escaped(horizon, k, h, steps, trajectory, Phi, record) -> RiccatiSolution:
+    # The escape happened in reversed time (k h, (k+1) h]: forward time [T-(k+1)h, T-kh).
+    escape = max(0.0, horizon - (k + 1) * h)
+    return RiccatiSolution(
+        False, None, escape, k + 1, h, trajectory, Phi if record else None
+    )
+
+
+def _solve_ode(data: RiccatiData, horizon: float, *, rtol: float) -> RiccatiSolution:
+    n = data.F.shape[0]
+    F, G, Q = data.F, data.G, data.Q
+    limit = 1e8 * data.scale
+
+    def rhs(_s, p):
+        P = p.reshape(n, n)
+        return (F.T @ P + P @ F + P @ G @ P + Q).ravel()
+
+    def blowup(_s, p):
+        return limit - float(np.abs(p).max())
+
+    blowup.terminal = True
+    result = solve_ivp(
+        rhs, (0.0, horizon), np.asarray(data.P_T, float).ravel(), method="LSODA",
+        rtol=rtol, atol=1e-12 * data.scale, events=blowup,
+    )
+    if result.status == 1 or not result.success:
+        reached = float(result.t[-1])
+        return RiccatiSolution(False, None, max(0.0, horizon - reached), result.nfev)
+    P0 = result.y[:, -1].reshape(n, n)
+    return RiccatiSolution(True, 0.5 * (P0 + P0.T), None, result.nfev)

@@ -1,0 +1,133 @@
+"""Uncertainty blocks: what is uncertain, and which IQC describes it.
+
+A block maps its input ``v_k`` (from the nominal system) to its output ``w_k`` (back into it).
+The IQC options (basis order and pole, delay cover) live on the block so that a system fully
+describes its own analysis; see :mod:`lfexplorer.iqc` for the multipliers themselves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ._validation import choice, integer_in_range, real_in_range
+
+#: Covers ``phi`` of the delay deviation ``e^{-s tau} - 1`` that the IQC library ships.
+DELAY_COVERS = ("first", "second")
+
+
+@dataclass(frozen=True)
+class DynamicUncertainty:
+    """A full-block LTI uncertainty ``w = Delta v`` with ``||Delta||_inf <= bound``.
+
+    Parameters
+    ----------
+    bound : float
+        H-infinity norm bound b >= 0 (for a relative uncertainty, 0.2 means 20 %).
+    inputs, outputs : int
+        Sizes of ``v`` (what Delta reads) and ``w`` (what Delta returns).
+    basis_order : int, keyword-only
+        Order a of the IQC basis ``[1, 1/(s-p), ..., 1/(s-p)^a]``; 0 gives static scalings.
+    basis_pole : float, keyword-only
+        Pole p < 0 of the basis [rad/s].
+    """
+
+    bound: float
+    inputs: int = 1
+    outputs: int = 1
+    basis_order: int = 1
+    basis_pole: float = -1.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "bound", real_in_range("bound", self.bound, low=0.0))
+        object.__setattr__(self, "inputs", integer_in_range("inputs", self.inputs, low=1))
+        object.__setattr__(self, "outputs", integer_in_range("outputs", self.outputs, low=1))
+        object.__setattr__(
+            self, "basis_order", integer_in_range("basis_order", self.basis_order, low=0, high=6)
+        )
+        object.__setattr__(
+            self,
+            "basis_pole",
+            real_in_range("basis_pole", self.basis_pole, high=0.0, high_open=True),
+        )
+
+    @property
+    def is_trivial(self) -> bool:
+        """True when the block is identically zero (bound 0)."""
+        return self.bound == 0.0
+
+    def describe(self) -> str:
+        return f"dynamic LTI {self.outputs}x{self.inputs}, ||Delta||_inf <= {self.bound:g}"
+
+
+@dataclass(frozen=True)
+class DelayUncertainty:
+    """An unknown constant delay as a deviation: ``w(t) = v(t - tau) - v(t)``, tau in [0, max_delay].
+
+    All channels share one tau (one radio link). The block has ``channels`` inputs and outputs.
+
+    Parameters
+    ----------
+    max_delay : float
+        Largest delay tau_max >= 0 [s].
+    channels : int
+        Number of delayed signals.
+    cover : {"second", "first"}, keyword-only
+        Stable ``phi`` with ``|phi(jw)| >= max_tau |e^{-jw tau} - 1|``; "second" is tighter.
+    basis_order : int, keyword-only
+        Order of the dynamic scaling basis (0: static scaling per channel).
+    basis_pole : float, keyword-only
+        Pole of the scaling basis [rad/s]; ``None`` picks ``-1 / max_delay`` clipped to [-10, -0.5].
+    nonexpansive : bool, keyword-only
+        Also use the non-expansiveness IQC of the delay (``|1 + delta| = 1``).
+    """
+
+    max_delay: float
+    channels: int = 1
+    cover: str = "second"
+    basis_order: int = 1
+    basis_pole: float | None = None
+    nonexpansive: bool = True
+
+    def __post_init__(self):
+        object.__setattr__(
+            self, "max_delay", real_in_range("max_delay", self.max_delay, low=0.0)
+        )
+        object.__setattr__(self, "channels", integer_in_range("channels", self.channels, low=1))
+        choice("cover", self.cover, DELAY_COVERS)
+        object.__setattr__(
+            self, "basis_order", integer_in_range("basis_order", self.basis_order, low=0, high=6)
+        )
+        if self.basis_pole is not None:
+            object.__setattr__(
+                self,
+                "basis_pole",
+                real_in_range("basis_pole", self.basis_pole, high=0.0, high_open=True),
+            )
+
+    @property
+    def inputs(self) -> int:
+        return self.channels
+
+    @property
+    def outputs(self) -> int:
+        return self.channels
+
+    @property
+    def pole(self) -> float:
+        """The scaling basis pole actually used [rad/s]."""
+        if self.basis_pole is not None:
+            return self.basis_pole
+        if self.max_delay == 0.0:
+            return -1.0
+        return -min(10.0, max(0.5, 1.0 / self.max_delay))
+
+    @property
+    def is_trivial(self) -> bool:
+        """True when the block is identically zero (max_delay 0)."""
+        return self.max_delay == 0.0
+
+    def describe(self) -> str:
+        return f"delay on {self.channels} channel(s), tau in [0, {self.max_delay:g}] s"
+
+
+UncertaintyBlock = DynamicUncertainty | DelayUncertainty

@@ -1,0 +1,143 @@
+r"""Worst-case disturbances from an escaping Riccati equation.
+
+Below the bound, the RDE escapes at a conjugate point ``t_c``: the Hamiltonian solution
+``[xi; lambda](t) = [X(t); Y(t)] c`` with ``X(t_c) c = 0`` starts from zero state at ``t_c`` and
+makes the dissipation functional zero, so ``u = -R^{-1} (B^T lambda + S^T xi)`` is an input on
+which the bound is tight. Its d-part, zero before ``t_c`` and scaled to ``||d||_2 = 1``, is the
+worst-case disturbance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from .riccati import RiccatiSolution
+
+
+@dataclass(frozen=True, eq=False)
+class WorstCaseDisturbance:
+    """A disturbance signal on a time grid with unit energy.
+
+    Attributes
+    ----------
+    t : (N,) ndarray
+        Increasing times in [0, T] [s].
+    d : (N, n_d) ndarray
+        The signal; ``int_0^T |d|^2 dt = 1`` (trapezoidal rule on ``t``).
+    level : float
+        The gain level it was computed at (just below the bound, or the exact nominal gain).
+    """
+
+    t: np.ndarray
+    d: np.ndarray
+    level: float
+
+    def __post_init__(self):
+        for name in ("t", "d"):
+            array = np.asarray(getattr(self, name), dtype=float)
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
+
+    def energy(self) -> float:
+        return float(np.trapezoid(np.sum(self.d**2, axis=1), self.t))
+
+
+def unit_energy(t: np.ndarray, d: np.ndarray, level: float) -> WorstCaseDisturbance:
+    energy = float(np.trapezoid(np.sum(d**2, axis=1), t))
+    if energy > 0:
+        d = d / np.sqrt(energy)
+    return WorstCaseDisturbance(t, d, level)
+
+
+def escape_trajectory(
+    solution: RiccatiSolution,
+    hamiltonian: np.ndarray,
+    gains: tuple[np.ndarray, np.ndarray],
+    horizon: float,
+    *,
+    substeps: int = 16,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The extremal trajectory of a recorded, escaping Hamiltonian solve.
+
+    Parameters
+    ----------
+    solution : RiccatiSolution
+        From ``solve_rde(..., record=True)`` at a level where the RDE escapes.
+    hamiltonian : (2n, 2n) ndarray
+        ``H`` of that solve.
+    gains : ((m, n) ndarray, (m, n) ndarray)
+        ``(K_x, K_p)`` with the maximizing input ``u = K_x xi + K_p lambda``.
+    horizon : float
+        T [s].
+    substeps : int
+        Grid points per Hamiltonian step.
+
+    Returns
+    -------
+    (t, xi, u) or None
+        Increasing times (N,) [s], states (N, n) and inputs (N, m); zero before the conjugate
+        point. The overall scale is arbitrary.
+    """
+    if solution.exists or not solution.trajectory:
+        return None
+    n = hamiltonian.shape[0] // 2
+    h = solution.step
+    Phi = solution.propagator
+    sub = sla.expm(hamiltonian * (h / substeps))
+    powers = [np.eye(2 * n)]
+    for _ in range(substeps):
+        powers.append(sub @ powers[-1])
+    Ps = solution.trajectory
+    last = len(Ps) - 1
+    # Conjugate point inside the last step: X(r) = [I 0] Phi(r) [I; P] singular.
+    basis_last = np.vstack([np.eye(n), Ps[last]])
+    sigmas, vectors = [], []
+    for i in range(1, substeps + 1):
+        X = (powers[i] @ basis_last)[:n]
+        _, s, vh = np.linalg.svd(X)
+        sigmas.append(s[-1] / s[0])
+        vectors.append(vh[-1])
+        if np.linalg.det(X) <= 0:
+            break
+    best = int(np.argmin(sigmas))
+    stop = best + 1
+    # Back through the earlier steps: q_k = X_k^{-1} q_{k+1}, kept as unit vector + log scale.
+    qs = [None] * (last + 1)
+    logs = np.zeros(last + 1)
+    qs[last] = vectors[best]
+    for k in range(last - 1, -1, -1):
+        X_k = (Phi @ np.vstack([np.eye(n), Ps[k]]))[:n]
+        q_k = np.linalg.solve(X_k, qs[k + 1])
+        size = float(np.linalg.norm(q_k))
+        qs[k] = q_k / size
+        logs[k] = logs[k + 1] + np.log(size)
+    K_x, K_p = gains
+    times, states, inputs = [], [], []
+    for k in range(last + 1):
+        basis = (np.vstack([np.eye(n), Ps[k]]) @ qs[k]) * np.exp(logs[k] - logs.max())
+        count = stop if k == last else substeps
+        for i in range(0 if k == 0 else 1, count + 1):
+            state = powers[i] @ basis
+            times.append(horizon - (k * h + i * h / substeps))
+            states.append(state[:n])
+            inputs.append(K_x @ state[:n] + K_p @ state[n:])
+    t = np.clip(np.array(times[::-1]), 0.0, horizon)
+    xi = np.array(states[::-1])
+    u = np.array(inputs[::-1])
+    if t[0] > 0:
+        t = np.concatenate([[0.0, t[0] * (1 - 1e-9)], t])
+        xi = np.vstack([np.zeros((2, n)), xi])
+        u = np.vstack([np.zeros((2, u.shape[1])), u])
+    return t, xi, u
+
+
+def from_escape(solution, hamiltonian, gains, horizon, n_w, level, *, substeps=16):
+    """The worst-case disturbance (the d-part of the extremal input), scaled to unit energy."""
+    trajectory = escape_trajectory(solution, hamiltonian, gains, horizon, substeps=substeps)
+    if trajectory is None:
+        return None
+    t, _, u = trajectory
+    return unit_energy(t, u[:, n_w:], level)
