@@ -108,8 +108,11 @@ class TrustRegionCuttingPlane:
         self.psd_cuts: list[np.ndarray] = []
 
     def add(self, cut: Cut | None) -> None:
-        if cut is not None and np.all(np.isfinite(cut.b)) and math.isfinite(cut.a):
-            self.cuts.append(cut)
+        if cut is None or not (np.all(np.isfinite(cut.b)) and math.isfinite(cut.a)):
+            return
+        if 0 < cut.c < 1e-9 * (abs(cut.a) + float(np.abs(cut.b).max(initial=0.0))):
+            cut = Cut(cut.a, cut.b, 0.0)  # (almost) no disturbance energy: a domain cut
+        self.cuts.append(cut)
 
     def propose(self, p_best: np.ndarray) -> tuple[np.ndarray, float, bool] | None:
         """Minimize the cut model in the trust region.
@@ -143,8 +146,9 @@ class TrustRegionCuttingPlane:
         objective = np.zeros(n + 1)
         objective[-1] = 1.0
         for _ in range(8):
-            result = linprog(objective, A_ub=np.array(rows), b_ub=np.array(rhs), bounds=bounds,
-                             method="highs")
+            result = linprog(
+                objective, A_ub=np.array(rows), b_ub=np.array(rhs), bounds=bounds, method="highs"
+            )
             if result.status != 0:
                 return None
             p = result.x[:n]
@@ -162,6 +166,8 @@ class TrustRegionCuttingPlane:
             if not violated:
                 break
         p = raw.project_psd(p)
-        binding = bool(np.any((np.abs(p - low) < 1e-9 * scales) & (low > 0))
-                       or np.any(np.abs(p - high) < 1e-9 * scales))
+        binding = bool(
+            np.any((np.abs(p - low) < 1e-9 * scales) & (low > 0))
+            or np.any(np.abs(p - high) < 1e-9 * scales)
+        )
         return p, float(result.x[-1]), binding

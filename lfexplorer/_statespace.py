@@ -64,16 +64,19 @@ class Realization:
 
 def static(gain: np.ndarray) -> Realization:
     gain = np.atleast_2d(np.asarray(gain, dtype=float))
-    return Realization(np.zeros((0, 0)), np.zeros((0, gain.shape[1])),
-                       np.zeros((gain.shape[0], 0)), gain)
+    return Realization(
+        np.zeros((0, 0)), np.zeros((0, gain.shape[1])), np.zeros((gain.shape[0], 0)), gain
+    )
 
 
 def series(first: Realization, second: Realization) -> Realization:
     """The cascade ``u -> first -> second -> y``."""
-    A = np.block([
-        [first.A, np.zeros((first.states, second.states))],
-        [second.B @ first.C, second.A],
-    ])
+    A = np.block(
+        [
+            [first.A, np.zeros((first.states, second.states))],
+            [second.B @ first.C, second.A],
+        ]
+    )
     B = np.vstack([first.B, second.B @ first.D])
     C = np.hstack([second.D @ first.C, second.C])
     return Realization(A, B, C, second.D @ first.D)
@@ -85,8 +88,12 @@ def kron_eye(system: Realization, copies: int) -> Realization:
     Output index ``(i, j)`` (filter output i, channel j) is stored at ``i * copies + j``.
     """
     eye = np.eye(copies)
-    return Realization(np.kron(system.A, eye), np.kron(system.B, eye),
-                       np.kron(system.C, eye), np.kron(system.D, eye))
+    return Realization(
+        np.kron(system.A, eye),
+        np.kron(system.B, eye),
+        np.kron(system.C, eye),
+        np.kron(system.D, eye),
+    )
 
 
 def append(*systems: Realization) -> Realization:

@@ -29,14 +29,10 @@ def finite_matrix(name: str, value, *, shape: tuple[int | None, int | None]) -> 
     for axis, (required, actual) in enumerate(zip(shape, array.shape, strict=True)):
         if required is not None and required != actual:
             which = "rows" if axis == 0 else "columns"
-            raise ValueError(
-                f"{name} must have {required} {which}; its shape is {array.shape}"
-            )
+            raise ValueError(f"{name} must have {required} {which}; its shape is {array.shape}")
     if not np.all(np.isfinite(array)):
         bad = tuple(int(i) for i in np.argwhere(~np.isfinite(array))[0])
-        raise ValueError(
-            f"{name} must contain only finite numbers; entry {bad} is {array[bad]}"
-        )
+        raise ValueError(f"{name} must contain only finite numbers; entry {bad} is {array[bad]}")
     array.setflags(write=False)
     return array
 
@@ -54,9 +50,7 @@ def real_in_range(
     if isinstance(value, bool) or not isinstance(value, Real | np.floating | np.integer):
         raise TypeError(f"{name} must be a real number; got {value!r}")
     number = float(value)
-    allowed = (
-        f"{'(' if low_open else '['}{_fmt(low)}, {_fmt(high)}{')' if high_open else ']'}"
-    )
+    allowed = f"{'(' if low_open else '['}{_fmt(low)}, {_fmt(high)}{')' if high_open else ']'}"
     if math.isnan(number):
         raise ValueError(f"{name} must be a number in {allowed}; got nan")
     too_low = number < low or (low_open and number == low)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 import scipy.linalg as sla
@@ -36,10 +36,12 @@ from .worstcase import WorstCaseDisturbance, escape_trajectory, from_escape, uni
 OPTIMIZERS = ("cutting-plane", "cobyla", "cobyqa", "nelder-mead")
 #: Largest bound / nominal gain ratio searched before declaring "not robustly stable".
 GAMMA_RANGE = 1e6
+#: Trust-region factor after a level that the RDE did not reach (the model still improved).
+NULL_STEP_SHRINK = 0.8
 _LOG_DECADE = 0.5 * math.log(10.0)  # theta shift that scales X by 10
 
 
-class Status(str, Enum):
+class Status(StrEnum):
     """Outcome of a worst-case gain computation."""
 
     BOUNDED = "bounded"
@@ -70,8 +72,9 @@ class WorstCaseGainResult:
     nominal_gamma : float
         The exact gain with all blocks removed (always <= gamma).
     lower_gamma : float
-        Largest level at which the RDE was seen to escape for the final multipliers
-        (gamma is within the search tolerance of it).
+        A level just below gamma at which the RDE escapes for the reported multipliers
+        (nan if none was found): with these multipliers gamma is accurate to
+        ``gamma / lower_gamma - 1``.
     horizon : float
         T [s].
     measure : str
@@ -108,7 +111,9 @@ def _check_horizon(horizon) -> float:
 
 def _check_system(system) -> UncertainSystem:
     if not isinstance(system, UncertainSystem):
-        raise TypeError(f"system must be an lfexplorer.UncertainSystem; got {type(system).__name__}")
+        raise TypeError(
+            f"system must be an lfexplorer.UncertainSystem; got {type(system).__name__}"
+        )
     return system
 
 
@@ -149,8 +154,13 @@ def nominal_gain(system: UncertainSystem, horizon: float, *, measure: str = "ter
     measure = _check_measure(system, measure)
     if measure == "terminal":
         return terminal_gain(system.A, system.B_d, system.C_e, horizon)[0]
-    search = _GammaSearch(ExtendedSystem.build(system.nominal(), measure), horizon, 0.0)
-    return search.gamma_star(np.zeros((0, 0)), None, tolerance=1e-10).upper
+    # ||e||_2^2 <= T sup_t ||e(t)||^2 and the terminal gain grows with t: a safe upper end.
+    terminal = terminal_gain(system.A, system.B_d, system.C_e, horizon)[0]
+    upper = math.sqrt(horizon) * terminal + float(np.linalg.norm(system.D_ed, 2))
+    search = _GammaSearch(
+        ExtendedSystem.build(system.nominal(), measure), horizon, 0.0, reference=upper
+    )
+    return search.gamma_star(np.zeros((0, 0)), upper * (1 + 1e-9), tolerance=1e-10).upper
 
 
 @dataclass
@@ -164,20 +174,36 @@ class _Evaluation:
 class _GammaSearch:
     """The inner loop: gamma*(M) by a safeguarded secant / bisection on RDE existence."""
 
-    def __init__(self, extended: ExtendedSystem, horizon: float, nominal: float, *,
-                 riccati: str = "hamiltonian"):
+    def __init__(
+        self,
+        extended: ExtendedSystem,
+        horizon: float,
+        nominal: float,
+        *,
+        riccati: str = "hamiltonian",
+        reference: float | None = None,
+    ):
         self.extended = extended
         self.horizon = horizon
-        self.nominal = nominal
+        self.nominal = nominal  # a proven lower bound of every gamma*(M)
+        self.reference = max(nominal, reference or 0.0, 1e-12)  # the problem's gain scale
         self.riccati = riccati
         self.solves = 0
         self.steps = None  # Hamiltonian steps of the last solve: the first guess for the next
 
-    def solve(self, M: np.ndarray, gamma: float, *, disturbance: bool = True,
-              performance: bool = True, record: bool = False):
+    def solve(
+        self,
+        M: np.ndarray,
+        gamma: float,
+        *,
+        disturbance: bool = True,
+        performance: bool = True,
+        record: bool = False,
+    ):
         """``(margin, data, solution)``; margin < 0 means no solution on [0, T] (or R not < 0)."""
-        data = self.extended.riccati_data(M, gamma, disturbance=disturbance,
-                                          performance=performance)
+        data = self.extended.riccati_data(
+            M, gamma, disturbance=disturbance, performance=performance
+        )
         if data is None:
             return -1.0, None, None
         self.solves += 1
@@ -192,8 +218,15 @@ class _GammaSearch:
     def margin(self, M: np.ndarray, gamma: float, **kinds) -> float:
         return self.solve(M, gamma, **kinds)[0]
 
-    def gamma_star(self, M: np.ndarray, hint: float | None, *, tolerance: float,
-                   lower: float = 0.0, record: bool = False) -> _Evaluation:
+    def gamma_star(
+        self,
+        M: np.ndarray,
+        hint: float | None,
+        *,
+        tolerance: float,
+        lower: float = 0.0,
+        record: bool = False,
+    ) -> _Evaluation:
         """Smallest level (to a relative ``tolerance``) at which the RDE exists for M.
 
         ``hint`` is a first guess of the upper end, ``lower`` a level known to be infeasible or
@@ -203,8 +236,8 @@ class _GammaSearch:
         if math.isnan(floor):
             return _Evaluation(math.inf, math.nan, "R")
         lo = max(floor, self.nominal, lower)
-        reference = max(lo, 1e-12)
-        ceiling = GAMMA_RANGE * max(floor, self.nominal, 1e-12)
+        reference = max(lo, self.reference)
+        ceiling = GAMMA_RANGE * max(floor, self.reference)
         escape = None
 
         def trial_at(gamma):
@@ -214,7 +247,6 @@ class _GammaSearch:
                 escape = (gamma, data, solution)
             return m
 
-        m_lo = None
         if hint is not None and hint > lo * (1 + tolerance):
             hi = hint
         else:
@@ -227,7 +259,7 @@ class _GammaSearch:
                 return _Evaluation(math.inf, math.inf, "unstable", domain)
         growth = 1.25
         while m_hi <= 0:
-            lo, m_lo = hi, m_hi
+            lo = hi
             if hi >= ceiling:
                 return _Evaluation(math.inf, lo, "unstable", escape)
             hi = min(ceiling, growth * hi)
@@ -237,9 +269,9 @@ class _GammaSearch:
             trial = math.sqrt(lo * hi) if lo > 0 else 0.5 * hi
             m = trial_at(trial)
             if m > 0:
-                hi, m_hi = trial, m
+                hi = trial
             else:
-                lo, m_lo = trial, m
+                lo = trial
         return _Evaluation(hi, lo, "ok", escape)
 
 
@@ -284,13 +316,21 @@ def worst_case_gain(
         multipliers. Numerical trouble is reported in ``status`` and ``message``, not raised.
     """
     with threadpool_limits(limits=1, user_api="blas"):
-        return _worst_case_gain(system, horizon, measure=measure, tolerance=tolerance,
-                                optimizer=optimizer, max_evaluations=max_evaluations,
-                                riccati=riccati, disturbance=disturbance)
+        return _worst_case_gain(
+            system,
+            horizon,
+            measure=measure,
+            tolerance=tolerance,
+            optimizer=optimizer,
+            max_evaluations=max_evaluations,
+            riccati=riccati,
+            disturbance=disturbance,
+        )
 
 
-def _worst_case_gain(system, horizon, *, measure, tolerance, optimizer, max_evaluations,
-                     riccati, disturbance) -> WorstCaseGainResult:
+def _worst_case_gain(
+    system, horizon, *, measure, tolerance, optimizer, max_evaluations, riccati, disturbance
+) -> WorstCaseGainResult:
     # Small dense matrices: one BLAS thread is several times faster than two here.
     start = time.perf_counter()
     system = _check_system(system)
@@ -319,19 +359,22 @@ def _worst_case_gain(system, horizon, *, measure, tolerance, optimizer, max_eval
         X = X.copy()
         X.setflags(write=False)
         multipliers[label] = X
+    gamma, lower, signal = best.upper, math.nan, None
+    if math.isfinite(gamma):
+        gamma, lower, signal = _tighten(search, M, gamma, tolerance, disturbance)
+        best = _Evaluation(gamma, lower, best.reason)
+        if disturbance and not reduced.blocks and measure == "terminal":
+            signal = _nominal_disturbance(reduced, horizon)
     status, message = _status(best, converged, reduced, horizon, max_evaluations)
-    signal = None
-    if disturbance and status in (Status.BOUNDED, Status.STOPPED_EARLY):
-        signal = _worst_disturbance(search, reduced, M, best, tolerance)
     return WorstCaseGainResult(
-        gamma=best.upper,
+        gamma=gamma,
         status=status,
         message=message,
         multipliers=multipliers,
         elapsed=time.perf_counter() - start,
         worst_case_disturbance=signal,
         nominal_gamma=nominal,
-        lower_gamma=best.lower,
+        lower_gamma=lower,
         horizon=horizon,
         measure=measure,
         riccati_solves=search.solves,
@@ -347,8 +390,9 @@ class _Outer:
     whichever optimizer proposed it.
     """
 
-    def __init__(self, search: _GammaSearch, coordinates: Coordinates, tolerance: float,
-                 blocks: int):
+    def __init__(
+        self, search: _GammaSearch, coordinates: Coordinates, tolerance: float, blocks: int
+    ):
         self.search = search
         self.coordinates = coordinates
         self.raw = RawCoordinates(search.extended.iqc)
@@ -364,11 +408,11 @@ class _Outer:
         self.evaluations += 1
         M = self.search.extended.iqc.multiplier(matrices)
         hint = self.best.upper if math.isfinite(self.best.upper) else None
-        result = self.search.gamma_star(M, hint, tolerance=self.tolerance, lower=lower,
-                                        record=True)
+        result = self.search.gamma_star(M, hint, tolerance=self.tolerance, lower=lower, record=True)
         self.model.add(self._cut(M, result))
         if result.upper < self.best.upper or (
-            not math.isfinite(self.best.upper) and self.best.reason == "unstable"
+            not math.isfinite(self.best.upper)
+            and self.best.reason == "unstable"
             and result.reason == "R"
         ):
             self.best = result
@@ -389,14 +433,7 @@ class _Outer:
     def _cut(self, M: np.ndarray, result: _Evaluation) -> Cut | None:
         extended = self.search.extended
         if result.reason == "R":
-            # R_ww(p) = D11^T M(p) D11 (+ D_ew^T D_ew) must be negative definite: cut along
-            # its top eigenvector v.
-            R = extended.cost(M, 0.0, disturbance=False)[2]
-            v = np.linalg.eigh(R)[1][:, -1]
-            z = extended.D1[:, : extended.n_w] @ v
-            a = float(np.sum((extended.D2[:, : extended.n_w] @ v) ** 2)) * (
-                extended.measure == "energy")
-            return Cut(a, self.raw.coefficients(np.outer(z, z)), 0.0)
+            return self._r_cut(M, None)
         if result.reason == "unstable" and result.escape is not None:
             # Domain cut from the extremal of the problem with d = 0.
             _, data, solution = result.escape
@@ -452,7 +489,8 @@ class _Outer:
             step = direction
             while abs(step) <= 6:
                 values[step] = self.objective(
-                    self.coordinates.shifted(theta, ones * step * _LOG_DECADE))
+                    self.coordinates.shifted(theta, ones * step * _LOG_DECADE)
+                )
                 finite = math.isfinite(self.best.upper)
                 if finite and values[step] >= values[step - direction]:
                     break
@@ -461,23 +499,43 @@ class _Outer:
                 break
 
     def _scipy(self, optimizer: str, budget: int) -> bool:
-        x0 = np.concatenate([
-            _theta_of(X) for X in self.best_matrices
-        ])
+        x0 = np.concatenate([_theta_of(X) for X in self.best_matrices])
         if optimizer == "nelder-mead":
             simplex = np.vstack([x0, x0 + 0.7 * np.eye(x0.size)])
-            result = minimize(self.objective, x0, method="Nelder-Mead", options={
-                "maxfev": budget, "initial_simplex": simplex, "xatol": 0.05,
-                "fatol": 0.5 * self.tolerance})
+            result = minimize(
+                self.objective,
+                x0,
+                method="Nelder-Mead",
+                options={
+                    "maxfev": budget,
+                    "initial_simplex": simplex,
+                    "xatol": 0.05,
+                    "fatol": 0.5 * self.tolerance,
+                },
+            )
         elif optimizer == "cobyqa":
-            result = minimize(self.objective, x0, method="COBYQA", options={
-                "maxfev": budget, "initial_tr_radius": 0.7, "final_tr_radius": 0.02})
+            result = minimize(
+                self.objective,
+                x0,
+                method="COBYQA",
+                options={"maxfev": budget, "initial_tr_radius": 0.7, "final_tr_radius": 0.02},
+            )
         else:
-            result = minimize(self.objective, x0, method="COBYLA", options={
-                "maxiter": budget, "rhobeg": 0.7, "tol": 0.02})
+            result = minimize(
+                self.objective,
+                x0,
+                method="COBYLA",
+                options={"maxiter": budget, "rhobeg": 0.7, "tol": 0.02},
+            )
         return bool(result.success)
 
     def _cutting_plane(self, budget: int) -> bool:
+        """Level method on the cut model: one Riccati solve per multiplier.
+
+        The LP gives p and the model value m there (a lower bound on gamma*(p)^2). The RDE is
+        solved once at the level ``m + (f_best - m) / 2``: if it exists, that level is a new
+        verified bound; if not, its escape gives a cut that lifts the model at p.
+        """
         model = self.model
         expansions = 0
         for _ in range(budget):
@@ -487,25 +545,61 @@ class _Outer:
                 return False
             p, value, binding = proposal
             f_best = self.best.upper**2
-            # Cuts come from levels up to a relative tolerance below the bound, so the model
-            # cannot close the gap by less than about 2 tolerance (in gamma^2).
-            if f_best - value <= 4.0 * self.tolerance * f_best:
+            if f_best - value <= 2.0 * self.tolerance * f_best:
                 if not binding or expansions >= 2 or model.radius > 64:
                     return True
                 model.radius *= 2.0
                 expansions += 1
                 continue
-            before = self.best.upper
-            lower = math.sqrt(max(value, 0.0))
-            self.evaluate_matrices(self.raw.matrices(p), lower=lower)
-            if self.best.upper < before:
+            level = math.sqrt(max(value, 0.0) + 0.5 * (f_best - max(value, 0.0)))
+            if self.evaluate_level(self.raw.matrices(p), level):
                 model.radius = min(model.radius * 2.0, 8.0)
                 expansions = 0
             else:
-                model.radius *= 0.5
+                model.radius *= NULL_STEP_SHRINK
                 if model.radius < 1e-4:
                     return True
         return False
+
+    def evaluate_level(self, matrices, level: float) -> bool:
+        """Does the RDE exist at ``level`` for these multipliers? Adds a cut when it does not."""
+        self.evaluations += 1
+        extended = self.search.extended
+        M = extended.iqc.multiplier(matrices)
+        margin, data, solution = self.search.solve(M, level, record=True)
+        if data is None:
+            self.model.add(self._r_cut(M, level))
+            return False
+        if margin > 0:
+            if level < self.best.upper:
+                self.best = _Evaluation(level, math.nan, "ok")
+                self.best_matrices = [np.array(X) for X in matrices]
+            return True
+        trajectory = escape_trajectory(solution, hamiltonian(data), extended.feedback(M, level),
+                                       self.search.horizon)
+        if trajectory is not None:
+            t, _, u = trajectory
+            self.model.add(_signal_cut(extended, self.raw, t, u, with_disturbance=True))
+        return False
+
+    def _r_cut(self, M: np.ndarray, level: float | None) -> Cut:
+        """R(p, gamma) < 0 is necessary: a cut along the top eigenvector v of R.
+
+        ``level=None`` uses the w-part of R alone (it does not depend on gamma).
+        """
+        extended = self.search.extended
+        nw = extended.n_w
+        if level is None:
+            R = extended.cost(M, 0.0, disturbance=False)[2]
+            D1, D2 = extended.D1[:, :nw], extended.D2[:, :nw]
+        else:
+            R = extended.cost(M, level)[2]
+            D1, D2 = extended.D1, extended.D2
+        v = np.linalg.eigh(R)[1][:, -1]
+        z = D1 @ v
+        a = float(np.sum((D2 @ v) ** 2)) if extended.measure == "energy" else 0.0
+        c = float(np.sum(v[nw:] ** 2)) if level is not None else 0.0
+        return Cut(a, self.raw.coefficients(np.outer(z, z)), c if c > 1e-9 else 0.0)
 
 
 def _theta_of(X: np.ndarray) -> np.ndarray:
@@ -542,8 +636,9 @@ def _simulate(A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray) -> np.
     return x
 
 
-def _signal_cut(extended: ExtendedSystem, raw: RawCoordinates, t, u, *,
-                with_disturbance: bool) -> Cut:
+def _signal_cut(
+    extended: ExtendedSystem, raw: RawCoordinates, t, u, *, with_disturbance: bool
+) -> Cut:
     """The affine minorant ``(a + p . b) / c`` of gamma*(p)^2 given by one input signal.
 
     The extended system is simulated from zero state with u (so the cut is valid whatever the
@@ -573,13 +668,14 @@ def _signal_cut(extended: ExtendedSystem, raw: RawCoordinates, t, u, *,
     return Cut(a / scale, raw.coefficients(0.5 * (Z + Z.T)) / scale, c / scale)
 
 
-def _status(best: _Evaluation, converged: bool, system: UncertainSystem, horizon: float,
-            budget: int):
+def _status(
+    best: _Evaluation, converged: bool, system: UncertainSystem, horizon: float, budget: int
+):
     blocks = "; ".join(b.describe() for b in system.blocks) or "no uncertainty"
     if math.isfinite(best.upper):
         if converged:
             return Status.BOUNDED, (
-                f"bounded: worst-case gain <= {best.upper:.6g} over T = {horizon:g} s ({blocks})"
+                f"worst-case gain <= {best.upper:.6g} over T = {horizon:g} s ({blocks})"
             )
         return Status.STOPPED_EARLY, (
             f"the multiplier optimizer used its {budget} evaluations before converging; "
@@ -598,26 +694,32 @@ def _status(best: _Evaluation, converged: bool, system: UncertainSystem, horizon
     )
 
 
-def _worst_disturbance(search: _GammaSearch, system: UncertainSystem, M: np.ndarray,
-                       best: _Evaluation, tolerance: float) -> WorstCaseDisturbance | None:
+def _tighten(search: _GammaSearch, M: np.ndarray, gamma: float, tolerance: float,
+             want_signal: bool):
+    """Look just below the bound for the final multipliers.
+
+    Returns ``(gamma, lower, signal)``: a level at which the RDE exists (the bound, possibly
+    lowered here), the level below it at which it escapes (nan if none was found), and the
+    worst-case disturbance extracted from that escape.
+    """
     extended = search.extended
-    horizon = search.horizon
-    if not system.blocks and extended.measure == "terminal":
-        gain, direction, _ = terminal_gain(system.A, system.B_d, system.C_e, horizon)
-        t, d = adjoint_worst_input(system.A, system.B_d, system.C_e, horizon, direction, gain,
-                                   points=801)
-        return unit_energy(t, d, gain)
-    candidates = [best.lower, best.upper * (1 - tolerance), best.upper * (1 - 4 * tolerance)]
-    for level in candidates:
-        if not (math.isfinite(level) and level > 0):
+    for factor in (1 - tolerance, 1 - 4 * tolerance, 1 - 16 * tolerance, 1 - 64 * tolerance):
+        level = gamma * factor
+        margin, data, solution = search.solve(M, level, record=True)
+        if margin > 0:
+            gamma = level
             continue
-        data = extended.riccati_data(M, level)
-        if data is None:
-            continue
-        search.solves += 1
-        solution = solve_rde(data, horizon, record=True)
-        if solution.exists:
-            continue
-        return from_escape(solution, hamiltonian(data), extended.feedback(M, level), horizon,
-                           extended.n_w, level)
-    return None
+        signal = None
+        if want_signal and data is not None:
+            signal = from_escape(solution, hamiltonian(data), extended.feedback(M, level),
+                                 search.horizon, extended.n_w, level)
+        return gamma, level, signal
+    return gamma, math.nan, None
+
+
+def _nominal_disturbance(system: UncertainSystem, horizon: float) -> WorstCaseDisturbance:
+    """The exact worst input of the nominal system, d = B^T e^{A^T (T - t)} C^T u / gain."""
+    gain, direction, _ = terminal_gain(system.A, system.B_d, system.C_e, horizon)
+    t, d = adjoint_worst_input(system.A, system.B_d, system.C_e, horizon, direction, gain,
+                               points=801)
+    return unit_energy(t, d, gain)

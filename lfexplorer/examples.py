@@ -15,7 +15,7 @@ def actuator_delay_loop(
     position measurement.
 
     Plant ``p'' + 0.4 p' + p = u_a + d``; controller ``u = -kp y - kd p'``; actuator
-    ``u_a = u + w_1`` with ``w_1 = Delta v_1``, ``v_1 = u`` (relative uncertainty, ||Delta|| <= bound);
+    ``u_a = u + w_1`` with ``w_1 = Delta v_1``, ``v_1 = u`` (relative, ||Delta|| <= bound);
     measurement ``y = p + w_2`` with ``w_2 = p(t - tau) - p(t)``, ``v_2 = p``.
     Disturbance d is a force [N]; performance e = p [m].
     """
@@ -66,8 +66,9 @@ def random_uncertain_system(
     sizes = np.array([b.bound if isinstance(b, DynamicUncertainty) else 2.0 for b in blocks])
     omega = np.logspace(-2, 2, 200)
     peak = max(
-        np.linalg.norm(sizes[:, None] * (C[:k] @ np.linalg.solve(1j * w * np.eye(states) - A,
-                                                                  B[:, :k])), 2)
+        np.linalg.norm(
+            sizes[:, None] * (C[:k] @ np.linalg.solve(1j * w * np.eye(states) - A, B[:, :k])), 2
+        )
         for w in omega
     )
     C[:k] *= loop_gain / peak

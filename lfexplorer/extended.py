@@ -66,10 +66,12 @@ class ExtendedSystem:
         B_psi_v, B_psi_w = psi.B[:, :nv], psi.B[:, nv:]
         D_psi_v, D_psi_w = psi.D[:, :nv], psi.D[:, nv:]
         A = np.block([[system.A, np.zeros((nx, nf))], [B_psi_v @ system.C_v, psi.A]])
-        B = np.block([
-            [system.B_w, system.B_d],
-            [B_psi_v @ system.D_vw + B_psi_w, B_psi_v @ system.D_vd],
-        ])
+        B = np.block(
+            [
+                [system.B_w, system.B_d],
+                [B_psi_v @ system.D_vw + B_psi_w, B_psi_v @ system.D_vd],
+            ]
+        )
         C1 = np.hstack([D_psi_v @ system.C_v, psi.C])
         D1 = np.hstack([D_psi_v @ system.D_vw + D_psi_w, D_psi_v @ system.D_vd])
         C2 = np.hstack([system.C_e, np.zeros((system.n_e, nf))])
@@ -80,8 +82,9 @@ class ExtendedSystem:
     def states(self) -> int:
         return self.A.shape[0]
 
-    def cost(self, M: np.ndarray, gamma: float, *, disturbance: bool = True,
-             performance: bool = True):
+    def cost(
+        self, M: np.ndarray, gamma: float, *, disturbance: bool = True, performance: bool = True
+    ):
         """Cost matrices ``(Qbar, S, R, B, P_T)`` of the dissipation functional.
 
         ``disturbance=False`` drops the d channel (gamma is then irrelevant): the RDE exists
@@ -90,8 +93,11 @@ class ExtendedSystem:
         M alone, independent of the scale of M.
         """
         nw = self.n_w
-        B, D1, D2 = (self.B, self.D1, self.D2) if disturbance else (
-            self.B[:, :nw], self.D1[:, :nw], self.D2[:, :nw])
+        B, D1, D2 = (
+            (self.B, self.D1, self.D2)
+            if disturbance
+            else (self.B[:, :nw], self.D1[:, :nw], self.D2[:, :nw])
+        )
         Qbar = self.C1.T @ M @ self.C1
         S = self.C1.T @ M @ D1
         R = D1.T @ M @ D1
@@ -108,11 +114,11 @@ class ExtendedSystem:
                 P_T = self.C2.T @ self.C2
         return Qbar, S, 0.5 * (R + R.T), B, P_T
 
-    def riccati_data(self, M: np.ndarray, gamma: float, *, disturbance: bool = True,
-                     performance: bool = True) -> RiccatiData | None:
+    def riccati_data(
+        self, M: np.ndarray, gamma: float, *, disturbance: bool = True, performance: bool = True
+    ) -> RiccatiData | None:
         """RDE data for ``(M, gamma)``, or None when ``R`` is not negative definite."""
-        Qbar, S, R, B, P_T = self.cost(M, gamma, disturbance=disturbance,
-                                       performance=performance)
+        Qbar, S, R, B, P_T = self.cost(M, gamma, disturbance=disturbance, performance=performance)
         try:
             L = np.linalg.cholesky(-R)
         except np.linalg.LinAlgError:

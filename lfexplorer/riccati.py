@@ -100,14 +100,17 @@ def _propagator(H: np.ndarray, horizon: float, min_steps: int, max_steps: int):
     steps = min_steps
     while True:
         h = horizon / steps
-        Phi = sla.expm(H * h)
+        with np.errstate(over="ignore", invalid="ignore"):
+            Phi = sla.expm(H * h)
         growth = float(np.abs(Phi).sum(axis=0).max())
         if not np.isfinite(growth):
             growth = math.inf
         if growth <= GROWTH_LIMIT or steps >= max_steps:
             return Phi, h, steps, growth
-        factor = 2 if math.isinf(growth) else 2 ** math.ceil(
-            math.log2(math.log(growth) / math.log(GROWTH_LIMIT))
+        factor = (
+            2
+            if math.isinf(growth)
+            else 2 ** math.ceil(math.log2(math.log(growth) / math.log(GROWTH_LIMIT)))
         )
         steps = min(max_steps, steps * max(2, factor))
 
@@ -191,17 +194,13 @@ def solve_rde(
         if info != 0:
             return _escaped(horizon, k, h, steps, trajectory, Phi, record)
         P = P_new
-    return RiccatiSolution(
-        True, P, None, steps, h, trajectory, Phi if record else None
-    )
+    return RiccatiSolution(True, P, None, steps, h, trajectory, Phi if record else None)
 
 
 def _escaped(horizon, k, h, steps, trajectory, Phi, record) -> RiccatiSolution:
     # The escape happened in reversed time (k h, (k+1) h]: forward time [T-(k+1)h, T-kh).
     escape = max(0.0, horizon - (k + 1) * h)
-    return RiccatiSolution(
-        False, None, escape, k + 1, h, trajectory, Phi if record else None
-    )
+    return RiccatiSolution(False, None, escape, k + 1, h, trajectory, Phi if record else None)
 
 
 def _solve_ode(data: RiccatiData, horizon: float, *, rtol: float) -> RiccatiSolution:
@@ -218,8 +217,13 @@ def _solve_ode(data: RiccatiData, horizon: float, *, rtol: float) -> RiccatiSolu
 
     blowup.terminal = True
     result = solve_ivp(
-        rhs, (0.0, horizon), np.asarray(data.P_T, float).ravel(), method="LSODA",
-        rtol=rtol, atol=1e-12 * data.scale, events=blowup,
+        rhs,
+        (0.0, horizon),
+        np.asarray(data.P_T, float).ravel(),
+        method="LSODA",
+        rtol=rtol,
+        atol=1e-12 * data.scale,
+        events=blowup,
     )
     if result.status == 1 or not result.success:
         reached = float(result.t[-1])

@@ -61,7 +61,7 @@ class DynamicUncertainty:
 
 @dataclass(frozen=True)
 class DelayUncertainty:
-    """An unknown constant delay as a deviation: ``w(t) = v(t - tau) - v(t)``, tau in [0, max_delay].
+    """An unknown constant delay as a deviation, ``w(t) = v(t - tau) - v(t)``, tau <= max_delay.
 
     All channels share one tau (one radio link). The block has ``channels`` inputs and outputs.
 
@@ -89,9 +89,7 @@ class DelayUncertainty:
     nonexpansive: bool = True
 
     def __post_init__(self):
-        object.__setattr__(
-            self, "max_delay", real_in_range("max_delay", self.max_delay, low=0.0)
-        )
+        object.__setattr__(self, "max_delay", real_in_range("max_delay", self.max_delay, low=0.0))
         object.__setattr__(self, "channels", integer_in_range("channels", self.channels, low=1))
         choice("cover", self.cover, DELAY_COVERS)
         object.__setattr__(

@@ -1,0 +1,215 @@
+"""Every validation branch: bad input raises a clear error naming the argument and its value."""
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+import lfexplorer as lf
+
+
+def good():
+    return dict(
+        A=[[-1.0]],
+        B=[[1.0, 1.0]],
+        C=[[1.0], [1.0]],
+        D=[[0.0, 0.0], [0.0, 0.0]],
+        blocks=[lf.DynamicUncertainty(0.1)],
+    )
+
+
+@pytest.mark.parametrize(
+    "change,error,match",
+    [
+        (dict(A=[[-1.0, 0.0]]), ValueError, r"A must be square; its shape is \(1, 2\)"),
+        (dict(A=[1.0]), ValueError, r"A must be a 2-D matrix; its shape is \(1,\)"),
+        (dict(B=[[1.0], [1.0]]), ValueError, r"B must have 1 rows; its shape is \(2, 1\)"),
+        (dict(C=[[1.0, 2.0], [1.0, 2.0]]), ValueError, r"C must have 1 columns"),
+        (dict(D=[[0.0], [0.0]]), ValueError, r"D must have 2 columns; its shape is \(2, 1\)"),
+        (
+            dict(A=[[math.nan]]),
+            ValueError,
+            r"A must contain only finite numbers; entry \(0, 0\) is nan",
+        ),
+        (
+            dict(B=[[1.0, math.inf]]),
+            ValueError,
+            r"B must contain only finite numbers; entry \(0, 1\) is inf",
+        ),
+        (
+            dict(B=[[1.0]], D=[[0.0], [0.0]]),
+            ValueError,
+            r"B must have more columns than the blocks' outputs \(1\)",
+        ),
+        (
+            dict(C=[[1.0]], D=[[0.0, 0.0]]),
+            ValueError,
+            r"C must have more rows than the blocks' inputs \(1\)",
+        ),
+        (dict(A="abc"), (TypeError, ValueError), r"A must be"),
+        (
+            dict(blocks=["delay"]),
+            TypeError,
+            r"blocks\[0\] must be a DynamicUncertainty or DelayUncertainty",
+        ),
+    ],
+)
+def test_bad_system(change, error, match):
+    arguments = good() | change
+    with pytest.raises(error, match=match):
+        lf.UncertainSystem(**arguments)
+
+
+@pytest.mark.parametrize(
+    "factory,match",
+    [
+        (lambda: lf.DynamicUncertainty(-0.2), r"bound must be in \[0, inf\]; got -0.2"),
+        (lambda: lf.DynamicUncertainty(math.nan), r"bound must be a number in \[0, inf\]; got nan"),
+        (lambda: lf.DynamicUncertainty(math.inf), r"bound must be in \[0, inf\]; got inf"),
+        (
+            lambda: lf.DynamicUncertainty(0.1, inputs=0),
+            r"inputs must be an integer in \[1, inf\]; got 0",
+        ),
+        (
+            lambda: lf.DynamicUncertainty(0.1, basis_pole=1.0),
+            r"basis_pole must be in \[-inf, 0\); got 1",
+        ),
+        (
+            lambda: lf.DynamicUncertainty(0.1, basis_order=9),
+            r"basis_order must be an integer in \[0, 6\]; got 9",
+        ),
+        (lambda: lf.DelayUncertainty(-0.5), r"max_delay must be in \[0, inf\]; got -0.5"),
+        (lambda: lf.DelayUncertainty(math.nan), r"max_delay must be a number"),
+        (
+            lambda: lf.DelayUncertainty(0.5, channels=0),
+            r"channels must be an integer in \[1, inf\]; got 0",
+        ),
+        (
+            lambda: lf.DelayUncertainty(0.5, cover="third"),
+            r"cover must be one of 'first', 'second'; got 'third'",
+        ),
+    ],
+)
+def test_bad_block(factory, match):
+    with pytest.raises(ValueError, match=match):
+        factory()
+
+
+def test_bad_types_for_numbers():
+    with pytest.raises(TypeError, match="bound must be a real number; got '0.2'"):
+        lf.DynamicUncertainty("0.2")
+    with pytest.raises(TypeError, match="channels must be an integer; got 1.5"):
+        lf.DelayUncertainty(0.1, channels=1.5)
+
+
+@pytest.mark.parametrize(
+    "horizon,match",
+    [
+        (0.0, r"horizon must be in \(0, inf\]; got 0"),
+        (-1.0, r"horizon must be in \(0, inf\]; got -1"),
+        (math.nan, r"horizon must be a number in \(0, inf\]; got nan"),
+        (math.inf, r"horizon must be in \(0, inf\]; got inf"),
+    ],
+)
+def test_bad_horizon(horizon, match):
+    system = lf.UncertainSystem(**good())
+    with pytest.raises(ValueError, match=match):
+        lf.worst_case_gain(system, horizon)
+    with pytest.raises(ValueError, match=match):
+        lf.nominal_gain(system, horizon)
+
+
+def test_feedthrough_to_e_rejected_for_terminal_measure():
+    arguments = good() | dict(D=[[0.0, 0.0], [0.0, 0.5]])
+    system = lf.UncertainSystem(**arguments)
+    with pytest.raises(ValueError, match=r"measure='terminal' needs no feedthrough to e .* 0.5"):
+        lf.worst_case_gain(system, 1.0)
+    with pytest.raises(ValueError, match="measure='terminal' needs no feedthrough"):
+        lf.nominal_gain(system, 1.0)
+    assert lf.worst_case_gain(system, 1.0, measure="energy").bounded
+
+
+@pytest.mark.parametrize(
+    "option,value,match",
+    [
+        ("measure", "peak", r"measure must be one of 'terminal', 'energy'; got 'peak'"),
+        ("tolerance", 0.0, r"tolerance must be in \(0, 0.5\]; got 0"),
+        ("tolerance", 0.9, r"tolerance must be in \(0, 0.5\]; got 0.9"),
+        ("optimizer", "bfgs", r"optimizer must be one of 'cutting-plane', 'cobyla'"),
+        ("max_evaluations", -1, r"max_evaluations must be an integer in \[0, inf\]; got -1"),
+        ("riccati", "euler", r"riccati must be one of 'hamiltonian', 'ode'; got 'euler'"),
+    ],
+)
+def test_bad_options(option, value, match):
+    system = lf.UncertainSystem(**good())
+    with pytest.raises(ValueError, match=match):
+        lf.worst_case_gain(system, 1.0, **{option: value})
+
+
+def test_not_a_system():
+    with pytest.raises(TypeError, match="system must be an lfexplorer.UncertainSystem; got list"):
+        lf.worst_case_gain([[1.0]], 1.0)
+
+
+def test_from_statespace():
+    G = control.ss([[-1.0]], [[1.0, 1.0]], [[1.0], [1.0]], [[0.0, 0.0], [0.0, 0.0]])
+    system = lf.UncertainSystem.from_statespace(G, blocks=[lf.DelayUncertainty(0.1)])
+    assert system.n_d == 1 and system.n_e == 1 and system.states == 1
+    with pytest.raises(TypeError, match="G must be a control.StateSpace; got ndarray"):
+        lf.UncertainSystem.from_statespace(np.eye(2))
+    Gd = control.ss([[0.5]], [[1.0, 1.0]], [[1.0], [1.0]], [[0.0, 0.0], [0.0, 0.0]], 0.1)
+    with pytest.raises(ValueError, match=r"G must be continuous-time \(dt = 0\); got dt = 0.1"):
+        lf.UncertainSystem.from_statespace(Gd, blocks=[lf.DelayUncertainty(0.1)])
+
+
+def test_results_are_frozen_and_read_only():
+    result = lf.worst_case_gain(lf.UncertainSystem(**good()), 1.0)
+    with pytest.raises(AttributeError):
+        result.gamma = 0.0
+    for X in result.multipliers.values():
+        assert not X.flags.writeable
+    system = lf.UncertainSystem(**good())
+    assert not system.A.flags.writeable
+
+
+def test_numerical_trouble_is_a_status_not_an_exception():
+    """A loop gain above one: reported as not robustly stable, with a message, never raised."""
+    # v = x, w back into x' with gain 10: Delta with bound 0.5 can destabilize (loop gain 5).
+    system = lf.UncertainSystem(
+        [[-1.0]],
+        [[10.0, 1.0]],
+        [[1.0], [1.0]],
+        np.zeros((2, 2)),
+        blocks=[lf.DynamicUncertainty(0.5)],
+    )
+    result = lf.worst_case_gain(system, 5.0)
+    assert result.status is lf.Status.NOT_ROBUSTLY_STABLE
+    assert math.isinf(result.gamma)
+    assert "not robustly stable" in result.message
+    assert result.worst_case_disturbance is None
+
+
+def test_feedthrough_too_large_for_the_bound():
+    """D_vw = 3 with bound 0.5: b |D_vw| > 1, so R cannot be negative definite."""
+    system = lf.UncertainSystem(
+        [[-1.0]],
+        [[1.0, 1.0]],
+        [[1.0], [1.0]],
+        [[3.0, 0.0], [0.0, 0.0]],
+        blocks=[lf.DynamicUncertainty(0.5, basis_order=0)],
+    )
+    result = lf.worst_case_gain(system, 5.0)
+    assert result.status is lf.Status.R_NOT_NEGATIVE_DEFINITE
+    assert "feedthrough" in result.message
+
+
+def test_optimizer_budget_exhausted_is_stopped_early_with_a_valid_bound():
+    from lfexplorer.examples import actuator_delay_loop
+
+    system = actuator_delay_loop()
+    early = lf.worst_case_gain(system, 10.0, max_evaluations=1)
+    full = lf.worst_case_gain(system, 10.0)
+    assert early.status is lf.Status.STOPPED_EARLY
+    assert "raise max_evaluations" in early.message
+    assert early.gamma >= full.gamma * (1 - 2e-3)
