@@ -7,6 +7,7 @@ imports only numpy, scipy and python-control.
 from .analysis import Status, WorstCaseGainResult, nominal_gain, worst_case_gain
 from .iqc import IQC, block_iqc, delay_cover
 from .riccati import RiccatiData, RiccatiSolution, solve_rde
+from .scenario import FormationAnalysis, Scenario, analyze, paper_scenario
 from .system import UncertainSystem
 from .uncertainty import DelayUncertainty, DynamicUncertainty
 from .worstcase import WorstCaseDisturbance
@@ -15,6 +16,10 @@ __version__ = "0.1.0"
 
 __all__ = [
     "IQC",
+    "FormationAnalysis",
+    "Scenario",
+    "analyze",
+    "paper_scenario",
     "DelayUncertainty",
     "DynamicUncertainty",
     "RiccatiData",

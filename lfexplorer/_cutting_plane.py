@@ -171,3 +171,47 @@ class TrustRegionCuttingPlane:
             or np.any(np.abs(p - high) < 1e-9 * scales)
         )
         return p, float(result.x[-1]), binding
+
+
+def feasibility_point(raw: RawCoordinates, cuts: list[Cut]) -> np.ndarray | None:
+    """The multiplier of unit total trace that satisfies the homogeneous cuts ``p . b < 0``
+    with the largest normalized margin (a linear program), or None if the LP fails."""
+    n = raw.dimension
+    rows, rhs = [], []
+    for cut in cuts:
+        norm = float(np.linalg.norm(cut.b))
+        if norm > 0:
+            rows.append(np.append(cut.b / norm, 1.0))
+            rhs.append(0.0)
+    for j, tensor in enumerate(raw.iqc.parameters):
+        m = tensor.shape[0]
+        for a in range(m):
+            for b in range(a + 1, m):
+                for sign in (1.0, -1.0):
+                    v = np.zeros(m)
+                    v[a], v[b] = 1.0, sign
+                    rows.append(np.append(-raw.psd_row(j, v), 0.0))
+                    rhs.append(0.0)
+    trace = np.zeros(n + 1)
+    bounds = []
+    for i, (_, a, b) in enumerate(raw.entries):
+        if a == b:
+            trace[i] = 1.0
+            bounds.append((0.0, None))
+        else:
+            bounds.append((None, None))
+    bounds.append((None, 1.0))
+    objective = np.zeros(n + 1)
+    objective[-1] = -1.0
+    result = linprog(
+        objective,
+        A_ub=np.array(rows) if rows else None,
+        b_ub=np.array(rhs) if rhs else None,
+        A_eq=trace[None, :],
+        b_eq=[1.0],
+        bounds=bounds,
+        method="highs",
+    )
+    if result.status != 0:
+        return None
+    return raw.project_psd(result.x[:n])

@@ -19,13 +19,10 @@ class Coordinates:
     ----------
     sizes : sequence of int
         ``m_j`` of each parameter matrix.
-    owners : sequence of int
-        Index of the uncertainty block each parameter belongs to (for per-block scaling).
     """
 
-    def __init__(self, sizes, owners):
+    def __init__(self, sizes):
         self.sizes = tuple(int(m) for m in sizes)
-        self.owners = tuple(int(k) for k in owners)
         self._slices = []
         at = 0
         for m in self.sizes:
@@ -45,10 +42,3 @@ class Coordinates:
             C = L @ L.T
             out.append(scales[:, None] * C * scales[None, :])
         return out
-
-    def shifted(self, theta: np.ndarray, offsets) -> np.ndarray:
-        """``theta`` with every parameter of block k scaled by ``e^{2 offsets[k]}``."""
-        theta = np.array(theta, dtype=float)
-        for m, part, owner in zip(self.sizes, self._slices, self.owners, strict=True):
-            theta[part.start : part.start + m] += offsets[owner]
-        return theta

@@ -24,7 +24,7 @@ import scipy.linalg as sla
 from scipy.optimize import minimize
 from threadpoolctl import threadpool_limits
 
-from ._cutting_plane import Cut, RawCoordinates, TrustRegionCuttingPlane
+from ._cutting_plane import Cut, RawCoordinates, TrustRegionCuttingPlane, feasibility_point
 from ._parameters import Coordinates
 from ._validation import choice, integer_in_range, real_in_range
 from .extended import MEASURES, ExtendedSystem
@@ -38,7 +38,9 @@ OPTIMIZERS = ("cutting-plane", "cobyla", "cobyqa", "nelder-mead")
 GAMMA_RANGE = 1e6
 #: Trust-region factor after a level that the RDE did not reach (the model still improved).
 NULL_STEP_SHRINK = 0.8
-_LOG_DECADE = 0.5 * math.log(10.0)  # theta shift that scales X by 10
+#: Grid points per Hamiltonian step of the signals behind cuts (the cut stays valid at any
+#: resolution because the signal is re-simulated exactly; finer only makes it tighter).
+CUT_SUBSTEPS = 4
 
 
 class Status(StrEnum):
@@ -348,8 +350,8 @@ def _worst_case_gain(
     else:
         nominal = nominal_gain(system, horizon, measure=measure)
     search = _GammaSearch(extended, horizon, nominal, riccati=riccati)
-    coordinates = Coordinates(extended.iqc.sizes, extended.iqc.owners)
-    outer = _Outer(search, coordinates, tolerance, len(reduced.blocks))
+    coordinates = Coordinates(extended.iqc.sizes)
+    outer = _Outer(search, coordinates, tolerance)
     converged = outer.run(optimizer, max_evaluations)
     best = outer.best
     M = extended.iqc.multiplier(outer.best_matrices)
@@ -391,14 +393,16 @@ class _Outer:
     """
 
     def __init__(
-        self, search: _GammaSearch, coordinates: Coordinates, tolerance: float, blocks: int
+        self,
+        search: _GammaSearch,
+        coordinates: Coordinates,
+        tolerance: float,
     ):
         self.search = search
         self.coordinates = coordinates
         self.raw = RawCoordinates(search.extended.iqc)
         self.model = TrustRegionCuttingPlane(self.raw)
         self.tolerance = tolerance
-        self.blocks = blocks
         self.best_matrices = coordinates.matrices(np.zeros(coordinates.dimension))
         self.best = _Evaluation(math.inf, math.nan, "unstable")
         self.evaluations = 0
@@ -426,10 +430,6 @@ class _Outer:
         ref = self.best.upper if math.isfinite(self.best.upper) else 1.0
         return math.log(ref) + 10.0
 
-    def robust_margin(self, theta: np.ndarray) -> float:
-        M = self.search.extended.iqc.multiplier(self.coordinates.matrices(theta))
-        return self.search.margin(M, math.inf, disturbance=False, performance=False)
-
     def _cut(self, M: np.ndarray, result: _Evaluation) -> Cut | None:
         extended = self.search.extended
         if result.reason == "R":
@@ -445,7 +445,13 @@ class _Outer:
             with_disturbance = True
         else:
             return None
-        trajectory = escape_trajectory(solution, hamiltonian(data), gains, self.search.horizon)
+        trajectory = escape_trajectory(
+            solution,
+            hamiltonian(data),
+            gains,
+            self.search.horizon,
+            substeps=CUT_SUBSTEPS,
+        )
         if trajectory is None:
             return None
         t, _, u = trajectory
@@ -457,40 +463,60 @@ class _Outer:
         if self.coordinates.dimension == 0:
             self.evaluate_matrices([])
             return True
-        theta = self._relative_scales(theta)
-        self._common_scale(theta)
+        start = self.coordinates.matrices(theta)
+        self._common_scale(self._robust_start(start))
         if not math.isfinite(self.best.upper) or budget == 0:
             return budget == 0 and math.isfinite(self.best.upper)
         if optimizer == "cutting-plane":
             return self._cutting_plane(budget)
         return self._scipy(optimizer, budget)
 
-    def _relative_scales(self, theta: np.ndarray) -> np.ndarray:
-        """Pick per-block scales that best certify robust stability (gamma-free, cheap)."""
-        if self.blocks < 2:
-            return theta
-        offsets = np.zeros(self.blocks)
-        best = self.robust_margin(theta)
-        for _ in range(2):
-            for k in range(1, self.blocks):
-                for decades in (-3, -2, -1, -0.5, 0.5, 1, 2, 3):
-                    trial = offsets.copy()
-                    trial[k] += decades * _LOG_DECADE
-                    m = self.robust_margin(self.coordinates.shifted(theta, trial))
-                    if m > best:
-                        best, offsets = m, trial
-        return self.coordinates.shifted(theta, offsets)
+    def _robust_start(self, matrices: list[np.ndarray], attempts: int = 40):
+        """Multipliers that certify robust stability (d and e dropped, scale-free).
 
-    def _common_scale(self, theta: np.ndarray) -> None:
+        Starts from ``matrices``; while the RDE escapes, each escape's extremal signal w gives a
+        homogeneous cut ``p . b(w) < 0`` and a linear program proposes the next multiplier with
+        the largest margin. Returns the certifying matrices, or the start if none was found.
+        """
+        extended = self.search.extended
+        cuts = []
+        for _ in range(attempts):
+            M = extended.iqc.multiplier(matrices)
+            margin, data, solution = self.search.solve(
+                M, math.inf, disturbance=False, performance=False, record=True
+            )
+            if margin > 0:
+                return matrices
+            if data is None:
+                cuts.append(self._r_cut(M, None))
+            else:
+                gains = extended.feedback(M, math.inf, disturbance=False, performance=False)
+                trajectory = escape_trajectory(
+                    solution,
+                    hamiltonian(data),
+                    gains,
+                    self.search.horizon,
+                    substeps=CUT_SUBSTEPS,
+                )
+                if trajectory is None:
+                    break
+                t, _, u = trajectory
+                cuts.append(
+                    _signal_cut(extended, self.raw, t, u, with_disturbance=False, performance=False)
+                )
+            p = feasibility_point(self.raw, cuts)
+            if p is None:
+                break
+            matrices = self.raw.matrices(p)
+        return self.coordinates.matrices(np.zeros(self.coordinates.dimension))
+
+    def _common_scale(self, matrices: list[np.ndarray]) -> None:
         """Scan the common scale of all multipliers in decades, walking downhill."""
-        ones = np.ones(self.blocks)
-        values = {0: self.objective(theta)}
+        values = {0: self.evaluate_matrices(matrices)}
         for direction in (1, -1):
             step = direction
-            while abs(step) <= 6:
-                values[step] = self.objective(
-                    self.coordinates.shifted(theta, ones * step * _LOG_DECADE)
-                )
+            while abs(step) <= 8:
+                values[step] = self.evaluate_matrices([X * 10.0**step for X in matrices])
                 finite = math.isfinite(self.best.upper)
                 if finite and values[step] >= values[step - direction]:
                     break
@@ -545,14 +571,16 @@ class _Outer:
                 return False
             p, value, binding = proposal
             f_best = self.best.upper**2
-            if f_best - value <= 2.0 * self.tolerance * f_best:
+            if f_best - value <= self.tolerance * f_best:
                 if not binding or expansions >= 2 or model.radius > 64:
                     return True
                 model.radius *= 2.0
                 expansions += 1
                 continue
-            level = math.sqrt(max(value, 0.0) + 0.5 * (f_best - max(value, 0.0)))
-            if self.evaluate_level(self.raw.matrices(p), level):
+            matrices = self.raw.matrices(p)
+            value = max(value, 0.0)
+            level = math.sqrt(value + 0.5 * (f_best - value))
+            if self.evaluate_level(matrices, level):
                 model.radius = min(model.radius * 2.0, 8.0)
                 expansions = 0
             else:
@@ -575,8 +603,13 @@ class _Outer:
                 self.best = _Evaluation(level, math.nan, "ok")
                 self.best_matrices = [np.array(X) for X in matrices]
             return True
-        trajectory = escape_trajectory(solution, hamiltonian(data), extended.feedback(M, level),
-                                       self.search.horizon)
+        trajectory = escape_trajectory(
+            solution,
+            hamiltonian(data),
+            extended.feedback(M, level),
+            self.search.horizon,
+            substeps=CUT_SUBSTEPS,
+        )
         if trajectory is not None:
             t, _, u = trajectory
             self.model.add(_signal_cut(extended, self.raw, t, u, with_disturbance=True))
@@ -612,60 +645,117 @@ def _theta_of(X: np.ndarray) -> np.ndarray:
     return np.concatenate([np.log(d), L[np.tril_indices(m, -1)]])
 
 
-def _simulate(A: np.ndarray, B: np.ndarray, t: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """States of ``x' = A x + B u`` from x(0) = 0 for u linear between grid points (exact)."""
-    n, m = B.shape
-    x = np.zeros((t.size, n))
-    cache = {}
-    for k in range(t.size - 1):
-        dt = float(t[k + 1] - t[k])
-        if dt <= 0:
-            x[k + 1] = x[k]
-            continue
-        key = round(dt, 12)
-        if key not in cache:
-            block = np.zeros((n + 2 * m, n + 2 * m))
-            block[:n, :n] = A * dt
-            block[:n, n : n + m] = B * dt
-            block[n : n + m, n + m :] = np.eye(m)
-            E = sla.expm(block)
-            # x+ = E11 x + (E12 - E13) u_k + E13 u_{k+1}
-            cache[key] = (E[:n, :n], E[:n, n : n + m] - E[:n, n + m :], E[:n, n + m :])
-        Ad, B0, B1 = cache[key]
-        x[k + 1] = Ad @ x[k] + B0 @ u[k] + B1 @ u[k + 1]
-    return x
-
-
 def _signal_cut(
-    extended: ExtendedSystem, raw: RawCoordinates, t, u, *, with_disturbance: bool
+    extended: ExtendedSystem,
+    raw: RawCoordinates,
+    t,
+    u,
+    *,
+    with_disturbance: bool,
+    performance: bool = True,
 ) -> Cut:
     """The affine minorant ``(a + p . b) / c`` of gamma*(p)^2 given by one input signal.
 
-    The extended system is simulated from zero state with u (so the cut is valid whatever the
-    accuracy of u), and the integrals use the trapezoidal rule on ``t``.
+    The input is zero before ``t[0]`` and linear between the grid points. The extended system
+    is simulated exactly from zero state at ``t[0]``, and the integrals ``Z = int z z^T``,
+    ``int |d|^2`` and ``int |e|^2`` are exact too (Van Loan): the cut is valid whatever the
+    accuracy of the signal as an extremal.
     """
-    weights = np.zeros(t.size)
-    dt = np.diff(t)
-    weights[:-1] += 0.5 * dt
-    weights[1:] += 0.5 * dt
     nw = extended.n_w
     if with_disturbance:
         B, D1, D2 = extended.B, extended.D1, extended.D2
-        d = u[:, nw:]
     else:
         B, D1, D2 = extended.B[:, :nw], extended.D1[:, :nw], extended.D2[:, :nw]
-        d = np.zeros((t.size, 0))
-    xi = _simulate(extended.A, B, t, u)
-    z = xi @ extended.C1.T + u @ D1.T
-    e = xi @ extended.C2.T + u @ D2.T
-    Z = (z * weights[:, None]).T @ z
-    if extended.measure == "terminal":
-        a = float(e[-1] @ e[-1])
+    n, m = B.shape
+    # Augmented state zeta = [x; u; r] with u' = r on each interval (first-order hold).
+    augmented = np.zeros((n + 2 * m, n + 2 * m))
+    augmented[:n, :n] = extended.A
+    augmented[:n, n : n + m] = B
+    augmented[n : n + m, n + m :] = np.eye(m)
+    dt = np.diff(t)
+    x = np.zeros(n)
+    W = np.zeros((n + 2 * m, n + 2 * m))
+    groups = {}
+    for k, step in enumerate(dt):
+        if step > 0:
+            groups.setdefault(round(float(step), 12), []).append(k)
+    propagators = {key: sla.expm(augmented * key) for key in groups}
+    starts = np.zeros((dt.size, n + 2 * m))
+    for k, step in enumerate(dt):
+        if step <= 0:
+            continue
+        rate = (u[k + 1] - u[k]) / step
+        zeta = np.concatenate([x, u[k], rate])
+        starts[k] = zeta
+        x = (propagators[round(float(step), 12)] @ zeta)[:n]
+    for key, members in groups.items():
+        Y = starts[members].T @ starts[members]
+        # Van Loan: expm([[-A, Y], [0, A^T]] h) = [[., F12], [0, F22]], int = F22^T F12.
+        size = n + 2 * m
+        block = np.zeros((2 * size, 2 * size))
+        block[:size, :size] = -augmented
+        block[:size, size:] = Y
+        block[size:, size:] = augmented.T
+        E = sla.expm(block * key)
+        W += E[size:, size:].T @ E[:size, size:]
+    W = 0.5 * (W + W.T)
+    C_z = np.hstack([extended.C1, D1, np.zeros((D1.shape[0], m))])
+    Z = C_z @ W @ C_z.T
+    if with_disturbance:
+        C_d = np.zeros((extended.n_d, n + 2 * m))
+        C_d[:, n + nw : n + m] = np.eye(extended.n_d)
+        c = float(np.trace(C_d @ W @ C_d.T))
     else:
-        a = float(weights @ np.sum(e**2, axis=1))
-    c = float(weights @ np.sum(d**2, axis=1))
+        c = 0.0
+    if not performance:
+        a = 0.0
+    elif extended.measure == "terminal":
+        e = extended.C2 @ x
+        a = float(e @ e)
+    else:
+        C_e = np.hstack([extended.C2, D2, np.zeros((D2.shape[0], m))])
+        a = float(np.trace(C_e @ W @ C_e.T))
     scale = max(abs(a), c, float(np.abs(Z).max(initial=0.0)), 1e-300)
     return Cut(a / scale, raw.coefficients(0.5 * (Z + Z.T)) / scale, c / scale)
+
+
+def _tighten(
+    search: _GammaSearch, M: np.ndarray, gamma: float, tolerance: float, want_signal: bool
+):
+    """Look just below the bound for the final multipliers.
+
+    Returns ``(gamma, lower, signal)``: a level at which the RDE exists (the bound, possibly
+    lowered here), the level below it at which it escapes (nan if none was found), and the
+    worst-case disturbance extracted from that escape.
+    """
+    extended = search.extended
+    for factor in (1 - tolerance, 1 - 4 * tolerance, 1 - 16 * tolerance, 1 - 64 * tolerance):
+        level = gamma * factor
+        margin, data, solution = search.solve(M, level, record=True)
+        if margin > 0:
+            gamma = level
+            continue
+        signal = None
+        if want_signal and data is not None:
+            signal = from_escape(
+                solution,
+                hamiltonian(data),
+                extended.feedback(M, level),
+                search.horizon,
+                extended.n_w,
+                level,
+            )
+        return gamma, level, signal
+    return gamma, math.nan, None
+
+
+def _nominal_disturbance(system: UncertainSystem, horizon: float) -> WorstCaseDisturbance:
+    """The exact worst input of the nominal system, d = B^T e^{A^T (T - t)} C^T u / gain."""
+    gain, direction, _ = terminal_gain(system.A, system.B_d, system.C_e, horizon)
+    t, d = adjoint_worst_input(
+        system.A, system.B_d, system.C_e, horizon, direction, gain, points=801
+    )
+    return unit_energy(t, d, gain)
 
 
 def _status(
@@ -692,34 +782,3 @@ def _status(
         "the Riccati equation exists on the horizon; reduce the uncertainty, shorten the "
         "horizon, or enrich the IQCs (higher basis_order, second-order delay cover)"
     )
-
-
-def _tighten(search: _GammaSearch, M: np.ndarray, gamma: float, tolerance: float,
-             want_signal: bool):
-    """Look just below the bound for the final multipliers.
-
-    Returns ``(gamma, lower, signal)``: a level at which the RDE exists (the bound, possibly
-    lowered here), the level below it at which it escapes (nan if none was found), and the
-    worst-case disturbance extracted from that escape.
-    """
-    extended = search.extended
-    for factor in (1 - tolerance, 1 - 4 * tolerance, 1 - 16 * tolerance, 1 - 64 * tolerance):
-        level = gamma * factor
-        margin, data, solution = search.solve(M, level, record=True)
-        if margin > 0:
-            gamma = level
-            continue
-        signal = None
-        if want_signal and data is not None:
-            signal = from_escape(solution, hamiltonian(data), extended.feedback(M, level),
-                                 search.horizon, extended.n_w, level)
-        return gamma, level, signal
-    return gamma, math.nan, None
-
-
-def _nominal_disturbance(system: UncertainSystem, horizon: float) -> WorstCaseDisturbance:
-    """The exact worst input of the nominal system, d = B^T e^{A^T (T - t)} C^T u / gain."""
-    gain, direction, _ = terminal_gain(system.A, system.B_d, system.C_e, horizon)
-    t, d = adjoint_worst_input(system.A, system.B_d, system.C_e, horizon, direction, gain,
-                               points=801)
-    return unit_energy(t, d, gain)

@@ -142,7 +142,9 @@ class ExtendedSystem:
             Rdd = Rdd - Rwd.T @ np.linalg.solve(Rww, Rwd)
         return float(np.sqrt(max(0.0, np.linalg.eigvalsh(0.5 * (Rdd + Rdd.T)).max())))
 
-    def feedback(self, M: np.ndarray, gamma: float, *, disturbance: bool = True):
+    def feedback(
+        self, M: np.ndarray, gamma: float, *, disturbance: bool = True, performance: bool = True
+    ):
         """``(K_x, K_p)`` with the maximizing input ``u = K_x xi + K_p lambda``, lambda = P xi."""
-        Qbar, S, R, B, P_T = self.cost(M, gamma, disturbance=disturbance)
+        Qbar, S, R, B, P_T = self.cost(M, gamma, disturbance=disturbance, performance=performance)
         return -np.linalg.solve(R, S.T), -np.linalg.solve(R, B.T)

@@ -87,17 +87,21 @@ def delay_cover(max_delay: float, kind: str) -> Realization:
 
     ``"first"``: ``k tau s / (tau s + 1)``, k = 2.1030. ``"second"``:
     ``2 tau s (tau s + sqrt(12.5)) / ((tau s)^2 + a tau s + b)``, b = sqrt(50), a = sqrt(2b + 6.5).
+    Realized in time-scaled coordinates (``A = A_1 / tau``, ``B = B_1 / tau`` with O(1) entries
+    for the normalized ``phi(s tau)``), so that short delays give no badly scaled matrices.
     """
+    if not max_delay > 0:
+        raise ValueError(f"max_delay must be > 0 for a delay cover; got {max_delay}")
     tau = max_delay
     if kind == "first":
         k = FIRST_ORDER_COVER_GAIN
-        return Realization([[-1.0 / tau]], [[1.0]], [[-k / tau]], [[k]])
+        return Realization([[-1.0 / tau]], [[1.0 / tau]], [[-k]], [[k]])
     c = math.sqrt(12.5)
     b = math.sqrt(50.0)
     a = math.sqrt(2.0 * b + 6.5)
-    A = [[0.0, 1.0], [-b / tau**2, -a / tau]]
-    B = [[0.0], [1.0]]
-    C = [[-2.0 * b / tau**2, 2.0 * (c - a) / tau]]
+    A = np.array([[0.0, 1.0], [-b, -a]]) / tau
+    B = np.array([[0.0], [1.0]]) / tau
+    C = [[-2.0 * b, 2.0 * (c - a)]]
     return Realization(A, B, C, [[2.0]])
 
 
@@ -124,6 +128,10 @@ def dynamic_iqc(block: DynamicUncertainty) -> IQC:
 
 def delay_iqc(block: DelayUncertainty) -> IQC:
     """The IQC of a shared uncertain delay on ``channels`` signals (see the module docstring)."""
+    if block.is_trivial:
+        raise ValueError(
+            "a DelayUncertainty with max_delay 0 has no IQC (w = 0); analyses drop such blocks"
+        )
     c = block.channels
     m = block.basis_order + 1
     basis = basis_filter(block.basis_order, block.pole)

@@ -27,6 +27,8 @@ from scipy.integrate import solve_ivp
 
 #: Largest 1-norm of e^{Hh} accepted for one step (digits lost in a step ~ log10 of it).
 GROWTH_LIMIT = 1e8
+#: Largest rotation [rad] of an oscillatory Hamiltonian mode within one step.
+ROTATION_LIMIT = math.pi / 2
 #: |P| beyond this many times the data's scale counts as an escape.
 BLOWUP_FACTOR = 1e12
 
@@ -154,6 +156,12 @@ def solve_rde(
         raise ValueError(f"method must be 'hamiltonian' or 'ode'; got {method!r}")
     n = data.F.shape[0]
     H = hamiltonian(data)
+    # A step must not span a whole turn of an oscillatory mode: within one, the solution can
+    # escape and climb back above P_L before the step ends (det X and P - P_L both pass).
+    rotation = _rotation_rate(H)
+    if not math.isfinite(rotation):
+        return RiccatiSolution(False, None, horizon, 0)
+    min_steps = min(max_steps, max(min_steps, math.ceil(horizon * rotation / ROTATION_LIMIT)))
     first = min_steps if steps_hint is None else min(max(steps_hint, min_steps), max_steps)
     Phi, h, steps, growth = _propagator(H, horizon, first, max_steps)
     if growth > GROWTH_LIMIT:
@@ -188,13 +196,28 @@ def solve_rde(
         size = float(np.abs(P_new).max())
         if not size <= limit:
             return _escaped(horizon, k, h, steps, trajectory, Phi, record)
-        P_lin = E.T @ P @ E + W
+        with np.errstate(all="ignore"):  # overflow shows up as a failed check below
+            P_lin = E.T @ P @ E + W
         tolerance = 1e-9 * (size + float(np.abs(P_lin).max()) + scale)
         _, info = _potrf(P_new - P_lin + tolerance * eye, lower=1, overwrite_a=1, clean=0)
         if info != 0:
             return _escaped(horizon, k, h, steps, trajectory, Phi, record)
         P = P_new
     return RiccatiSolution(True, P, None, steps, h, trajectory, Phi if record else None)
+
+
+def _rotation_rate(H: np.ndarray) -> float:
+    """Largest imaginary part of the eigenvalues of H [rad/s] (inf if they cannot be computed)."""
+    if H.size == 0:
+        return 0.0
+    try:
+        with np.errstate(all="ignore"):
+            values = np.linalg.eigvals(H)
+    except np.linalg.LinAlgError:
+        return math.inf
+    if not np.all(np.isfinite(values)):
+        return math.inf
+    return float(np.abs(values.imag).max())
 
 
 def _escaped(horizon, k, h, steps, trajectory, Phi, record) -> RiccatiSolution:

@@ -78,8 +78,9 @@ def escape_trajectory(
     Returns
     -------
     (t, xi, u) or None
-        Increasing times (N,) [s], states (N, n) and inputs (N, m); zero before the conjugate
-        point. The overall scale is arbitrary.
+        Increasing times (N,) [s] from the conjugate point ``t[0]`` (where ``xi = 0``) to T,
+        states (N, n) and inputs (N, m); the signal is zero before ``t[0]``. The overall scale
+        is arbitrary.
     """
     if solution.exists or not solution.trajectory:
         return None
@@ -115,22 +116,18 @@ def escape_trajectory(
         qs[k] = q_k / size
         logs[k] = logs[k + 1] + np.log(size)
     K_x, K_p = gains
-    times, states, inputs = [], [], []
+    stacked = np.array(powers)  # (substeps + 1, 2n, 2n)
+    times, states = [], []
     for k in range(last + 1):
         basis = (np.vstack([np.eye(n), Ps[k]]) @ qs[k]) * np.exp(logs[k] - logs.max())
+        first = 0 if k == 0 else 1
         count = stop if k == last else substeps
-        for i in range(0 if k == 0 else 1, count + 1):
-            state = powers[i] @ basis
-            times.append(horizon - (k * h + i * h / substeps))
-            states.append(state[:n])
-            inputs.append(K_x @ state[:n] + K_p @ state[n:])
-    t = np.clip(np.array(times[::-1]), 0.0, horizon)
-    xi = np.array(states[::-1])
-    u = np.array(inputs[::-1])
-    if t[0] > 0:
-        t = np.concatenate([[0.0, t[0] * (1 - 1e-9)], t])
-        xi = np.vstack([np.zeros((2, n)), xi])
-        u = np.vstack([np.zeros((2, u.shape[1])), u])
+        states.append(stacked[first : count + 1] @ basis)
+        times.append(horizon - (k * h + np.arange(first, count + 1) * h / substeps))
+    t = np.clip(np.concatenate(times)[::-1], 0.0, horizon)
+    both = np.concatenate(states)[::-1]
+    xi = both[:, :n]
+    u = xi @ K_x.T + both[:, n:] @ K_p.T
     return t, xi, u
 
 
@@ -140,4 +137,8 @@ def from_escape(solution, hamiltonian, gains, horizon, n_w, level, *, substeps=1
     if trajectory is None:
         return None
     t, _, u = trajectory
-    return unit_energy(t, u[:, n_w:], level)
+    d = u[:, n_w:]
+    if t[0] > 0:  # zero before the conjugate point
+        t = np.concatenate([[0.0, t[0] * (1 - 1e-9)], t])
+        d = np.vstack([np.zeros((2, d.shape[1])), d])
+    return unit_energy(t, d, level)
