@@ -105,9 +105,15 @@ class TrustRegionCuttingPlane:
         self.raw = raw
         self.cuts: list[Cut] = []
         self.radius = radius
-        self.psd_cuts: list[np.ndarray] = []
+        # Outer approximation of X_j >= 0, refined with eigenvectors as the LP violates it.
+        self.psd_cuts: list[np.ndarray] = _pair_cuts(raw)
 
-    def add(self, cut: Cut | None) -> None:
+    def add(self, cut) -> None:
+        """Add a cut, a list of cuts, or nothing (None)."""
+        if isinstance(cut, list):
+            for item in cut:
+                self.add(item)
+            return
         if cut is None or not (np.all(np.isfinite(cut.b)) and math.isfinite(cut.a)):
             return
         if 0 < cut.c < 1e-9 * (abs(cut.a) + float(np.abs(cut.b).max(initial=0.0))):
@@ -145,7 +151,7 @@ class TrustRegionCuttingPlane:
         bounds = [(lo, hi) for lo, hi in zip(low, high, strict=True)] + [(None, None)]
         objective = np.zeros(n + 1)
         objective[-1] = 1.0
-        for _ in range(8):
+        for _ in range(2):
             result = linprog(
                 objective, A_ub=np.array(rows), b_ub=np.array(rhs), bounds=bounds, method="highs"
             )
@@ -183,15 +189,9 @@ def feasibility_point(raw: RawCoordinates, cuts: list[Cut]) -> np.ndarray | None
         if norm > 0:
             rows.append(np.append(cut.b / norm, 1.0))
             rhs.append(0.0)
-    for j, tensor in enumerate(raw.iqc.parameters):
-        m = tensor.shape[0]
-        for a in range(m):
-            for b in range(a + 1, m):
-                for sign in (1.0, -1.0):
-                    v = np.zeros(m)
-                    v[a], v[b] = 1.0, sign
-                    rows.append(np.append(-raw.psd_row(j, v), 0.0))
-                    rhs.append(0.0)
+    for row in _pair_cuts(raw):
+        rows.append(np.append(-row, 0.0))
+        rhs.append(0.0)
     trace = np.zeros(n + 1)
     bounds = []
     for i, (_, a, b) in enumerate(raw.entries):
@@ -215,3 +215,18 @@ def feasibility_point(raw: RawCoordinates, cuts: list[Cut]) -> np.ndarray | None
     if result.status != 0:
         return None
     return raw.project_psd(result.x[:n])
+
+
+def _pair_cuts(raw: RawCoordinates) -> list[np.ndarray]:
+    """Rows r with ``r . p = v^T X_j v`` for ``v = e_a +- e_b``: they bound the off-diagonal
+    entries by the diagonal ones (|X_ab| <= (X_aa + X_bb) / 2)."""
+    rows = []
+    for j, tensor in enumerate(raw.iqc.parameters):
+        m = tensor.shape[0]
+        for a in range(m):
+            for b in range(a + 1, m):
+                for sign in (1.0, -1.0):
+                    v = np.zeros(m)
+                    v[a], v[b] = 1.0, sign
+                    rows.append(raw.psd_row(j, v))
+    return rows

@@ -284,7 +284,7 @@ def worst_case_gain(
     measure: str = "terminal",
     tolerance: float = 1e-3,
     optimizer: str = "cutting-plane",
-    max_evaluations: int = 150,
+    max_evaluations: int = 400,
     riccati: str = "hamiltonian",
     disturbance: bool = True,
 ) -> WorstCaseGainResult:
@@ -468,6 +468,7 @@ class _Outer:
         if not math.isfinite(self.best.upper) or budget == 0:
             return budget == 0 and math.isfinite(self.best.upper)
         if optimizer == "cutting-plane":
+            budget -= self._scale_search(budget)
             return self._cutting_plane(budget)
         return self._scipy(optimizer, budget)
 
@@ -488,7 +489,7 @@ class _Outer:
             if margin > 0:
                 return matrices
             if data is None:
-                cuts.append(self._r_cut(M, None))
+                cuts.extend(self._r_cut(M, None))
             else:
                 gains = extended.feedback(M, math.inf, disturbance=False, performance=False)
                 trajectory = escape_trajectory(
@@ -499,11 +500,15 @@ class _Outer:
                     substeps=CUT_SUBSTEPS,
                 )
                 if trajectory is None:
-                    break
-                t, _, u = trajectory
-                cuts.append(
-                    _signal_cut(extended, self.raw, t, u, with_disturbance=False, performance=False)
-                )
+                    # Too stiff to resolve (R nearly singular): push away from singular R.
+                    cuts.extend(self._r_cut(M, None))
+                else:
+                    t, _, u = trajectory
+                    cuts.append(
+                        _signal_cut(
+                            extended, self.raw, t, u, with_disturbance=False, performance=False
+                        )
+                    )
             p = feasibility_point(self.raw, cuts)
             if p is None:
                 break
@@ -511,18 +516,18 @@ class _Outer:
         return self.coordinates.matrices(np.zeros(self.coordinates.dimension))
 
     def _common_scale(self, matrices: list[np.ndarray]) -> None:
-        """Scan the common scale of all multipliers in decades, walking downhill."""
-        values = {0: self.evaluate_matrices(matrices)}
-        for direction in (1, -1):
-            step = direction
-            while abs(step) <= 8:
-                values[step] = self.evaluate_matrices([X * 10.0**step for X in matrices])
-                finite = math.isfinite(self.best.upper)
-                if finite and values[step] >= values[step - direction]:
-                    break
-                step += direction
-            if direction == 1 and step > 1:
+        """Scale all multipliers together by decades: first until the bound is finite (a full
+        gamma search each), then while a decade improves it by 5 % (one Riccati solve each)."""
+        for step in (0, 1, -1, 2, -2, 3, -3, 4, -4, 5, -5, 6, -6, 7, -7, 8, -8):
+            if math.isfinite(self.evaluate_matrices([X * 10.0**step for X in matrices])):
                 break
+        if not math.isfinite(self.best.upper):
+            return
+        for factor in (10.0, 0.1):
+            while self.evaluate_level(
+                [X * factor for X in self.best_matrices], 0.95 * self.best.upper
+            ):
+                pass
 
     def _scipy(self, optimizer: str, budget: int) -> bool:
         x0 = np.concatenate([_theta_of(X) for X in self.best_matrices])
@@ -554,6 +559,30 @@ class _Outer:
                 options={"maxiter": budget, "rhobeg": 0.7, "tol": 0.02},
             )
         return bool(result.success)
+
+    def _scale_search(self, budget: int, *, sweeps: int = 3, gain: float = 0.95) -> int:
+        """Greedy scaling of one parameter matrix at a time by factors of 10 and 3.
+
+        A move is kept when the RDE exists at ``gain`` times the best level, so each kept move
+        improves the bound by at least 5 %; failed moves still leave cuts for the model. This
+        quickly fixes scale imbalances between channels (signals in different units), which a
+        trust-region method would need many small steps for. Returns the evaluations used.
+        """
+        used = 0
+        for _ in range(sweeps):
+            moved = False
+            for j in range(len(self.best_matrices)):
+                for factor in (10.0, 0.1, 3.0, 1 / 3):
+                    while used < budget:
+                        trial = [np.array(X) for X in self.best_matrices]
+                        trial[j] = trial[j] * factor
+                        used += 1
+                        if not self.evaluate_level(trial, gain * self.best.upper):
+                            break
+                        moved = True
+            if not moved or used >= budget:
+                break
+        return used
 
     def _cutting_plane(self, budget: int) -> bool:
         """Level method on the cut model: one Riccati solve per multiplier.
@@ -615,8 +644,9 @@ class _Outer:
             self.model.add(_signal_cut(extended, self.raw, t, u, with_disturbance=True))
         return False
 
-    def _r_cut(self, M: np.ndarray, level: float | None) -> Cut:
-        """R(p, gamma) < 0 is necessary: a cut along the top eigenvector v of R.
+    def _r_cut(self, M: np.ndarray, level: float | None) -> list[Cut]:
+        """R(p, gamma) < 0 is necessary: a cut along every eigenvector v of R that is not
+        clearly negative (one LP step then fixes all offending directions at once).
 
         ``level=None`` uses the w-part of R alone (it does not depend on gamma).
         """
@@ -628,11 +658,17 @@ class _Outer:
         else:
             R = extended.cost(M, level)[2]
             D1, D2 = extended.D1, extended.D2
-        v = np.linalg.eigh(R)[1][:, -1]
-        z = D1 @ v
-        a = float(np.sum((D2 @ v) ** 2)) if extended.measure == "energy" else 0.0
-        c = float(np.sum(v[nw:] ** 2)) if level is not None else 0.0
-        return Cut(a, self.raw.coefficients(np.outer(z, z)), c if c > 1e-9 else 0.0)
+        values, vectors = np.linalg.eigh(R)
+        threshold = -1e-6 * float(np.abs(values).max(initial=0.0))
+        cuts = []
+        for value, v in zip(values, vectors.T, strict=True):
+            if value < threshold and cuts:
+                continue
+            z = D1 @ v
+            a = float(np.sum((D2 @ v) ** 2)) if extended.measure == "energy" else 0.0
+            c = float(np.sum(v[nw:] ** 2)) if level is not None else 0.0
+            cuts.append(Cut(a, self.raw.coefficients(np.outer(z, z)), c if c > 1e-9 else 0.0))
+        return cuts
 
 
 def _theta_of(X: np.ndarray) -> np.ndarray:

@@ -27,8 +27,10 @@ from scipy.integrate import solve_ivp
 
 #: Largest 1-norm of e^{Hh} accepted for one step (digits lost in a step ~ log10 of it).
 GROWTH_LIMIT = 1e8
-#: Largest rotation [rad] of an oscillatory Hamiltonian mode within one step.
-ROTATION_LIMIT = math.pi / 2
+#: Largest rotation [rad] of an oscillatory Hamiltonian mode within one step. For a mode
+#: rotating at rate w the solution behaves like tan(w s + c): it can escape and come back above
+#: the linear-part solution P_L within one step only if the step turns it by pi or more.
+ROTATION_LIMIT = 0.8 * math.pi
 #: |P| beyond this many times the data's scale counts as an escape.
 BLOWUP_FACTOR = 1e12
 
@@ -156,20 +158,21 @@ def solve_rde(
         raise ValueError(f"method must be 'hamiltonian' or 'ode'; got {method!r}")
     n = data.F.shape[0]
     H = hamiltonian(data)
+    van_loan = np.block([[-data.F.T, data.Q], [np.zeros((n, n)), data.F]])
     # A step must not span a whole turn of an oscillatory mode: within one, the solution can
     # escape and climb back above P_L before the step ends (det X and P - P_L both pass).
+    guess = min_steps if steps_hint is None else min(max(steps_hint, min_steps), max_steps)
     rotation = _rotation_rate(H)
     if not math.isfinite(rotation):
         return RiccatiSolution(False, None, horizon, 0)
-    min_steps = min(max_steps, max(min_steps, math.ceil(horizon * rotation / ROTATION_LIMIT)))
-    first = min_steps if steps_hint is None else min(max(steps_hint, min_steps), max_steps)
-    Phi, h, steps, growth = _propagator(H, horizon, first, max_steps)
+    needed = min(max_steps, math.ceil(horizon * rotation / ROTATION_LIMIT))
+    Phi, h, steps, growth = _propagator(H, horizon, max(guess, needed), max_steps)
+    linear = _expm(van_loan * h)
     if growth > GROWTH_LIMIT:
         # Data so stiff that even max_steps steps lose all digits: no existence is claimed.
         return RiccatiSolution(False, None, horizon, 0, h)
     # Linear part (G dropped): P_L(s + h) = E^T P E + W, E = e^{F h}, W its Gramian term.
     # Van Loan: expm([[-F^T, Q], [0, F]] h) = [[., V], [0, E]], W = E^T V.
-    linear = sla.expm(np.block([[-data.F.T, data.Q], [np.zeros((n, n)), data.F]]) * h)
     E = linear[n:, n:]
     W = E.T @ linear[:n, n:]
     W = 0.5 * (W + W.T)
@@ -204,6 +207,11 @@ def solve_rde(
             return _escaped(horizon, k, h, steps, trajectory, Phi, record)
         P = P_new
     return RiccatiSolution(True, P, None, steps, h, trajectory, Phi if record else None)
+
+
+def _expm(matrix: np.ndarray) -> np.ndarray:
+    with np.errstate(over="ignore", invalid="ignore"):
+        return sla.expm(matrix)
 
 
 def _rotation_rate(H: np.ndarray) -> float:
