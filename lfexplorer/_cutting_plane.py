@@ -179,9 +179,13 @@ class TrustRegionCuttingPlane:
         return p, float(result.x[-1]), binding
 
 
-def feasibility_point(raw: RawCoordinates, cuts: list[Cut]) -> np.ndarray | None:
+def feasibility_point(raw: RawCoordinates, cuts: list[Cut]):
     """The multiplier of unit total trace that satisfies the homogeneous cuts ``p . b < 0``
-    with the largest normalized margin (a linear program), or None if the LP fails."""
+    with the largest normalized margin (a linear program).
+
+    Returns ``(p, margin)``, or ``(None, nan)`` if the LP fails. A margin <= 0 proves that no
+    multiplier of the IQC class satisfies all cuts (they are necessary conditions).
+    """
     n = raw.dimension
     rows, rhs = [], []
     for cut in cuts:
@@ -213,8 +217,8 @@ def feasibility_point(raw: RawCoordinates, cuts: list[Cut]) -> np.ndarray | None
         method="highs",
     )
     if result.status != 0:
-        return None
-    return raw.project_psd(result.x[:n])
+        return None, float("nan")
+    return raw.project_psd(result.x[:n]), float(result.x[-1])
 
 
 def _pair_cuts(raw: RawCoordinates) -> list[np.ndarray]:

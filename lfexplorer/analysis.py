@@ -284,7 +284,7 @@ def worst_case_gain(
     measure: str = "terminal",
     tolerance: float = 1e-3,
     optimizer: str = "cutting-plane",
-    max_evaluations: int = 400,
+    max_evaluations: int = 600,
     riccati: str = "hamiltonian",
     disturbance: bool = True,
 ) -> WorstCaseGainResult:
@@ -367,7 +367,9 @@ def _worst_case_gain(
         best = _Evaluation(gamma, lower, best.reason)
         if disturbance and not reduced.blocks and measure == "terminal":
             signal = _nominal_disturbance(reduced, horizon)
-    status, message = _status(best, converged, reduced, horizon, max_evaluations)
+    status, message = _status(
+        best, converged, reduced, horizon, max_evaluations, outer.start_failure
+    )
     return WorstCaseGainResult(
         gamma=gamma,
         status=status,
@@ -403,6 +405,7 @@ class _Outer:
         self.raw = RawCoordinates(search.extended.iqc)
         self.model = TrustRegionCuttingPlane(self.raw)
         self.tolerance = tolerance
+        self.start_failure = None
         self.best_matrices = coordinates.matrices(np.zeros(coordinates.dimension))
         self.best = _Evaluation(math.inf, math.nan, "unstable")
         self.evaluations = 0
@@ -472,25 +475,31 @@ class _Outer:
             return self._cutting_plane(budget)
         return self._scipy(optimizer, budget)
 
-    def _robust_start(self, matrices: list[np.ndarray], attempts: int = 40):
+    def _robust_start(self, matrices: list[np.ndarray], attempts: int = 150):
         """Multipliers that certify robust stability (d and e dropped, scale-free).
 
         Starts from ``matrices``; while the RDE escapes, each escape's extremal signal w gives a
         homogeneous cut ``p . b(w) < 0`` and a linear program proposes the next multiplier with
-        the largest margin. Returns the certifying matrices, or the start if none was found.
+        the largest margin. Returns the certifying matrices, or the start if none was found;
+        ``self.start_failure`` then says why: "R" or "IQC" when the cuts prove that no
+        multiplier of the class can work, "budget" when the attempts ran out.
         """
         extended = self.search.extended
         cuts = []
+        only_r = True
+        self.start_failure = "budget"
         for _ in range(attempts):
             M = extended.iqc.multiplier(matrices)
             margin, data, solution = self.search.solve(
                 M, math.inf, disturbance=False, performance=False, record=True
             )
             if margin > 0:
+                self.start_failure = None
                 return matrices
             if data is None:
                 cuts.extend(self._r_cut(M, None))
             else:
+                only_r = False
                 gains = extended.feedback(M, math.inf, disturbance=False, performance=False)
                 trajectory = escape_trajectory(
                     solution,
@@ -509,8 +518,11 @@ class _Outer:
                             extended, self.raw, t, u, with_disturbance=False, performance=False
                         )
                     )
-            p = feasibility_point(self.raw, cuts)
+            p, slack = feasibility_point(self.raw, cuts)
             if p is None:
+                break
+            if slack <= 1e-12:
+                self.start_failure = "R" if only_r else "IQC"
                 break
             matrices = self.raw.matrices(p)
         return self.coordinates.matrices(np.zeros(self.coordinates.dimension))
@@ -795,7 +807,12 @@ def _nominal_disturbance(system: UncertainSystem, horizon: float) -> WorstCaseDi
 
 
 def _status(
-    best: _Evaluation, converged: bool, system: UncertainSystem, horizon: float, budget: int
+    best: _Evaluation,
+    converged: bool,
+    system: UncertainSystem,
+    horizon: float,
+    budget: int,
+    start_failure: str | None = None,
 ):
     blocks = "; ".join(b.describe() for b in system.blocks) or "no uncertainty"
     if math.isfinite(best.upper):
@@ -807,11 +824,24 @@ def _status(
             f"the multiplier optimizer used its {budget} evaluations before converging; "
             f"{best.upper:.6g} is a valid bound but may be loose: raise max_evaluations"
         )
-    if best.reason == "R":
+    if start_failure == "R" or (start_failure is None and best.reason == "R"):
         return Status.R_NOT_NEGATIVE_DEFINITE, (
-            "R is not negative definite for any multiplier tried: the feedthrough from the "
-            "uncertainty outputs w back to their inputs v is too large for the uncertainty "
-            f"bounds ({blocks}); reduce the bound or the feedthrough D_vw"
+            "R cannot be negative definite for any multiplier of these IQCs: the feedthrough "
+            "from the uncertainty outputs w back to their inputs v is too large for the "
+            f"uncertainty bounds ({blocks}); reduce the bound or the feedthrough D_vw"
+        )
+    if start_failure == "IQC":
+        return Status.NOT_ROBUSTLY_STABLE, (
+            f"not robustly stable with these IQCs ({blocks}): no multiplier of the class "
+            "certifies stability on the horizon (proven by the start search's cuts); reduce "
+            "the uncertainty, shorten the horizon, or enrich the IQCs (higher basis_order, "
+            "second-order delay cover)"
+        )
+    if start_failure == "budget":
+        return Status.NOT_ROBUSTLY_STABLE, (
+            f"not robustly stable with the multipliers tried ({blocks}): the start search found "
+            "no multiplier that certifies stability (none was ruled out either); enrich the "
+            "IQCs (higher basis_order, second-order delay cover) or reduce the uncertainty"
         )
     return Status.NOT_ROBUSTLY_STABLE, (
         f"not robustly stable with these multipliers ({blocks}): no multiplier found for which "
