@@ -1,0 +1,58 @@
+"""Benchmark: lf.analyze(lf.paper_scenario()) and a plain Monte-Carlo loop over the reference
+simulator for comparison.
+
+Run: ``python benchmarks/bench_paper_scenario.py [--runs 200]``.
+Target (issue 3): the analysis in <= 10 s on a 2-core machine (the paper: 1338 s in MATLAB).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from joblib import Parallel, delayed
+
+import lfexplorer as lf
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from test_paper_scenario import member  # noqa: E402  (the same sampled members as the test)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--runs", type=int, default=200)
+    args = parser.parse_args()
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python "
+          f"{platform.python_version()}, numpy {np.__version__}")
+    scenario = lf.paper_scenario()
+    start = time.perf_counter()
+    analysis = lf.analyze(scenario)
+    elapsed = time.perf_counter() - start
+    result = analysis.result
+    parameters = sum(m * (m + 1) // 2 for m in (X.shape[0] for X in result.multipliers.values()))
+    print(f"upper bound            {analysis.gamma:.4f} m ({analysis.status.value})")
+    print(f"nominal gain           {result.nominal_gamma:.4f} m")
+    print(f"analysis time          {elapsed:.1f} s  (target 10 s: "
+          f"{'ok' if elapsed <= 10 else 'MISSED'}; paper 1338 s, ratio {1338 / elapsed:.0f}x)")
+    print(f"extended states        {result.states} (plant {scenario.uncertain_system().states})")
+    print(f"multiplier parameters  {parameters} in {len(result.multipliers)} matrices")
+    print(f"Riccati solves         {result.riccati_solves}, "
+          f"{1e3 * elapsed / result.riccati_solves:.0f} ms per solve (all overheads included)")
+    start = time.perf_counter()
+    deviations = np.array(Parallel(n_jobs=2)(delayed(member)(s) for s in range(args.runs)))
+    mc = time.perf_counter() - start
+    worst = float(deviations.max())
+    print(f"Monte-Carlo (reference solve_ivp simulator, {args.runs} runs, 2 processes): "
+          f"largest ||delta_E(T)|| {worst:.4f} m in {mc:.0f} s")
+    gap = (analysis.gamma - worst) / analysis.gamma if math.isfinite(analysis.gamma) else math.nan
+    print(f"upper >= lower: {analysis.gamma >= worst}; gap (upper - lower) / upper = {gap:.1%}")
+
+
+if __name__ == "__main__":
+    main()
