@@ -28,8 +28,10 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--runs", type=int, default=200)
     args = parser.parse_args()
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, python "
-          f"{platform.python_version()}, numpy {np.__version__}")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, python "
+        f"{platform.python_version()}, numpy {np.__version__}"
+    )
     scenario = lf.paper_scenario()
     start = time.perf_counter()
     analysis = lf.analyze(scenario)
@@ -38,18 +40,24 @@ def main():
     parameters = sum(m * (m + 1) // 2 for m in (X.shape[0] for X in result.multipliers.values()))
     print(f"upper bound            {analysis.gamma:.4f} m ({analysis.status.value})")
     print(f"nominal gain           {result.nominal_gamma:.4f} m")
-    print(f"analysis time          {elapsed:.1f} s  (target 10 s: "
-          f"{'ok' if elapsed <= 10 else 'MISSED'}; paper 1338 s, ratio {1338 / elapsed:.0f}x)")
+    print(
+        f"analysis time          {elapsed:.1f} s  (target 10 s: "
+        f"{'ok' if elapsed <= 10 else 'MISSED'}; paper 1338 s, ratio {1338 / elapsed:.0f}x)"
+    )
     print(f"extended states        {result.states} (plant {scenario.uncertain_system().states})")
     print(f"multiplier parameters  {parameters} in {len(result.multipliers)} matrices")
-    print(f"Riccati solves         {result.riccati_solves}, "
-          f"{1e3 * elapsed / result.riccati_solves:.0f} ms per solve (all overheads included)")
+    print(
+        f"Riccati solves         {result.riccati_solves}, "
+        f"{1e3 * elapsed / result.riccati_solves:.0f} ms per solve (all overheads included)"
+    )
     start = time.perf_counter()
     deviations = np.array(Parallel(n_jobs=2)(delayed(member)(s) for s in range(args.runs)))
     mc = time.perf_counter() - start
     worst = float(deviations.max())
-    print(f"Monte-Carlo (reference solve_ivp simulator, {args.runs} runs, 2 processes): "
-          f"largest ||delta_E(T)|| {worst:.4f} m in {mc:.0f} s")
+    print(
+        f"Monte-Carlo (reference solve_ivp simulator, {args.runs} runs, 2 processes): "
+        f"largest ||delta_E(T)|| {worst:.4f} m in {mc:.0f} s"
+    )
     gap = (analysis.gamma - worst) / analysis.gamma if math.isfinite(analysis.gamma) else math.nan
     print(f"upper >= lower: {analysis.gamma >= worst}; gap (upper - lower) / upper = {gap:.1%}")
 
