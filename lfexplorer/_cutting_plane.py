@@ -171,12 +171,12 @@ class TrustRegionCuttingPlane:
                     violated = True
             if not violated:
                 break
-        p = raw.project_psd(p)
+        # Binding is judged on the LP's own solution, before the projection onto X >= 0.
+        slack = 1e-7 * scales
         binding = bool(
-            np.any((np.abs(p - low) < 1e-9 * scales) & (low > 0))
-            or np.any(np.abs(p - high) < 1e-9 * scales)
+            np.any((np.abs(p - low) < slack) & (low > 0)) or np.any(np.abs(p - high) < slack)
         )
-        return p, float(result.x[-1]), binding
+        return raw.project_psd(p), float(result.x[-1]), binding
 
 
 def feasibility_point(raw: RawCoordinates, cuts: list[Cut]):

@@ -627,7 +627,7 @@ class _Outer:
             else:
                 model.radius *= NULL_STEP_SHRINK
                 if model.radius < 1e-4:
-                    return True
+                    return False  # stalled: no longer improving, but not proven optimal
         return False
 
     def evaluate_level(self, matrices, level: float) -> bool:
@@ -821,8 +821,9 @@ def _status(
                 f"worst-case gain <= {best.upper:.6g} over T = {horizon:g} s ({blocks})"
             )
         return Status.STOPPED_EARLY, (
-            f"the multiplier optimizer used its {budget} evaluations before converging; "
-            f"{best.upper:.6g} is a valid bound but may be loose: raise max_evaluations"
+            f"the multiplier optimizer stopped before its convergence test was met (budget "
+            f"{budget} evaluations); {best.upper:.6g} is a valid bound but may be loose: raise "
+            "max_evaluations or try another optimizer"
         )
     if start_failure == "R" or (start_failure is None and best.reason == "R"):
         return Status.R_NOT_NEGATIVE_DEFINITE, (
