@@ -448,17 +448,26 @@ class _Outer:
             with_disturbance = True
         else:
             return None
+        return self._escape_cut(data, solution, gains, with_disturbance=with_disturbance)
+
+    def _escape_cut(
+        self, data, solution, gains, *, with_disturbance: bool, performance: bool = True
+    ) -> Cut | None:
+        """The cut of the extremal signal of an escaping solve (None if it has no trajectory)."""
         trajectory = escape_trajectory(
-            solution,
-            hamiltonian(data),
-            gains,
-            self.search.horizon,
-            substeps=CUT_SUBSTEPS,
+            solution, hamiltonian(data), gains, self.search.horizon, substeps=CUT_SUBSTEPS
         )
         if trajectory is None:
             return None
         t, _, u = trajectory
-        return _signal_cut(extended, self.raw, t, u, with_disturbance=with_disturbance)
+        return _signal_cut(
+            self.search.extended,
+            self.raw,
+            t,
+            u,
+            with_disturbance=with_disturbance,
+            performance=performance,
+        )
 
     # Phases ---------------------------------------------------------------------------------
     def run(self, optimizer: str, budget: int) -> bool:
@@ -501,23 +510,11 @@ class _Outer:
             else:
                 only_r = False
                 gains = extended.feedback(M, math.inf, disturbance=False, performance=False)
-                trajectory = escape_trajectory(
-                    solution,
-                    hamiltonian(data),
-                    gains,
-                    self.search.horizon,
-                    substeps=CUT_SUBSTEPS,
+                cut = self._escape_cut(
+                    data, solution, gains, with_disturbance=False, performance=False
                 )
-                if trajectory is None:
-                    # Too stiff to resolve (R nearly singular): push away from singular R.
-                    cuts.extend(self._r_cut(M, None))
-                else:
-                    t, _, u = trajectory
-                    cuts.append(
-                        _signal_cut(
-                            extended, self.raw, t, u, with_disturbance=False, performance=False
-                        )
-                    )
+                # Too stiff to resolve (R nearly singular): push away from singular R.
+                cuts.extend(self._r_cut(M, None) if cut is None else [cut])
             p, slack = feasibility_point(self.raw, cuts)
             if p is None:
                 break
@@ -612,6 +609,9 @@ class _Outer:
                 return False
             p, value, binding = proposal
             f_best = self.best.upper**2
+            # No multiplier can beat the nominal gain: it is a lower bound too.
+            if f_best <= (1.0 + self.tolerance) * self.search.nominal**2:
+                return True
             if f_best - value <= self.tolerance * f_best:
                 if not binding or expansions >= 2 or model.radius > 64:
                     return True
@@ -644,16 +644,9 @@ class _Outer:
                 self.best = _Evaluation(level, math.nan, "ok")
                 self.best_matrices = [np.array(X) for X in matrices]
             return True
-        trajectory = escape_trajectory(
-            solution,
-            hamiltonian(data),
-            extended.feedback(M, level),
-            self.search.horizon,
-            substeps=CUT_SUBSTEPS,
+        self.model.add(
+            self._escape_cut(data, solution, extended.feedback(M, level), with_disturbance=True)
         )
-        if trajectory is not None:
-            t, _, u = trajectory
-            self.model.add(_signal_cut(extended, self.raw, t, u, with_disturbance=True))
         return False
 
     def _r_cut(self, M: np.ndarray, level: float | None) -> list[Cut]:
