@@ -77,8 +77,10 @@ def test_nominal_loop_is_stable_for_every_delay(tau):
     assert eig[~drift].real.max() < -0.05
 
 
-def test_delayed_simulation_returns_to_formation():
-    run = simulate(SCENARIO, Gust.unit(1.0, 1.0, math.pi / 2), delay=0.5)
+@pytest.mark.parametrize("tau", [0.0, 0.25, 0.5])
+def test_delayed_simulation_returns_to_formation(tau):
+    """The nonlinear loop recovers from a lateral gust for delays across [0, tau_max]."""
+    run = simulate(SCENARIO, Gust.unit(1.0, 1.0, math.pi / 2), delay=tau, rtol=1e-7, atol=1e-9)
     peak = np.abs(run.deviation).max()
     assert peak > 0.05
     assert np.linalg.norm(run.deviation[-1]) < 0.05 * peak
