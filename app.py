@@ -15,8 +15,10 @@ pn.Column(
 |---|---|
 | guaranteed upper bound on ‖p(T)‖ for ‖d‖₂ ≤ 1 | **{result.gamma:.4f} m** |
 | nominal gain (no uncertainty) | {result.nominal_gamma:.4f} m |
-| status | {result.status.value}: {result.message} |
+| status | {result.status.value} |
 | runtime | {result.elapsed:.2f} s ({result.riccati_solves} Riccati solves) |
+
+{result.message}
 """
     ),
 ).servable(title="lfexplorer")
