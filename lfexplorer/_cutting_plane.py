@@ -179,32 +179,41 @@ class TrustRegionCuttingPlane:
         return raw.project_psd(p), float(result.x[-1]), binding
 
 
-def feasibility_point(raw: RawCoordinates, cuts: list[Cut]):
-    """The multiplier of unit total trace that satisfies the homogeneous cuts ``p . b < 0``
-    with the largest normalized margin (a linear program).
+def feasibility_point(raw: RawCoordinates, cuts: list[Cut], scales=None, *, box: float = 10.0):
+    """A multiplier that satisfies the homogeneous cuts ``p . b < 0`` with the largest
+    normalized margin (a linear program).
 
-    Returns ``(p, margin)``, or ``(None, nan)`` if the LP fails. A margin <= 0 proves that no
-    multiplier of the IQC class satisfies all cuts (they are necessary conditions).
+    Without ``scales``: over all multipliers of unit total trace; a margin <= 0 then proves
+    that no multiplier of the IQC class satisfies all cuts (they are necessary conditions).
+    With ``scales`` (one positive size per entry, e.g. :meth:`RawCoordinates.scales` of the
+    current point): in the coordinates ``p = scales * q`` with every ``|q_i| <= box``, so the
+    step is scale-invariant and can change each entry by a factor of ``box`` (affine scaling).
+
+    Returns ``(p, margin)``, or ``(None, nan)`` if the LP fails.
     """
     n = raw.dimension
+    S = np.ones(n) if scales is None else np.asarray(scales, dtype=float)
     rows, rhs = [], []
     for cut in cuts:
-        norm = float(np.linalg.norm(cut.b))
+        b = cut.b * S
+        norm = float(np.linalg.norm(b))
         if norm > 0:
-            rows.append(np.append(cut.b / norm, 1.0))
+            rows.append(np.append(b / norm, 1.0))
             rhs.append(0.0)
     for row in _pair_cuts(raw):
-        rows.append(np.append(-row, 0.0))
+        rows.append(np.append(-row * S, 0.0))
         rhs.append(0.0)
     trace = np.zeros(n + 1)
     bounds = []
     for i, (_, a, b) in enumerate(raw.entries):
+        limit = None if scales is None else box
         if a == b:
-            trace[i] = 1.0
-            bounds.append((0.0, None))
+            trace[i] = 1.0 if scales is None else 1.0
+            bounds.append((0.0, limit))
         else:
-            bounds.append((None, None))
+            bounds.append((None if limit is None else -limit, limit))
     bounds.append((None, 1.0))
+    total = 1.0 if scales is None else float(trace.sum())
     objective = np.zeros(n + 1)
     objective[-1] = -1.0
     result = linprog(
@@ -212,13 +221,13 @@ def feasibility_point(raw: RawCoordinates, cuts: list[Cut]):
         A_ub=np.array(rows) if rows else None,
         b_ub=np.array(rhs) if rhs else None,
         A_eq=trace[None, :],
-        b_eq=[1.0],
+        b_eq=[total],
         bounds=bounds,
         method="highs",
     )
     if result.status != 0:
         return None, float("nan")
-    return raw.project_psd(result.x[:n]), float(result.x[-1])
+    return raw.project_psd(result.x[:n] * S), float(result.x[-1])
 
 
 def _pair_cuts(raw: RawCoordinates) -> list[np.ndarray]:

@@ -515,12 +515,16 @@ class _Outer:
                 )
                 # Too stiff to resolve (R nearly singular): push away from singular R.
                 cuts.extend(self._r_cut(M, None) if cut is None else [cut])
-            p, slack = feasibility_point(self.raw, cuts)
-            if p is None:
-                break
-            if slack <= 1e-12:
-                self.start_failure = "R" if only_r else "IQC"
-                break
+            # Affine scaling around the current point: scale-free, multiplicative steps.
+            current = self.raw.from_matrices(matrices)
+            p, slack = feasibility_point(self.raw, cuts, self.raw.scales(current))
+            if p is None or slack <= 1e-12:
+                p, slack = feasibility_point(self.raw, cuts)
+                if p is None:
+                    break
+                if slack <= 1e-12:
+                    self.start_failure = "R" if only_r else "IQC"
+                    break
             matrices = self.raw.matrices(p)
         return self.coordinates.matrices(np.zeros(self.coordinates.dimension))
 
