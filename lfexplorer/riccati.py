@@ -106,7 +106,7 @@ def _propagator(H: np.ndarray, horizon: float, min_steps: int, max_steps: int):
         h = horizon / steps
         with np.errstate(over="ignore", invalid="ignore"):
             Phi = sla.expm(H * h)
-        growth = float(np.abs(Phi).sum(axis=0).max())
+            growth = float(np.abs(Phi).sum(axis=0).max())
         if not np.isfinite(growth):
             growth = math.inf
         if growth <= GROWTH_LIMIT or steps >= max_steps:
