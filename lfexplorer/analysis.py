@@ -6,10 +6,12 @@ with ``||d||_2 <= 1`` on [0, T],
 * ``measure="terminal"``: ``||e(T)||`` (the L2-to-Euclidean gain), or
 * ``measure="energy"``: ``||e||_2`` on [0, T] (the finite-horizon induced L2 gain).
 
-Inner loop: for fixed multipliers M, a safeguarded secant/bisection search on gamma over
-"the RDE has no escape on [0, T]" (:mod:`lfexplorer.riccati`). Outer loop: the multiplier
-parameters, in the coordinates of :mod:`lfexplorer._parameters`, by a derivative-free
-optimizer started from a feasible point found by a scan over block scales.
+Inner loop: for fixed multipliers M, a bisection on gamma over "the RDE has no escape on
+[0, T]" (:mod:`lfexplorer.riccati`). Outer loop: the multiplier parameters. The default uses
+that gamma*^2 is convex in the multiplier entries and that every escape yields a cut
+(:mod:`lfexplorer._cutting_plane`): a robustly stabilizing start from a largest-margin LP, a
+scan of scales, then a trust-region level method with one Riccati solve per multiplier.
+scipy's derivative-free optimizers run on the coordinates of :mod:`lfexplorer._parameters`.
 """
 
 from __future__ import annotations
@@ -216,9 +218,6 @@ class _GammaSearch:
         else:
             solution = solve_rde(data, self.horizon, method="ode")
         return feasibility_margin(solution, self.horizon, data.scale), data, solution
-
-    def margin(self, M: np.ndarray, gamma: float, **kinds) -> float:
-        return self.solve(M, gamma, **kinds)[0]
 
     def gamma_star(
         self,

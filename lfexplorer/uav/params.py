@@ -7,6 +7,12 @@ from dataclasses import dataclass
 from .._validation import real_in_range
 
 
+def _require_positive(instance, names) -> None:
+    """ValueError naming the first attribute of ``instance`` among ``names`` that is not > 0."""
+    for name in names:
+        real_in_range(name, getattr(instance, name), low=0.0, low_open=True)
+
+
 @dataclass(frozen=True)
 class QuadcopterParameters:
     """A ~1 kg quadcopter in "+" configuration (rotor 1 front, 2 left, 3 back, 4 right).
@@ -41,17 +47,19 @@ class QuadcopterParameters:
     gravity: float = 9.81
 
     def __post_init__(self):
-        for name in (
-            "mass",
-            "inertia_xx",
-            "inertia_yy",
-            "inertia_zz",
-            "arm",
-            "yaw_moment",
-            "motor_time_constant",
-            "gravity",
-        ):
-            real_in_range(name, getattr(self, name), low=0.0, low_open=True)
+        _require_positive(
+            self,
+            (
+                "mass",
+                "inertia_xx",
+                "inertia_yy",
+                "inertia_zz",
+                "arm",
+                "yaw_moment",
+                "motor_time_constant",
+                "gravity",
+            ),
+        )
         real_in_range("drag", self.drag, low=0.0)
 
 
@@ -89,13 +97,15 @@ class ControllerGains:
     climb: float = 4.0
 
     def __post_init__(self):
-        for name in (
-            "attitude_bandwidth",
-            "attitude_damping",
-            "yaw_rate",
-            "velocity",
-            "altitude",
-            "climb",
-        ):
-            real_in_range(name, getattr(self, name), low=0.0, low_open=True)
+        _require_positive(
+            self,
+            (
+                "attitude_bandwidth",
+                "attitude_damping",
+                "yaw_rate",
+                "velocity",
+                "altitude",
+                "climb",
+            ),
+        )
         real_in_range("velocity_integral", self.velocity_integral, low=0.0)
