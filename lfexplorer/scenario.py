@@ -143,9 +143,9 @@ class Scenario:
             x1, reference, actuator, force, self.vehicle, self.controller, self.speed
         )
 
-    def follower_rhs(self, x2, received, actuator):
-        """``(x2', rotor commands)`` of the follower given the received leader signals."""
-        reference = formation_reference(
+    def follower_reference(self, received, x2):
+        """The formation law: the follower's reference (..., 4) from received leader signals."""
+        return formation_reference(
             received,
             x2,
             separation=self.separation,
@@ -153,9 +153,12 @@ class Scenario:
             k_v=self.k_v,
             k_omega=self.k_omega,
         )
+
+    def follower_rhs(self, x2, received, actuator):
+        """``(x2', rotor commands)`` of the follower given the received leader signals."""
         return vehicle_rhs(
             x2,
-            reference,
+            self.follower_reference(received, x2),
             actuator,
             np.zeros(x2.shape[:-1] + (2,)),
             self.vehicle,

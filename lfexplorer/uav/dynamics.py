@@ -123,6 +123,8 @@ def vehicle_rhs(
     params: QuadcopterParameters,
     gains: ControllerGains,
     v_plan: float,
+    *,
+    commands: np.ndarray | None = None,
 ):
     """Time derivative of the vehicle states and the rotor commands.
 
@@ -137,13 +139,17 @@ def vehicle_rhs(
         External horizontal force in world x, y [N] (the wind disturbance).
     v_plan : float
         Speed of the plan frame along world x [m/s].
+    commands : (..., 4) ndarray, optional
+        The cascade's rotor commands if the caller already computed them for this state and
+        reference (e.g. to feed an uncertainty with feedthrough); computed here otherwise.
 
     Returns
     -------
     (xdot, commands) : ((..., 18) ndarray, (..., 4) ndarray)
         ``commands`` are the nominal rotor commands, the uncertainty channel's input v.
     """
-    commands = rotor_commands(x, reference, params, gains)
+    if commands is None:
+        commands = rotor_commands(x, reference, params, gains)
     xdot = np.empty(np.broadcast_shapes(x.shape, commands.shape[:-1] + (STATES,)))
     v = x[..., VELOCITY]
     angles = x[..., ANGLES]

@@ -15,8 +15,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from .._validation import real_in_range
-from .dynamics import STATES, rotor_commands
-from .formation import formation_reference, transmitted
+from .dynamics import STATES, rotor_commands, vehicle_rhs
+from .formation import transmitted
 
 
 @dataclass(frozen=True)
@@ -120,16 +120,28 @@ def simulate(
     follower_delta = follower_delta or LTIUncertainty.zero()
     link_trim = transmitted(trim.leader)
 
-    def actuator(x, reference, delta, xi):
-        v = rotor_commands(x, reference, scenario.vehicle, scenario.controller) - trim.commands
+    def closed(x, reference, delta, xi, force):
+        """Vehicle and Delta derivatives; the rotor commands are computed once and feed both."""
+        commands = rotor_commands(x, reference, scenario.vehicle, scenario.controller)
+        v = commands - trim.commands
         w = delta.C @ xi + delta.D @ v
-        return w, delta.A @ xi + delta.B @ v
+        xdot, _ = vehicle_rhs(
+            x,
+            reference,
+            w,
+            force,
+            scenario.vehicle,
+            scenario.controller,
+            scenario.speed,
+            commands=commands,
+        )
+        return np.concatenate([xdot, delta.A @ xi + delta.B @ v])
+
+    leader_reference = scenario.leader_reference()
+    no_force = np.zeros(2)
 
     def leader_rhs(t, z):
-        x, xi = z[:STATES], z[STATES:]
-        w, dxi = actuator(x, scenario.leader_reference(), leader_delta, xi)
-        xdot, _ = scenario.leader_rhs(x, w, gust.force(t))
-        return np.concatenate([xdot, dxi])
+        return closed(z[:STATES], leader_reference, leader_delta, z[STATES:], gust.force(t))
 
     z0 = np.concatenate([trim.leader, np.zeros(leader_delta.states)])
     leader = _piecewise(leader_rhs, z0, T, gust.edges, rtol, atol)
@@ -138,19 +150,9 @@ def simulate(
         return link_trim if t < delay else transmitted(leader(t - delay)[:STATES])
 
     def follower_rhs(t, z):
-        x, xi = z[:STATES], z[STATES:]
-        signals = received(t)
-        reference = formation_reference(
-            signals,
-            x,
-            separation=scenario.separation,
-            bearing=scenario.bearing,
-            k_v=scenario.k_v,
-            k_omega=scenario.k_omega,
-        )
-        w, dxi = actuator(x, reference, follower_delta, xi)
-        xdot, _ = scenario.follower_rhs(x, signals, w)
-        return np.concatenate([xdot, dxi])
+        x = z[:STATES]
+        reference = scenario.follower_reference(received(t), x)
+        return closed(x, reference, follower_delta, z[STATES:], no_force)
 
     z0 = np.concatenate([trim.follower, np.zeros(follower_delta.states)])
     edges = (delay,) + tuple(e + delay for e in gust.edges) + gust.edges
