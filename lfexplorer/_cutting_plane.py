@@ -107,6 +107,7 @@ class TrustRegionCuttingPlane:
         self.radius = radius
         # Outer approximation of X_j >= 0, refined with eigenvectors as the LP violates it.
         self.psd_cuts: list[np.ndarray] = _pair_cuts(raw)
+        self._arrays = None
 
     def add(self, cut) -> None:
         """Add a cut, a list of cuts, or nothing (None)."""
@@ -119,6 +120,29 @@ class TrustRegionCuttingPlane:
         if 0 < cut.c < 1e-9 * (abs(cut.a) + float(np.abs(cut.b).max(initial=0.0))):
             cut = Cut(cut.a, cut.b, 0.0)  # (almost) no disturbance energy: a domain cut
         self.cuts.append(cut)
+        self._arrays = None
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The cuts as arrays ``(a, B, c)`` of shapes (k,), (k, dimension), (k,)."""
+        if self._arrays is None or self._arrays[0].size != len(self.cuts):
+            self._arrays = (
+                np.array([cut.a for cut in self.cuts]),
+                np.array([cut.b for cut in self.cuts]).reshape(len(self.cuts), -1),
+                np.array([cut.c for cut in self.cuts]),
+            )
+        return self._arrays
+
+    def _add_psd_cuts(self, p: np.ndarray) -> bool:
+        """Refine the outer approximation of ``X_j >= 0`` where p violates it."""
+        violated = False
+        for j, X in enumerate(self.raw.matrices(p)):
+            if X.shape[0] < 2:
+                continue
+            values, vectors = np.linalg.eigh(X)
+            if values[0] < -1e-9 * max(1.0, abs(values[-1])):
+                self.psd_cuts.append(self.raw.psd_row(j, vectors[:, 0]))
+                violated = True
+        return violated
 
     def propose(self, p_best: np.ndarray) -> tuple[np.ndarray, float, bool] | None:
         """Minimize the cut model in the trust region.
@@ -134,20 +158,18 @@ class TrustRegionCuttingPlane:
         for i, (_, a, b) in enumerate(raw.entries):
             if a == b:
                 low[i] = max(low[i], 0.0)
-        rows, rhs = [], []
-        for cut in self.cuts:
-            if cut.c > 0:
-                rows.append(np.append(cut.b / cut.c, -1.0))
-                rhs.append(-cut.a / cut.c)
-            else:
-                norm = float(np.abs(cut.b) @ np.abs(p_best)) + abs(cut.a)
-                rows.append(np.append(cut.b, 0.0))
-                rhs.append(-cut.a - 1e-6 * norm)
-        for row in self.psd_cuts:
-            rows.append(np.append(-row, 0.0))
-            rhs.append(0.0)
         if not any(cut.c > 0 for cut in self.cuts):
             return None
+        a, B, c = self.arrays()
+        graph = c > 0  # cuts of f; the others are domain cuts a + p . b < 0
+        divisor = np.where(graph, c, 1.0)
+        margin = 1e-6 * (np.abs(B) @ np.abs(p_best) + np.abs(a))
+        cut_rows = np.hstack([B / divisor[:, None], -graph[:, None].astype(float)])
+        cut_rhs = np.where(graph, -a / divisor, -a - margin)
+        psd = np.array(self.psd_cuts).reshape(-1, n)
+        psd_rows = np.hstack([-psd, np.zeros((len(psd), 1))])
+        rows = list(np.vstack([cut_rows, psd_rows]))
+        rhs = list(np.concatenate([cut_rhs, np.zeros(len(self.psd_cuts))]))
         bounds = [(lo, hi) for lo, hi in zip(low, high, strict=True)] + [(None, None)]
         objective = np.zeros(n + 1)
         objective[-1] = 1.0
@@ -158,17 +180,11 @@ class TrustRegionCuttingPlane:
             if result.status != 0:
                 return None
             p = result.x[:n]
-            violated = False
-            for j, X in enumerate(raw.matrices(p)):
-                if X.shape[0] < 2:
-                    continue
-                values, vectors = np.linalg.eigh(X)
-                if values[0] < -1e-9 * max(1.0, abs(values[-1])):
-                    row = raw.psd_row(j, vectors[:, 0])
-                    self.psd_cuts.append(row)
-                    rows.append(np.append(-row, 0.0))
-                    rhs.append(0.0)
-                    violated = True
+            before = len(self.psd_cuts)
+            violated = self._add_psd_cuts(p)
+            for row in self.psd_cuts[before:]:
+                rows.append(np.append(-row, 0.0))
+                rhs.append(0.0)
             if not violated:
                 break
         # Binding is judged on the LP's own solution, before the projection onto X >= 0.

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -28,7 +29,7 @@ from threadpoolctl import threadpool_limits
 
 from ._cutting_plane import Cut, RawCoordinates, TrustRegionCuttingPlane, feasibility_point
 from ._parameters import Coordinates
-from ._validation import choice, integer_in_range, real_in_range
+from ._validation import choice, finite_matrix, integer_in_range, real_in_range
 from .extended import MEASURES, ExtendedSystem
 from .gramian import adjoint_worst_input, terminal_gain
 from .riccati import feasibility_margin, hamiltonian, solve_rde
@@ -43,6 +44,8 @@ NULL_STEP_SHRINK = 0.8
 #: Grid points per Hamiltonian step of the signals behind cuts (the cut stays valid at any
 #: resolution because the signal is re-simulated exactly; finer only makes it tighter).
 CUT_SUBSTEPS = 4
+#: Trust-region radius (relative to each entry's size) of a warm-started cutting-plane run.
+WARM_RADIUS = 0.1
 
 
 class Status(StrEnum):
@@ -286,6 +289,7 @@ def worst_case_gain(
     max_evaluations: int = 600,
     riccati: str = "hamiltonian",
     disturbance: bool = True,
+    initial_multipliers: dict | None = None,
 ) -> WorstCaseGainResult:
     """Guaranteed upper bound on the finite-horizon worst-case gain of an uncertain system.
 
@@ -309,6 +313,11 @@ def worst_case_gain(
         RDE solver: exact Hamiltonian stepping, or scipy's ODE path (slow cross-check).
     disturbance : bool
         Also compute the worst-case disturbance.
+    initial_multipliers : dict of str to (m, m) ndarray, optional
+        A warm start, e.g. ``previous_result.multipliers`` of a similar problem (same
+        uncertainty structure). Labels that do not match this problem's IQC are an error.
+        The optimizer then starts from them with a small trust region and skips the coarse
+        scaling phase; the bound is verified for this problem as always.
 
     Returns
     -------
@@ -326,11 +335,21 @@ def worst_case_gain(
             max_evaluations=max_evaluations,
             riccati=riccati,
             disturbance=disturbance,
+            initial_multipliers=initial_multipliers,
         )
 
 
 def _worst_case_gain(
-    system, horizon, *, measure, tolerance, optimizer, max_evaluations, riccati, disturbance
+    system,
+    horizon,
+    *,
+    measure,
+    tolerance,
+    optimizer,
+    max_evaluations,
+    riccati,
+    disturbance,
+    initial_multipliers,
 ) -> WorstCaseGainResult:
     # Small dense matrices: one BLAS thread is several times faster than two here.
     start = time.perf_counter()
@@ -351,7 +370,11 @@ def _worst_case_gain(
     search = _GammaSearch(extended, horizon, nominal, riccati=riccati)
     coordinates = Coordinates(extended.iqc.sizes)
     outer = _Outer(search, coordinates, tolerance)
-    converged = outer.run(optimizer, max_evaluations)
+    start_matrices = _initial_matrices(extended.iqc, initial_multipliers)
+    warm = start_matrices is not None
+    if not warm:
+        start_matrices = coordinates.matrices(np.zeros(coordinates.dimension))
+    converged = outer.run(optimizer, max_evaluations, start=start_matrices, warm=warm)
     best = outer.best
     M = extended.iqc.multiplier(outer.best_matrices)
     labels = extended.iqc.labels
@@ -469,17 +492,20 @@ class _Outer:
         )
 
     # Phases ---------------------------------------------------------------------------------
-    def run(self, optimizer: str, budget: int) -> bool:
-        theta = np.zeros(self.coordinates.dimension)
+    def run(self, optimizer: str, budget: int, *, start: list[np.ndarray], warm: bool) -> bool:
+        """Optimize from ``start``; ``warm`` (a start from a similar problem's optimum) skips the
+        coarse scaling phase and starts with a small trust region. True if converged."""
         if self.coordinates.dimension == 0:
             self.evaluate_matrices([])
             return True
-        start = self.coordinates.matrices(theta)
         self._common_scale(self._robust_start(start))
         if not math.isfinite(self.best.upper) or budget == 0:
             return budget == 0 and math.isfinite(self.best.upper)
         if optimizer == "cutting-plane":
-            budget -= self._scale_search(budget)
+            if warm:
+                self.model.radius = WARM_RADIUS
+            else:
+                budget -= self._scale_search(budget)
             return self._cutting_plane(budget)
         return self._scipy(optimizer, budget)
 
@@ -621,9 +647,9 @@ class _Outer:
                 model.radius *= 2.0
                 expansions += 1
                 continue
-            matrices = self.raw.matrices(p)
             value = max(value, 0.0)
             level = math.sqrt(value + 0.5 * (f_best - value))
+            matrices = self.raw.matrices(p)
             if self.evaluate_level(matrices, level):
                 model.radius = min(model.radius * 2.0, 8.0)
                 expansions = 0
@@ -677,6 +703,29 @@ class _Outer:
             c = float(np.sum(v[nw:] ** 2)) if level is not None else 0.0
             cuts.append(Cut(a, self.raw.coefficients(np.outer(z, z)), c if c > 1e-9 else 0.0))
         return cuts
+
+
+def _initial_matrices(iqc, initial: dict | None) -> list[np.ndarray] | None:
+    """The warm-start matrices in the IQC's order, validated (None without a warm start)."""
+    if initial is None:
+        return None
+    if not isinstance(initial, Mapping):
+        raise TypeError(
+            "initial_multipliers must be a dict of label to matrix (e.g. result.multipliers); "
+            f"got {type(initial).__name__}"
+        )
+    if set(initial) != set(iqc.labels):
+        raise ValueError(
+            f"initial_multipliers must have the labels {sorted(iqc.labels)}; got {sorted(initial)}"
+        )
+    matrices = []
+    for label, size in zip(iqc.labels, iqc.sizes, strict=True):
+        X = finite_matrix(f"initial_multipliers[{label!r}]", initial[label], shape=(size, size))
+        X = 0.5 * (X + X.T)
+        if np.linalg.eigvalsh(X)[0] < 0:
+            raise ValueError(f"initial_multipliers[{label!r}] must be positive semidefinite")
+        matrices.append(X)
+    return matrices
 
 
 def _theta_of(X: np.ndarray) -> np.ndarray:

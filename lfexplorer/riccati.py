@@ -73,6 +73,10 @@ class RiccatiSolution:
         ``k * step``), up to and including the step in which it escaped.
     propagator : (2n, 2n) ndarray or None
         With ``record=True``: ``e^{H step}``.
+    factors : list of ((n, n) ndarray, (n,) ndarray)
+        With ``record=True``: LU factors ``(lu, piv)`` (0-based pivots, as from
+        ``scipy.linalg.lu_factor``) of ``X_k^T``, where ``[X_k; Y_k] = e^{H step} [I; P_k]``,
+        for each step ``k`` that completed its factorization.
     """
 
     exists: bool
@@ -82,6 +86,7 @@ class RiccatiSolution:
     step: float = math.nan
     trajectory: list = field(default_factory=list)
     propagator: np.ndarray | None = None
+    factors: list = field(default_factory=list)
 
 
 def feasibility_margin(solution: RiccatiSolution, horizon: float, scale: float) -> float:
@@ -180,7 +185,7 @@ def solve_rde(
     scale = data.scale
     limit = BLOWUP_FACTOR * scale
     P = np.array(data.P_T, dtype=float)
-    trajectory = []
+    trajectory, factors = [], []
     eye = np.eye(n)
     unpivoted = np.arange(n, dtype=np.int32)  # scipy returns 0-based pivots
     for k in range(steps):
@@ -190,23 +195,25 @@ def solve_rde(
         # X^T P_new = Y^T (P_new symmetric), solved with one LAPACK call that also gives det X.
         lu, piv, P_new, info = _gesv(XY[:n].T, XY[n:].T)
         if info != 0:
-            return _escaped(horizon, k, h, steps, trajectory, Phi, record)
+            return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
+        if record:
+            factors.append((lu, piv))
         diag = np.diagonal(lu)
         negative = int(np.count_nonzero(diag < 0)) + int(np.count_nonzero(piv != unpivoted))
         if negative % 2 == 1:
-            return _escaped(horizon, k, h, steps, trajectory, Phi, record)
+            return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
         P_new = 0.5 * (P_new + P_new.T)
         size = float(np.abs(P_new).max())
         if not size <= limit:
-            return _escaped(horizon, k, h, steps, trajectory, Phi, record)
+            return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
         with np.errstate(all="ignore"):  # overflow shows up as a failed check below
             P_lin = E.T @ P @ E + W
         tolerance = 1e-9 * (size + float(np.abs(P_lin).max()) + scale)
         _, info = _potrf(P_new - P_lin + tolerance * eye, lower=1, overwrite_a=1, clean=0)
         if info != 0:
-            return _escaped(horizon, k, h, steps, trajectory, Phi, record)
+            return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
         P = P_new
-    return RiccatiSolution(True, P, None, steps, h, trajectory, Phi if record else None)
+    return RiccatiSolution(True, P, None, steps, h, trajectory, Phi if record else None, factors)
 
 
 def _expm(matrix: np.ndarray) -> np.ndarray:
@@ -228,10 +235,12 @@ def _rotation_rate(H: np.ndarray) -> float:
     return float(np.abs(values.imag).max())
 
 
-def _escaped(horizon, k, h, steps, trajectory, Phi, record) -> RiccatiSolution:
+def _escaped(horizon, k, h, steps, trajectory, Phi, record, factors) -> RiccatiSolution:
     # The escape happened in reversed time (k h, (k+1) h]: forward time [T-(k+1)h, T-kh).
     escape = max(0.0, horizon - (k + 1) * h)
-    return RiccatiSolution(False, None, escape, k + 1, h, trajectory, Phi if record else None)
+    return RiccatiSolution(
+        False, None, escape, k + 1, h, trajectory, Phi if record else None, factors
+    )
 
 
 def _solve_ode(data: RiccatiData, horizon: float, *, rtol: float) -> RiccatiSolution:

@@ -109,9 +109,12 @@ def escape_trajectory(
     qs = [None] * (last + 1)
     logs = np.zeros(last + 1)
     qs[last] = vectors[best]
+    factors = solution.factors
     for k in range(last - 1, -1, -1):
-        X_k = (Phi @ np.vstack([np.eye(n), Ps[k]]))[:n]
-        q_k = np.linalg.solve(X_k, qs[k + 1])
+        if k < len(factors):  # the LU of X_k^T from the solve itself
+            q_k = sla.lu_solve(factors[k], qs[k + 1], trans=1, check_finite=False)
+        else:
+            q_k = np.linalg.solve((Phi @ np.vstack([np.eye(n), Ps[k]]))[:n], qs[k + 1])
         size = float(np.linalg.norm(q_k))
         qs[k] = q_k / size
         logs[k] = logs[k + 1] + np.log(size)
