@@ -1,11 +1,13 @@
 """lfexplorer: guaranteed worst-case bounds for uncertain leader-follower formations.
 
 The core (this package minus ``lfexplorer.dashboard`` and the plotting/report modules)
-imports only numpy, scipy and python-control.
+imports numpy, scipy, python-control and joblib (dask.distributed only when asked for); no
+Panel and no plotting.
 """
 
 from .analysis import Status, WorstCaseGainResult, nominal_gain, worst_case_gain
 from .iqc import IQC, block_iqc, delay_cover
+from .montecarlo import MonteCarloResult, RunSamples, monte_carlo
 from .riccati import RiccatiData, RiccatiSolution, solve_rde
 from .scenario import FormationAnalysis, Scenario, analyze, paper_scenario
 from .system import UncertainSystem
@@ -16,6 +18,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "IQC",
+    "MonteCarloResult",
+    "RunSamples",
     "FormationAnalysis",
     "Scenario",
     "analyze",
@@ -31,6 +35,7 @@ __all__ = [
     "__version__",
     "block_iqc",
     "delay_cover",
+    "monte_carlo",
     "nominal_gain",
     "solve_rde",
     "worst_case_gain",

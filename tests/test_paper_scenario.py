@@ -14,8 +14,8 @@ MEMBERS = 200
 
 
 @pytest.fixture(scope="module")
-def analysis():
-    return lf.analyze(lf.paper_scenario())
+def analysis(paper_analysis):
+    return paper_analysis
 
 
 def test_bound_is_finite(analysis):

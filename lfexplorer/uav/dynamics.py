@@ -18,6 +18,8 @@ Rigid body: ``m v' = R [0, 0, sum f] - m g e_z - drag |v| v + F``, ``J w' = tau 
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .params import ControllerGains, QuadcopterParameters
@@ -52,28 +54,20 @@ def trim_pitch(speed, params: QuadcopterParameters):
     return np.arctan2(params.drag * speed * np.abs(speed), params.mass * params.gravity)
 
 
-def rotation(angles: np.ndarray) -> np.ndarray:
-    """ZYX rotation matrices body -> world, shape (..., 3, 3)."""
+@functools.lru_cache(maxsize=16)
+def _inverse_mixer(params: QuadcopterParameters) -> np.ndarray:
+    inverse = np.linalg.inv(mixer(params))
+    inverse.setflags(write=False)
+    return inverse
+
+
+def thrust_axis(angles: np.ndarray) -> np.ndarray:
+    """The body z axis in world coordinates, (..., 3): the last column of the ZYX (roll
+    phi, pitch theta, yaw psi) rotation body -> world."""
     phi, theta, psi = angles[..., 0], angles[..., 1], angles[..., 2]
-    cf, sf, ct, st, cp, sp = (
-        np.cos(phi),
-        np.sin(phi),
-        np.cos(theta),
-        np.sin(theta),
-        np.cos(psi),
-        np.sin(psi),
-    )
-    R = np.empty(angles.shape[:-1] + (3, 3))
-    R[..., 0, 0] = cp * ct
-    R[..., 0, 1] = cp * st * sf - sp * cf
-    R[..., 0, 2] = cp * st * cf + sp * sf
-    R[..., 1, 0] = sp * ct
-    R[..., 1, 1] = sp * st * sf + cp * cf
-    R[..., 1, 2] = sp * st * cf - cp * sf
-    R[..., 2, 0] = -st
-    R[..., 2, 1] = ct * sf
-    R[..., 2, 2] = ct * cf
-    return R
+    cf, sf, ct, st = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
+    cp, sp = np.cos(psi), np.sin(psi)
+    return np.stack([cp * st * cf + sp * sf, sp * st * cf - cp * sf, ct * cf], axis=-1)
 
 
 def rotor_commands(
@@ -112,7 +106,7 @@ def rotor_commands(
     speed = np.sqrt(vx**2 + vy**2 + vz**2)
     thrust = thrust + params.drag * speed * vz / (np.cos(phi) * np.cos(theta))
     virtual = np.stack([thrust, tau_x, tau_y, tau_z], axis=-1)
-    return virtual @ np.linalg.inv(mixer(params)).T
+    return virtual @ _inverse_mixer(params).T
 
 
 def vehicle_rhs(
@@ -150,17 +144,18 @@ def vehicle_rhs(
     """
     if commands is None:
         commands = rotor_commands(x, reference, params, gains)
-    xdot = np.empty(np.broadcast_shapes(x.shape, commands.shape[:-1] + (STATES,)))
+    shape = np.broadcast_shapes(x.shape, commands.shape[:-1] + (STATES,))
+    # A batch stored column-wise (Fortran order) gets its derivative stored the same way.
+    xdot = np.empty(shape, order="F" if x.ndim == 2 and x.flags.f_contiguous else "C")
     v = x[..., VELOCITY]
     angles = x[..., ANGLES]
     rates = x[..., RATES]
     rotors = x[..., ROTORS]
     virtual = rotors @ mixer(params).T
-    R = rotation(angles)
-    speed = np.linalg.norm(v, axis=-1, keepdims=True)
-    acceleration = R[..., :, 2] * (virtual[..., :1] / params.mass) - params.drag / params.mass * (
-        speed * v
-    )
+    speed = np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
+    acceleration = thrust_axis(angles) * (virtual[..., :1] / params.mass) - (
+        params.drag / params.mass
+    ) * (speed * v)
     acceleration[..., 2] -= params.gravity
     acceleration[..., :2] += force / params.mass
     xdot[..., 0] = v[..., 0] - v_plan

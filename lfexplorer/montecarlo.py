@@ -1,0 +1,459 @@
+r"""Monte-Carlo lower bound: many nonlinear runs of sampled members of the uncertainty set.
+
+Each run ``r`` draws, from its own random stream (:func:`lfexplorer.sampling.run_generator`),
+a delay ``tau ~ U[0, tau_max]``, one uncertainty per vehicle with ``||Delta_i||_inf = b``
+(:mod:`lfexplorer.sampling`) and, with ``disturbance="random"``, a unit-energy step gust of
+random start, duration and direction. Runs are simulated in chunks by the batched RK4
+simulator (:mod:`lfexplorer.uav.batch`), the chunks in parallel with joblib — local processes,
+or a Dask cluster through joblib's dask backend. The largest ``||delta_E(T)||`` over the runs
+is a lower bound on the worst case: each run *is* a member of the set with a gust of unit
+energy.
+
+``disturbance="worst-case"`` (beyond the paper) drives each sampled member with its own
+worst-case gust for the linearized loop (:mod:`lfexplorer.uav.linear_worst`), and the first
+tenth of the runs with the IQC analysis's worst-case disturbance; this pulls the lower bound
+towards the upper bound.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from joblib import Parallel, delayed, parallel_config
+
+from ._validation import choice, integer_in_range
+from .sampling import DeltaSamples, run_generator, sample_delta, sample_gust
+from .scenario import Scenario, analyze
+from .uav.batch import MAX_STEP, grid_step, simulate_batch
+from .uav.linear_worst import member_worst_gusts
+
+DISTURBANCES = ("random", "worst-case")
+BACKENDS = ("loky", "threading", "dask")
+#: Share of the worst-case runs driven by the IQC analysis's worst-case disturbance.
+IQC_SHARE = 0.1
+#: Seconds to wait for a Dask scheduler before reporting it unreachable.
+CONNECT_TIMEOUT = 10.0
+GUST_KINDS = ("step", "member worst case", "IQC worst case")
+#: Largest default chunk: bigger arrays amortize numpy's per-call overhead (a 2000-run chunk
+#: runs ~10 % faster per run than a 1000-run one) at ~70 MB of forces and states.
+MAX_CHUNK = 2000
+
+
+@dataclass(frozen=True, eq=False)
+class RunSamples:
+    """What each run drew (arrays over runs, ordered like the result's ``run_index``).
+
+    Attributes
+    ----------
+    delay : (runs,) ndarray
+        tau [s].
+    leader, follower : DeltaSamples
+        The vehicles' uncertainties (realizations, orders, poles).
+    gust_start, gust_duration, gust_direction : (runs,) ndarray
+        Step gusts [s], [s], [rad]; nan for runs driven by a worst-case gust.
+    gust_kind : (runs,) ndarray of int
+        Index into :data:`GUST_KINDS`.
+    """
+
+    delay: np.ndarray
+    leader: DeltaSamples
+    follower: DeltaSamples
+    gust_start: np.ndarray
+    gust_duration: np.ndarray
+    gust_direction: np.ndarray
+    gust_kind: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class MonteCarloResult:
+    """Outcome of :func:`monte_carlo`.
+
+    Attributes
+    ----------
+    deviation : (runs, 2) ndarray
+        ``delta~_E(T)`` [m] of every completed run, relative to the nominal run.
+    times : (M,) ndarray
+        The coarse time grid [s] of ``history``.
+    history : (runs, M) ndarray
+        ``||delta~_E(t)||`` [m] per run.
+    run_index : (runs,) ndarray of int
+        Which runs of the study these are (all of them unless ``partial``).
+    samples : RunSamples
+    lower_bound : float
+        ``max ||delta~_E(T)||`` [m] (nan if no run completed).
+    worst_run : int
+        Run index giving it (-1 if none).
+    lower_bound_by_kind : dict of str to float
+        The same maximum per gust kind (worst-case mode).
+    linear_prediction : (runs,) ndarray
+        Worst-case mode: the linearized loop's ``||delta_E(T)||`` for each run's gust
+        (nan for step gusts).
+    elapsed : float
+        Wall time [s].
+    chunk_elapsed : tuple of float
+        Wall time of each chunk in its worker [s].
+    partial : bool
+        True if cancelled before all runs finished.
+    status, message : str
+        ``"complete"`` or ``"cancelled"`` and a readable summary.
+    """
+
+    scenario: object = field(repr=False)
+    seed: int
+    requested_runs: int
+    disturbance: str
+    deviation: np.ndarray = field(repr=False)
+    times: np.ndarray = field(repr=False)
+    history: np.ndarray = field(repr=False)
+    run_index: np.ndarray = field(repr=False)
+    samples: RunSamples = field(repr=False)
+    lower_bound: float
+    worst_run: int
+    lower_bound_by_kind: dict
+    linear_prediction: np.ndarray = field(repr=False)
+    elapsed: float
+    chunk_elapsed: tuple = field(repr=False)
+    chunk_size: int
+    n_jobs: int
+    backend: str
+    partial: bool
+    status: str
+    message: str
+
+    @property
+    def runs(self) -> int:
+        """Number of completed runs."""
+        return int(self.run_index.size)
+
+    @property
+    def runs_per_second(self) -> float:
+        return self.runs / self.elapsed if self.elapsed > 0 else math.nan
+
+
+def monte_carlo(
+    scenario,
+    runs: int = 8000,
+    seed: int = 0,
+    *,
+    n_jobs: int = -1,
+    chunk_size: int | None = None,
+    backend: str | None = None,
+    scheduler=None,
+    progress=None,
+    cancel: threading.Event | None = None,
+    disturbance: str = "random",
+    analysis=None,
+    max_step: float = MAX_STEP,
+    history_points: int = 201,
+) -> MonteCarloResult:
+    """Simulate ``runs`` sampled members of the scenario's uncertainty set.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    runs : int
+        Number of runs, >= 1.
+    seed : int
+        Seed of the study (>= 0); the result does not depend on ``n_jobs`` or ``chunk_size``.
+    n_jobs : int
+        joblib workers (-1: all cores).
+    chunk_size : int, optional
+        Runs simulated together in one array (default: about two chunks per worker, between
+        50 and :data:`MAX_CHUNK` runs).
+    backend : {None, "loky", "threading", "dask"}
+        joblib backend (None: loky processes). "dask" runs the chunks on a dask.distributed
+        cluster: ``scheduler`` is its address (e.g. "tcp://10.0.0.5:8786") or a
+        ``distributed.Client``; without it the current default client is used.
+    progress : callable, optional
+        ``progress(done_runs, total_runs)``, called as chunks finish.
+    cancel : threading.Event, optional
+        Set it to stop between chunks; the result then holds the runs finished so far, with
+        ``partial=True``.
+    disturbance : {"random", "worst-case"}
+        Step gusts, or worst-case gusts (see the module docstring).
+    analysis : FormationAnalysis, optional
+        Worst-case mode: the IQC analysis whose worst-case disturbance drives a tenth of the
+        runs (computed with :func:`lfexplorer.analyze` if not given).
+    max_step : float
+        Largest RK4 step [s]; the step used is ``horizon / ceil(horizon / max_step)``.
+    history_points : int
+        Points of the coarse time grid of ``history`` (>= 2).
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
+    runs = integer_in_range("runs", runs, low=1)
+    seed = integer_in_range("seed", seed, low=0)
+    n_jobs = _check_jobs(n_jobs)
+    if chunk_size is not None:
+        chunk_size = integer_in_range("chunk_size", chunk_size, low=1)
+    if backend is not None:
+        choice("backend", backend, BACKENDS)
+    choice("disturbance", disturbance, DISTURBANCES)
+    history_points = integer_in_range("history_points", history_points, low=2)
+    step = grid_step(scenario.horizon, max_step)
+    steps = round(scenario.horizon / step)
+    stride = max(1, steps // (history_points - 1))
+
+    iqc_signal = None
+    if disturbance == "worst-case":
+        if analysis is None:
+            analysis = analyze(scenario)
+        iqc_signal = _iqc_forces(analysis, scenario.horizon, step)
+
+    workers = _worker_count(n_jobs, backend)
+    if chunk_size is None:
+        chunk_size = int(np.clip(math.ceil(runs / (2 * workers)), 50, MAX_CHUNK))
+    bounds = [(a, min(a + chunk_size, runs)) for a in range(0, runs, chunk_size)]
+    task = delayed(_simulate_chunk)
+    tasks = [
+        task(scenario, seed, a, b, runs, disturbance, iqc_signal, step, stride) for a, b in bounds
+    ]
+    start = time.perf_counter()
+    parts = _execute(tasks, n_jobs, backend, scheduler, progress, cancel, runs)
+    elapsed = time.perf_counter() - start
+    return _assemble(
+        scenario, seed, runs, disturbance, parts, elapsed, chunk_size, n_jobs, backend or "loky"
+    )
+
+
+def _check_jobs(n_jobs) -> int:
+    n_jobs = integer_in_range("n_jobs", n_jobs, low=-(2**31))
+    if n_jobs == 0:
+        raise ValueError("n_jobs must be >= 1 or negative (-1: all cores); got 0")
+    return n_jobs
+
+
+def _worker_count(n_jobs: int, backend) -> int:
+    if backend == "dask":
+        return 8
+    cores = os.cpu_count() or 1
+    return max(1, cores + 1 + n_jobs if n_jobs < 0 else n_jobs)
+
+
+def _iqc_forces(analysis, horizon: float, step: float):
+    """The analysis's worst-case disturbance as a zero-order hold on the step grid, with
+    exactly unit energy (None if the analysis has none)."""
+    signal = getattr(analysis.result, "worst_case_disturbance", None)
+    if signal is None:
+        return None
+    steps = round(horizon / step)
+    middles = (np.arange(steps) + 0.5) * step
+    forces = np.stack([np.interp(middles, signal.t, signal.d[:, i]) for i in range(2)], axis=1)
+    energy = float(np.sum(forces**2) * step)
+    return forces / math.sqrt(energy) if energy > 0 else None
+
+
+def _execute(tasks, n_jobs, backend, scheduler, progress, cancel, total):
+    parts = []
+    done = 0
+    if backend == "dask":
+        client, owned = _dask_client(scheduler)
+        context = client.as_current()
+        config = parallel_config(backend="dask")
+    else:
+        client, owned, context = None, False, None
+        config = parallel_config(backend=backend or "loky")
+    try:
+        if context is not None:
+            context.__enter__()
+        with config:
+            generator = Parallel(n_jobs=n_jobs, return_as="generator_unordered")(tasks)
+            try:
+                for part in generator:
+                    parts.append(part)
+                    done += part["run_index"].size
+                    if progress is not None:
+                        progress(done, total)
+                    if cancel is not None and cancel.is_set():
+                        break
+            finally:
+                generator.close()
+    finally:
+        if context is not None:
+            context.__exit__(None, None, None)
+        if owned:
+            client.close()
+    return parts
+
+
+def _dask_client(scheduler):
+    """``(client, owned)``: a Client for ``scheduler`` (address, Client or None)."""
+    try:
+        from distributed import Client, get_client  # noqa: PLC0415
+    except ImportError as error:
+        raise ImportError(
+            "backend='dask' needs dask.distributed: pip install 'lfexplorer[dask]'"
+        ) from error
+    if isinstance(scheduler, Client):
+        return scheduler, False
+    if scheduler is None:
+        try:
+            return get_client(), False
+        except ValueError as error:
+            raise ValueError(
+                "backend='dask' needs scheduler= (an address such as 'tcp://host:8786' or a "
+                "distributed.Client), or a running default client"
+            ) from error
+    if not isinstance(scheduler, str):
+        raise TypeError(
+            "scheduler must be an address string or a distributed.Client; "
+            f"got {type(scheduler).__name__}"
+        )
+    try:
+        return Client(scheduler, timeout=CONNECT_TIMEOUT), True
+    except (OSError, TimeoutError) as error:
+        raise ConnectionError(
+            f"could not reach the Dask scheduler at {scheduler!r} within {CONNECT_TIMEOUT:g} s "
+            f"({error})"
+        ) from error
+
+
+def draw_runs(scenario, seed: int, start: int, stop: int, *, step: float | None = None):
+    """The samples of runs ``start .. stop - 1``: ``(delays, leader, follower, gusts)`` with
+    ``gusts`` an array (runs, 3) of step-gust start [s], duration [s], direction [rad] on the
+    grid of ``step`` (default: the simulator's step for this horizon)."""
+    if step is None:
+        step = grid_step(scenario.horizon)
+    delays, leaders, followers, gusts = [], [], [], []
+    for run in range(start, stop):
+        rng = run_generator(seed, run)
+        delays.append(rng.uniform(0.0, scenario.max_delay))
+        leaders.append(sample_delta(rng, scenario.bound))
+        followers.append(sample_delta(rng, scenario.bound))
+        gusts.append(sample_gust(rng, scenario.horizon, step))
+    leader, follower = DeltaSamples.from_draws(leaders), DeltaSamples.from_draws(followers)
+    return np.array(delays), leader, follower, np.array(gusts).reshape(-1, 3)
+
+
+def step_forces(gusts: np.ndarray, horizon: float, step: float) -> np.ndarray:
+    """(runs, N, 2) wind forces [N] of unit-energy step gusts ``(start, duration, direction)``."""
+    steps = round(horizon / step)
+    forces = np.zeros((len(gusts), steps, 2))
+    for r, (start, duration, direction) in enumerate(gusts):
+        first = round(start / step)
+        count = round(duration / step)
+        amplitude = 1.0 / math.sqrt(count * step)
+        forces[r, first : first + count] = amplitude * np.array(
+            [math.cos(direction), math.sin(direction)]
+        )
+    return forces
+
+
+def _simulate_chunk(scenario, seed, start, stop, total, disturbance, iqc_signal, step, stride):
+    began = time.perf_counter()
+    delays, leader, follower, gusts = draw_runs(scenario, seed, start, stop, step=step)
+    count = stop - start
+    kind = np.zeros(count, dtype=int)
+    prediction = np.full(count, np.nan)
+    if disturbance == "random":
+        forces = step_forces(gusts, scenario.horizon, step)
+    else:
+        forces, prediction = member_worst_gusts(
+            scenario.linearize(), leader, follower, delays, horizon=scenario.horizon, step=step
+        )
+        kind[:] = 1
+        if iqc_signal is not None:
+            iqc_runs = np.arange(start, stop) < math.ceil(IQC_SHARE * total)
+            forces[iqc_runs] = iqc_signal
+            kind[iqc_runs] = 2
+            prediction[iqc_runs] = np.nan
+        gusts = np.full_like(gusts, np.nan)
+    simulated = simulate_batch(
+        scenario,
+        forces,
+        delays=delays,
+        leader=leader,
+        follower=follower,
+        step=step,
+        history_stride=stride,
+    )
+    return {
+        "run_index": np.arange(start, stop),
+        "deviation": simulated.final,
+        "times": simulated.times,
+        "history": np.linalg.norm(simulated.deviation, axis=2),
+        "delays": delays,
+        "leader": leader,
+        "follower": follower,
+        "gusts": gusts,
+        "kind": kind,
+        "prediction": prediction,
+        "elapsed": time.perf_counter() - began,
+    }
+
+
+def _assemble(scenario, seed, runs, disturbance, parts, elapsed, chunk_size, n_jobs, backend):
+    parts = sorted(parts, key=lambda p: int(p["run_index"][0]))
+    if parts:
+        index = np.concatenate([p["run_index"] for p in parts])
+        deviation = np.concatenate([p["deviation"] for p in parts])
+        times = parts[0]["times"]
+        history = np.concatenate([p["history"] for p in parts])
+        gusts = np.concatenate([p["gusts"] for p in parts])
+        samples = RunSamples(
+            np.concatenate([p["delays"] for p in parts]),
+            DeltaSamples.stack([p["leader"] for p in parts]),
+            DeltaSamples.stack([p["follower"] for p in parts]),
+            gusts[:, 0],
+            gusts[:, 1],
+            gusts[:, 2],
+            np.concatenate([p["kind"] for p in parts]),
+        )
+        prediction = np.concatenate([p["prediction"] for p in parts])
+    else:
+        index = np.zeros(0, dtype=int)
+        deviation, times, history = np.zeros((0, 2)), np.zeros(0), np.zeros((0, 0))
+        empty = DeltaSamples.from_draws([])
+        nothing = np.zeros(0)
+        samples = RunSamples(nothing, empty, empty, nothing, nothing, nothing, nothing.astype(int))
+        prediction = nothing
+    norms = np.linalg.norm(deviation, axis=1)
+    if norms.size:
+        worst = int(np.argmax(norms))
+        lower, worst_run = float(norms[worst]), int(index[worst])
+    else:
+        lower, worst_run = math.nan, -1
+    by_kind = {
+        GUST_KINDS[k]: float(norms[samples.gust_kind == k].max())
+        for k in range(len(GUST_KINDS))
+        if np.any(samples.gust_kind == k)
+    }
+    partial = index.size < runs
+    status = "cancelled" if partial else "complete"
+    if norms.size:
+        message = (
+            f"{index.size} of {runs} runs in {elapsed:.1f} s; largest ||delta_E(T)|| = "
+            f"{lower:.4f} m (run {worst_run})"
+        )
+    else:
+        message = f"cancelled before any of the {runs} runs finished"
+    if partial and norms.size:
+        message = "cancelled: " + message
+    return MonteCarloResult(
+        scenario=scenario,
+        seed=seed,
+        requested_runs=runs,
+        disturbance=disturbance,
+        deviation=deviation,
+        times=times,
+        history=history,
+        run_index=index,
+        samples=samples,
+        lower_bound=lower,
+        worst_run=worst_run,
+        lower_bound_by_kind=by_kind,
+        linear_prediction=prediction,
+        elapsed=elapsed,
+        chunk_elapsed=tuple(float(p["elapsed"]) for p in parts),
+        chunk_size=chunk_size,
+        n_jobs=n_jobs,
+        backend=backend,
+        partial=partial,
+        status=status,
+        message=message,
+    )

@@ -1,0 +1,145 @@
+r"""Random members of the uncertainty set, drawn like MATLAB's ``ultidyn`` / ``usample``.
+
+A sampled 4 x 4 uncertainty is ``Delta(s) = U diag(delta_1(s), ..., delta_4(s)) V^T`` with
+random orthogonal ``U``, ``V`` and scalar channels; ``order`` of them (1 to 3) are first order,
+
+.. math:: \delta_i(s) = \frac{\Delta_{\infty,i} s + a_i \Delta_{0,i}}{s + a_i},
+
+whose gain traces a circle over the real diameter ``[Delta_0, Delta_inf]`` as omega runs from 0 to
+infinity, so ``||delta_i||_inf = max(|Delta_0,i|, |Delta_inf,i|)`` exactly; the others are static.
+With ``U``, ``V`` orthogonal, ``||Delta(j w)|| = max_i |delta_i(j w)|``, and every channel is put
+at the bound: a dynamic one has one of its two gains at ``+-b`` and the other uniform in
+``[-b, b]``, a static one is ``+-b``. Hence
+``||Delta||_inf = b`` exactly, for every sample (the worst cases sit on the boundary).
+
+Every run draws from its own stream ``SeedSequence(seed, spawn_key=(run,))``, so a study's
+samples depend on neither the number of jobs nor the chunking.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import ortho_group
+
+#: Size of each vehicle's uncertainty (its four rotor commands).
+CHANNELS = 4
+#: Largest number of states of a sampled uncertainty (realizations are padded to this).
+MAX_ORDER = 3
+#: Range of the sampled pole magnitudes a_i [rad/s] (log-uniform).
+POLE_RANGE = (0.1, 50.0)
+#: Range of the sampled gust durations [s].
+GUST_DURATION = (0.2, 5.0)
+
+
+@dataclass(frozen=True, eq=False)
+class DeltaSamples:
+    """Sampled uncertainties of one vehicle for a batch of runs, as padded realizations.
+
+    Attributes
+    ----------
+    A : (runs, 3, 3) ndarray
+    B : (runs, 3, 4) ndarray
+    C : (runs, 4, 3) ndarray
+    D : (runs, 4, 4) ndarray
+        ``xi' = A xi + B v``, ``w = C xi + D v``; unused states have ``A = -1`` and no
+        coupling, so they stay at zero.
+    order : (runs,) ndarray of int
+        Number of states actually used (1 to 3).
+    poles : (runs, 3) ndarray
+        ``a_i`` [rad/s] of the dynamic channels (nan where unused).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    order: np.ndarray
+    poles: np.ndarray
+
+    @property
+    def runs(self) -> int:
+        return self.A.shape[0]
+
+    def frequency_response(self, omega: np.ndarray) -> np.ndarray:
+        """``Delta(j omega)`` for every run, shape (runs, len(omega), 4, 4)."""
+        omega = np.asarray(omega, dtype=float)
+        s = 1j * omega[None, :, None, None]
+        eye = np.eye(MAX_ORDER)
+        resolvent = np.linalg.inv(s * eye - self.A[:, None])  # (runs, freq, 3, 3)
+        return self.C[:, None] @ resolvent @ self.B[:, None] + self.D[:, None]
+
+    @classmethod
+    def stack(cls, samples: list[DeltaSamples]) -> DeltaSamples:
+        """Concatenate batches (an empty list gives zero runs)."""
+        if not samples:
+            return cls.from_draws([])
+        return cls(*(np.concatenate([getattr(s, f) for s in samples]) for f in _FIELDS))
+
+    @classmethod
+    def from_draws(cls, draws: list[tuple]) -> DeltaSamples:
+        """Batch of the per-run tuples returned by :func:`sample_delta`."""
+        if not draws:
+            m, c = MAX_ORDER, CHANNELS
+            shapes = ((0, m, m), (0, m, c), (0, c, m), (0, c, c))
+            return cls(*(np.zeros(s) for s in shapes), np.zeros(0, int), np.zeros((0, m)))
+        return cls(*(np.array([draw[i] for draw in draws]) for i in range(len(_FIELDS))))
+
+    def take(self, index) -> DeltaSamples:
+        return DeltaSamples(*(getattr(self, f)[index] for f in _FIELDS))
+
+
+_FIELDS = ("A", "B", "C", "D", "order", "poles")
+
+
+def run_generator(seed: int, run: int) -> np.random.Generator:
+    """The random stream of run ``run`` of the study with ``seed``."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run,)))
+
+
+def sample_delta(rng: np.random.Generator, bound: float, order: int | None = None):
+    """One 4 x 4 uncertainty with ``||Delta||_inf = bound``; returns the padded
+    ``(A, B, C, D, order, poles)`` of :class:`DeltaSamples` for one run."""
+    if order is None:
+        order = int(rng.integers(1, MAX_ORDER + 1))
+    U = ortho_group.rvs(CHANNELS, random_state=rng)
+    V = ortho_group.rvs(CHANNELS, random_state=rng)
+    at_bound = rng.choice([-1.0, 1.0], size=CHANNELS)
+    inside = rng.uniform(-1.0, 1.0, size=CHANNELS)
+    which = rng.integers(0, 2, size=CHANNELS)  # which of the two gains sits at the bound
+    gain_zero = bound * np.where(which == 0, at_bound, inside)
+    gain_inf = bound * np.where(which == 0, inside, at_bound)
+    poles = np.exp(rng.uniform(*np.log(POLE_RANGE), size=order))
+    A = -np.eye(MAX_ORDER)
+    B = np.zeros((MAX_ORDER, CHANNELS))
+    C = np.zeros((CHANNELS, MAX_ORDER))
+    static = bound * at_bound  # order-0 channels: delta_i = +-b
+    static[:order] = gain_inf[:order]
+    for i in range(order):
+        # delta_i = Delta_inf + (Delta_0 - Delta_inf) a / (s + a) on channel i of V^T v.
+        A[i, i] = -poles[i]
+        B[i] = poles[i] * V[:, i]
+        C[:, i] = (gain_zero[i] - gain_inf[i]) * U[:, i]
+    D = (U * static) @ V.T
+    padded = np.full(MAX_ORDER, np.nan)
+    padded[:order] = poles
+    return A, B, C, D, order, padded
+
+
+def sample_deltas(rngs, bound: float) -> DeltaSamples:
+    """One uncertainty per generator in ``rngs``."""
+    return DeltaSamples.from_draws([sample_delta(rng, bound) for rng in rngs])
+
+
+def sample_gust(rng: np.random.Generator, horizon: float, step: float):
+    """A step gust on the simulation grid: ``(start, duration, direction)`` with start and
+    duration whole multiples of ``step`` [s] (so the force never jumps inside a step), the
+    duration uniform in :data:`GUST_DURATION` (capped at the horizon) and the direction
+    uniform in [0, 2 pi). Its amplitude ``1 / sqrt(duration)`` makes ``||d||_2 = 1``."""
+    steps = round(horizon / step)
+    low = max(1, round(GUST_DURATION[0] / step))
+    high = max(low, min(steps, round(GUST_DURATION[1] / step)))
+    duration = int(rng.integers(low, high + 1))
+    start = int(rng.integers(0, steps - duration + 1))
+    return start * step, duration * step, float(rng.uniform(0.0, 2.0 * np.pi))
