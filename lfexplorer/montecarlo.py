@@ -146,6 +146,7 @@ def monte_carlo(
     scheduler=None,
     progress=None,
     cancel: threading.Event | None = None,
+    on_partial=None,
     disturbance: str = "random",
     analysis=None,
     max_step: float = MAX_STEP,
@@ -174,6 +175,9 @@ def monte_carlo(
     cancel : threading.Event, optional
         Set it to stop between chunks; the result then holds the runs finished so far, with
         ``partial=True``.
+    on_partial : callable, optional
+        ``on_partial(result)`` after each chunk with a :class:`MonteCarloResult` of every run
+        finished so far (e.g. to draw a growing scatter).
     disturbance : {"random", "worst-case"}
         Step gusts, or worst-case gusts (see the module docstring).
     analysis : FormationAnalysis, optional
@@ -214,11 +218,18 @@ def monte_carlo(
         task(scenario, seed, a, b, runs, disturbance, iqc_signal, step, stride) for a, b in bounds
     ]
     start = time.perf_counter()
-    parts = _execute(tasks, n_jobs, backend, scheduler, progress, cancel, runs)
-    elapsed = time.perf_counter() - start
-    return _assemble(
-        scenario, seed, runs, disturbance, parts, elapsed, chunk_size, n_jobs, backend or "loky"
-    )
+
+    def assemble(parts):
+        elapsed = time.perf_counter() - start
+        options = (chunk_size, n_jobs, backend or "loky")
+        return _assemble(scenario, seed, runs, disturbance, parts, elapsed, *options)
+
+    def report(parts):
+        if on_partial is not None:
+            on_partial(assemble(parts))
+
+    parts = _execute(tasks, n_jobs, backend, scheduler, progress, cancel, runs, report)
+    return assemble(parts)
 
 
 def _check_jobs(n_jobs) -> int:
@@ -248,7 +259,7 @@ def _iqc_forces(analysis, horizon: float, step: float):
     return forces / math.sqrt(energy) if energy > 0 else None
 
 
-def _execute(tasks, n_jobs, backend, scheduler, progress, cancel, total):
+def _execute(tasks, n_jobs, backend, scheduler, progress, cancel, total, report):
     parts = []
     done = 0
     if backend == "dask":
@@ -269,6 +280,7 @@ def _execute(tasks, n_jobs, backend, scheduler, progress, cancel, total):
                     done += part["run_index"].size
                     if progress is not None:
                         progress(done, total)
+                    report(parts)
                     if cancel is not None and cancel.is_set():
                         break
             finally:

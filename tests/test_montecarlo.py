@@ -153,12 +153,21 @@ def test_same_seed_same_result_whatever_jobs_and_chunks(study):
     np.testing.assert_allclose(threads.deviation, study.deviation, rtol=0, atol=1e-12)
 
 
-def test_progress_is_reported_as_chunks_finish():
-    calls = []
-    lf.monte_carlo(
-        SCENARIO, runs=30, seed=1, n_jobs=1, chunk_size=10, progress=lambda d, t: calls.append(d)
+def test_progress_and_partial_results_are_reported_as_chunks_finish():
+    calls, partial = [], []
+    final = lf.monte_carlo(
+        SCENARIO,
+        runs=30,
+        seed=1,
+        n_jobs=1,
+        chunk_size=10,
+        progress=lambda d, t: calls.append((d, t)),
+        on_partial=partial.append,
     )
-    assert calls == [10, 20, 30]
+    assert calls == [(10, 30), (20, 30), (30, 30)]
+    assert [p.runs for p in partial] == [10, 20, 30]
+    assert partial[0].partial and not partial[-1].partial
+    np.testing.assert_array_equal(partial[-1].deviation, final.deviation)
 
 
 def test_cancel_returns_the_partial_result():
