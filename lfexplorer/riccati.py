@@ -179,7 +179,8 @@ def solve_rde(
     # Linear part (G dropped): P_L(s + h) = E^T P E + W, E = e^{F h}, W its Gramian term.
     # Van Loan: expm([[-F^T, Q], [0, F]] h) = [[., V], [0, E]], W = E^T V.
     E = linear[n:, n:]
-    W = E.T @ linear[:n, n:]
+    with np.errstate(all="ignore"):  # non-finite entries fail the checks below (escape)
+        W = E.T @ linear[:n, n:]
     W = 0.5 * (W + W.T)
     Phi_left, Phi_right = Phi[:, :n], Phi[:, n:]
     scale = data.scale

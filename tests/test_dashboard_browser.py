@@ -20,7 +20,7 @@ from playwright.sync_api import sync_playwright
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "artifacts"
 CHROMIUM = "/usr/bin/chromium"
-UPPER = re.compile(r"Upper bound \(guaranteed\)\s*([0-9.]+) m")
+UPPER = re.compile(r"Upper bound \(guaranteed\)\s*(?:previous )?([0-9.]+) m")
 RUNS = re.compile(r"runs\s*(\d+) of (\d+)")
 
 
@@ -103,9 +103,8 @@ def test_dashboard_in_a_real_browser(server):
             _wait_for(page, lambda t: (m := UPPER.search(t)) and m.group(1), 240, "bound")
         )
         _wait_for(page, lambda t: (m := RUNS.search(t)) and m.group(1) == m.group(2), 240, "runs")
-        # Both plots are drawn (Bokeh canvases), with the runs in them.
-        page.wait_for_function("() => document.querySelectorAll('*').length > 0", timeout=10_000)
-        assert page.locator(".bk-Canvas, canvas").count() >= 2
+        # Both plots are drawn: one Bokeh canvas each (the screenshot shows their content).
+        assert page.locator("canvas").count() >= 2
         page.screenshot(path=str(ARTIFACTS / "dashboard.png"), full_page=True)
 
         # Move the uncertainty-bound slider one step to the right with the keyboard.
@@ -113,22 +112,23 @@ def test_dashboard_in_a_real_browser(server):
         handle.focus()
         moved = time.perf_counter()
         handle.press("ArrowRight")
-        second = float(
-            _wait_for(
-                page,
-                lambda t: (
-                    (m := UPPER.search(t))
-                    and "computing" not in t
-                    and abs(float(m.group(1)) - first) > 5e-4
-                    and m.group(1)
-                ),
-                300,
-                "the new bound",
-            )
-        )
-        bound_seconds = time.perf_counter() - moved
-        _wait_for(page, lambda t: (m := RUNS.search(t)) and m.group(1) == m.group(2), 300, "runs")
-        study_seconds = time.perf_counter() - moved
+        bound_seconds = study_seconds = second = None
+        restarted = False
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and (bound_seconds is None or study_seconds is None):
+            text = _summary(page)
+            upper, runs = UPPER.search(text), RUNS.search(text)
+            now = time.perf_counter() - moved
+            changed = upper and abs(float(upper.group(1)) - first) > 5e-4
+            if bound_seconds is None and changed and "computing" not in text:
+                bound_seconds, second = now, float(upper.group(1))
+            if runs and runs.group(1) != runs.group(2):
+                restarted = True  # the new study has begun (its counter was reset)
+            if study_seconds is None and restarted and runs and runs.group(1) == runs.group(2):
+                study_seconds = now
+            time.sleep(0.1)
+        assert bound_seconds is not None, f"no new bound; summary: {_summary(page)!r}"
+        assert study_seconds is not None, f"the study did not finish; summary: {_summary(page)!r}"
         page.screenshot(path=str(ARTIFACTS / "dashboard-after-slider.png"), full_page=True)
         browser.close()
     (ARTIFACTS / "dashboard-timing.txt").write_text(

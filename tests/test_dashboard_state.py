@@ -20,7 +20,7 @@ def state():
     created = []
 
     def make(**options):
-        s = DashboardState(n_jobs=1, **{**FAST, **options})
+        s = DashboardState(**{**FAST, **options})
         created.append(s)
         return s
 
@@ -86,6 +86,15 @@ def test_superseded_monte_carlo_is_cancelled(state, monkeypatch):
     assert finished[0].runs < 2000
     assert not finished[-1].partial and s.study is finished[-1]
     assert s.study.seed == 1
+
+
+def test_a_value_sent_back_rounded_starts_nothing(state):
+    s = state()
+    generation = s.generation
+    s.k_omega = 0.30000000000000004  # what a slider with step 0.05 may send for 0.3
+    assert s.generation == generation
+    s.k_omega = 0.35
+    assert s.generation == generation + 1
 
 
 def test_bad_values_cannot_be_entered(state):

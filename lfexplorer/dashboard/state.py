@@ -48,8 +48,9 @@ class DashboardState(param.Parameterized):
     Results: ``analysis`` (FormationAnalysis or None), ``study`` (MonteCarloResult, partial
     while it runs, or None), ``mc_done``/``mc_total`` for the progress bar, and messages.
 
-    ``n_jobs`` (keyword) sets the Monte-Carlo workers; the default 1 leaves the other core of
-    a laptop to the IQC analysis, which runs at the same time.
+    ``n_jobs`` (keyword) sets the Monte-Carlo worker processes (default 2). They are
+    processes, not threads, so that the study does not compete with the IQC analysis (a
+    thread of this process) for the GIL.
     """
 
     bound = param.Number(0.2, bounds=SCENARIO_RANGES["bound"][0], inclusive_bounds=(True, False))
@@ -74,7 +75,7 @@ class DashboardState(param.Parameterized):
     generation = param.Integer(0)
     analysis_seconds = param.Number(math.nan, doc="wall time until the bound appeared [s]")
 
-    def __init__(self, *, n_jobs: int = 1, autostart: bool = True, **params):
+    def __init__(self, *, n_jobs: int = 2, autostart: bool = True, **params):
         super().__init__(**params)
         self.n_jobs = n_jobs
         self._lock = threading.Lock()
@@ -82,6 +83,7 @@ class DashboardState(param.Parameterized):
         self._analysis_pool = ThreadPoolExecutor(1, thread_name_prefix="lfexplorer-iqc")
         self._mc_pool = ThreadPoolExecutor(1, thread_name_prefix="lfexplorer-mc")
         self._warm = None
+        self._key = None
         if autostart:
             self.restart()
 
@@ -93,7 +95,15 @@ class DashboardState(param.Parameterized):
 
     @param.depends(*SCENARIO_RANGES, "runs", "seed", watch=True)
     def restart(self):
-        """Start a new generation: cancel the running study, start analysis and study."""
+        """Start a new generation: cancel the running study, start analysis and study.
+
+        Nothing happens if the values did not really change (widgets may send a value back
+        rounded to their step, e.g. 0.30000000000000004 for 0.3)."""
+        key = tuple(round(float(getattr(self, name)), 9) for name in SCENARIO_RANGES)
+        key += (self.runs, self.seed)
+        if key == self._key:
+            return
+        self._key = key
         with self._lock:
             self._cancel.set()
             self._cancel = cancel = threading.Event()
@@ -116,6 +126,7 @@ class DashboardState(param.Parameterized):
             error="",
             analysis_running=True,
             mc_running=True,
+            study=None,  # a lower bound of another scenario must not be shown as this one's
             mc_done=0,
             mc_total=self.runs,
             analysis_message="computing the guaranteed bound ...",
@@ -192,7 +203,7 @@ class DashboardState(param.Parameterized):
                 runs=self.runs,
                 seed=self.seed,
                 n_jobs=self.n_jobs,
-                chunk_size=max(50, min(500, math.ceil(self.runs / 8))),
+                chunk_size=max(100, min(500, math.ceil(self.runs / 4))),
                 progress=progress,
                 cancel=cancel,
                 on_partial=partial,
@@ -225,16 +236,19 @@ class DashboardState(param.Parameterized):
         analysis, study = self.analysis, self.study
         upper = analysis.gamma if analysis is not None else math.nan
         lower = study.lower_bound if study is not None and study.runs else math.nan
-        gap = (upper - lower) / upper if math.isfinite(upper) and math.isfinite(lower) else math.nan
+        current = not self.analysis_running  # else `analysis` is the previous scenario's
+        both = current and math.isfinite(upper) and math.isfinite(lower)
+        gap = (upper - lower) / upper if both else math.nan
+        shown = _metres(upper, analysis)
         return {
-            "upper": _metres(upper, analysis),
+            "upper": shown if current or analysis is None else f"previous {shown}",
             "lower": "..." if math.isnan(lower) else f"{lower:.3f} m",
             "gap": "-" if math.isnan(gap) else f"{100 * gap:.1f} %",
             "iqc_time": "-" if analysis is None else f"{analysis.elapsed:.1f} s",
             "mc_time": "-" if study is None else f"{study.elapsed:.1f} s",
-            "runs": "-" if study is None else f"{study.runs} of {study.requested_runs}",
+            "runs": f"{self.mc_done} of {self.mc_total}",
             "status": analysis.status.value if analysis is not None else "",
-            "consistent": not (math.isfinite(upper) and math.isfinite(lower) and lower > upper),
+            "consistent": not (both and lower > upper),
         }
 
 
