@@ -46,6 +46,8 @@ NULL_STEP_SHRINK = 0.8
 CUT_SUBSTEPS = 4
 #: Trust-region radius (relative to each entry's size) of a warm-started cutting-plane run.
 WARM_RADIUS = 0.1
+#: Times the trust region is reset after it collapsed, before the optimizer gives up.
+RESTARTS = 2
 
 
 class Status(StrEnum):
@@ -390,7 +392,14 @@ def _worst_case_gain(
         if disturbance and not reduced.blocks and measure == "terminal":
             signal = _nominal_disturbance(reduced, horizon)
     status, message = _status(
-        best, converged, reduced, horizon, max_evaluations, outer.start_failure
+        best,
+        converged,
+        reduced,
+        horizon,
+        max_evaluations,
+        outer.start_failure,
+        stalled=outer.stalled,
+        evaluations=outer.evaluations,
     )
     return WorstCaseGainResult(
         gamma=gamma,
@@ -431,6 +440,7 @@ class _Outer:
         self.best_matrices = coordinates.matrices(np.zeros(coordinates.dimension))
         self.best = _Evaluation(math.inf, math.nan, "unstable")
         self.evaluations = 0
+        self.stalled = False
 
     # Evaluations -----------------------------------------------------------------------------
     def evaluate_matrices(self, matrices, *, lower: float = 0.0) -> float:
@@ -631,6 +641,7 @@ class _Outer:
         """
         model = self.model
         expansions = 0
+        restarts = 0
         for _ in range(budget):
             p_best = self.raw.from_matrices(self.best_matrices)
             proposal = model.propose(p_best)
@@ -656,7 +667,12 @@ class _Outer:
             else:
                 model.radius *= NULL_STEP_SHRINK
                 if model.radius < 1e-4:
-                    return False  # stalled: no longer improving, but not proven optimal
+                    if restarts < RESTARTS:
+                        restarts += 1
+                        model.radius = 1.0
+                        continue
+                    self.stalled = True  # no longer improving, but not proven optimal
+                    return False
         return False
 
     def evaluate_level(self, matrices, level: float) -> bool:
@@ -858,12 +874,21 @@ def _status(
     horizon: float,
     budget: int,
     start_failure: str | None = None,
+    *,
+    stalled: bool = False,
+    evaluations: int = 0,
 ):
     blocks = "; ".join(b.describe() for b in system.blocks) or "no uncertainty"
     if math.isfinite(best.upper):
         if converged:
             return Status.BOUNDED, (
                 f"worst-case gain <= {best.upper:.6g} over T = {horizon:g} s ({blocks})"
+            )
+        if stalled:
+            return Status.STOPPED_EARLY, (
+                f"the multiplier optimizer stalled after {evaluations} evaluations (no more "
+                f"progress, convergence test not met); {best.upper:.6g} is a valid bound but may "
+                "be loose: try initial_multipliers= from a nearby case or another optimizer"
             )
         return Status.STOPPED_EARLY, (
             f"the multiplier optimizer stopped before its convergence test was met (budget "
