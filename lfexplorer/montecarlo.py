@@ -17,6 +17,7 @@ towards the upper bound.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import threading
@@ -262,34 +263,23 @@ def _iqc_forces(analysis, horizon: float, step: float):
 def _execute(tasks, n_jobs, backend, scheduler, progress, cancel, total, report):
     parts = []
     done = 0
-    if backend == "dask":
-        client, owned = _dask_client(scheduler)
-        context = client.as_current()
-        config = parallel_config(backend="dask")
-    else:
-        client, owned, context = None, False, None
-        config = parallel_config(backend=backend or "loky")
-    try:
-        if context is not None:
-            context.__enter__()
-        with config:
-            generator = Parallel(n_jobs=n_jobs, return_as="generator_unordered")(tasks)
-            try:
-                for part in generator:
-                    parts.append(part)
-                    done += part["run_index"].size
-                    if progress is not None:
-                        progress(done, total)
-                    report(parts)
-                    if cancel is not None and cancel.is_set():
-                        break
-            finally:
-                generator.close()
-    finally:
-        if context is not None:
-            context.__exit__(None, None, None)
-        if owned:
-            client.close()
+    with contextlib.ExitStack() as stack:
+        if backend == "dask":
+            client, owned = _dask_client(scheduler)
+            if owned:
+                stack.callback(client.close)
+            stack.enter_context(client.as_current())
+        stack.enter_context(parallel_config(backend=backend or "loky"))
+        generator = Parallel(n_jobs=n_jobs, return_as="generator_unordered")(tasks)
+        stack.callback(generator.close)
+        for part in generator:
+            parts.append(part)
+            done += part["run_index"].size
+            if progress is not None:
+                progress(done, total)
+            report(parts)
+            if cancel is not None and cancel.is_set():
+                break
     return parts
 
 

@@ -67,6 +67,14 @@ def server():
     process.wait(timeout=20)
 
 
+def _launch(playwright):
+    """Headless Debian Chromium (no background networking: this machine's network is closed)."""
+    return playwright.chromium.launch(
+        executable_path=CHROMIUM,
+        args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
+    )
+
+
 def _summary(page) -> str:
     # Panel renders the Markdown inside a shadow root; Playwright's CSS locators pierce it.
     table = page.locator(".lf-summary table")
@@ -89,10 +97,7 @@ def test_dashboard_in_a_real_browser(server):
     ARTIFACTS.mkdir(exist_ok=True)
     errors = []
     with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(
-            executable_path=CHROMIUM,
-            args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
-        )
+        browser = _launch(playwright)
         page = browser.new_page(viewport={"width": 1500, "height": 1000})
         page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
         page.on("pageerror", lambda e: errors.append(str(e)))
@@ -157,10 +162,7 @@ def test_downloaded_report_opens_offline():
     path.write_text(html, encoding="utf-8")
     requests = []
     with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(
-            executable_path=CHROMIUM,
-            args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
-        )
+        browser = _launch(playwright)
         page = browser.new_page(viewport={"width": 1300, "height": 900})
 
         def block(route):

@@ -73,17 +73,17 @@ def _lti(deltas, run):
     )
 
 
+def _simulate_steps(gusts, delays, leader, follower):
+    """The batched simulator on the members' step gusts."""
+    forces = step_forces(gusts, SCENARIO.horizon, STEP)
+    return simulate_batch(SCENARIO, forces, delays=delays, leader=leader, follower=follower)
+
+
 def test_batched_simulator_matches_reference_with_delays():
     delays, leader, follower, gusts = draw_runs(SCENARIO, 1, 0, 5)
     delays[0] = 0.0  # include the undelayed case and the largest delay
     delays[1] = SCENARIO.max_delay
-    batch = simulate_batch(
-        SCENARIO,
-        step_forces(gusts, SCENARIO.horizon, STEP),
-        delays=delays,
-        leader=leader,
-        follower=follower,
-    )
+    batch = _simulate_steps(gusts, delays, leader, follower)
     for run in range(5):
         start, duration, direction = gusts[run]
         reference = simulate(
@@ -103,7 +103,7 @@ def test_batched_simulator_matches_reference_with_delays():
 
 
 def test_member_worst_gust_is_unit_energy_and_predicts_the_nonlinear_run():
-    delays, leader, follower, _ = draw_runs(SCENARIO, 2, 0, 4)
+    delays, leader, follower, gusts = draw_runs(SCENARIO, 2, 0, 4)
     forces, gains = member_worst_gusts(
         SCENARIO.linearize(), leader, follower, delays, horizon=SCENARIO.horizon, step=STEP
     )
@@ -113,14 +113,7 @@ def test_member_worst_gust_is_unit_energy_and_predicts_the_nonlinear_run():
     # Unit-energy gusts move the vehicles little: the linear prediction holds to a few %.
     np.testing.assert_allclose(nonlinear, gains, rtol=0.05)
     # A worst-case gust beats random step gusts on the same members.
-    _, _, _, gusts = draw_runs(SCENARIO, 2, 0, 4)
-    steps = simulate_batch(
-        SCENARIO,
-        step_forces(gusts, SCENARIO.horizon, STEP),
-        delays=delays,
-        leader=leader,
-        follower=follower,
-    )
+    steps = _simulate_steps(gusts, delays, leader, follower)
     assert np.all(nonlinear >= np.linalg.norm(steps.final, axis=1))
 
 
