@@ -2,17 +2,12 @@
 
 from __future__ import annotations
 
-import base64
 import io
 import math
-import re
-from pathlib import Path
 
 import panel as pn
-from bokeh.resources import INLINE
-from panel.io.resources import set_resource_mode
 
-from .. import plots
+from .. import plots, report
 from .state import SCENARIO_RANGES, DashboardState
 
 pn.extension(notifications=False)
@@ -150,58 +145,23 @@ class Plots(pn.viewable.Viewer):
         return pn.Row(self._scatter, self._histories, sizing_mode="stretch_width")
 
 
-def report_layout(state: DashboardState):
-    """A widget-free layout of the current state, for the HTML export."""
-    upper = _upper(state)
-    scenario_rows = "\n".join(
-        f"| {_label(name)} | {getattr(state, name):g} |" for name in SCENARIO_RANGES
-    )
-    numbers = state.summary()
-    text = (
-        "# lfexplorer report\n\n"
-        f"| quantity | value |\n|---|---|\n{scenario_rows}\n"
-        f"| Monte-Carlo runs, seed | {state.runs}, {state.seed} |\n"
-        f"| **upper bound** (guaranteed) | **{numbers['upper']}** |\n"
-        f"| **lower bound** (Monte-Carlo) | {numbers['lower']} |\n"
-        f"| gap | {numbers['gap']} |\n"
-        f"| IQC time / Monte-Carlo time | {numbers['iqc_time']} / {numbers['mc_time']} |\n\n"
-        f"IQC: {state.analysis_message}\n\nMonte-Carlo: {state.mc_message}\n"
-    )
-    return pn.Column(
-        pn.pane.Markdown(text, sizing_mode="stretch_width"),
-        pn.Row(
-            pn.pane.HoloViews(plots.deviation_scatter(state.study, upper)),
-            pn.pane.HoloViews(plots.deviation_histories(state.study, upper), width=620),
-        ),
-    )
-
-
 def report_html(state: DashboardState) -> str:
-    """The standalone HTML report (all JavaScript and CSS inline: opens offline)."""
-    buffer = io.StringIO()
-    with set_resource_mode("inline"):
-        report_layout(state).save(buffer, resources=INLINE, title="lfexplorer report")
-    return _inline_panel_stylesheets(buffer.getvalue())
-
-
-_PANEL_CDN = re.compile(
-    r"https://cdn\.holoviz\.org/panel/[^/\"']+/dist/([^\"'?\s]+)(\?v=[^\"'\s]*)?"
-)
-
-
-def _inline_panel_stylesheets(html: str) -> str:
-    """Replace the links to Panel's CDN that ``save`` leaves in the document (Panel issues
-    #6759, #7073) by ``data:`` URIs of the same files shipped with the installed Panel."""
-    dist = Path(pn.__file__).parent / "dist"
-
-    def local(match):
-        path = dist / match.group(1)
-        if not path.is_file():
-            return match.group(0)
-        encoded = base64.b64encode(path.read_bytes()).decode("ascii")
-        return f"data:text/css;base64,{encoded}"
-
-    return _PANEL_CDN.sub(local, html)
+    """The standalone HTML report of the current state (:func:`lfexplorer.report.report_html`)."""
+    try:
+        scenario = state.scenario()
+    except (TypeError, ValueError):
+        scenario = None
+    notes = [f"IQC: {state.analysis_message}", f"Monte-Carlo: {state.mc_message}"]
+    if state.error:
+        notes.append(state.error)
+    if state.analysis_running:
+        notes.append("A new upper bound was being computed when the report was saved.")
+    return report.report_html(
+        scenario,
+        analysis=state.analysis,
+        studies=[state.study] if state.study is not None else [],
+        notes=[n for n in notes if n.split(": ", 1)[-1]],
+    )
 
 
 class Dashboard(pn.viewable.Viewer):

@@ -1,0 +1,195 @@
+"""Results as plain data, shared by the command line and the HTML report (no Panel, no plots).
+
+* :data:`SCENARIO_FIELDS` — unit and meaning of each :class:`~lfexplorer.Scenario` field;
+  :func:`scenario_fields` lists every field with a plain type (new fields appear with a
+  generic description until they get a row here).
+* :func:`multiplier_summaries` — the certificate's multipliers: shape, eigenvalue range, matrix.
+* :func:`analysis_record`, :func:`monte_carlo_record` — JSON-ready dicts (non-finite -> None).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scenario import Scenario
+from .uncertainty import DELAY_COVERS
+
+
+@dataclass(frozen=True)
+class FieldInfo:
+    """What a scenario field means: ``unit`` ("" if dimensionless), ``text``, ``choices``."""
+
+    unit: str
+    text: str
+    choices: tuple[str, ...] = ()
+
+
+SCENARIO_FIELDS = {
+    "bound": FieldInfo(
+        "", "relative dynamic uncertainty ||Delta_i||_inf of each vehicle, in [0, 1)"
+    ),
+    "max_delay": FieldInfo("s", "largest link delay tau_max, >= 0"),
+    "horizon": FieldInfo("s", "mission length T, > 0"),
+    "separation": FieldInfo("m", "formation distance d_ref, > 0"),
+    "bearing_deg": FieldInfo("deg", "formation bearing phi_ref, in (-90, 90)"),
+    "k_v": FieldInfo("1/s", "formation gain from the forward error to the speed, >= 0"),
+    "k_omega": FieldInfo(
+        "rad/(s m)", "formation gain from the lateral error to the yaw rate, >= 0"
+    ),
+    "speed": FieldInfo("m/s", "formation speed, > 0"),
+    "altitude": FieldInfo("m", "flight altitude"),
+    "basis_order": FieldInfo("", "IQC basis order of each vehicle's uncertainty, 0 to 6"),
+    "basis_pole": FieldInfo("rad/s", "IQC basis pole of each vehicle's uncertainty, < 0"),
+    "delay_cover": FieldInfo("", "magnitude cover of the delay in the IQC", DELAY_COVERS),
+    "delay_basis_order": FieldInfo("", "IQC basis order of the delay, 0 to 6"),
+    "delay_basis_pole": FieldInfo(
+        "rad/s", "IQC basis pole of the delay, < 0; auto: -1/tau_max clipped to [-10, -0.5]"
+    ),
+    "nonexpansive": FieldInfo("", "also use the delay's non-expansiveness IQC"),
+    "vehicles": FieldInfo("", "number of vehicles N, the leader included"),
+    "topology": FieldInfo("", "who follows whom: chain or star"),
+    "observed": FieldInfo("", "the follower (1 .. N-1) whose deviation is bounded; auto: the last"),
+}
+
+_PLAIN = (bool, int, float, str)
+
+
+@dataclass(frozen=True)
+class ScenarioField:
+    """A scenario field of a plain type: ``kind`` is bool, int, float or str."""
+
+    name: str
+    kind: type
+    optional: bool
+    default: object
+    info: FieldInfo
+
+
+def scenario_fields() -> list[ScenarioField]:
+    """Every field of :class:`~lfexplorer.Scenario` whose type is a plain value (or None)."""
+    hints = typing.get_type_hints(Scenario)
+    defaults = Scenario()
+    fields = []
+    for field in dataclasses.fields(Scenario):
+        kind, optional = _plain_type(hints[field.name])
+        if kind is None:
+            continue
+        info = SCENARIO_FIELDS.get(field.name, FieldInfo("", f"Scenario.{field.name}"))
+        fields.append(
+            ScenarioField(field.name, kind, optional, getattr(defaults, field.name), info)
+        )
+    return fields
+
+
+def _plain_type(hint):
+    if hint in _PLAIN:
+        return hint, False
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+        members = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(members) == 1 and members[0] in _PLAIN:
+            return members[0], True
+    return None, False
+
+
+def label(name: str) -> str:
+    """``"horizon [s]"``: a field's name with its unit."""
+    info = SCENARIO_FIELDS.get(name)
+    return f"{name} [{info.unit}]" if info and info.unit else name
+
+
+@dataclass(frozen=True, eq=False)
+class MultiplierSummary:
+    """One multiplier parameter matrix of the certificate (PSD by construction)."""
+
+    label: str
+    matrix: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(self.matrix.shape)
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        symmetric = 0.5 * (self.matrix + self.matrix.T)
+        return np.linalg.eigvalsh(symmetric)
+
+
+def multiplier_summaries(result) -> list[MultiplierSummary]:
+    """The multipliers of a :class:`~lfexplorer.WorstCaseGainResult`, in its order."""
+    return [
+        MultiplierSummary(name, np.atleast_2d(np.asarray(matrix, dtype=float)))
+        for name, matrix in result.multipliers.items()
+    ]
+
+
+def finite(value) -> float | None:
+    """``float(value)``, or None for nan and inf (JSON has neither)."""
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def accuracy(result) -> float:
+    """``gamma / lower_gamma - 1``: how far the bound is from the multipliers' own optimum."""
+    if math.isfinite(result.gamma) and math.isfinite(result.lower_gamma) and result.lower_gamma:
+        return result.gamma / result.lower_gamma - 1.0
+    return math.nan
+
+
+def analysis_record(analysis) -> dict:
+    """A :class:`~lfexplorer.FormationAnalysis` as a JSON-ready dict (bound in m, times in s)."""
+    result = analysis.result
+    return {
+        "scenario": dataclasses.asdict(analysis.scenario),
+        "upper_bound_m": finite(analysis.gamma),
+        "status": analysis.status.value,
+        "message": analysis.message,
+        "nominal_gain_m": finite(result.nominal_gamma),
+        "lower_gamma_m": finite(result.lower_gamma),
+        "relative_accuracy": finite(accuracy(result)),
+        "elapsed_s": analysis.elapsed,
+        "riccati_solves": result.riccati_solves,
+        "evaluations": result.evaluations,
+        "states": result.states,
+        "multipliers": [
+            {
+                "label": m.label,
+                "shape": list(m.shape),
+                "eigenvalues": m.eigenvalues.tolist(),
+                "matrix": m.matrix.tolist(),
+            }
+            for m in multiplier_summaries(result)
+        ],
+    }
+
+
+def monte_carlo_record(study) -> dict:
+    """A :class:`~lfexplorer.MonteCarloResult` as a JSON-ready dict (lengths in m)."""
+    return {
+        "disturbance": study.disturbance,
+        "runs": study.runs,
+        "requested_runs": study.requested_runs,
+        "seed": study.seed,
+        "lower_bound_m": finite(study.lower_bound),
+        "worst_run": study.worst_run,
+        "lower_bound_by_kind_m": {k: finite(v) for k, v in study.lower_bound_by_kind.items()},
+        "elapsed_s": study.elapsed,
+        "runs_per_second": finite(study.runs_per_second),
+        "n_jobs": study.n_jobs,
+        "backend": study.backend,
+        "chunk_size": study.chunk_size,
+        "status": study.status,
+        "message": study.message,
+    }
+
+
+def gap(upper: float, lower: float) -> float:
+    """``(upper - lower) / upper`` (nan unless both are finite)."""
+    if math.isfinite(upper) and math.isfinite(lower) and upper > 0:
+        return (upper - lower) / upper
+    return math.nan

@@ -1,0 +1,527 @@
+"""The ``lfexplorer`` command line: ``analyze``, ``montecarlo``, ``report`` (and ``example``).
+
+Every scenario parameter is an option (built from :func:`lfexplorer._records.scenario_fields`,
+so a new :class:`~lfexplorer.Scenario` field becomes an option by itself); options that are
+not given keep the paper's values. Exit codes: :data:`EXIT_OK`, :data:`EXIT_FAILED` (e.g. an
+unreachable Dask scheduler, an unwritable output file), :data:`EXIT_BAD_INPUT` (argparse errors
+and values the scenario rejects) and :data:`EXIT_UNBOUNDED` (the IQC analysis found no bound).
+Panel is imported only by ``report``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import threading
+import time
+from pathlib import Path
+
+from . import __version__
+from ._records import (
+    analysis_record,
+    finite,
+    gap,
+    monte_carlo_record,
+    multiplier_summaries,
+    scenario_fields,
+)
+from ._validation import integer_in_range
+from .montecarlo import DISTURBANCES, monte_carlo
+from .scenario import Scenario, analyze, paper_scenario
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_UNBOUNDED = 0, 1, 2, 3
+PREFIX = "scenario_"
+
+UNITS = """\
+units: lengths in m, times in s, angles in deg, speeds in m/s. The wind gust d is a force on
+the leader [N] of energy ||d||_2 = 1 N s^0.5; both bounds are on the follower's deviation
+||delta_E(T)|| [m] from its formation point at the end of the horizon T, relative to the
+nominal run. The upper bound is guaranteed for the linearized loop; the Monte-Carlo lower
+bound comes from nonlinear simulations of sampled members of the uncertainty set.
+
+exit codes: 0 ok, 1 failed (e.g. unreachable Dask scheduler), 2 bad input,
+3 the IQC analysis found no bound."""
+
+
+class BadInput(Exception):
+    """An option value the analysis rejects (exit code 2)."""
+
+
+# Parser --------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of all commands."""
+    parser = argparse.ArgumentParser(
+        prog="lfexplorer",
+        description="Guaranteed upper bound (IQC + Riccati) and Monte-Carlo lower bound on how "
+        "far a follower quadcopter drifts from its formation point.",
+        epilog=UNITS,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"lfexplorer {__version__}")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    def command(name: str, text: str, description: str):
+        return commands.add_parser(
+            name,
+            help=text,
+            description=description,
+            epilog=UNITS,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+
+    analyze_ = command(
+        "analyze",
+        "guaranteed upper bound on ||delta_E(T)|| [m] (IQC analysis)",
+        "Bound the follower's deviation ||delta_E(T)|| [m] for every gust with ||d||_2 <= 1, "
+        "every delay in [0, tau_max] and every vehicle uncertainty ||Delta_i||_inf <= b.",
+    )
+    mc = command(
+        "montecarlo",
+        "Monte-Carlo lower bound on ||delta_E(T)|| [m] (nonlinear simulations)",
+        "Simulate sampled members of the uncertainty set with unit-energy gusts; the largest "
+        "||delta_E(T)|| [m] is a lower bound on the worst case. With --disturbance worst-case "
+        "the IQC analysis runs first and its upper bound is printed too.",
+    )
+    report = command(
+        "report",
+        "standalone HTML report: both bounds, certificate, Fig. 7 and Fig. 8",
+        "Run the IQC analysis and the Monte-Carlo study and write one HTML file that opens "
+        "offline (all JavaScript and CSS inline).",
+    )
+    for sub in (analyze_, mc, report):
+        _add_scenario_options(sub)
+    _add_monte_carlo_options(mc, runs=8000, disturbances=DISTURBANCES)
+    _add_monte_carlo_options(report, runs=1000, disturbances=(*DISTURBANCES, "both"))
+    report.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        default=Path("lfexplorer-report.html"),
+        help="the HTML file to write (default lfexplorer-report.html)",
+    )
+    for sub in (analyze_, mc, report):
+        sub.add_argument("--json", action="store_true", help="print one JSON object to stdout")
+        sub.add_argument(
+            "--progress",
+            action=argparse.BooleanOptionalAction,
+            default=None,
+            help="progress on stderr (default: when stderr is a terminal and not --json)",
+        )
+    _add_example(commands)
+    return parser
+
+
+def _option(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _add_scenario_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("scenario (defaults: the paper's Section IV)")
+    for field in scenario_fields():
+        info = field.info
+        unit = f" [{info.unit}]" if info.unit else ""
+        default = "auto" if field.default is None else field.default
+        options = {"dest": PREFIX + field.name, "default": argparse.SUPPRESS}
+        if field.kind is bool:
+            options["action"] = argparse.BooleanOptionalAction
+            text = f"{info.text} (default: {'yes' if field.default else 'no'})"
+        else:
+            options["type"] = _optional(field.kind) if field.optional else field.kind
+            if info.choices:
+                options["choices"] = info.choices
+            else:
+                options["metavar"] = field.kind.__name__.upper()
+            text = f"{info.text}{unit} (default {default})"
+        group.add_argument(_option(field.name), help=text, **options)
+
+
+def _optional(kind: type):
+    def convert(text: str):
+        return None if text.lower() in ("auto", "none") else kind(text)
+
+    convert.__name__ = kind.__name__  # argparse names the type in "invalid float value"
+    return convert
+
+
+def _add_monte_carlo_options(parser, *, runs: int, disturbances: tuple[str, ...]) -> None:
+    group = parser.add_argument_group("Monte-Carlo")
+    group.add_argument(
+        "--runs", type=int, default=runs, help=f"number of runs, >= 1 (default {runs})"
+    )
+    group.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the study, >= 0; it fixes every draw (default 0)",
+    )
+    group.add_argument(
+        "--jobs",
+        type=int,
+        default=-1,
+        help="worker processes, >= 1, or negative: all cores (-1, default), all but one (-2) ...",
+    )
+    group.add_argument(
+        "--disturbance",
+        choices=disturbances,
+        default="random",
+        help="random: step gusts of random start, duration and direction (the paper's); "
+        "worst-case: each member's own worst-case gust and the IQC worst case "
+        + ("; both: one study of each " if "both" in disturbances else "")
+        + "(default random)",
+    )
+    group.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the chunks on a Dask cluster, e.g. tcp://host:8786 (needs lfexplorer[dask])",
+    )
+
+
+def _add_example(commands) -> None:
+    example = commands.add_parser(
+        "example",
+        help="analyse the built-in loop: mass-spring plant, PD control, uncertain actuator, "
+        "delayed position measurement, force disturbance",
+        description="Bound ||p(T)|| [m] of the built-in loop for every force disturbance with "
+        "||d||_2 <= 1 N s^0.5, every actuator uncertainty ||Delta||_inf <= BOUND and every "
+        "measurement delay in [0, MAX_DELAY] s.",
+    )
+    example.add_argument(
+        "--bound",
+        type=float,
+        default=0.2,
+        help="relative actuator uncertainty ||Delta||_inf, >= 0 (default 0.2)",
+    )
+    example.add_argument(
+        "--max-delay",
+        type=float,
+        default=0.3,
+        help="largest measurement delay [s], >= 0 (default 0.3)",
+    )
+    example.add_argument(
+        "--horizon", type=float, default=10.0, help="horizon T [s], > 0 (default 10)"
+    )
+    example.add_argument(
+        "--measure",
+        choices=("terminal", "energy"),
+        default="terminal",
+        help="terminal: ||e(T)||; energy: ||e||_2 on [0, T] (default terminal)",
+    )
+    example.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+# Inputs --------------------------------------------------------------------------------------
+def scenario_from(args: argparse.Namespace) -> Scenario:
+    """The paper's scenario with the options given on the command line."""
+    given = {
+        name[len(PREFIX) :]: value for name, value in vars(args).items() if name.startswith(PREFIX)
+    }
+    try:
+        return dataclasses.replace(paper_scenario(), **given)
+    except (TypeError, ValueError) as error:
+        message = str(error)
+        field = message.split(" ", 1)[0]
+        if field in given:
+            message = f"argument {_option(field)}: {message}"
+        raise BadInput(message) from error
+
+
+def _study_options(args: argparse.Namespace) -> dict:
+    try:
+        runs = integer_in_range("--runs", args.runs, low=1)
+        seed = integer_in_range("--seed", args.seed, low=0)
+    except ValueError as error:
+        raise BadInput(f"argument {error}") from error
+    if args.jobs == 0:
+        raise BadInput("argument --jobs must be >= 1 or negative (-1: all cores); got 0")
+    options = {"runs": runs, "seed": seed, "n_jobs": args.jobs}
+    if args.scheduler:
+        options.update(backend="dask", scheduler=args.scheduler)
+    return options
+
+
+# Progress ------------------------------------------------------------------------------------
+class ProgressBar:
+    """``progress(done, total)`` as a text bar on ``stream``.
+
+    On a terminal the bar is redrawn in place; elsewhere a line is written every 10 %.
+    """
+
+    def __init__(self, stream, what: str, *, width: int = 30):
+        self.stream, self.what, self.width = stream, what, width
+        self._start = time.perf_counter()
+        self._tty = bool(getattr(stream, "isatty", lambda: False)())
+        self._last_tenth = -1
+        self._drawn = False
+
+    def __call__(self, done: int, total: int) -> None:
+        share = done / total if total else 1.0
+        tenth = int(10 * share)
+        if not self._tty and tenth == self._last_tenth:
+            return
+        self._last_tenth = tenth
+        filled = round(self.width * share)
+        bar = "#" * filled + "." * (self.width - filled)
+        elapsed = time.perf_counter() - self._start
+        line = f"{self.what} [{bar}] {done}/{total} {100 * share:3.0f} % {elapsed:6.1f} s"
+        self.stream.write(("\r" + line) if self._tty else line + "\n")
+        self.stream.flush()
+        self._drawn = True
+
+    def close(self) -> None:
+        if self._tty and self._drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+class Ticker:
+    """Elapsed seconds of work that has no progress of its own, redrawn every ``interval``."""
+
+    def __init__(self, stream, what: str, *, interval: float = 0.5):
+        self.stream, self.what, self.interval = stream, what, interval
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._tty = bool(getattr(stream, "isatty", lambda: False)())
+
+    def _run(self):
+        start = time.perf_counter()
+        if not self._tty:
+            self.stream.write(f"{self.what} ...\n")
+            self.stream.flush()
+            return
+        while not self._stop.wait(self.interval):
+            self.stream.write(f"\r{self.what} ... {time.perf_counter() - start:5.1f} s")
+            self.stream.flush()
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_):
+        self._stop.set()
+        self._thread.join()
+        if self._tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _show_progress(args) -> bool:
+    if args.progress is not None:
+        return args.progress
+    return not args.json and sys.stderr.isatty()
+
+
+# Commands ------------------------------------------------------------------------------------
+def _run_analysis(scenario: Scenario, args):
+    if not _show_progress(args):
+        return analyze(scenario)
+    with Ticker(sys.stderr, "IQC analysis"):
+        return analyze(scenario)
+
+
+def _run_study(scenario: Scenario, options: dict, disturbance: str, analysis, args):
+    bar = ProgressBar(sys.stderr, f"Monte-Carlo ({disturbance})") if _show_progress(args) else None
+    try:
+        return monte_carlo(
+            scenario,
+            **options,
+            disturbance=disturbance,
+            analysis=analysis,
+            progress=bar,
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _exit_code(analysis) -> int:
+    return EXIT_OK if analysis is None or math.isfinite(analysis.gamma) else EXIT_UNBOUNDED
+
+
+def _scenario_line(scenario: Scenario) -> str:
+    return (
+        f"b = {scenario.bound:g}, tau_max = {scenario.max_delay:g} s, T = {scenario.horizon:g} s, "
+        f"d_ref = {scenario.separation:g} m at {scenario.bearing_deg:g} deg, "
+        f"K_v = {scenario.k_v:g} 1/s, K_omega = {scenario.k_omega:g} rad/(s m), "
+        f"{scenario.speed:g} m/s at {scenario.altitude:g} m"
+    )
+
+
+def _print_analysis(analysis) -> None:
+    result = analysis.result
+    if math.isfinite(analysis.gamma):
+        print(f"upper bound   {analysis.gamma:.4f} m (guaranteed for the linearized loop)")
+    else:
+        print("upper bound   none: the analysis found no bound")
+    print(f"nominal       {result.nominal_gamma:.4f} m (no uncertainty, exact)")
+    if math.isfinite(result.lower_gamma) and math.isfinite(analysis.gamma):
+        accuracy = analysis.gamma / result.lower_gamma - 1
+        print(
+            f"accuracy      the RDE escapes at {result.lower_gamma:.4f} m with these multipliers "
+            f"({100 * accuracy:.2f} %)"
+        )
+    print(f"status        {analysis.status.value}: {analysis.message}")
+    summaries = multiplier_summaries(result)
+    if summaries:
+        low = min(float(m.eigenvalues.min()) for m in summaries)
+        high = max(float(m.eigenvalues.max()) for m in summaries)
+        print(
+            f"certificate   {len(summaries)} multiplier matrices, eigenvalues in "
+            f"[{low:.3g}, {high:.3g}] (--json lists them)"
+        )
+    print(
+        f"IQC runtime   {analysis.elapsed:.1f} s ({result.riccati_solves} Riccati solves, "
+        f"{result.evaluations} multiplier evaluations, {result.states} states)"
+    )
+
+
+def _print_study(study, upper: float) -> None:
+    print(
+        f"lower bound   {study.lower_bound:.4f} m (largest of {study.runs} runs, run "
+        f"{study.worst_run}; {study.disturbance} gusts)"
+    )
+    if len(study.lower_bound_by_kind) > 1:
+        kinds = ", ".join(f"{k} {v:.4f} m" for k, v in study.lower_bound_by_kind.items())
+        print(f"by gust kind  {kinds}")
+    if math.isfinite(gap(upper, study.lower_bound)):
+        print(f"gap           {100 * gap(upper, study.lower_bound):.1f} % of the upper bound")
+    print(
+        f"MC runtime    {study.elapsed:.1f} s ({study.runs_per_second:.0f} runs/s, "
+        f"{study.n_jobs} jobs, {study.backend}, seed {study.seed})"
+    )
+
+
+def _emit(record: dict) -> None:
+    print(json.dumps(record, indent=2, allow_nan=False))
+
+
+def run_analyze(args) -> int:
+    scenario = scenario_from(args)
+    analysis = _run_analysis(scenario, args)
+    if args.json:
+        _emit({"command": "analyze", **analysis_record(analysis)})
+    else:
+        print(f"scenario      {_scenario_line(scenario)}")
+        _print_analysis(analysis)
+    return _exit_code(analysis)
+
+
+def run_montecarlo(args) -> int:
+    scenario = scenario_from(args)
+    options = _study_options(args)
+    analysis = None
+    if args.disturbance == "worst-case":
+        analysis = _run_analysis(scenario, args)
+    study = _run_study(scenario, options, args.disturbance, analysis, args)
+    upper = analysis.gamma if analysis is not None else math.nan
+    if args.json:
+        _emit(
+            {
+                "command": "montecarlo",
+                "scenario": dataclasses.asdict(scenario),
+                "monte_carlo": monte_carlo_record(study),
+                "analysis": None if analysis is None else analysis_record(analysis),
+                "gap": finite(gap(upper, study.lower_bound)),
+            }
+        )
+    else:
+        print(f"scenario      {_scenario_line(scenario)}")
+        if analysis is not None:
+            _print_analysis(analysis)
+        _print_study(study, upper)
+    return _exit_code(analysis)
+
+
+def run_report(args) -> int:
+    scenario = scenario_from(args)
+    options = _study_options(args)
+    from . import report  # noqa: PLC0415 (Panel is imported only for reports)
+
+    analysis = _run_analysis(scenario, args)
+    kinds = DISTURBANCES if args.disturbance == "both" else (args.disturbance,)
+    studies = [_run_study(scenario, options, kind, analysis, args) for kind in kinds]
+    report.save_report(args.output, scenario, analysis=analysis, studies=studies)
+    upper = analysis.gamma
+    if args.json:
+        _emit(
+            {
+                "command": "report",
+                "output": str(args.output),
+                "analysis": analysis_record(analysis),
+                "monte_carlo": [monte_carlo_record(s) for s in studies],
+                "gap": [finite(gap(upper, s.lower_bound)) for s in studies],
+            }
+        )
+    else:
+        print(f"scenario      {_scenario_line(scenario)}")
+        _print_analysis(analysis)
+        for study in studies:
+            _print_study(study, upper)
+        print(f"report        {args.output}")
+    return _exit_code(analysis)
+
+
+def run_example(args) -> int:
+    from .analysis import worst_case_gain  # noqa: PLC0415
+    from .examples import actuator_delay_loop  # noqa: PLC0415
+
+    start = time.perf_counter()
+    try:
+        system = actuator_delay_loop(bound=args.bound, max_delay=args.max_delay)
+        result = worst_case_gain(system, args.horizon, measure=args.measure)
+    except (ValueError, TypeError) as error:
+        raise BadInput(str(error)) from error
+    elapsed = time.perf_counter() - start
+    if args.json:
+        _emit(
+            {
+                "bound": finite(result.gamma),
+                "nominal_gain": result.nominal_gamma,
+                "status": result.status.value,
+                "message": result.message,
+                "elapsed_s": elapsed,
+                "riccati_solves": result.riccati_solves,
+                "horizon_s": result.horizon,
+                "measure": result.measure,
+            }
+        )
+    else:
+        print(f"system        {system.describe()}")
+        print(f"horizon       T = {result.horizon:g} s, measure = {result.measure}")
+        print(f"nominal gain  {result.nominal_gamma:.6g} m per unit ||d||_2 (no uncertainty)")
+        if result.bounded:
+            print(f"upper bound   {result.gamma:.6g} m per unit ||d||_2 (guaranteed)")
+        print(f"status        {result.status.value}: {result.message}")
+        print(
+            f"runtime       {elapsed:.3f} s ({result.riccati_solves} Riccati solves, "
+            f"{result.states} states in the extended system)"
+        )
+    return EXIT_OK if result.bounded else EXIT_UNBOUNDED
+
+
+COMMANDS = {
+    "analyze": run_analyze,
+    "montecarlo": run_montecarlo,
+    "report": run_report,
+    "example": run_example,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line on ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
+    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        args = parser.parse_args(argv or ["example"])  # no arguments: the built-in example
+    except SystemExit as exit_:  # argparse: 0 after --help/--version, 2 for errors
+        return exit_.code if isinstance(exit_.code, int) else EXIT_BAD_INPUT
+    try:
+        return COMMANDS[args.command](args)
+    except BadInput as error:
+        print(f"lfexplorer {args.command}: error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (ConnectionError, ImportError, OSError) as error:
+        print(f"lfexplorer {args.command}: failed: {error}", file=sys.stderr)
+        return EXIT_FAILED

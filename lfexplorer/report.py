@@ -1,0 +1,297 @@
+"""Standalone HTML reports of a study (presentation layer: imports Panel and HoloViews).
+
+:func:`report_html` renders the scenario, the guaranteed bound with its certificate, the
+Monte-Carlo lower bounds, the gap, Fig. 7 and Fig. 8, timings, package versions and what the
+numbers guarantee, into one HTML document with every script and stylesheet inline, so that it
+opens without a network. The command line (``lfexplorer report``) and the dashboard's
+"Download HTML report" button both use it.
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import io
+import math
+import platform
+import re
+import time
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+import panel as pn
+from bokeh.resources import INLINE
+from panel.io.resources import set_resource_mode
+
+from . import plots
+from ._records import SCENARIO_FIELDS, accuracy, gap, label, multiplier_summaries
+from .scenario import Scenario
+
+#: Packages whose versions the report lists.
+PACKAGES = ("lfexplorer", "numpy", "scipy", "control", "panel", "holoviews", "bokeh")
+#: The paper's runtimes (MATLAB 2024b, AMD Ryzen 7 1700X) [s].
+PAPER_SECONDS = {"bound": 1338.0, "monte_carlo_8000": 5053.0}
+
+EXPLANATION = """\
+### What the numbers mean
+
+* **Upper bound (guaranteed).** For the *linearized* formation loop, every uncertainty
+  ‖Δᵢ‖∞ ≤ b (causal LTI, any order), every constant link delay in
+  [0, τmax] and every wind gust of energy ‖d‖₂ ≤ 1 N s^0.5 on [0, T], the
+  follower's deviation ‖δE(T)‖ is at most this number. It is returned only after
+  the Riccati differential equation was verified to have no escape on [0, T] for the listed
+  multipliers (the certificate).
+* **Not guaranteed.** Anything outside the model: nonlinear effects away from the trim
+  (the nonlinear simulator is not covered by the proof), time-varying delays, other
+  disturbances. The bound is conservative by the IQC class (basis order and pole, delay cover)
+  and by the local multiplier optimizer — it can be loose, never too small for the model.
+* **Monte-Carlo lower bound.** The largest ‖δE(T)‖ over nonlinear runs of sampled
+  members of the set: each run is a real member, so the worst case is at least this large. It
+  is only a lower bound; more runs or worst-case gusts can raise it.
+* **Gap** (upper - lower) / upper: how much the truth is still unknown.
+"""
+
+
+def package_versions() -> dict[str, str]:
+    """Installed versions of :data:`PACKAGES`, and Python's."""
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    versions["python"] = platform.python_version()
+    return versions
+
+
+def _metres(value: float) -> str:
+    return f"{value:.4f} m" if math.isfinite(value) else "none"
+
+
+def _value(value) -> str:
+    if value is None:
+        return "auto"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+def _scenario_table(scenario: Scenario | None) -> str:
+    if scenario is None:
+        return "No valid scenario.\n"
+    rows = []
+    nested = []
+    for field in dataclasses.fields(scenario):
+        value = getattr(scenario, field.name)
+        if dataclasses.is_dataclass(value):
+            parts = ", ".join(f"{k} = {_value(v)}" for k, v in dataclasses.asdict(value).items())
+            nested.append(f"| {field.name} | {parts} | |")
+            continue
+        info = SCENARIO_FIELDS.get(field.name)
+        rows.append(f"| {label(field.name)} | {_value(value)} | {info.text if info else ''} |")
+    return "| parameter | value | meaning |\n|---|---|---|\n" + "\n".join(rows + nested) + "\n"
+
+
+def _matrix(matrix: np.ndarray) -> str:
+    rows = ("[" + ", ".join(f"{x:.4g}" for x in row) + "]" for row in matrix)
+    return "[" + ", ".join(rows) + "]"
+
+
+def _certificate(analysis) -> str:
+    result = analysis.result
+    lines = [
+        "### Certificate\n",
+        f"**{analysis.status.value}:** {analysis.message}\n",
+        "| quantity | value |\n|---|---|",
+        f"| nominal gain (no uncertainty, exact) | {_metres(result.nominal_gamma)} |",
+        f"| RDE escapes at (these multipliers) | {_metres(result.lower_gamma)} |",
+        f"| relative accuracy gamma / lower_gamma - 1 | {_percent(accuracy(result), 3)} |",
+        f"| Riccati solves, multiplier evaluations | {result.riccati_solves}, "
+        f"{result.evaluations} |",
+        f"| states of the extended system | {result.states} |",
+        "",
+    ]
+    summaries = multiplier_summaries(result)
+    if summaries:
+        lines += [
+            "Multiplier parameter matrices (positive semidefinite by construction):\n",
+            "| multiplier | shape | eigenvalues (min, max) | matrix |\n|---|---|---|---|",
+        ]
+        for m in summaries:
+            eig = m.eigenvalues
+            lines.append(
+                f"| {m.label} | {m.shape[0]} x {m.shape[1]} | {eig.min():.4g}, {eig.max():.4g} "
+                f"| {_matrix(m.matrix)} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _percent(value: float, digits: int = 1) -> str:
+    return f"{100 * value:.{digits}f} %" if math.isfinite(value) else "-"
+
+
+def _studies_table(studies, upper: float) -> str:
+    if not studies:
+        return "No Monte-Carlo study.\n"
+    rows = [
+        "| gusts | runs | seed | lower bound | worst run | gap | time | runs/s | workers |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in studies:
+        rows.append(
+            f"| {s.disturbance} | {s.runs} of {s.requested_runs} | {s.seed} | "
+            f"{_metres(s.lower_bound)} | {s.worst_run} | {_percent(gap(upper, s.lower_bound))} | "
+            f"{s.elapsed:.1f} s | {s.runs_per_second:.0f} | {s.n_jobs} ({s.backend}) |"
+        )
+    kinds = [
+        f"| {s.disturbance} | {kind} | {_metres(value)} |"
+        for s in studies
+        for kind, value in s.lower_bound_by_kind.items()
+    ]
+    text = "\n".join(rows) + "\n"
+    if any(len(s.lower_bound_by_kind) > 1 for s in studies):
+        text += "\nBy gust kind:\n\n| study | gust kind | lower bound |\n|---|---|---|\n"
+        text += "\n".join(kinds) + "\n"
+    return text
+
+
+def _timings(analysis, studies) -> str:
+    lines = ["### Timings\n", "| work | this run | paper (MATLAB) |", "|---|---|---|"]
+    if analysis is not None:
+        lines.append(
+            f"| IQC upper bound | {analysis.elapsed:.1f} s | {PAPER_SECONDS['bound']:.0f} s |"
+        )
+    paper_rate = 8000 / PAPER_SECONDS["monte_carlo_8000"]
+    for s in studies:
+        lines.append(
+            f"| Monte-Carlo, {s.runs} runs ({s.disturbance}) | {s.elapsed:.1f} s "
+            f"({s.runs_per_second:.0f} runs/s) | {s.runs / paper_rate:.0f} s "
+            f"(at the paper's {paper_rate:.2f} runs/s) |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _versions() -> str:
+    rows = "\n".join(f"| {k} | {v} |" for k, v in package_versions().items())
+    return f"### Software\n\n| package | version |\n|---|---|\n{rows}\n"
+
+
+def report_markdown(scenario: Scenario | None, *, analysis=None, studies=(), notes=()) -> str:
+    """The report's text (Markdown) without the figures; see :func:`report_html`."""
+    studies = list(studies)
+    upper = analysis.gamma if analysis is not None else math.nan
+    warnings = list(notes)
+    if analysis is not None and scenario is not None and analysis.scenario != scenario:
+        warnings.append("The upper bound was computed for another scenario than the one shown.")
+    for s in studies:
+        if scenario is not None and s.scenario != scenario:
+            warnings.append(f"The {s.disturbance} Monte-Carlo study belongs to another scenario.")
+    best = max((s.lower_bound for s in studies if s.runs), default=math.nan)
+    seeds = ", ".join(str(s.seed) for s in studies) or "-"
+    head = [
+        "# lfexplorer report\n",
+        f"Generated {time.strftime('%Y-%m-%d %H:%M:%S %Z')} by lfexplorer "
+        f"{package_versions()['lfexplorer']}. Bounds on the follower's deviation "
+        "||delta_E(T)|| [m] from its formation point at the end of the horizon, for wind gusts "
+        "of energy ||d||_2 <= 1 N s^0.5 on the leader.\n",
+        "| result | value |\n|---|---|",
+        f"| **upper bound** (guaranteed, IQC) | **{_metres(upper)}** |",
+        f"| **lower bound** (Monte-Carlo, best of the studies) | {_metres(best)} |",
+        f"| gap (upper - lower) / upper | {_percent(gap(upper, best))} |",
+        f"| status | {analysis.status.value if analysis is not None else 'not computed'} |",
+        f"| Monte-Carlo seed(s) | {seeds} |",
+        "",
+    ]
+    head += [f"**Note:** {w}\n" for w in warnings]
+    parts = [
+        "\n".join(head),
+        "### Scenario\n\n" + _scenario_table(scenario),
+        _certificate(analysis) if analysis is not None else "### Certificate\n\nNo analysis.\n",
+        "### Monte-Carlo lower bounds\n\n" + _studies_table(studies, upper),
+    ]
+    for s in studies:
+        parts.append(f"*{s.disturbance}:* {s.message}\n")
+    return "\n".join(parts)
+
+
+def report_layout(scenario: Scenario | None, *, analysis=None, studies=(), notes=()):
+    """The widget-free Panel layout of the report (figures of the first study)."""
+    studies = list(studies)
+    upper = analysis.gamma if analysis is not None else math.nan
+    study = studies[0] if studies else None
+    caption = (
+        f"Figures: the {study.disturbance} study ({study.runs} runs). Left, the paper's Fig. 7: "
+        "each run's deviation at T with the circles of the upper and lower bound. Right, "
+        "Fig. 8: every run's ||delta_E(t)||; the bound holds at t = T."
+        if study is not None
+        else "Figures: no Monte-Carlo study; only the upper bound is drawn."
+    )
+    width = 1240
+    return pn.Column(
+        pn.pane.Markdown(
+            report_markdown(scenario, analysis=analysis, studies=studies, notes=notes),
+            width=width,
+        ),
+        pn.pane.Markdown(caption, width=width),
+        pn.Row(
+            pn.pane.HoloViews(plots.deviation_scatter(study, upper)),
+            pn.pane.HoloViews(
+                plots.deviation_histories(study, upper).opts(responsive=False, width=700)
+            ),
+        ),
+        pn.pane.Markdown(
+            _timings(analysis, studies) + "\n" + _versions() + "\n" + EXPLANATION, width=width
+        ),
+    )
+
+
+def report_html(scenario: Scenario | None, *, analysis=None, studies=(), notes=()) -> str:
+    """The standalone HTML report (all JavaScript and CSS inline: it opens offline).
+
+    Parameters
+    ----------
+    scenario : Scenario or None
+        The scenario shown (None: no valid scenario).
+    analysis : FormationAnalysis, optional
+        The upper bound and its certificate (e.g. a precomputed :func:`lfexplorer.analyze`).
+    studies : sequence of MonteCarloResult
+        Monte-Carlo studies; the figures show the first.
+    notes : sequence of str
+        Extra remarks printed under the result table.
+    """
+    layout = report_layout(scenario, analysis=analysis, studies=studies, notes=notes)
+    buffer = io.StringIO()
+    with set_resource_mode("inline"):
+        layout.save(buffer, resources=INLINE, title="lfexplorer report")
+    return _inline_panel_stylesheets(buffer.getvalue())
+
+
+def save_report(path, scenario: Scenario | None, *, analysis=None, studies=(), notes=()) -> Path:
+    """Write :func:`report_html` to ``path`` (UTF-8) and return the path."""
+    path = Path(path)
+    html = report_html(scenario, analysis=analysis, studies=studies, notes=notes)
+    path.write_text(html, encoding="utf-8")
+    return path
+
+
+_PANEL_CDN = re.compile(
+    r"https://cdn\.holoviz\.org/panel/[^/\"']+/dist/([^\"'?\s]+)(\?v=[^\"'\s]*)?"
+)
+
+
+def _inline_panel_stylesheets(html: str) -> str:
+    """Replace the links to Panel's CDN that ``save`` leaves in the document (Panel issues
+    #6759, #7073) by ``data:`` URIs of the same files shipped with the installed Panel."""
+    dist = Path(pn.__file__).parent / "dist"
+
+    def local(match):
+        path = dist / match.group(1)
+        if not path.is_file():
+            return match.group(0)
+        encoded = base64.b64encode(path.read_bytes()).decode("ascii")
+        return f"data:text/css;base64,{encoded}"
+
+    return _PANEL_CDN.sub(local, html)
