@@ -1,0 +1,65 @@
+"""The HTML report's content: numbers from the results it is given, certificate, versions,
+warnings for mismatched inputs; standalone (no remote script or stylesheet)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from importlib import metadata
+
+import pytest
+
+import lfexplorer as lf
+from lfexplorer import report
+
+
+@pytest.fixture(scope="module")
+def study():
+    return lf.monte_carlo(lf.paper_scenario(), runs=40, seed=2, n_jobs=1)
+
+
+def test_markdown_has_the_results_and_the_certificate(paper_analysis, study):
+    text = report.report_markdown(lf.paper_scenario(), analysis=paper_analysis, studies=[study])
+    gamma, lower = paper_analysis.gamma, study.lower_bound
+    assert f"**{gamma:.4f} m**" in text
+    assert f"| {lower:.4f} m |" in text
+    assert f"{100 * (gamma - lower) / gamma:.1f} %" in text
+    result = paper_analysis.result
+    assert f"{result.lower_gamma:.4f} m" in text and f"{result.nominal_gamma:.4f} m" in text
+    for name in result.multipliers:
+        assert f"| {name} |" in text
+    assert f"| {study.runs} of {study.requested_runs} | {study.seed} |" in text
+    assert "| max_delay [s] | 0.5 |" in text and "| bearing_deg [deg] | 45 |" in text
+    assert "Note:" not in text
+
+
+def test_versions_timings_and_the_explanation(paper_analysis, study):
+    layout = report.report_layout(lf.paper_scenario(), analysis=paper_analysis, studies=[study])
+    text = "\n".join(p.object for p in layout.objects if hasattr(p, "object"))
+    for name in ("numpy", "scipy", "control", "panel", "holoviews", "bokeh"):
+        assert f"| {name} | {metadata.version(name)} |" in text
+    assert f"| IQC upper bound | {paper_analysis.elapsed:.1f} s | 1338 s |" in text
+    assert "linearized" in text and "only a lower bound" in text and "IQC class" in text
+
+
+def test_mismatched_or_missing_inputs_are_said(paper_analysis, study):
+    other = dataclasses.replace(lf.paper_scenario(), bound=0.1)
+    text = report.report_markdown(other, analysis=paper_analysis, studies=[study])
+    assert text.count("**Note:**") == 2
+    empty = report.report_markdown(lf.paper_scenario())
+    assert "| **upper bound** (guaranteed, IQC) | **none** |" in empty
+    assert "No analysis." in empty and "No Monte-Carlo study." in empty
+    unbounded = dataclasses.replace(paper_analysis, gamma=math.inf)
+    assert "**none**" in report.report_markdown(lf.paper_scenario(), analysis=unbounded)
+
+
+def test_html_is_standalone(tmp_path, paper_analysis, study):
+    path = report.save_report(
+        tmp_path / "r.html", lf.paper_scenario(), analysis=paper_analysis, studies=[study]
+    )
+    html = path.read_text(encoding="utf-8")
+    assert html.startswith("<!DOCTYPE html>")
+    assert not re.search(r"""<(script|link)[^>]+(src|href)=["']https?://""", html)
+    assert "cdn.holoviz.org" not in html and "cdn.bokeh.org" not in html
+    assert f"{paper_analysis.gamma:.4f} m" in html
