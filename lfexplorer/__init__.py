@@ -6,6 +6,7 @@ Panel and no plotting.
 """
 
 from .analysis import Status, WorstCaseGainResult, nominal_gain, worst_case_gain
+from .formations import StringStabilityReport, string_stability
 from .iqc import IQC, block_iqc, delay_cover
 from .montecarlo import MonteCarloResult, RunSamples, monte_carlo
 from .riccati import RiccatiData, RiccatiSolution, solve_rde
@@ -38,5 +39,7 @@ __all__ = [
     "monte_carlo",
     "nominal_gain",
     "solve_rde",
+    "string_stability",
+    "StringStabilityReport",
     "worst_case_gain",
 ]

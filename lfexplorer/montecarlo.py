@@ -1,13 +1,16 @@
 r"""Monte-Carlo lower bound: many nonlinear runs of sampled members of the uncertainty set.
 
 Each run ``r`` draws, from its own random stream (:func:`lfexplorer.sampling.run_generator`),
-a delay ``tau ~ U[0, tau_max]``, one uncertainty per vehicle with ``||Delta_i||_inf = b``
-(:mod:`lfexplorer.sampling`) and, with ``disturbance="random"``, a unit-energy step gust of
-random start, duration and direction. Runs are simulated in chunks by the batched RK4
-simulator (:mod:`lfexplorer.uav.batch`), the chunks in parallel with joblib — local processes,
-or a Dask cluster through joblib's dask backend. The largest ``||delta_E(T)||`` over the runs
-is a lower bound on the worst case: each run *is* a member of the set with a gust of unit
-energy.
+a delay ``tau_k ~ U[0, tau_max]`` per link, one uncertainty per vehicle with
+``||Delta_i||_inf = b`` (:mod:`lfexplorer.sampling`) and, with ``disturbance="random"``, a
+unit-energy step gust of random start, duration and direction. The draws come in the order
+``tau_1, Delta_0, Delta_1, gust`` and then ``tau_k, Delta_k`` for k = 2 .. N-1, so the first
+two vehicles of any formation see the same members as the pair with the same seed. Runs are
+simulated in chunks by the batched RK4 simulator (:mod:`lfexplorer.uav.batch`), the chunks in
+parallel with joblib — local processes, or a Dask cluster through joblib's dask backend. The
+largest ``||delta_E(T)||`` over the runs is a lower bound on the worst case: each run *is* a
+member of the set with a gust of unit energy. Every follower's terminal deviation is kept
+(for :func:`lfexplorer.string_stability`).
 
 ``disturbance="worst-case"`` (beyond the paper) drives each sampled member with its own
 worst-case gust for the linearized loop (:mod:`lfexplorer.uav.linear_worst`), and the first
@@ -51,23 +54,39 @@ class RunSamples:
 
     Attributes
     ----------
-    delay : (runs,) ndarray
-        tau [s].
-    leader, follower : DeltaSamples
-        The vehicles' uncertainties (realizations, orders, poles).
+    delays : (runs, N - 1) ndarray
+        tau_k [s] of each link k = 1 .. N-1.
+    deltas : tuple of N DeltaSamples
+        The vehicles' uncertainties (realizations, orders, poles), the leader's first.
     gust_start, gust_duration, gust_direction : (runs,) ndarray
         Step gusts [s], [s], [rad]; nan for runs driven by a worst-case gust.
     gust_kind : (runs,) ndarray of int
         Index into :data:`GUST_KINDS`.
+    observed : int
+        The scenario's observed follower.
     """
 
-    delay: np.ndarray
-    leader: DeltaSamples
-    follower: DeltaSamples
+    delays: np.ndarray
+    deltas: tuple
     gust_start: np.ndarray
     gust_duration: np.ndarray
     gust_direction: np.ndarray
     gust_kind: np.ndarray
+    observed: int = 1
+
+    @property
+    def delay(self) -> np.ndarray:
+        """(runs,) [s] the observed follower's own link delay (a pair: the delay)."""
+        return self.delays[:, self.observed - 1]
+
+    @property
+    def leader(self) -> DeltaSamples:
+        return self.deltas[0]
+
+    @property
+    def follower(self) -> DeltaSamples:
+        """The observed follower's uncertainty."""
+        return self.deltas[self.observed]
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,7 +96,10 @@ class MonteCarloResult:
     Attributes
     ----------
     deviation : (runs, 2) ndarray
-        ``delta~_E(T)`` [m] of every completed run, relative to the nominal run.
+        ``delta~_E(T)`` [m] of the observed follower in every completed run, relative to the
+        nominal run.
+    follower_deviation : (runs, N - 1, 2) ndarray
+        The same for every follower k = 1 .. N-1 (each from the vehicle it follows).
     times : (M,) ndarray
         The coarse time grid [s] of ``history``.
     history : (runs, M) ndarray
@@ -109,6 +131,7 @@ class MonteCarloResult:
     requested_runs: int
     disturbance: str
     deviation: np.ndarray = field(repr=False)
+    follower_deviation: np.ndarray = field(repr=False)
     times: np.ndarray = field(repr=False)
     history: np.ndarray = field(repr=False)
     run_index: np.ndarray = field(repr=False)
@@ -134,6 +157,13 @@ class MonteCarloResult:
     @property
     def runs_per_second(self) -> float:
         return self.runs / self.elapsed if self.elapsed > 0 else math.nan
+
+    @property
+    def follower_lower_bounds(self) -> np.ndarray:
+        """(N - 1,) ``max ||delta~_k(T)||`` [m] over the runs, per follower (nan if none)."""
+        if self.runs == 0:
+            return np.full(self.follower_deviation.shape[1], math.nan)
+        return np.linalg.norm(self.follower_deviation, axis=2).max(axis=0)
 
 
 def monte_carlo(
@@ -316,20 +346,35 @@ def _dask_client(scheduler):
 
 
 def draw_runs(scenario, seed: int, start: int, stop: int, *, step: float | None = None):
-    """The samples of runs ``start .. stop - 1``: ``(delays, leader, follower, gusts)`` with
-    ``gusts`` an array (runs, 3) of step-gust start [s], duration [s], direction [rad] on the
-    grid of ``step`` (default: the simulator's step for this horizon)."""
+    """The samples of runs ``start .. stop - 1``: ``(delays, deltas, gusts)``.
+
+    Returns
+    -------
+    delays : (runs, N - 1) ndarray
+        Link delays [s].
+    deltas : tuple of N DeltaSamples
+        The vehicles' uncertainties, the leader's first.
+    gusts : (runs, 3) ndarray
+        Step-gust start [s], duration [s], direction [rad] on the grid of ``step`` (default:
+        the simulator's step for this horizon).
+    """
     if step is None:
         step = grid_step(scenario.horizon)
-    delays, leaders, followers, gusts = [], [], [], []
+    N = scenario.vehicles
+    delays, deltas, gusts = [], [[] for _ in range(N)], []
     for run in range(start, stop):
         rng = run_generator(seed, run)
-        delays.append(rng.uniform(0.0, scenario.max_delay))
-        leaders.append(sample_delta(rng, scenario.bound))
-        followers.append(sample_delta(rng, scenario.bound))
+        link = [rng.uniform(0.0, scenario.max_delay)]
+        deltas[0].append(sample_delta(rng, scenario.bound))
+        deltas[1].append(sample_delta(rng, scenario.bound))
         gusts.append(sample_gust(rng, scenario.horizon, step))
-    leader, follower = DeltaSamples.from_draws(leaders), DeltaSamples.from_draws(followers)
-    return np.array(delays), leader, follower, np.array(gusts).reshape(-1, 3)
+        for k in range(2, N):
+            link.append(rng.uniform(0.0, scenario.max_delay))
+            deltas[k].append(sample_delta(rng, scenario.bound))
+        delays.append(link)
+    samples = tuple(DeltaSamples.from_draws(draws) for draws in deltas)
+    delays = np.array(delays, dtype=float).reshape(-1, N - 1)
+    return delays, samples, np.array(gusts).reshape(-1, 3)
 
 
 def step_forces(gusts: np.ndarray, horizon: float, step: float) -> np.ndarray:
@@ -348,7 +393,7 @@ def step_forces(gusts: np.ndarray, horizon: float, step: float) -> np.ndarray:
 
 def _simulate_chunk(scenario, seed, start, stop, total, disturbance, iqc_signal, step, stride):
     began = time.perf_counter()
-    delays, leader, follower, gusts = draw_runs(scenario, seed, start, stop, step=step)
+    delays, deltas, gusts = draw_runs(scenario, seed, start, stop, step=step)
     count = stop - start
     kind = np.zeros(count, dtype=int)
     prediction = np.full(count, np.nan)
@@ -356,7 +401,13 @@ def _simulate_chunk(scenario, seed, start, stop, total, disturbance, iqc_signal,
         forces = step_forces(gusts, scenario.horizon, step)
     else:
         forces, prediction = member_worst_gusts(
-            scenario.linearize(), leader, follower, delays, horizon=scenario.horizon, step=step
+            scenario.linearize(),
+            deltas,
+            delays,
+            formation=scenario.formation,
+            observed=scenario.observed_follower,
+            horizon=scenario.horizon,
+            step=step,
         )
         kind[:] = 1
         if iqc_signal is not None:
@@ -366,22 +417,16 @@ def _simulate_chunk(scenario, seed, start, stop, total, disturbance, iqc_signal,
             prediction[iqc_runs] = np.nan
         gusts = np.full_like(gusts, np.nan)
     simulated = simulate_batch(
-        scenario,
-        forces,
-        delays=delays,
-        leader=leader,
-        follower=follower,
-        step=step,
-        history_stride=stride,
+        scenario, forces, delays=delays, deltas=deltas, step=step, history_stride=stride
     )
     return {
         "run_index": np.arange(start, stop),
         "deviation": simulated.final,
+        "followers": simulated.deviations[:, :, -1],
         "times": simulated.times,
         "history": np.linalg.norm(simulated.deviation, axis=2),
         "delays": delays,
-        "leader": leader,
-        "follower": follower,
+        "deltas": deltas,
         "gusts": gusts,
         "kind": kind,
         "prediction": prediction,
@@ -391,28 +436,33 @@ def _simulate_chunk(scenario, seed, start, stop, total, disturbance, iqc_signal,
 
 def _assemble(scenario, seed, runs, disturbance, parts, elapsed, chunk_size, n_jobs, backend):
     parts = sorted(parts, key=lambda p: int(p["run_index"][0]))
+    N, observed = scenario.vehicles, scenario.observed_follower
     if parts:
         index = np.concatenate([p["run_index"] for p in parts])
         deviation = np.concatenate([p["deviation"] for p in parts])
+        followers = np.concatenate([p["followers"] for p in parts])
         times = parts[0]["times"]
         history = np.concatenate([p["history"] for p in parts])
         gusts = np.concatenate([p["gusts"] for p in parts])
         samples = RunSamples(
             np.concatenate([p["delays"] for p in parts]),
-            DeltaSamples.stack([p["leader"] for p in parts]),
-            DeltaSamples.stack([p["follower"] for p in parts]),
+            tuple(DeltaSamples.stack([p["deltas"][i] for p in parts]) for i in range(N)),
             gusts[:, 0],
             gusts[:, 1],
             gusts[:, 2],
             np.concatenate([p["kind"] for p in parts]),
+            observed,
         )
         prediction = np.concatenate([p["prediction"] for p in parts])
     else:
         index = np.zeros(0, dtype=int)
         deviation, times, history = np.zeros((0, 2)), np.zeros(0), np.zeros((0, 0))
-        empty = DeltaSamples.from_draws([])
+        followers = np.zeros((0, N - 1, 2))
+        empty = tuple(DeltaSamples.from_draws([]) for _ in range(N))
         nothing = np.zeros(0)
-        samples = RunSamples(nothing, empty, empty, nothing, nothing, nothing, nothing.astype(int))
+        samples = RunSamples(
+            np.zeros((0, N - 1)), empty, nothing, nothing, nothing, nothing.astype(int), observed
+        )
         prediction = nothing
     norms = np.linalg.norm(deviation, axis=1)
     if norms.size:
@@ -442,6 +492,7 @@ def _assemble(scenario, seed, runs, disturbance, parts, elapsed, chunk_size, n_j
         requested_runs=runs,
         disturbance=disturbance,
         deviation=deviation,
+        follower_deviation=followers,
         times=times,
         history=history,
         run_index=index,

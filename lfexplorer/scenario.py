@@ -1,23 +1,26 @@
 r"""The leader-follower scenario of the paper's Section IV as data, a linear model and a bound.
 
-Two quadcopters (:mod:`lfexplorer.uav.dynamics`), the formation law
-(:mod:`lfexplorer.uav.formation`), and three uncertainties:
+Quadcopters (:mod:`lfexplorer.uav.dynamics`), the formation law
+(:mod:`lfexplorer.uav.formation`), and the uncertainties:
 
-* ``Delta_1``, ``Delta_2``: each vehicle's rotor thrust commands carry a relative LTI
+* ``Delta_i``, one per vehicle: its rotor thrust commands carry a relative LTI
   uncertainty — the rotors receive ``f_cmd + Delta_i (f_cmd - f_trim)`` with
   ``||Delta_i||_inf <= bound`` (4 x 4, full block). It acts on the control action's deviation
   from trim (unmodeled actuator dynamics); a static thrust-curve error would be absorbed by trim.
-* the link: the five leader signals reach the follower after one unknown constant delay
-  ``tau in [0, max_delay]``.
+* the links: the five signals of the vehicle a follower follows reach it after an unknown
+  constant delay ``tau_k in [0, max_delay]``, one per link.
 
-The disturbance is a wind force on the leader in world x and y [N] with ``||d||_2 <= 1``;
-the performance output is the follower's deviation ``delta_E`` [m] from its formation point.
-Straight level flight is an equilibrium in the plan frame, so deviations from the nominal run
-are deviations from trim.
+The paper's pair is ``vehicles=2``; larger formations are a chain or a star
+(:mod:`lfexplorer.uav.topology`, where the geometry is documented). The disturbance is a wind
+force on the leader in world x and y [N] with ``||d||_2 <= 1``; the performance output is the
+observed follower's deviation ``delta_E`` [m] from its formation point (relative to the vehicle
+it follows). Straight level flight is an equilibrium in the plan frame, so deviations from the
+nominal run are deviations from trim.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -31,10 +34,20 @@ from .uav.dynamics import STATES, trim_state, vehicle_rhs
 from .uav.formation import (
     LINK_SIGNALS,
     formation_deviation,
+    formation_point,
     formation_reference,
     transmitted,
 )
 from .uav.params import ControllerGains, QuadcopterParameters
+from .uav.topology import (
+    MAX_VEHICLES,
+    TOPOLOGIES,
+    Channels,
+    Formation,
+    VehicleJacobians,
+    formation,
+    interconnect,
+)
 from .uncertainty import DELAY_COVERS, DelayUncertainty, DynamicUncertainty
 
 ROTORS = 4
@@ -44,14 +57,14 @@ DISTURBANCES = 2
 
 @dataclass(frozen=True)
 class Scenario:
-    """Every parameter of the two-vehicle study; the defaults are the paper's.
+    """Every parameter of the formation study; the defaults are the paper's (two vehicles).
 
     Attributes
     ----------
     bound : float
         Relative dynamic uncertainty of each vehicle, ``||Delta_i||_inf``, in [0, 1).
     max_delay : float
-        Largest link delay tau_max [s], >= 0.
+        Largest delay of each link tau_max [s], >= 0.
     horizon : float
         Mission length T [s], > 0.
     separation : float
@@ -76,6 +89,12 @@ class Scenario:
         IQC options of the delay (None: ``-1/max_delay`` clipped to [-10, -0.5] rad/s).
     nonexpansive : bool
         Also use the delay's non-expansiveness IQC.
+    vehicles : int
+        N, the leader included, in [2, 8].
+    topology : {"chain", "star"}
+        Who follows whom (see :mod:`lfexplorer.uav.topology`; irrelevant for two vehicles).
+    observed : int or None
+        The follower (1 .. N-1) whose deviation is the performance output; None: the last.
     """
 
     bound: float = 0.2
@@ -95,6 +114,9 @@ class Scenario:
     delay_basis_order: int = 1
     delay_basis_pole: float | None = None
     nonexpansive: bool = True
+    vehicles: int = 2
+    topology: str = "chain"
+    observed: int | None = None
 
     def __post_init__(self):
         real_in_range("bound", self.bound, low=0.0, high=1.0, high_open=True)
@@ -118,23 +140,45 @@ class Scenario:
         integer_in_range("delay_basis_order", self.delay_basis_order, low=0, high=6)
         if self.delay_basis_pole is not None:
             real_in_range("delay_basis_pole", self.delay_basis_pole, high=0.0, high_open=True)
+        integer_in_range("vehicles", self.vehicles, low=2, high=MAX_VEHICLES)
+        choice("topology", self.topology, TOPOLOGIES)
+        if self.observed is not None:
+            integer_in_range("observed", self.observed, low=1, high=self.vehicles - 1)
 
     @property
     def bearing(self) -> float:
         """phi_ref [rad]."""
         return math.radians(self.bearing_deg)
 
+    @property
+    def observed_follower(self) -> int:
+        """The index (1 .. N-1) of the follower whose deviation is the performance output."""
+        return self.vehicles - 1 if self.observed is None else self.observed
+
+    @property
+    def formation(self) -> Formation:
+        """Parents, separations and bearings of every follower."""
+        return formation(self.topology, self.vehicles, self.separation, self.bearing)
+
+    def _follower(self, follower: int | None) -> int:
+        if follower is None:
+            return self.observed_follower
+        return integer_in_range("follower", follower, low=1, high=self.vehicles - 1)
+
     # Nonlinear model ------------------------------------------------------------------------
     def leader_reference(self) -> np.ndarray:
         return np.array([self.speed, 0.0, 0.0, self.altitude])
 
     def trim(self) -> Trim:
-        """Straight level flight in formation: the equilibrium of the two-vehicle loop."""
-        leader = trim_state(self.speed, self.altitude, self.vehicle)
-        offset = -self.separation * np.array([math.cos(self.bearing), math.sin(self.bearing)])
-        follower = trim_state(self.speed, self.altitude, self.vehicle, position=offset)
-        commands = np.full(ROTORS, leader[12])
-        return Trim(leader, follower, commands)
+        """Straight level flight in formation: the equilibrium of the whole loop."""
+        form = self.formation
+        states = [trim_state(self.speed, self.altitude, self.vehicle)]
+        for k in range(1, self.vehicles):
+            separation, bearing = form.geometry(k)
+            point = formation_point(transmitted(states[form.parent(k)]), separation, bearing)
+            states.append(trim_state(self.speed, self.altitude, self.vehicle, position=point))
+        commands = np.full(ROTORS, states[0][12])
+        return Trim(np.array(states), commands)
 
     def leader_rhs(self, x1, actuator, force):
         """``(x1', rotor commands)`` of the leader (batched over leading axes)."""
@@ -143,106 +187,115 @@ class Scenario:
             x1, reference, actuator, force, self.vehicle, self.controller, self.speed
         )
 
-    def follower_reference(self, received, x2):
-        """The formation law: the follower's reference (..., 4) from received leader signals."""
+    def follower_reference(self, received, x, *, follower: int | None = None):
+        """The formation law of ``follower`` (default: the observed one): its reference
+        (..., 4) from the received signals (..., 5) of the vehicle it follows."""
+        separation, bearing = self.formation.geometry(self._follower(follower))
         return formation_reference(
             received,
-            x2,
-            separation=self.separation,
-            bearing=self.bearing,
+            x,
+            separation=separation,
+            bearing=bearing,
             k_v=self.k_v,
             k_omega=self.k_omega,
         )
 
-    def follower_rhs(self, x2, received, actuator):
-        """``(x2', rotor commands)`` of the follower given the received leader signals."""
+    def follower_rhs(self, x, received, actuator, *, follower: int | None = None):
+        """``(x', rotor commands)`` of ``follower`` (default: the observed one) given the
+        received signals of the vehicle it follows."""
         return vehicle_rhs(
-            x2,
-            self.follower_reference(received, x2),
+            x,
+            self.follower_reference(received, x, follower=follower),
             actuator,
-            np.zeros(x2.shape[:-1] + (2,)),
+            np.zeros(x.shape[:-1] + (2,)),
             self.vehicle,
             self.controller,
             self.speed,
         )
 
-    def deviation(self, x1, x2):
-        """``delta_E`` [m] (..., 2)."""
-        return formation_deviation(x1, x2, separation=self.separation, bearing=self.bearing)
+    def deviation(self, x_parent, x, *, follower: int | None = None):
+        """``delta_E`` [m] (..., 2) of ``follower`` (default: the observed one) from the true
+        states of the vehicle it follows and its own."""
+        separation, bearing = self.formation.geometry(self._follower(follower))
+        return formation_deviation(x_parent, x, separation=separation, bearing=bearing)
 
     # Linear model ---------------------------------------------------------------------------
     def linearize(self) -> LinearFormation:
         """Each vehicle linearized on its own at the trim, then interconnected.
 
-        Returns the matrices of ``G`` with inputs ``[w_1 (4), w_2 (4), w_tau (5), d (2)]`` and
-        outputs ``[v_1 (4), v_2 (4), v_tau (5), e (2)]``; ``v_i`` are rotor command deviations
-        [N], ``v_tau`` the leader's link signals, ``w_tau`` the delay deviation added to what
-        the follower receives, ``e = delta_E`` [m].
+        Returns the matrices of ``G`` with inputs ``[w_0 (4), ..., w_{N-1} (4), w_tau_1 (5),
+        ..., w_tau_{N-1} (5), d (2)]`` and outputs ``[v_0, ..., v_{N-1}, v_tau_1, ...,
+        v_tau_{N-1}, e]`` (two vehicles: ``[w_1, w_2, w_tau, d]``, ``[v_1, v_2, v_tau, e]``);
+        ``v_i`` are rotor command deviations [N], ``v_tau_k`` the link signals sent to follower
+        k, ``w_tau_k`` the delay deviation added to what it receives, ``e = delta_E`` [m] of
+        the observed follower. States ``[x_0; ...; x_{N-1}]``.
         """
         trim = self.trim()
-        x1, x2 = trim.leader, trim.follower
-        s1 = transmitted(x1)
+        form = self.formation
         zeros4, zeros2 = np.zeros(ROTORS), np.zeros(DISTURBANCES)
+        W = slice(STATES, STATES + ROTORS)
 
         def leader(z):
             xdot, cmd = self.leader_rhs(z[:STATES], z[STATES : STATES + 4], z[STATES + 4 :])
             return np.concatenate([xdot, cmd, transmitted(z[:STATES])])
 
-        def follower(z):
-            xdot, cmd = self.follower_rhs(z[:STATES], z[STATES : STATES + LINK], z[STATES + LINK :])
-            return np.concatenate([xdot, cmd])
+        J = _jacobian(leader, np.concatenate([trim.vehicles[0], zeros4, zeros2]))
+        sends = J[STATES + 4 :, :STATES]
+        jacobians = [
+            VehicleJacobians(
+                A=J[:STATES, :STATES],
+                B_s=np.zeros((STATES, 0)),
+                B_w=J[:STATES, W],
+                B_d=J[:STATES, STATES + 4 :],
+                C_v=J[STATES : STATES + 4, :STATES],
+                D_s=np.zeros((ROTORS, 0)),
+                C_s=sends,
+            )
+        ]
+        for k in range(1, self.vehicles):
 
-        J1 = _jacobian(leader, np.concatenate([x1, zeros4, zeros2]))
-        J2 = _jacobian(follower, np.concatenate([x2, s1, zeros4]))
-        Je = _jacobian(lambda z: self.deviation(z[:STATES], z[STATES:]), np.concatenate([x1, x2]))
-        n = 2 * STATES
-        A = np.zeros((n, n))
-        B = np.zeros((n, 2 * ROTORS + LINK + DISTURBANCES))
-        C = np.zeros((2 * ROTORS + LINK + DISTURBANCES, n))
-        S = slice(0, STATES)
-        F = slice(STATES, n)
-        A1, B1w, B1d = (
-            J1[:STATES, :STATES],
-            J1[:STATES, STATES : STATES + 4],
-            J1[:STATES, STATES + 4 :],
+            def follower(z, k=k):
+                xdot, cmd = self.follower_rhs(
+                    z[:STATES], z[STATES : STATES + LINK], z[STATES + LINK :], follower=k
+                )
+                return np.concatenate([xdot, cmd])
+
+            x, s = trim.vehicles[k], transmitted(trim.vehicles[form.parent(k)])
+            J = _jacobian(follower, np.concatenate([x, s, zeros4]))
+            has_child = k in form.parents
+            sends = _jacobian(transmitted, x) if has_child else np.zeros((LINK, STATES))
+            R = slice(STATES, STATES + LINK)
+            jacobians.append(
+                VehicleJacobians(
+                    A=J[:STATES, :STATES],
+                    B_s=J[:STATES, R],
+                    B_w=J[:STATES, STATES + LINK :],
+                    B_d=np.zeros((STATES, DISTURBANCES)),
+                    C_v=J[STATES:, :STATES],
+                    D_s=J[STATES:, R],
+                    C_s=sends,
+                )
+            )
+        observed = self.observed_follower
+        parent = form.parent(observed)
+        Je = _jacobian(
+            lambda z: self.deviation(z[:STATES], z[STATES:], follower=observed),
+            np.concatenate([trim.vehicles[parent], trim.vehicles[observed]]),
         )
-        C1v, C1s = J1[STATES : STATES + 4, :STATES], J1[STATES + 4 :, :STATES]
-        A2, B2s, B2w = (
-            J2[:STATES, :STATES],
-            J2[:STATES, STATES : STATES + LINK],
-            J2[:STATES, STATES + LINK :],
-        )
-        C2v, D2s = J2[STATES:, :STATES], J2[STATES:, STATES : STATES + LINK]
-        w1, w2 = slice(0, 4), slice(4, 8)
-        wt, d = slice(8, 8 + LINK), slice(8 + LINK, 8 + LINK + 2)
-        v1, v2, vt, e = w1, w2, wt, d
-        D = np.zeros((C.shape[0], B.shape[1]))
-        # Leader: x1' = A1 x1 + B1w w1 + B1d d. Follower: it receives s1 + w_tau.
-        A[S, S] = A1
-        A[F, F] = A2
-        A[F, S] = B2s @ C1s
-        B[S, w1] = B1w
-        B[S, d] = B1d
-        B[F, w2] = B2w
-        B[F, wt] = B2s
-        C[v1, S] = C1v
-        C[v2, S] = D2s @ C1s
-        C[v2, F] = C2v
-        D[v2, wt] = D2s
-        C[vt, S] = C1s
-        C[e, :] = Je
-        return LinearFormation(A, B, C, D, trim)
+        A, B, C, D = interconnect(form, jacobians, (observed, Je))
+        return LinearFormation(A, B, C, D, trim, Channels(self.vehicles))
 
     def uncertain_system(self) -> UncertainSystem:
-        """The LFT of :meth:`linearize` with ``Delta_1``, ``Delta_2`` (4 x 4) and the delay."""
+        """The LFT of :meth:`linearize`: ``Delta_0 ... Delta_{N-1}`` (4 x 4) then the delays
+        of links 1 .. N-1 (5 channels each)."""
         model = self.linearize()
-        blocks = [
+        dynamic = [
             DynamicUncertainty(
                 self.bound, ROTORS, ROTORS, basis_order=self.basis_order, basis_pole=self.basis_pole
-            ),
-            DynamicUncertainty(
-                self.bound, ROTORS, ROTORS, basis_order=self.basis_order, basis_pole=self.basis_pole
-            ),
+            )
+            for _ in range(self.vehicles)
+        ]
+        delays = [
             DelayUncertainty(
                 self.max_delay,
                 LINK,
@@ -250,29 +303,73 @@ class Scenario:
                 basis_order=self.delay_basis_order,
                 basis_pole=self.delay_basis_pole,
                 nonexpansive=self.nonexpansive,
-            ),
+            )
+            for _ in range(self.vehicles - 1)
         ]
-        return UncertainSystem(model.A, model.B, model.C, model.D, blocks=blocks)
+        return UncertainSystem(model.A, model.B, model.C, model.D, blocks=dynamic + delays)
+
+    def reduced(self) -> Scenario:
+        """The smallest scenario with the same performance output: the vehicles on the path
+        from the leader to the observed follower (nothing else reaches it — nothing flows
+        back along a link). A chain observed at follower m keeps vehicles 0 .. m; a star keeps
+        the leader and the observed follower, as a pair at that follower's own separation and
+        bearing. The uncertainty set seen by the output is the same, so the bound is too."""
+        observed = self.observed_follower
+        if self.topology == "chain":
+            if observed == self.vehicles - 1:
+                return self
+            return dataclasses.replace(self, vehicles=observed + 1, observed=None)
+        if self.vehicles == 2:
+            return self
+        separation, bearing = self.formation.geometry(observed)
+        bearing_deg = self.bearing_deg if bearing == self.bearing else -self.bearing_deg
+        return dataclasses.replace(
+            self,
+            vehicles=2,
+            topology="chain",
+            observed=None,
+            separation=separation,
+            bearing_deg=bearing_deg,
+        )
 
 
 @dataclass(frozen=True, eq=False)
 class Trim:
-    """The equilibrium: leader and follower states (18,) and the trim rotor commands (4,) [N]."""
+    """The equilibrium: every vehicle's state and the trim rotor commands.
 
-    leader: np.ndarray
-    follower: np.ndarray
+    Attributes
+    ----------
+    vehicles : (N, 18) ndarray
+        The leader first.
+    commands : (4,) ndarray
+        Rotor commands [N] (the same for every vehicle).
+    """
+
+    vehicles: np.ndarray
     commands: np.ndarray
+
+    @property
+    def leader(self) -> np.ndarray:
+        """(18,) the leader's state."""
+        return self.vehicles[0]
+
+    @property
+    def follower(self) -> np.ndarray:
+        """(18,) the first follower's state (the follower of a pair)."""
+        return self.vehicles[1]
 
 
 @dataclass(frozen=True, eq=False)
 class LinearFormation:
-    """Linearized two-vehicle loop (see :meth:`Scenario.linearize`); states ``[x_1; x_2]``."""
+    """Linearized formation (see :meth:`Scenario.linearize`); states ``[x_0; ...; x_{N-1}]``,
+    ``channels`` the slices of its inputs and outputs."""
 
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
     D: np.ndarray
     trim: Trim
+    channels: Channels
 
 
 def _jacobian(function, point: np.ndarray) -> np.ndarray:
@@ -295,8 +392,9 @@ class FormationAnalysis:
     Attributes
     ----------
     gamma : float
-        Upper bound [m] on ``||delta_E(T)||`` for every gust with ``||d||_2 = 1`` (N s^0.5) and
-        every member of the uncertainty set (for the linearized loop); inf if not bounded.
+        Upper bound [m] on ``||delta_E(T)||`` of the observed follower for every gust with
+        ``||d||_2 = 1`` (N s^0.5) and every member of the uncertainty set (for the linearized
+        loop); inf if not bounded.
     status : Status
     message : str
     elapsed : float
@@ -304,6 +402,9 @@ class FormationAnalysis:
     result : WorstCaseGainResult
         The underlying analysis (multipliers, worst-case gust, solver counts).
     scenario : Scenario
+    analysed : Scenario
+        The scenario whose uncertain system was analysed: ``scenario.reduced()`` (the same
+        performance output with only the vehicles that reach it), or ``scenario`` itself.
     """
 
     gamma: float
@@ -312,6 +413,7 @@ class FormationAnalysis:
     elapsed: float
     result: WorstCaseGainResult = field(repr=False)
     scenario: Scenario = field(repr=False)
+    analysed: Scenario | None = field(default=None, repr=False)
 
 
 def paper_scenario() -> Scenario:
@@ -319,16 +421,26 @@ def paper_scenario() -> Scenario:
     return Scenario()
 
 
-def analyze(scenario: Scenario, **options) -> FormationAnalysis:
-    """Guaranteed upper bound on the follower's terminal deviation for ``scenario``.
+def analyze(scenario: Scenario, *, reduce: bool = True, **options) -> FormationAnalysis:
+    """Guaranteed upper bound on the observed follower's terminal deviation for ``scenario``.
 
-    ``options`` are passed to :func:`lfexplorer.worst_case_gain` (e.g. ``tolerance``).
+    Parameters
+    ----------
+    scenario : Scenario
+    reduce : bool
+        Analyse :meth:`Scenario.reduced` — only the vehicles on the path from the leader to
+        the observed follower (exact: the others do not reach the output). A star is then
+        always a pair, a chain observed at follower m has m + 1 vehicles.
+    **options
+        Passed to :func:`lfexplorer.worst_case_gain` (e.g. ``tolerance``).
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
     start = time.perf_counter()
-    system = scenario.uncertain_system()
+    analysed = scenario.reduced() if reduce else scenario
+    system = analysed.uncertain_system()
     result = worst_case_gain(system, scenario.horizon, measure="terminal", **options)
+    elapsed = time.perf_counter() - start
     return FormationAnalysis(
-        result.gamma, result.status, result.message, time.perf_counter() - start, result, scenario
+        result.gamma, result.status, result.message, elapsed, result, scenario, analysed
     )

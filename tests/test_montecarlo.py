@@ -41,7 +41,8 @@ def test_every_sampled_uncertainty_has_norm_exactly_b():
 
 
 def test_gusts_have_unit_energy_and_sit_on_the_grid():
-    delays, _, _, gusts = draw_runs(SCENARIO, 0, 0, 200)
+    delays, _, gusts = draw_runs(SCENARIO, 0, 0, 200)
+    assert delays.shape == (200, 1)
     assert np.all((delays >= 0) & (delays <= SCENARIO.max_delay))
     forces = step_forces(gusts, SCENARIO.horizon, STEP)
     energy = np.sum(forces**2, axis=(1, 2)) * STEP
@@ -56,8 +57,9 @@ def test_samples_depend_only_on_seed_and_run_index():
     whole = draw_runs(SCENARIO, 7, 0, 30)
     piece = draw_runs(SCENARIO, 7, 10, 20)
     np.testing.assert_array_equal(whole[0][10:20], piece[0])
-    np.testing.assert_array_equal(whole[1].D[10:20], piece[1].D)
-    np.testing.assert_array_equal(whole[3][10:20], piece[3])
+    np.testing.assert_array_equal(whole[1][0].D[10:20], piece[1][0].D)
+    np.testing.assert_array_equal(whole[1][1].D[10:20], piece[1][1].D)
+    np.testing.assert_array_equal(whole[2][10:20], piece[2])
     other = draw_runs(SCENARIO, 8, 0, 30)
     assert not np.array_equal(whole[0], other[0])
 
@@ -73,23 +75,23 @@ def _lti(deltas, run):
     )
 
 
-def _simulate_steps(gusts, delays, leader, follower):
+def _simulate_steps(gusts, delays, deltas):
     """The batched simulator on the members' step gusts."""
     forces = step_forces(gusts, SCENARIO.horizon, STEP)
-    return simulate_batch(SCENARIO, forces, delays=delays, leader=leader, follower=follower)
+    return simulate_batch(SCENARIO, forces, delays=delays, deltas=deltas)
 
 
 def test_batched_simulator_matches_reference_with_delays():
-    delays, leader, follower, gusts = draw_runs(SCENARIO, 1, 0, 5)
+    delays, (leader, follower), gusts = draw_runs(SCENARIO, 1, 0, 5)
     delays[0] = 0.0  # include the undelayed case and the largest delay
     delays[1] = SCENARIO.max_delay
-    batch = _simulate_steps(gusts, delays, leader, follower)
+    batch = _simulate_steps(gusts, delays, (leader, follower))
     for run in range(5):
         start, duration, direction = gusts[run]
         reference = simulate(
             SCENARIO,
             Gust.unit(start, duration, direction),
-            delay=delays[run],
+            delay=delays[run, 0],
             leader_delta=_lti(leader, run),
             follower_delta=_lti(follower, run),
             t_eval=batch.times,
@@ -103,17 +105,23 @@ def test_batched_simulator_matches_reference_with_delays():
 
 
 def test_member_worst_gust_is_unit_energy_and_predicts_the_nonlinear_run():
-    delays, leader, follower, gusts = draw_runs(SCENARIO, 2, 0, 4)
+    delays, deltas, gusts = draw_runs(SCENARIO, 2, 0, 4)
     forces, gains = member_worst_gusts(
-        SCENARIO.linearize(), leader, follower, delays, horizon=SCENARIO.horizon, step=STEP
+        SCENARIO.linearize(),
+        deltas,
+        delays,
+        formation=SCENARIO.formation,
+        observed=1,
+        horizon=SCENARIO.horizon,
+        step=STEP,
     )
     np.testing.assert_allclose(np.sum(forces**2, axis=(1, 2)) * STEP, 1.0, rtol=1e-12)
-    run = simulate_batch(SCENARIO, forces, delays=delays, leader=leader, follower=follower)
+    run = simulate_batch(SCENARIO, forces, delays=delays, deltas=deltas)
     nonlinear = np.linalg.norm(run.final, axis=1)
     # Unit-energy gusts move the vehicles little: the linear prediction holds to a few %.
     np.testing.assert_allclose(nonlinear, gains, rtol=0.05)
     # A worst-case gust beats random step gusts on the same members.
-    steps = _simulate_steps(gusts, delays, leader, follower)
+    steps = _simulate_steps(gusts, delays, deltas)
     assert np.all(nonlinear >= np.linalg.norm(steps.final, axis=1))
 
 

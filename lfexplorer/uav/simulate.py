@@ -1,10 +1,11 @@
-r"""Reference simulator of the two-vehicle loop: scipy's solve_ivp with an exact delay.
+r"""Reference simulator of the formation: scipy's solve_ivp with exact delays.
 
-Nothing flows from the follower back to the leader, so the leader is integrated first over the
-whole horizon (with dense output), and the follower afterwards, reading the leader's link
-signals at ``t - tau`` from that dense output — an exact delay, with the link showing the trim
-values before ``t = tau`` (the vehicles flew in formation before the mission started).
-Integration is split at every discontinuity of the inputs (gust edges, delayed or not).
+Nothing flows back along a link, so the vehicles are integrated one after the other in index
+order (every follower's parent comes first): the leader over the whole horizon (with dense
+output), then each follower, reading its parent's link signals at ``t - tau_k`` from the
+parent's dense output — an exact delay, with the link showing the trim values before
+``t = tau_k`` (the vehicles flew in formation before the mission started). Integration is split
+at every discontinuity of the inputs (gust edges, delayed along the links or not).
 """
 
 from __future__ import annotations
@@ -77,12 +78,32 @@ class LTIUncertainty:
 
 @dataclass(frozen=True, eq=False)
 class Simulation:
-    """Result of :func:`simulate`: times (N,) [s], deviation (N, 2) [m], states (N, 18) each."""
+    """Result of :func:`simulate`: times (M,) [s], deviation (M, 2) [m], states (M, 18) each."""
 
     t: np.ndarray
     deviation: np.ndarray
     leader: np.ndarray
     follower: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class FormationSimulation:
+    """Result of :func:`simulate_formation`.
+
+    Attributes
+    ----------
+    t : (M,) ndarray
+        Times [s].
+    deviations : (N - 1, M, 2) ndarray
+        ``delta_k(t)`` [m] of every follower k = 1 .. N-1 from its formation point (relative
+        to the vehicle it follows, whose true state is used).
+    states : (N, M, 18) ndarray
+        Every vehicle's state, the leader first.
+    """
+
+    t: np.ndarray
+    deviations: np.ndarray
+    states: np.ndarray
 
 
 def simulate(
@@ -101,24 +122,74 @@ def simulate(
     Parameters
     ----------
     scenario : Scenario
+        A pair (``vehicles=2``); see :func:`simulate_formation` for more vehicles.
     gust : Gust
         Wind force on the leader.
     delay : float
         Link delay tau [s], >= 0.
     leader_delta, follower_delta : LTIUncertainty, optional
         Each vehicle's Delta on its rotor command deviations (None: zero).
-    t_eval : (N,) array_like, optional
+    t_eval : (M,) array_like, optional
         Output times (default: 401 points over the horizon).
     rtol, atol : float
         solve_ivp tolerances.
     """
-    delay = real_in_range("delay", delay, low=0.0)
+    if scenario.vehicles != 2:
+        raise ValueError(
+            f"simulate is for a pair of vehicles; the scenario has vehicles={scenario.vehicles} "
+            "(use simulate_formation)"
+        )
+    run = simulate_formation(
+        scenario,
+        gust,
+        delays=(delay,),
+        deltas=(leader_delta, follower_delta),
+        t_eval=t_eval,
+        rtol=rtol,
+        atol=atol,
+    )
+    return Simulation(run.t, run.deviations[0], run.states[0], run.states[1])
+
+
+def simulate_formation(
+    scenario,
+    gust: Gust,
+    *,
+    delays=None,
+    deltas=None,
+    t_eval=None,
+    rtol: float = 1e-9,
+    atol: float = 1e-10,
+) -> FormationSimulation:
+    """Simulate the nonlinear formation from trim over ``[0, scenario.horizon]``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    gust : Gust
+        Wind force on the leader.
+    delays : (N - 1,) array_like, optional
+        Delay tau_k [s] >= 0 of each link k = 1 .. N-1 (None: no delays).
+    deltas : sequence of N (LTIUncertainty or None), optional
+        Each vehicle's Delta on its rotor command deviations, the leader's first (None: zero).
+    t_eval : (M,) array_like, optional
+        Output times (default: 401 points over the horizon).
+    rtol, atol : float
+        solve_ivp tolerances.
+    """
+    N = scenario.vehicles
+    delays = (0.0,) * (N - 1) if delays is None else tuple(delays)
+    deltas = (None,) * N if deltas is None else tuple(deltas)
+    if len(delays) != N - 1:
+        raise ValueError(f"delays must hold {N - 1} link delays; got {len(delays)}")
+    if len(deltas) != N:
+        raise ValueError(f"deltas must hold {N} uncertainties (or None); got {len(deltas)}")
+    delays = [real_in_range(f"delays[{k}]", tau, low=0.0) for k, tau in enumerate(delays)]
+    deltas = [delta or LTIUncertainty.zero() for delta in deltas]
     T = scenario.horizon
     t_eval = np.linspace(0.0, T, 401) if t_eval is None else np.asarray(t_eval, dtype=float)
     trim = scenario.trim()
-    leader_delta = leader_delta or LTIUncertainty.zero()
-    follower_delta = follower_delta or LTIUncertainty.zero()
-    link_trim = transmitted(trim.leader)
+    form = scenario.formation
 
     def closed(x, reference, delta, xi, force):
         """Vehicle and Delta derivatives; the rotor commands are computed once and feed both."""
@@ -141,25 +212,32 @@ def simulate(
     no_force = np.zeros(2)
 
     def leader_rhs(t, z):
-        return closed(z[:STATES], leader_reference, leader_delta, z[STATES:], gust.force(t))
+        return closed(z[:STATES], leader_reference, deltas[0], z[STATES:], gust.force(t))
 
-    z0 = np.concatenate([trim.leader, np.zeros(leader_delta.states)])
-    leader = _piecewise(leader_rhs, z0, T, gust.edges, rtol, atol)
+    z0 = np.concatenate([trim.vehicles[0], np.zeros(deltas[0].states)])
+    trajectories = [_piecewise(leader_rhs, z0, T, gust.edges, rtol, atol)]
+    edges = [gust.edges]
+    for k in range(1, N):
+        parent, tau = form.parent(k), delays[k - 1]
+        source, link_trim = trajectories[parent], transmitted(trim.vehicles[parent])
 
-    def received(t):
-        return link_trim if t < delay else transmitted(leader(t - delay)[:STATES])
+        def received(t, source=source, link_trim=link_trim, tau=tau):
+            return link_trim if t < tau else transmitted(source(t - tau)[:STATES])
 
-    def follower_rhs(t, z):
-        x = z[:STATES]
-        reference = scenario.follower_reference(received(t), x)
-        return closed(x, reference, follower_delta, z[STATES:], no_force)
+        def follower_rhs(t, z, k=k, received=received):
+            x = z[:STATES]
+            reference = scenario.follower_reference(received(t), x, follower=k)
+            return closed(x, reference, deltas[k], z[STATES:], no_force)
 
-    z0 = np.concatenate([trim.follower, np.zeros(follower_delta.states)])
-    edges = (delay,) + tuple(e + delay for e in gust.edges) + gust.edges
-    follower = _piecewise(follower_rhs, z0, T, edges, rtol, atol)
-    x1 = np.array([leader(t)[:STATES] for t in t_eval])
-    x2 = np.array([follower(t)[:STATES] for t in t_eval])
-    return Simulation(t_eval, scenario.deviation(x1, x2), x1, x2)
+        z0 = np.concatenate([trim.vehicles[k], np.zeros(deltas[k].states)])
+        cuts = tuple(sorted({tau, *(e + tau for e in edges[parent]), *edges[parent]}))
+        trajectories.append(_piecewise(follower_rhs, z0, T, cuts, rtol, atol))
+        edges.append(cuts)
+    states = np.array([[x(t)[:STATES] for t in t_eval] for x in trajectories])
+    deviations = np.array(
+        [scenario.deviation(states[form.parent(k)], states[k], follower=k) for k in range(1, N)]
+    )
+    return FormationSimulation(t_eval, deviations, states)
 
 
 def _piecewise(rhs, z0, horizon, edges, rtol, atol):

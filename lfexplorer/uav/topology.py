@@ -1,0 +1,217 @@
+r"""Formations of N vehicles: who follows whom, where, and the linear interconnection.
+
+Vehicle 0 is the leader, vehicles 1 .. N-1 are followers; follower k follows its *parent*
+``parents[k - 1]`` (always a vehicle with a smaller index, so index order is a causal order):
+
+* ``"chain"``: follower k follows vehicle k - 1, every one at ``(d_ref, phi_ref)`` behind the
+  vehicle it follows — an echelon line.
+* ``"star"``: every follower follows the leader. Followers at one formation point would
+  collide, so follower k keeps ``(rank d_ref, +-phi_ref)`` with ``rank = ceil(k / 2)``, the
+  sign + for odd k and - for even k: a V (followers 1, 3, 5 ... on one side, 2, 4, 6 ... on the
+  other, ``d_ref`` apart along each arm). With two vehicles both are the paper's pair.
+
+Each link k (to follower k) has its own unknown constant delay ``tau_k`` and each vehicle its
+own rotor-command uncertainty ``Delta_i``. The linear model of the formation has the inputs
+and outputs (block sizes in brackets, ``L = 5`` link signals)::
+
+    inputs  [w_0 (4), ..., w_{N-1} (4), w_tau_1 (L), ..., w_tau_{N-1} (L), d (2)]
+    outputs [v_0 (4), ..., v_{N-1} (4), v_tau_1 (L), ..., v_tau_{N-1} (L), e (2)]
+
+and states ``[x_0; ...; x_{N-1}]`` (18 each). With two vehicles this is the paper's loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validation import choice, integer_in_range
+from .dynamics import STATES
+
+TOPOLOGIES = ("chain", "star")
+#: Largest number of vehicles of a scenario (the analysis cost grows like N^3 per solve).
+MAX_VEHICLES = 8
+ROTORS = 4
+LINK = 5
+DISTURBANCES = 2
+
+
+@dataclass(frozen=True)
+class Formation:
+    """Who follows whom, and at which separation and bearing.
+
+    Attributes
+    ----------
+    topology : {"chain", "star"}
+    parents : tuple of int
+        ``parents[k - 1]``: the vehicle follower k follows.
+    separations : tuple of float
+        Follower k's ``d_k`` [m] behind its parent.
+    bearings : tuple of float
+        Follower k's ``phi_k`` [rad].
+    """
+
+    topology: str
+    parents: tuple
+    separations: tuple
+    bearings: tuple
+
+    @property
+    def vehicles(self) -> int:
+        return len(self.parents) + 1
+
+    def parent(self, follower: int) -> int:
+        return self.parents[follower - 1]
+
+    def geometry(self, follower: int) -> tuple[float, float]:
+        """``(d_k [m], phi_k [rad])`` of follower k."""
+        return self.separations[follower - 1], self.bearings[follower - 1]
+
+    def path(self, vehicle: int) -> tuple[int, ...]:
+        """The vehicles from the leader to ``vehicle`` (both included), in order."""
+        path = [vehicle]
+        while path[-1] != 0:
+            path.append(self.parent(path[-1]))
+        return tuple(reversed(path))
+
+    def cumulative_delays(self, delays: np.ndarray) -> np.ndarray:
+        """How late each vehicle sees the leader: (runs, N) [s] from link delays (runs, N-1).
+
+        The leader's entry is 0; follower k's is its parent's plus ``tau_k``.
+        """
+        delays = np.asarray(delays, dtype=float)
+        total = np.zeros(delays.shape[:-1] + (self.vehicles,))
+        for k in range(1, self.vehicles):
+            total[..., k] = total[..., self.parent(k)] + delays[..., k - 1]
+        return total
+
+
+def formation(topology: str, vehicles: int, separation: float, bearing: float) -> Formation:
+    """The :class:`Formation` of ``vehicles`` vehicles (see the module docstring).
+
+    Parameters
+    ----------
+    topology : {"chain", "star"}
+    vehicles : int
+        N, in [2, :data:`MAX_VEHICLES`].
+    separation : float
+        d_ref [m].
+    bearing : float
+        phi_ref [rad].
+    """
+    choice("topology", topology, TOPOLOGIES)
+    vehicles = integer_in_range("vehicles", vehicles, low=2, high=MAX_VEHICLES)
+    followers = range(1, vehicles)
+    if topology == "chain":
+        parents = tuple(k - 1 for k in followers)
+        separations = tuple(separation for _ in followers)
+        bearings = tuple(bearing for _ in followers)
+    else:
+        parents = tuple(0 for _ in followers)
+        separations = tuple(math.ceil(k / 2) * separation for k in followers)
+        bearings = tuple(bearing if k % 2 else -bearing for k in followers)
+    return Formation(topology, parents, separations, bearings)
+
+
+@dataclass(frozen=True)
+class Channels:
+    """Column (input) and row (output) slices of the formation's linear model.
+
+    ``w[i]`` / ``v[i]``: vehicle i's uncertainty channels; ``tau[k - 1]``: link k's channels
+    (the same slice for inputs ``w_tau`` and outputs ``v_tau``); ``d`` / ``e``: disturbance and
+    performance output.
+    """
+
+    vehicles: int
+
+    @property
+    def w(self) -> tuple[slice, ...]:
+        return tuple(slice(ROTORS * i, ROTORS * (i + 1)) for i in range(self.vehicles))
+
+    v = w
+
+    @property
+    def tau(self) -> tuple[slice, ...]:
+        start = ROTORS * self.vehicles
+        return tuple(slice(start + LINK * k, start + LINK * (k + 1)) for k in range(self.links))
+
+    @property
+    def links(self) -> int:
+        return self.vehicles - 1
+
+    @property
+    def size(self) -> int:
+        """Number of inputs (= outputs): ``4 N + 5 (N - 1) + 2``."""
+        return ROTORS * self.vehicles + LINK * self.links + DISTURBANCES
+
+    @property
+    def d(self) -> slice:
+        return slice(self.size - DISTURBANCES, self.size)
+
+    e = d
+
+    def states(self, vehicle: int) -> slice:
+        return slice(STATES * vehicle, STATES * (vehicle + 1))
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleJacobians:
+    """One vehicle linearized at its trim (each (rows, columns) ndarray).
+
+    ``x' = A x + B_s s + B_w w (+ B_d d)``, commands ``v = C_v x + D_s s``, link signals sent on
+    ``s_out = C_s x``; ``s`` the received link signals (zero columns for the leader), ``w`` the
+    uncertainty, ``d`` the wind (leader only).
+    """
+
+    A: np.ndarray
+    B_s: np.ndarray
+    B_w: np.ndarray
+    B_d: np.ndarray
+    C_v: np.ndarray
+    D_s: np.ndarray
+    C_s: np.ndarray
+
+
+def interconnect(form: Formation, vehicles: list[VehicleJacobians], deviation: tuple):
+    """``(A, B, C, D)`` of the formation's linear model (layout: the module docstring).
+
+    Parameters
+    ----------
+    form : Formation
+    vehicles : list of VehicleJacobians
+        One per vehicle, the leader first.
+    deviation : (observed, (2, 36) ndarray)
+        The performance output's follower and the Jacobian of its ``delta_E`` with respect to
+        ``[x_parent; x_observed]``.
+    """
+    N = form.vehicles
+    io = Channels(N)
+    n = STATES * N
+    A = np.zeros((n, n))
+    B = np.zeros((n, io.size))
+    C = np.zeros((io.size, n))
+    D = np.zeros((io.size, io.size))
+    leader = vehicles[0]
+    X0 = io.states(0)
+    A[X0, X0] = leader.A
+    B[X0, io.w[0]] = leader.B_w
+    B[X0, io.d] = leader.B_d
+    C[io.v[0], X0] = leader.C_v
+    # Follower k receives s_parent + w_tau_k.
+    for k in range(1, N):
+        p, J, link = form.parent(k), vehicles[k], io.tau[k - 1]
+        Xk, Xp = io.states(k), io.states(p)
+        A[Xk, Xk] = J.A
+        A[Xk, Xp] = J.B_s @ vehicles[p].C_s
+        B[Xk, io.w[k]] = J.B_w
+        B[Xk, link] = J.B_s
+        C[io.v[k], Xp] = J.D_s @ vehicles[p].C_s
+        C[io.v[k], Xk] = J.C_v
+        D[io.v[k], link] = J.D_s
+        C[link, Xp] = vehicles[p].C_s
+    observed, jacobian = deviation
+    C[io.e, io.states(form.parent(observed))] = jacobian[:, :STATES]
+    C[io.e, io.states(observed)] += jacobian[:, STATES:]
+    return A, B, C, D

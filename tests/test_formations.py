@@ -1,0 +1,264 @@
+"""Formations of N vehicles: geometry, the pair reproduced, the batched simulator against the
+reference simulator, bounds against Monte-Carlo, and the string-stability report."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+import lfexplorer as lf
+from lfexplorer.montecarlo import draw_runs, step_forces
+from lfexplorer.uav.batch import grid_step, simulate_batch
+from lfexplorer.uav.dynamics import STATES
+from lfexplorer.uav.formation import transmitted
+from lfexplorer.uav.linear_worst import member_worst_gusts
+from lfexplorer.uav.simulate import Gust, LTIUncertainty, simulate, simulate_formation
+from lfexplorer.uav.topology import formation
+
+PAIR = lf.paper_scenario()
+RUNS = 200
+#: Horizon [s] of the N = 3, 4 analyses (see ANALYSIS_HORIZON in the module's fixtures).
+HORIZON = 20.0
+
+
+# Geometry and validation ---------------------------------------------------------------------
+def test_star_formation_points_are_distinct_and_chain_is_an_echelon():
+    for topology in ("chain", "star"):
+        trim = lf.Scenario(vehicles=8, topology=topology).trim()
+        points = trim.vehicles[:, :2]
+        gaps = np.linalg.norm(points[:, None] - points[None, :], axis=2)
+        assert gaps[~np.eye(8, dtype=bool)].min() >= 2.0 - 1e-12  # d_ref apart at least
+    star = formation("star", 5, 2.0, math.radians(45.0))
+    assert star.parents == (0, 0, 0, 0)
+    assert star.separations == (2.0, 2.0, 4.0, 4.0)
+    assert np.allclose(np.degrees(star.bearings), [45.0, -45.0, 45.0, -45.0])
+    chain = formation("chain", 4, 2.0, 0.5)
+    assert chain.parents == (0, 1, 2) and chain.path(3) == (0, 1, 2, 3)
+
+
+@pytest.mark.parametrize("topology", ["chain", "star"])
+def test_every_vehicle_is_at_trim_in_formation(topology):
+    scenario = lf.Scenario(vehicles=5, topology=topology)
+    trim = scenario.trim()
+    form = scenario.formation
+    leader, _ = scenario.leader_rhs(trim.vehicles[0], np.zeros(4), np.zeros(2))
+    assert np.abs(leader).max() < 1e-8
+    for k in range(1, 5):
+        parent = trim.vehicles[form.parent(k)]
+        xdot, _ = scenario.follower_rhs(
+            trim.vehicles[k], transmitted(parent), np.zeros(4), follower=k
+        )
+        assert np.abs(xdot).max() < 1e-8
+        assert np.abs(scenario.deviation(parent, trim.vehicles[k], follower=k)).max() < 1e-12
+
+
+@pytest.mark.parametrize(
+    ("change", "error", "match"),
+    [
+        ({"vehicles": 1}, ValueError, r"vehicles must be an integer in \[2, 8\]; got 1"),
+        ({"vehicles": 9}, ValueError, r"vehicles must be an integer in \[2, 8\]; got 9"),
+        ({"vehicles": 3.0}, TypeError, "vehicles must be an integer; got 3.0"),
+        ({"topology": "ring"}, ValueError, "topology must be one of 'chain', 'star'; got 'ring'"),
+        ({"vehicles": 4, "observed": 4}, ValueError, r"observed must be an integer in \[1, 3\]"),
+        ({"vehicles": 4, "observed": 0}, ValueError, r"observed must be an integer in \[1, 3\]"),
+    ],
+)
+def test_formation_validation(change, error, match):
+    with pytest.raises(error, match=match):
+        lf.Scenario(**change)
+
+
+def test_follower_index_is_validated():
+    with pytest.raises(ValueError, match=r"follower must be an integer in \[1, 2\]; got 3"):
+        lf.Scenario(vehicles=3).deviation(np.zeros(STATES), np.zeros(STATES), follower=3)
+
+
+def test_reference_simulator_for_a_pair_only():
+    with pytest.raises(ValueError, match="simulate is for a pair of vehicles; .* vehicles=3"):
+        simulate(lf.Scenario(vehicles=3), Gust.unit(1.0, 1.0, 0.0))
+
+
+# The pair reproduced ------------------------------------------------------------------------
+def test_a_star_of_two_is_the_pair():
+    star = lf.Scenario(vehicles=2, topology="star")
+    model, pair = star.linearize(), PAIR.linearize()
+    for name in "ABCD":
+        np.testing.assert_array_equal(getattr(model, name), getattr(pair, name))
+    a = lf.monte_carlo(PAIR, runs=20, seed=11, n_jobs=1)
+    b = lf.monte_carlo(star, runs=20, seed=11, n_jobs=1)
+    np.testing.assert_array_equal(a.deviation, b.deviation)
+    assert star.reduced() is star and PAIR.reduced() is PAIR
+
+
+@pytest.mark.parametrize("topology", ["chain", "star"])
+def test_the_first_follower_of_three_is_the_pair(topology):
+    """Vehicles 0 and 1 of a three-vehicle formation are the pair: the same linear model (the
+    third vehicle is appended and reaches neither of them nor e), the same nominal gain from
+    the bigger system, and the same Monte-Carlo runs for the same seed."""
+    three = lf.Scenario(vehicles=3, topology=topology, observed=1)
+    big, pair = three.linearize(), PAIR.linearize()
+    io, io2 = big.channels, pair.channels
+    assert three.reduced() == PAIR
+    first = slice(0, 2 * STATES)
+    cols = np.r_[io.w[0], io.w[1], io.tau[0], io.d]
+    rows = np.r_[io.v[0], io.v[1], io.tau[0], io.e]
+    np.testing.assert_array_equal(big.A[first, first], pair.A)
+    np.testing.assert_array_equal(big.B[first][:, cols], pair.B)
+    np.testing.assert_array_equal(big.C[rows][:, first], pair.C)
+    np.testing.assert_array_equal(big.D[np.ix_(rows, cols)], pair.D)
+    assert not np.any(big.A[first, 2 * STATES :]) and not np.any(big.C[io.e, 2 * STATES :])
+    assert io2.size == 15 and io.size == 24  # 4 N + 5 (N - 1) + 2
+    gain = lf.nominal_gain(three.uncertain_system(), three.horizon)
+    assert gain == pytest.approx(lf.nominal_gain(PAIR.uncertain_system(), PAIR.horizon), rel=1e-9)
+    a = lf.monte_carlo(PAIR, runs=30, seed=4, n_jobs=1)
+    b = lf.monte_carlo(three, runs=30, seed=4, n_jobs=1)
+    np.testing.assert_array_equal(a.deviation, b.deviation)
+    np.testing.assert_array_equal(a.history, b.history)
+    np.testing.assert_array_equal(a.samples.delay, b.samples.delays[:, 0])
+    np.testing.assert_array_equal(b.follower_deviation[:, 0], a.deviation)
+
+
+def test_reference_simulator_of_three_keeps_the_pair():
+    gust = Gust.unit(2.0, 1.5, 0.7)
+    t = np.linspace(0.0, PAIR.horizon, 41)
+    pair = simulate(PAIR, gust, delay=0.3, t_eval=t)
+    three = simulate_formation(lf.Scenario(vehicles=3), gust, delays=(0.3, 0.2), t_eval=t)
+    np.testing.assert_array_equal(three.deviations[0], pair.deviation)
+
+
+# Batched simulator against the reference ----------------------------------------------------
+def _lti(deltas, run):
+    order = int(deltas.order[run])
+    A, B, C = deltas.A[run][:order, :order], deltas.B[run][:order], deltas.C[run][:, :order]
+    return LTIUncertainty(A, B, C, deltas.D[run])
+
+
+@pytest.mark.parametrize("topology", ["chain", "star"])
+def test_batched_simulator_matches_reference_for_three_vehicles(topology):
+    """Every follower's deviation, with the delays as exact time shifts (cumulative along the
+    chain), against solve_ivp with exact delays: within 1e-6 of its peak."""
+    scenario = lf.Scenario(vehicles=3, topology=topology)
+    step = grid_step(scenario.horizon)
+    delays, deltas, gusts = draw_runs(scenario, 1, 0, 2)
+    delays[0] = [0.0, scenario.max_delay]
+    delays[1] = [scenario.max_delay, 0.3]
+    forces = step_forces(gusts, scenario.horizon, step)
+    batch = simulate_batch(scenario, forces, delays=delays, deltas=deltas)
+    assert batch.deviations.shape == (2, 2, batch.times.size, 2)
+    for run in range(2):
+        reference = simulate_formation(
+            scenario,
+            Gust.unit(*gusts[run]),
+            delays=delays[run],
+            deltas=[_lti(d, run) for d in deltas],
+            t_eval=batch.times,
+            rtol=1e-13,
+            atol=1e-13,
+        )
+        for k in range(2):
+            peak = np.abs(reference.deviations[k]).max()
+            assert peak > 1e-3
+            error = np.abs(reference.deviations[k] - batch.deviations[run, k]).max()
+            assert error <= 1e-6 * peak, (run, k, error / peak)
+
+
+def test_member_worst_gust_predicts_the_last_follower_of_a_chain():
+    scenario = lf.Scenario(vehicles=3)
+    step = grid_step(scenario.horizon)
+    delays, deltas, gusts = draw_runs(scenario, 2, 0, 3)
+    forces, gains = member_worst_gusts(
+        scenario.linearize(),
+        deltas,
+        delays,
+        formation=scenario.formation,
+        observed=2,
+        horizon=scenario.horizon,
+        step=step,
+    )
+    np.testing.assert_allclose(np.sum(forces**2, axis=(1, 2)) * step, 1.0, rtol=1e-12)
+    run = simulate_batch(scenario, forces, delays=delays, deltas=deltas)
+    nonlinear = np.linalg.norm(run.final, axis=1)
+    np.testing.assert_allclose(nonlinear, gains, rtol=0.05)
+    steps = simulate_batch(
+        scenario, step_forces(gusts, scenario.horizon, step), delays=delays, deltas=deltas
+    )
+    assert np.all(nonlinear >= np.linalg.norm(steps.final, axis=1))
+
+
+# Bounds against Monte-Carlo ------------------------------------------------------------------
+SCENARIOS = {
+    (3, "chain"): lf.Scenario(vehicles=3, horizon=HORIZON),
+    (4, "chain"): lf.Scenario(vehicles=4, horizon=HORIZON),
+    (3, "star"): lf.Scenario(vehicles=3, topology="star", horizon=HORIZON),
+    (4, "star"): lf.Scenario(vehicles=4, topology="star", horizon=HORIZON),
+}
+
+
+@pytest.fixture(scope="session")
+def formation_analyses(paper_analysis):
+    """Each analysis once per test process; the pair's is the shared paper analysis."""
+    cache = {}
+
+    def get(scenario):
+        reduced = scenario.reduced()
+        if reduced == PAIR:
+            return paper_analysis
+        if reduced not in cache:
+            cache[reduced] = lf.analyze(scenario)
+        return cache[reduced]
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def formation_studies():
+    return {key: lf.monte_carlo(s, runs=RUNS, seed=0, n_jobs=2) for key, s in SCENARIOS.items()}
+
+
+@pytest.mark.parametrize("key", list(SCENARIOS))
+def test_bound_covers_the_monte_carlo_lower_bound(key, formation_analyses, formation_studies):
+    scenario = SCENARIOS[key]
+    analysis = formation_analyses(scenario)
+    study = formation_studies[key]
+    assert math.isfinite(analysis.gamma), analysis.message
+    assert study.runs == RUNS and study.follower_deviation.shape == (RUNS, key[0] - 1, 2)
+    assert study.lower_bound <= analysis.gamma, (study.lower_bound, analysis.gamma)
+    assert study.lower_bound > 0.25 * analysis.result.nominal_gamma
+    # A star's follower is analysed as a pair; a chain keeps every vehicle up to it.
+    expected = 2 if key[1] == "star" else key[0]
+    assert analysis.analysed.vehicles == expected
+
+
+@pytest.mark.parametrize("vehicles", [3, 4])
+def test_string_stability_of_the_chain_is_reported(vehicles, formation_analyses, formation_studies):
+    scenario = SCENARIOS[(vehicles, "chain")]
+    targets = [dataclasses.replace(scenario, observed=k) for k in range(1, vehicles)]
+    report = lf.string_stability(
+        scenario,
+        analyses=[formation_analyses(t) for t in targets],
+        study=formation_studies[(vehicles, "chain")],
+    )
+    assert report.status == "complete"
+    np.testing.assert_array_equal(report.followers, np.arange(1, vehicles))
+    assert np.all(report.upper >= report.lower)
+    norms = np.linalg.norm(report.study.follower_deviation, axis=2)
+    np.testing.assert_array_equal(report.lower, norms.max(axis=0))
+    assert report.lower_grows == (report.lower[-1] >= report.lower[0])
+    assert report.upper_grows == (report.upper[-1] >= report.upper[0])
+    assert "along the chain" in report.message
+    # What the numbers show with the default gains (measured, see the module docstring of
+    # lfexplorer.formations): relative to the vehicle it follows, a follower further down
+    # the chain deviates less in simulation — the disturbance is filtered at every link.
+    assert not report.lower_grows
+
+
+def test_string_stability_rejects_mismatched_analyses(paper_analysis):
+    with pytest.raises(ValueError, match=r"analyses\[1\] must be an analysis of follower 2"):
+        lf.string_stability(
+            lf.Scenario(vehicles=3), analyses=[paper_analysis, paper_analysis], runs=2
+        )
+    with pytest.raises(ValueError, match="analyses must hold one FormationAnalysis per follower"):
+        lf.string_stability(lf.Scenario(vehicles=3), analyses=[paper_analysis], runs=2)
