@@ -364,7 +364,7 @@ def _print_analysis(analysis) -> None:
         )
     print(f"status        {analysis.status.value}: {analysis.message}")
     summaries = multiplier_summaries(result)
-    if summaries:
+    if summaries and math.isfinite(analysis.gamma):
         low = min(float(m.eigenvalues.min()) for m in summaries)
         high = max(float(m.eigenvalues.max()) for m in summaries)
         print(
@@ -389,8 +389,16 @@ def _print_study(study, upper: float) -> None:
         print(f"gap           {100 * gap(upper, study.lower_bound):.1f} % of the upper bound")
     print(
         f"MC runtime    {study.elapsed:.1f} s ({study.runs_per_second:.0f} runs/s, "
-        f"{study.n_jobs} jobs, {study.backend}, seed {study.seed})"
+        f"{_workers(study.n_jobs)}, {study.backend}, seed {study.seed})"
     )
+
+
+def _workers(n_jobs: int) -> str:
+    if n_jobs == -1:
+        return "all cores"
+    if n_jobs < 0:
+        return f"all cores but {-n_jobs - 1}"
+    return f"{n_jobs} job{'s' if n_jobs > 1 else ''}"
 
 
 def _emit(record: dict) -> None:

@@ -116,8 +116,13 @@ def _certificate(analysis) -> str:
     ]
     summaries = multiplier_summaries(result)
     if summaries:
+        what = (
+            "Multiplier parameter matrices (positive semidefinite by construction):\n"
+            if math.isfinite(analysis.gamma)
+            else "The last multipliers tried (no certificate: the analysis found no bound):\n"
+        )
         lines += [
-            "Multiplier parameter matrices (positive semidefinite by construction):\n",
+            what,
             "| multiplier | shape | eigenvalues (min, max) | matrix |\n|---|---|---|---|",
         ]
         for m in summaries:

@@ -51,7 +51,9 @@ def test_mismatched_or_missing_inputs_are_said(paper_analysis, study):
     assert "| **upper bound** (guaranteed, IQC) | **none** |" in empty
     assert "No analysis." in empty and "No Monte-Carlo study." in empty
     unbounded = dataclasses.replace(paper_analysis, gamma=math.inf)
-    assert "**none**" in report.report_markdown(lf.paper_scenario(), analysis=unbounded)
+    text = report.report_markdown(lf.paper_scenario(), analysis=unbounded)
+    assert "**none**" in text and "no certificate" in text
+    assert "positive semidefinite by construction" not in text
 
 
 def test_html_is_standalone(tmp_path, paper_analysis, study):
