@@ -91,7 +91,8 @@ def _scenario_table(scenario: Scenario | None) -> str:
             nested.append(f"| {field.name} | {parts} | |")
             continue
         info = SCENARIO_FIELDS.get(field.name)
-        rows.append(f"| {label(field.name)} | {_value(value)} | {info.text if info else ''} |")
+        meaning = info.text.replace("|", "\\|") if info else ""  # a bare | splits the cell
+        rows.append(f"| {label(field.name)} | {_value(value)} | {meaning} |")
     return "| parameter | value | meaning |\n|---|---|---|\n" + "\n".join(rows + nested) + "\n"
 
 

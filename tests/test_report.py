@@ -31,6 +31,7 @@ def test_markdown_has_the_results_and_the_certificate(paper_analysis, study):
         assert f"| {name} |" in text
     assert f"| {study.runs} of {study.requested_runs} | {study.seed} |" in text
     assert "| max_delay [s] | 0.5 |" in text and "| bearing_deg [deg] | 45 |" in text
+    assert r"| bound | 0.2 | relative dynamic uncertainty \|\|Delta_i\|\|_inf of each" in text
     assert "Note:" not in text
 
 
