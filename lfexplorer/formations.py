@@ -112,7 +112,7 @@ def string_stability(
             )
         for k, analysis, target in zip(followers, analyses, targets, strict=True):
             if not isinstance(analysis, FormationAnalysis) or (
-                analysis.analysed.reduced() != target.reduced()
+                analysis.scenario.reduced() != target.reduced()
             ):
                 raise ValueError(
                     f"analyses[{k - 1}] must be an analysis of follower {k}'s sub-formation "
@@ -158,7 +158,7 @@ def _message(scenario, upper, lower, upper_grows, lower_grows) -> str:
     simulated = ", ".join(f"{v:.3g}" for v in lower)
     text = f"bounds {values} m; simulated {simulated} m ({lower.size} followers). "
     if upper_grows is None:
-        text += "Some follower has no finite bound, so the guaranteed trend is unknown; "
+        text += f"Some follower has no finite bound, so the guaranteed trend {along} is unknown; "
     else:
         text += f"The guaranteed bound {trend(upper_grows)} {along}; "
     return text + f"the simulated deviation {trend(lower_grows)}."

@@ -317,7 +317,7 @@ class Scenario:
         observed = self.observed_follower
         if self.topology == "chain":
             if observed == self.vehicles - 1:
-                return self
+                return self if self.observed is None else dataclasses.replace(self, observed=None)
             return dataclasses.replace(self, vehicles=observed + 1, observed=None)
         if self.vehicles == 2:
             return self
@@ -421,7 +421,9 @@ def paper_scenario() -> Scenario:
     return Scenario()
 
 
-def analyze(scenario: Scenario, *, reduce: bool = True, **options) -> FormationAnalysis:
+def analyze(
+    scenario: Scenario, *, reduce: bool = True, fallback: bool = True, **options
+) -> FormationAnalysis:
     """Guaranteed upper bound on the observed follower's terminal deviation for ``scenario``.
 
     Parameters
@@ -431,6 +433,13 @@ def analyze(scenario: Scenario, *, reduce: bool = True, **options) -> FormationA
         Analyse :meth:`Scenario.reduced` — only the vehicles on the path from the leader to
         the observed follower (exact: the others do not reach the output). A star is then
         always a pair, a chain observed at follower m has m + 1 vehicles.
+    fallback : bool
+        With two or more links in the analysed formation (a chain of three or more), if no
+        multiplier certifying robust stability is found with the delays' non-expansiveness
+        IQC, analyse again without it (``nonexpansive=False``: fewer constraints on the
+        delays, so the bound stays guaranteed, only possibly looser). Measured: the start
+        search fails on chains of three and four vehicles with it and succeeds without it.
+        ``analysed`` and ``message`` then say so.
     **options
         Passed to :func:`lfexplorer.worst_case_gain` (e.g. ``tolerance``).
     """
@@ -438,9 +447,28 @@ def analyze(scenario: Scenario, *, reduce: bool = True, **options) -> FormationA
         raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
     start = time.perf_counter()
     analysed = scenario.reduced() if reduce else scenario
-    system = analysed.uncertain_system()
-    result = worst_case_gain(system, scenario.horizon, measure="terminal", **options)
+    result = worst_case_gain(
+        analysed.uncertain_system(), scenario.horizon, measure="terminal", **options
+    )
+    message = result.message
+    retry = (
+        fallback
+        and result.status == Status.NOT_ROBUSTLY_STABLE
+        and analysed.nonexpansive
+        and analysed.vehicles > 2
+        and analysed.max_delay > 0
+    )
+    if retry:
+        failed = result
+        analysed = dataclasses.replace(analysed, nonexpansive=False)
+        result = worst_case_gain(
+            analysed.uncertain_system(), scenario.horizon, measure="terminal", **options
+        )
+        message = (
+            f"{result.message} (analysed without the delays' non-expansiveness IQC: with it, "
+            f"{failed.message}; {failed.riccati_solves} Riccati solves spent on that attempt)"
+        )
     elapsed = time.perf_counter() - start
     return FormationAnalysis(
-        result.gamma, result.status, result.message, elapsed, result, scenario, analysed
+        result.gamma, result.status, message, elapsed, result, scenario, analysed
     )
