@@ -156,9 +156,7 @@ def simulate_batch(
     leader_reference = np.broadcast_to(scenario.leader_reference(), (runs, 4))
     systems = [_system_matrix(delta) for delta in deltas]
     columns = [_columns(i) for i in range(N)]
-    laws = [None] + [
-        dict(zip(("separation", "bearing"), form.geometry(k), strict=True)) for k in range(1, N)
-    ]
+    geometry = [None] + [form.geometry(k) for k in range(1, N)]
 
     def rhs(z, force):
         out = np.empty_like(z)
@@ -168,8 +166,14 @@ def simulate_batch(
                 reference, push = leader_reference, force
             else:
                 sent = transmitted(z[:, columns[form.parent(i)][0]])
+                separation, bearing = geometry[i]
                 reference = formation_reference(
-                    sent, x, **laws[i], k_v=scenario.k_v, k_omega=scenario.k_omega
+                    sent,
+                    x,
+                    separation=separation,
+                    bearing=bearing,
+                    k_v=scenario.k_v,
+                    k_omega=scenario.k_omega,
                 )
                 push = no_force
             commands = rotor_commands(x, reference, vehicle, gains)
