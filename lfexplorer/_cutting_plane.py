@@ -16,12 +16,18 @@ bound on the optimum of the whole IQC class.
 from __future__ import annotations
 
 import math
+import os
+import sys
 from dataclasses import dataclass
 
+import highspy
 import numpy as np
 from scipy.optimize import linprog
 
 from .iqc import IQC
+
+#: LP re-solves per proposal that refine the outer approximation of X >= 0.
+PSD_ROUNDS = 2
 
 
 class RawCoordinates:
@@ -108,6 +114,7 @@ class TrustRegionCuttingPlane:
         # Outer approximation of X_j >= 0, refined with eigenvectors as the LP violates it.
         self.psd_cuts: list[np.ndarray] = _pair_cuts(raw)
         self._arrays = None
+        self._lp = _IncrementalLP(raw.dimension)
 
     def add(self, cut) -> None:
         """Add a cut, a list of cuts, or nothing (None)."""
@@ -162,29 +169,19 @@ class TrustRegionCuttingPlane:
             return None
         a, B, c = self.arrays()
         graph = c > 0  # cuts of f; the others are domain cuts a + p . b < 0
-        divisor = np.where(graph, c, 1.0)
         margin = 1e-6 * (np.abs(B) @ np.abs(p_best) + np.abs(a))
-        cut_rows = np.hstack([B / divisor[:, None], -graph[:, None].astype(float)])
-        cut_rhs = np.where(graph, -a / divisor, -a - margin)
-        psd = np.array(self.psd_cuts).reshape(-1, n)
-        psd_rows = np.hstack([-psd, np.zeros((len(psd), 1))])
-        rows = list(np.vstack([cut_rows, psd_rows]))
-        rhs = list(np.concatenate([cut_rhs, np.zeros(len(self.psd_cuts))]))
-        bounds = [(lo, hi) for lo, hi in zip(low, high, strict=True)] + [(None, None)]
-        objective = np.zeros(n + 1)
-        objective[-1] = 1.0
-        for _ in range(2):
-            result = linprog(
-                objective, A_ub=np.array(rows), b_ub=np.array(rhs), bounds=bounds, method="highs"
-            )
-            if result.status != 0:
+        lp = self._lp
+        lp.sync_cuts(a, B, c)
+        lp.sync_psd(self.psd_cuts)
+        lp.set_domain_margins(np.where(graph, 0.0, margin))
+        lp.set_box(low, high)
+        for _ in range(PSD_ROUNDS):
+            x = lp.solve()
+            if x is None:
                 return None
-            p = result.x[:n]
-            before = len(self.psd_cuts)
+            p = x[:n]
             violated = self._add_psd_cuts(p)
-            for row in self.psd_cuts[before:]:
-                rows.append(np.append(-row, 0.0))
-                rhs.append(0.0)
+            lp.sync_psd(self.psd_cuts)
             if not violated:
                 break
         # Binding is judged on the LP's own solution, before the projection onto X >= 0.
@@ -192,7 +189,7 @@ class TrustRegionCuttingPlane:
         binding = bool(
             np.any((np.abs(p - low) < slack) & (low > 0)) or np.any(np.abs(p - high) < slack)
         )
-        return raw.project_psd(p), float(result.x[-1]), binding
+        return raw.project_psd(p), float(x[-1]), binding
 
 
 def feasibility_point(raw: RawCoordinates, cuts: list[Cut], scales=None, *, box: float = 10.0):
@@ -259,3 +256,119 @@ def _pair_cuts(raw: RawCoordinates) -> list[np.ndarray]:
                     v[a], v[b] = 1.0, sign
                     rows.append(raw.psd_row(j, v))
     return rows
+
+
+def _quiet_highs():
+    """A ``highspy.Highs`` with its output off (the first one in a process prints a banner on
+    the C stdout, which would corrupt machine-readable output: it is sent to /dev/null)."""
+    global _BANNER_SHOWN
+    if _BANNER_SHOWN:
+        highs = highspy.Highs()
+    else:
+        sys.stdout.flush()
+        saved = os.dup(1)
+        try:
+            with open(os.devnull, "wb") as null:
+                os.dup2(null.fileno(), 1)
+                highs = highspy.Highs()
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
+        _BANNER_SHOWN = True
+    highs.setOptionValue("output_flag", False)
+    return highs
+
+
+_BANNER_SHOWN = False
+
+
+class _IncrementalLP:
+    """The cut model's LP ``min t`` over ``[p; t]``, kept between iterations.
+
+    Rows are only ever added (cuts, then outer-approximation rows of X >= 0) and the trust
+    region only changes column bounds, so HiGHS re-solves from the previous basis.
+    """
+
+    def __init__(self, dimension: int):
+        self.n = dimension
+        self.highs = _quiet_highs()
+        inf = highspy.kHighsInf
+        cost = np.zeros(dimension + 1)
+        cost[-1] = 1.0
+        lower = np.full(dimension + 1, -inf)
+        upper = np.full(dimension + 1, inf)
+        empty = np.zeros(0, dtype=np.int32)
+        self.highs.addCols(
+            dimension + 1,
+            cost,
+            lower,
+            upper,
+            0,
+            np.zeros(dimension + 1, dtype=np.int32),
+            empty,
+            np.zeros(0),
+        )
+        self.cut_rows = []  # row index in the LP of each cut
+        self.cut_rhs = []
+        self.psd_count = 0
+
+    def _add_rows(self, rows: np.ndarray, upper: np.ndarray) -> np.ndarray:
+        count = rows.shape[0]
+        first = self.highs.getNumRow()
+        nonzero = rows != 0
+        starts = np.concatenate([[0], np.cumsum(nonzero.sum(axis=1))[:-1]]).astype(np.int32)
+        columns = np.nonzero(nonzero)[1].astype(np.int32)
+        self.highs.addRows(
+            count,
+            np.full(count, -highspy.kHighsInf),
+            upper,
+            int(columns.size),
+            starts,
+            columns,
+            rows[nonzero],
+        )
+        return np.arange(first, first + count, dtype=np.int32)
+
+    def sync_cuts(self, a, B, c) -> None:
+        known = len(self.cut_rhs)
+        if a.size == known:
+            return
+        a, B, c = a[known:], B[known:], c[known:]
+        graph = c > 0
+        divisor = np.where(graph, c, 1.0)
+        rows = np.hstack([B / divisor[:, None], -graph[:, None].astype(float)])
+        rhs = -a / divisor
+        self.cut_rows.extend(self._add_rows(rows, rhs))
+        self.cut_rhs.extend(rhs)
+
+    def sync_psd(self, psd_cuts) -> None:
+        if len(psd_cuts) == self.psd_count:
+            return
+        new = np.array(psd_cuts[self.psd_count :]).reshape(-1, self.n)
+        rows = np.hstack([-new, np.zeros((new.shape[0], 1))])
+        self._add_rows(rows, np.zeros(new.shape[0]))
+        self.psd_count = len(psd_cuts)
+
+    def set_domain_margins(self, margin: np.ndarray) -> None:
+        """Upper ends ``rhs - margin`` of the cut rows (margin > 0 on domain cuts only)."""
+        domain = np.nonzero(margin > 0)[0]
+        if domain.size:
+            rows = np.asarray(self.cut_rows, dtype=np.int32)[domain]
+            upper = np.asarray(self.cut_rhs)[domain] - margin[domain]
+            self.highs.changeRowsBounds(
+                int(domain.size), rows, np.full(domain.size, -highspy.kHighsInf), upper
+            )
+
+    def set_box(self, low: np.ndarray, high: np.ndarray) -> None:
+        self.highs.changeColsBounds(
+            self.n,
+            np.arange(self.n, dtype=np.int32),
+            np.asarray(low, float),
+            np.asarray(high, float),
+        )
+
+    def solve(self) -> np.ndarray | None:
+        self.highs.run()
+        if self.highs.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            return None
+        return np.array(self.highs.getSolution().col_value)

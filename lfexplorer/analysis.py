@@ -16,14 +16,20 @@ scipy's derivative-free optimizers run on the coordinates of :mod:`lfexplorer._p
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import multiprocessing
+import os
+import threading
 import time
 from collections.abc import Mapping
+from concurrent.futures import BrokenExecutor
 from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
 import scipy.linalg as sla
+from joblib.externals.loky import ProcessPoolExecutor
 from scipy.optimize import minimize
 from threadpoolctl import threadpool_limits
 
@@ -41,9 +47,10 @@ OPTIMIZERS = ("cutting-plane", "cobyla", "cobyqa", "nelder-mead")
 GAMMA_RANGE = 1e6
 #: Trust-region factor after a level that the RDE did not reach (the model still improved).
 NULL_STEP_SHRINK = 0.8
-#: Grid points per Hamiltonian step of the signals behind cuts (the cut stays valid at any
-#: resolution because the signal is re-simulated exactly; finer only makes it tighter).
-CUT_SUBSTEPS = 4
+#: Grid points per Hamiltonian step of the signals behind cuts, one entry per optimizer start
+#: (a cut stays valid at any resolution because its signal is re-simulated exactly). Starts
+#: differ only in this; the runs then take different paths and the best verified bound wins.
+CUT_SUBSTEPS = (4, 2, 3, 6)
 #: Trust-region radius (relative to each entry's size) of a warm-started cutting-plane run.
 WARM_RADIUS = 0.1
 #: Times the trust region is reset after it collapsed, before the optimizer gives up.
@@ -93,6 +100,9 @@ class WorstCaseGainResult:
         Number of multiplier evaluations of the outer optimizer.
     states : int
         States of the extended system (plant + IQC filters).
+    start_gammas : tuple of float
+        The bound of each optimizer start (``gamma`` is the smallest); ``riccati_solves``,
+        ``evaluations`` and ``elapsed`` are totals over the starts.
     """
 
     gamma: float
@@ -108,6 +118,7 @@ class WorstCaseGainResult:
     riccati_solves: int
     evaluations: int
     states: int
+    start_gammas: tuple = ()
 
     @property
     def bounded(self) -> bool:
@@ -292,6 +303,8 @@ def worst_case_gain(
     riccati: str = "hamiltonian",
     disturbance: bool = True,
     initial_multipliers: dict | None = None,
+    starts: int = 2,
+    n_jobs: int | None = None,
 ) -> WorstCaseGainResult:
     """Guaranteed upper bound on the finite-horizon worst-case gain of an uncertain system.
 
@@ -310,7 +323,7 @@ def worst_case_gain(
         gamma*^2 is convex in the multiplier entries and that each RDE escape gives a cut;
         the others are scipy's derivative-free methods on well-conditioned coordinates.
     max_evaluations : int
-        Budget of multiplier evaluations of the outer optimizer.
+        Budget of multiplier evaluations of the outer optimizer (per start).
     riccati : {"hamiltonian", "ode"}
         RDE solver: exact Hamiltonian stepping, or scipy's ODE path (slow cross-check).
     disturbance : bool
@@ -320,6 +333,15 @@ def worst_case_gain(
         uncertainty structure). Labels that do not match this problem's IQC are an error.
         The optimizer then starts from them with a small trust region and skips the coarse
         scaling phase; the bound is verified for this problem as always.
+    starts : int
+        Independent runs of the multiplier optimizer, in [1, 4]. They differ in the resolution
+        of the signals behind their cuts, so they take different paths; the smallest verified
+        bound is returned (every start's bound is valid). The optimizer's result varies from
+        case to case by several per cent, and by more in bad cases: two starts on two cores
+        cost no extra wall time and make that rarer.
+    n_jobs : int, optional
+        Processes for the starts (None: one per start up to the number of CPUs; 1: all starts
+        in this process, one after the other; -1: all CPUs). The result does not depend on it.
 
     Returns
     -------
@@ -327,18 +349,97 @@ def worst_case_gain(
         ``gamma`` is guaranteed: the RDE was verified to exist at that level for the reported
         multipliers. Numerical trouble is reported in ``status`` and ``message``, not raised.
     """
+    starts = integer_in_range("starts", starts, low=1, high=len(CUT_SUBSTEPS))
+    workers = _workers(starts, n_jobs)
+    options = dict(
+        measure=measure,
+        tolerance=tolerance,
+        optimizer=optimizer,
+        max_evaluations=max_evaluations,
+        riccati=riccati,
+        disturbance=disturbance,
+        initial_multipliers=initial_multipliers,
+    )
+    begin = time.perf_counter()
+    if workers == 1:
+        results = [_one_start(system, horizon, options, k) for k in range(starts)]
+    else:
+        others = [_submit(workers - 1, system, horizon, options, k) for k in range(1, starts)]
+        try:
+            first = _one_start(system, horizon, options, 0)
+        except BaseException:
+            for future in others:
+                future.cancel()
+            raise
+        results = [first]
+        for k, future in enumerate(others, start=1):
+            try:
+                results.append(future.result())
+            except BrokenExecutor:  # a worker died (e.g. killed): redo its start here
+                results.append(_one_start(system, horizon, options, k))
+    return _best_start(results, time.perf_counter() - begin)
+
+
+_POOL: dict = {}  # "executor" and its "workers", kept for later calls
+_POOL_LOCK = threading.Lock()
+
+
+def _submit(workers: int, *args):
+    """Run ``_one_start(*args)`` in the processes kept for the extra optimizer starts.
+
+    loky's executor: spawned processes (callers such as the dashboard run threads), no
+    re-import of the caller's script, and not the pool that ``joblib.Parallel`` reuses (the
+    Monte-Carlo may be using that one from another thread at the same time).
+    """
+    with _POOL_LOCK:
+        for attempt in range(2):
+            if attempt or _POOL.get("workers", 0) < workers:
+                if "executor" in _POOL:
+                    _POOL["executor"].shutdown(wait=False)
+                _POOL.update(executor=ProcessPoolExecutor(max_workers=workers), workers=workers)
+            try:
+                return _POOL["executor"].submit(_one_start, *args)
+            except BrokenExecutor:  # a worker died since the last call: start afresh
+                if attempt:
+                    raise
+        raise AssertionError("unreachable")
+
+
+def _workers(starts: int, n_jobs) -> int:
+    if n_jobs is not None:
+        n_jobs = integer_in_range("n_jobs", n_jobs, low=-1)
+        if n_jobs == 0:
+            raise ValueError("n_jobs must be a positive number of processes, -1 or None; got 0")
+    cpus = os.cpu_count() or 1
+    limit = cpus if n_jobs in (None, -1) else n_jobs
+    if multiprocessing.current_process().daemon:
+        return 1  # a daemonic worker (e.g. of a multiprocessing pool) cannot have children
+    return max(1, min(starts, limit))
+
+
+def _one_start(system, horizon, options, index: int) -> WorstCaseGainResult:
+    # Small dense matrices: one BLAS thread is several times faster than two here.
     with threadpool_limits(limits=1, user_api="blas"):
-        return _worst_case_gain(
-            system,
-            horizon,
-            measure=measure,
-            tolerance=tolerance,
-            optimizer=optimizer,
-            max_evaluations=max_evaluations,
-            riccati=riccati,
-            disturbance=disturbance,
-            initial_multipliers=initial_multipliers,
-        )
+        return _worst_case_gain(system, horizon, cut_substeps=CUT_SUBSTEPS[index], **options)
+
+
+def _best_start(results: list[WorstCaseGainResult], elapsed: float) -> WorstCaseGainResult:
+    """The start with the smallest bound (the first on ties), with the totals of all starts."""
+    best = min(range(len(results)), key=lambda k: (results[k].gamma, k))
+    chosen = results[best]
+    gammas = tuple(r.gamma for r in results)
+    message = chosen.message
+    if len(results) > 1:
+        listed = ", ".join(f"{g:.6g}" for g in gammas)
+        message = f"{message} [best of {len(results)} optimizer starts: {listed}]"
+    return dataclasses.replace(
+        chosen,
+        message=message,
+        elapsed=elapsed,
+        riccati_solves=sum(r.riccati_solves for r in results),
+        evaluations=sum(r.evaluations for r in results),
+        start_gammas=gammas,
+    )
 
 
 def _worst_case_gain(
@@ -352,8 +453,8 @@ def _worst_case_gain(
     riccati,
     disturbance,
     initial_multipliers,
+    cut_substeps,
 ) -> WorstCaseGainResult:
-    # Small dense matrices: one BLAS thread is several times faster than two here.
     start = time.perf_counter()
     system = _check_system(system)
     horizon = _check_horizon(horizon)
@@ -371,7 +472,7 @@ def _worst_case_gain(
         nominal = nominal_gain(system, horizon, measure=measure)
     search = _GammaSearch(extended, horizon, nominal, riccati=riccati)
     coordinates = Coordinates(extended.iqc.sizes)
-    outer = _Outer(search, coordinates, tolerance)
+    outer = _Outer(search, coordinates, tolerance, cut_substeps=cut_substeps)
     start_matrices = _initial_matrices(extended.iqc, initial_multipliers)
     warm = start_matrices is not None
     if not warm:
@@ -430,8 +531,11 @@ class _Outer:
         search: _GammaSearch,
         coordinates: Coordinates,
         tolerance: float,
+        *,
+        cut_substeps: int,
     ):
         self.search = search
+        self.cut_substeps = cut_substeps
         self.coordinates = coordinates
         self.raw = RawCoordinates(search.extended.iqc)
         self.model = TrustRegionCuttingPlane(self.raw)
@@ -487,7 +591,7 @@ class _Outer:
     ) -> Cut | None:
         """The cut of the extremal signal of an escaping solve (None if it has no trajectory)."""
         trajectory = escape_trajectory(
-            solution, hamiltonian(data), gains, self.search.horizon, substeps=CUT_SUBSTEPS
+            solution, hamiltonian(data), gains, self.search.horizon, substeps=self.cut_substeps
         )
         if trajectory is None:
             return None

@@ -181,7 +181,7 @@ def solve_rde(
     E = linear[n:, n:]
     with np.errstate(all="ignore"):  # non-finite entries fail the checks below (escape)
         W = E.T @ linear[:n, n:]
-    W = 0.5 * (W + W.T)
+        W = 0.5 * (W + W.T)
     Phi_left, Phi_right = Phi[:, :n], Phi[:, n:]
     scale = data.scale
     limit = BLOWUP_FACTOR * scale

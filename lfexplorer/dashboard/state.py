@@ -179,8 +179,12 @@ class DashboardState(param.Parameterized):
         if self._warm is None:
             return None
         try:
+            # One start: a warm start is meant to be quick (the cold fallback uses two).
             return analyze(
-                scenario, initial_multipliers=self._warm, max_evaluations=WARM_EVALUATIONS
+                scenario,
+                initial_multipliers=self._warm,
+                max_evaluations=WARM_EVALUATIONS,
+                starts=1,
             )
         except ValueError:
             return None  # another uncertainty structure (e.g. tau_max = 0): start cold
