@@ -309,11 +309,16 @@ class Scenario:
         return UncertainSystem(model.A, model.B, model.C, model.D, blocks=dynamic + delays)
 
     def reduced(self) -> Scenario:
-        """The smallest scenario with the same performance output: the vehicles on the path
-        from the leader to the observed follower (nothing else reaches it — nothing flows
-        back along a link). A chain observed at follower m keeps vehicles 0 .. m; a star keeps
-        the leader and the observed follower, as a pair at that follower's own separation and
-        bearing. The uncertainty set seen by the output is the same, so the bound is too."""
+        """The smallest scenario with the same worst case: the vehicles on the path from the
+        leader to the observed follower (nothing else reaches it — nothing flows back along a
+        link). A chain observed at follower m keeps vehicles 0 .. m. A star keeps the leader
+        and the observed follower, as a pair at that follower's separation and at
+        ``+bearing_deg``: a follower on the other side (-phi) is the mirror image, and the
+        reflection y -> -y maps the linearized pair, the uncertainty set and the gust set
+        onto those of the +phi pair (on the rotors it is the orthogonal map
+        ``M^-1 diag(1, -1, 1, -1) M``, M the mixer, whose rows are orthogonal; it flips the
+        signs of the Y, heading and gust-y channels). The uncertainty set seen by the output
+        is the same, so the bound is too; the followers of one rank share one analysis."""
         observed = self.observed_follower
         if self.topology == "chain":
             if observed == self.vehicles - 1:
@@ -321,15 +326,9 @@ class Scenario:
             return dataclasses.replace(self, vehicles=observed + 1, observed=None)
         if self.vehicles == 2:
             return self
-        separation, bearing = self.formation.geometry(observed)
-        bearing_deg = self.bearing_deg if bearing == self.bearing else -self.bearing_deg
+        separation, _ = self.formation.geometry(observed)
         return dataclasses.replace(
-            self,
-            vehicles=2,
-            topology="chain",
-            observed=None,
-            separation=separation,
-            bearing_deg=bearing_deg,
+            self, vehicles=2, topology="chain", observed=None, separation=separation
         )
 
 
@@ -437,9 +436,10 @@ def analyze(
         With two or more links in the analysed formation (a chain of three or more), if no
         multiplier certifying robust stability is found with the delays' non-expansiveness
         IQC, analyse again without it (``nonexpansive=False``: fewer constraints on the
-        delays, so the bound stays guaranteed, only possibly looser). Measured: the start
-        search fails on chains of three and four vehicles with it and succeeds without it.
-        ``analysed`` and ``message`` then say so.
+        delays, so the bound stays guaranteed, only possibly looser). ``analysed`` and
+        ``message`` then say so. Measured at T = 20 s: the chain of three is certified only
+        this way (3.37 m, against 0.659 m for the pair); the chain of four is certified
+        neither way (the start search of :func:`lfexplorer.worst_case_gain` runs out).
     **options
         Passed to :func:`lfexplorer.worst_case_gain` (e.g. ``tolerance``).
     """

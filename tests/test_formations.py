@@ -8,11 +8,12 @@ import math
 
 import numpy as np
 import pytest
+import scipy.linalg as sla
 
 import lfexplorer as lf
 from lfexplorer.montecarlo import draw_runs, step_forces
 from lfexplorer.uav.batch import grid_step, simulate_batch
-from lfexplorer.uav.dynamics import STATES
+from lfexplorer.uav.dynamics import STATES, mixer
 from lfexplorer.uav.formation import transmitted
 from lfexplorer.uav.linear_worst import member_worst_gusts
 from lfexplorer.uav.simulate import Gust, LTIUncertainty, simulate, simulate_formation
@@ -119,6 +120,29 @@ def test_the_first_follower_of_three_is_the_pair(topology):
     np.testing.assert_array_equal(a.history, b.history)
     np.testing.assert_array_equal(a.samples.delay, b.samples.delays[:, 0])
     np.testing.assert_array_equal(b.follower_deviation[:, 0], a.deviation)
+
+
+def test_the_mirrored_pair_is_the_same_linear_problem():
+    """Why a star follower at -phi is analysed as the pair at +phi: with the reflection
+    y -> -y on the states, the orthogonal rotor map P = M^-1 diag(1, -1, 1, -1) M on each
+    Delta's channels, and sign flips of Y, heading (link) and gust y, the -phi pair's linear
+    model is an orthogonal change of coordinates of the +phi pair's."""
+    plus = lf.Scenario(bearing_deg=45.0).linearize()
+    minus = lf.Scenario(bearing_deg=-45.0).linearize()
+    M = mixer(PAIR.vehicle)
+    P = np.linalg.solve(M, np.diag([1.0, -1.0, 1.0, -1.0]) @ M)
+    np.testing.assert_allclose(P @ P.T, np.eye(4), atol=1e-15)
+    flips = np.diag([1.0, -1, 1, 1, -1, 1, -1, 1, -1, -1, 1, -1])
+    vehicle = sla.block_diag(flips, P, np.diag([1.0, -1.0]))
+    T = sla.block_diag(vehicle, vehicle)
+    U = sla.block_diag(P, P, np.diag([1.0, -1, -1, 1, 1]), np.diag([1.0, -1.0]))
+    for X, Y in ((plus.A, T @ minus.A @ T.T), (plus.B, T @ minus.B @ U.T)):
+        np.testing.assert_allclose(Y, X, rtol=0, atol=1e-9 * np.abs(X).max())
+    for X, Y in ((plus.C, U @ minus.C @ T.T), (plus.D, U @ minus.D @ U.T)):
+        np.testing.assert_allclose(Y, X, rtol=0, atol=1e-9 * np.abs(X).max())
+    star = lf.Scenario(vehicles=5, topology="star")
+    assert dataclasses.replace(star, observed=2).reduced() == PAIR
+    assert star.reduced() == dataclasses.replace(PAIR, separation=4.0)
 
 
 def test_reference_simulator_of_three_keeps_the_pair():
