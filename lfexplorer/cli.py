@@ -103,6 +103,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="the HTML file to write (default lfexplorer-report.html)",
     )
     for sub in (analyze_, mc, report):
+        sub.add_argument(
+            "--starts",
+            type=_starts,
+            default=2,
+            metavar="INT",
+            help="independent runs of the IQC multiplier optimizer, 1 to 4, in parallel "
+            "processes; the smallest verified bound is kept (default 2)",
+        )
         sub.add_argument("--json", action="store_true", help="print one JSON object to stdout")
         sub.add_argument(
             "--progress",
@@ -112,6 +120,16 @@ def build_parser() -> argparse.ArgumentParser:
         )
     _add_example(commands)
     return parser
+
+
+def _starts(text: str) -> int:
+    try:
+        starts = int(text)
+    except ValueError:
+        starts = None
+    if starts is None or not 1 <= starts <= 4:
+        raise argparse.ArgumentTypeError(f"must be an integer in [1, 4]; got {text!r}")
+    return starts
 
 
 def _option(name: str) -> str:
@@ -316,9 +334,9 @@ def _show_progress(args) -> bool:
 # Commands ------------------------------------------------------------------------------------
 def _run_analysis(scenario: Scenario, args):
     if not _show_progress(args):
-        return analyze(scenario)
+        return analyze(scenario, starts=args.starts)
     with Ticker(sys.stderr, "IQC analysis"):
-        return analyze(scenario)
+        return analyze(scenario, starts=args.starts)
 
 
 def _run_study(scenario: Scenario, options: dict, disturbance: str, analysis, args):

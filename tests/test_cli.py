@@ -29,9 +29,9 @@ def cached_analysis(monkeypatch, paper_analysis):
     """The CLI's ``analyze`` answers with the session's analysis of the paper scenario."""
     calls = []
 
-    def analyze(scenario):
+    def analyze(scenario, *, starts):
         assert scenario == paper_analysis.scenario
-        calls.append(scenario)
+        calls.append((scenario, starts))
         return paper_analysis
 
     monkeypatch.setattr(cli, "analyze", analyze)
@@ -49,7 +49,7 @@ def test_analyze_json_is_the_paper_analysis(capsys, paper_analysis):
     assert code == cli.EXIT_OK, err
     record = json.loads(out)
     assert record["command"] == "analyze"
-    assert record["status"] == "bounded"
+    assert record["status"] == paper_analysis.status.value
     assert record["scenario"] == dataclasses.asdict(lf.paper_scenario())
     assert record["upper_bound_m"] == pytest.approx(paper_analysis.gamma, rel=1e-6)
     assert record["nominal_gain_m"] <= record["lower_gamma_m"] < record["upper_bound_m"]
@@ -104,10 +104,12 @@ def test_montecarlo_json_is_the_library_result(capsys):
 
 def test_montecarlo_worst_case_runs_the_analysis_first(capsys, cached_analysis, paper_analysis):
     code, out, err = run(
-        capsys, "montecarlo", "--runs", "40", "--jobs", "1", "--disturbance", "worst-case"
+        capsys,
+        "montecarlo",
+        *("--runs", "40", "--jobs", "1", "--disturbance", "worst-case", "--starts", "3"),
     )
     assert code == cli.EXIT_OK, err
-    assert len(cached_analysis) == 1
+    assert [starts for _, starts in cached_analysis] == [3]
     assert f"upper bound   {paper_analysis.gamma:.4f} m" in out
     reference = lf.monte_carlo(
         lf.paper_scenario(), runs=40, n_jobs=1, disturbance="worst-case", analysis=paper_analysis
@@ -178,6 +180,8 @@ def test_montecarlo_on_a_dask_scheduler(capsys):
         (["montecarlo", "--disturbance", "both"], "argument --disturbance: invalid choice"),
         (["report", "--disturbance", "gale"], "argument --disturbance: invalid choice"),
         (["simulate"], "invalid choice: 'simulate'"),
+        (["analyze", "--starts", "5"], "argument --starts: must be an integer in [1, 4]; got '5'"),
+        (["report", "--starts", "0"], "argument --starts: must be an integer in [1, 4]; got '0'"),
     ],
 )
 def test_bad_input_exits_2_and_names_the_option(capsys, argv, expected):

@@ -53,7 +53,7 @@ def _launch(playwright):
 
 @pytest.fixture
 def cached_analysis(monkeypatch, paper_analysis):
-    def analyze(scenario):
+    def analyze(scenario, *, starts):
         assert scenario == paper_analysis.scenario
         return paper_analysis
 
