@@ -78,15 +78,16 @@ def main():
                     f"{analysis.elapsed:12.1f}"
                 )
                 analysis_times.append(analysis.elapsed)
-                if "non-expansiveness" in analysis.message:
-                    row += "  (fallback without the non-expansiveness IQC)"
+                note = "  no non-expansiveness IQC" if not analysis.analysed.nonexpansive else ""
             else:
                 row = f"{'-':>10} {'not analysed':>22} {'':8} {'':11} {'':6} {'':6} {'':8} {'':12}"
                 analysis_times.append(math.nan)
+                note = ""
             sizes.append(N)
             mc_times.append(mc)
             print(
-                f"{topology:8} {N:2d} {row} {mc:7.1f} {study.lower_bound:12.4f}  [load {load:.1f}]",
+                f"{topology:8} {N:2d} {row} {mc:7.1f} {study.lower_bound:12.4f}  [load {load:.1f}]"
+                + note,
                 flush=True,
             )
         print(

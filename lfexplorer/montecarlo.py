@@ -239,6 +239,8 @@ def monte_carlo(
         if analysis is None:
             analysis = analyze(scenario)
         iqc_signal = _iqc_forces(analysis, scenario.horizon, step)
+        if iqc_signal is not None and _mirrored(scenario, analysis):
+            iqc_signal = iqc_signal * np.array([1.0, -1.0])
 
     workers = _worker_count(n_jobs, backend)
     if chunk_size is None:
@@ -275,6 +277,17 @@ def _worker_count(n_jobs: int, backend) -> int:
         return 8
     cores = os.cpu_count() or 1
     return max(1, cores + 1 + n_jobs if n_jobs < 0 else n_jobs)
+
+
+def _mirrored(scenario, analysis) -> bool:
+    """Whether the analysis is of the mirror image of the observed follower's pair (a star
+    follower at -phi is analysed at +phi, :meth:`Scenario.reduced`): its worst-case gust then
+    drives the follower after the reflection y -> -y."""
+    analysed = getattr(analysis, "analysed", None)
+    if analysed is None or analysed.vehicles != 2 or scenario.topology != "star":
+        return False
+    _, bearing = scenario.formation.geometry(scenario.observed_follower)
+    return bearing != 0.0 and bearing == -analysed.bearing
 
 
 def _iqc_forces(analysis, horizon: float, step: float):

@@ -306,3 +306,17 @@ def test_string_stability_rejects_mismatched_analyses(paper_analysis):
         )
     with pytest.raises(ValueError, match="analyses must hold one FormationAnalysis per follower"):
         lf.string_stability(lf.Scenario(vehicles=3), analyses=[paper_analysis], runs=2)
+
+
+def test_worst_case_mode_mirrors_the_iqc_gust_for_a_star_follower_at_minus_phi(paper_analysis):
+    """Follower 2 of a star (-phi) is analysed as the +phi pair: the analysis's worst-case
+    gust must be reflected (y -> -y) to drive it. Measured: reflected, the IQC-driven run
+    moves follower 2 about as far as the pair's follower (0.33 m both); unreflected, 0.18 m."""
+    star = lf.Scenario(vehicles=3, topology="star")
+    options = dict(runs=10, seed=0, n_jobs=1, disturbance="worst-case", analysis=paper_analysis)
+    follower = lf.monte_carlo(star, **options)
+    pair = lf.monte_carlo(PAIR, **options)
+    assert follower.samples.gust_kind[0] == 2 and pair.samples.gust_kind[0] == 2
+    reached = np.linalg.norm(follower.deviation[0])
+    assert reached >= 0.8 * np.linalg.norm(pair.deviation[0])
+    assert follower.lower_bound <= paper_analysis.gamma
