@@ -438,8 +438,9 @@ def analyze(
         IQC, analyse again without it (``nonexpansive=False``: fewer constraints on the
         delays, so the bound stays guaranteed, only possibly looser). ``analysed`` and
         ``message`` then say so. Measured at T = 20 s: the chain of three is certified only
-        this way (3.37 m, against 0.659 m for the pair); the chain of four is certified
-        neither way (the start search of :func:`lfexplorer.worst_case_gain` runs out).
+        this way (3.25-3.37 m, against 0.64-0.66 m for the pair); chains of four and five
+        are certified neither way (the start search of :func:`lfexplorer.worst_case_gain`
+        finds no multiplier and rules none out).
     **options
         Passed to :func:`lfexplorer.worst_case_gain` (e.g. ``tolerance``).
     """

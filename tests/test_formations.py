@@ -258,9 +258,9 @@ def test_bound_covers_the_monte_carlo_lower_bound(key, formation_analyses, forma
     # A star's follower is analysed as a pair; a chain keeps every vehicle up to it.
     expected = 2 if key[1] == "star" else key[0]
     assert analysis.analysed.vehicles == expected
+    assert study.lower_bound <= analysis.gamma, (study.lower_bound, analysis.gamma)
     if key in CERTIFIED:
         assert math.isfinite(analysis.gamma), analysis.message
-        assert study.lower_bound <= analysis.gamma, (study.lower_bound, analysis.gamma)
         assert study.lower_bound > 0.25 * analysis.result.nominal_gamma
     if not math.isfinite(analysis.gamma):
         # Not certified is reported as such, after both attempts, never as a number.
