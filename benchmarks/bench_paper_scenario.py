@@ -40,6 +40,8 @@ def main():
     parameters = sum(m * (m + 1) // 2 for m in (X.shape[0] for X in result.multipliers.values()))
     print(f"upper bound            {analysis.gamma:.4f} m ({analysis.status.value})")
     print(f"nominal gain           {result.nominal_gamma:.4f} m")
+    starts = ", ".join(f"{g:.4f}" for g in result.start_gammas)
+    print(f"optimizer starts       {len(result.start_gammas)} in parallel: {starts} m")
     print(
         f"analysis time          {elapsed:.1f} s  (target 10 s: "
         f"{'ok' if elapsed <= 10 else 'MISSED'}; paper 1338 s, ratio {1338 / elapsed:.0f}x)"
@@ -47,8 +49,8 @@ def main():
     print(f"extended states        {result.states} (plant {scenario.uncertain_system().states})")
     print(f"multiplier parameters  {parameters} in {len(result.multipliers)} matrices")
     print(
-        f"Riccati solves         {result.riccati_solves}, "
-        f"{1e3 * elapsed / result.riccati_solves:.0f} ms per solve (all overheads included)"
+        f"Riccati solves         {result.riccati_solves} over all starts, "
+        f"{1e3 * elapsed / result.riccati_solves:.0f} ms wall per solve (all overheads included)"
     )
     start = time.perf_counter()
     deviations = np.array(Parallel(n_jobs=2)(delayed(member)(s) for s in range(args.runs)))

@@ -4,6 +4,7 @@
   the guaranteed upper bound and the circle of the Monte-Carlo lower bound, equal aspect.
 * :func:`deviation_histories` — the paper's Fig. 8: ``||delta~_E(t)||`` of every run drawn as
   one NaN-separated path (one glyph for thousands of runs), with the bound as a line.
+* :func:`formation_plan` — the formation at trim: vehicles, links, the observed follower.
 """
 
 from __future__ import annotations
@@ -86,6 +87,48 @@ def deviation_histories(study=None, upper: float = math.nan, *, height: int = 42
         title="||δE(t)|| of every run; the bound holds at t = T",
         height=height,
         responsive=True,
+        shared_axes=False,
+        show_grid=True,
+    )
+
+
+def formation_plan(scenario, *, size: int = 260):
+    """The formation at trim in the plan frame: every vehicle, who follows whom, and the
+    observed follower (whose deviation both bounds are about) highlighted.
+
+    Parameters
+    ----------
+    scenario : lfexplorer.Scenario
+    size : int
+        Frame width and height [px].
+    """
+    positions = np.asarray(scenario.trim().vehicles)[:, :2]
+    formation = scenario.formation
+    observed = scenario.observed_follower
+    links = [(*positions[formation.parent(k)], *positions[k]) for k in range(1, scenario.vehicles)]
+    names = ["leader"] + [str(k) for k in range(1, scenario.vehicles)]
+    colors = [LOWER_COLOR] + [
+        UPPER_COLOR if k == observed else RUN_COLOR for k in range(1, scenario.vehicles)
+    ]
+    x, y = positions[:, 0], positions[:, 1]
+    table = {"x [m]": x, "y [m]": y, "vehicle": names, "color": colors}
+    pad = 0.2 * max(1.0, float(np.ptp(x)), float(np.ptp(y)))
+    return hv.Overlay(
+        [
+            hv.Segments(links, ["x [m]", "y [m]", "x1", "y1"]).opts(color=RUN_COLOR, line_width=2),
+            hv.Points(table, ["x [m]", "y [m]"], ["vehicle", "color"]).opts(
+                color="color", size=12, tools=["hover"]
+            ),
+            hv.Labels(table, ["x [m]", "y [m]"], "vehicle").opts(
+                yoffset=0.6 * pad, text_font_size="9pt"
+            ),
+        ]
+    ).opts(
+        title=f"{scenario.topology} of {scenario.vehicles} (red: observed)",
+        data_aspect=1,
+        xlim=(float(x.min()) - pad, float(x.max()) + pad),
+        ylim=(float(y.min()) - pad, float(y.max()) + 2 * pad),
+        frame_width=size,
         shared_axes=False,
         show_grid=True,
     )

@@ -112,3 +112,16 @@ def test_an_unstable_case_is_a_message_not_a_traceback(state):
     assert "not robustly stable" in s.analysis_message
     assert "Traceback" not in s.analysis_message
     assert s.summary()["gap"] == "-"
+
+
+def test_a_formation_of_three_is_analysed_and_simulated(state):
+    s = state(vehicles=3, topology="star", horizon=5.0)
+    assert s.wait(400)
+    assert s.analysis.scenario.vehicles == 3 and s.analysis.scenario.topology == "star"
+    assert s.study.scenario.vehicles == 3
+    assert s.study.lower_bound <= s.analysis.gamma
+    generation = s.generation
+    s.topology = "chain"
+    assert s.generation == generation + 1  # a new formation is a new scenario
+    s.topology = "chain"
+    assert s.generation == generation + 1  # the same value again starts nothing

@@ -33,6 +33,11 @@ SCENARIO_RANGES = {
 }
 
 
+#: Formation choices the dashboard exposes beside the numbers: vehicle count and topology.
+#: The count stops at 6: the analysis of a larger formation takes minutes (DESIGN.md, issue 7).
+FORMATION_CHOICES = {"vehicles": (2, 6), "topology": ("chain", "star")}
+FORMATION_FIELDS = tuple(FORMATION_CHOICES)
+
 #: Budget of a warm-started analysis; if it does not converge, a cold start follows.
 WARM_EVALUATIONS = 150
 
@@ -44,7 +49,8 @@ def _defaults() -> Scenario:
 class DashboardState(param.Parameterized):
     """Everything the dashboard shows, observable with ``param``.
 
-    Scenario parameters are bounded numbers; ``runs`` and ``seed`` set the Monte-Carlo study.
+    Scenario parameters are bounded numbers, the vehicle count and the topology; ``runs`` and
+    ``seed`` set the Monte-Carlo study.
     Results: ``analysis`` (FormationAnalysis or None), ``study`` (MonteCarloResult, partial
     while it runs, or None), ``mc_done``/``mc_total`` for the progress bar, and messages.
 
@@ -60,6 +66,8 @@ class DashboardState(param.Parameterized):
     k_omega = param.Number(0.3, bounds=SCENARIO_RANGES["k_omega"][0])
     separation = param.Number(2.0, bounds=SCENARIO_RANGES["separation"][0])
     bearing_deg = param.Number(45.0, bounds=SCENARIO_RANGES["bearing_deg"][0])
+    vehicles = param.Integer(2, bounds=FORMATION_CHOICES["vehicles"], doc="N, leader included")
+    topology = param.Selector(default="chain", objects=list(FORMATION_CHOICES["topology"]))
     runs = param.Integer(1000, bounds=(10, 20000))
     seed = param.Integer(0, bounds=(0, 2**31 - 1))
 
@@ -90,17 +98,17 @@ class DashboardState(param.Parameterized):
     # Scenario --------------------------------------------------------------------------------
     def scenario(self) -> Scenario:
         """The scenario of the current parameters (ValueError if they do not make one)."""
-        values = {name: getattr(self, name) for name in SCENARIO_RANGES}
+        values = {name: getattr(self, name) for name in (*SCENARIO_RANGES, *FORMATION_FIELDS)}
         return dataclasses.replace(_defaults(), **values)
 
-    @param.depends(*SCENARIO_RANGES, "runs", "seed", watch=True)
+    @param.depends(*SCENARIO_RANGES, *FORMATION_FIELDS, "runs", "seed", watch=True)
     def restart(self):
         """Start a new generation: cancel the running study, start analysis and study.
 
         Nothing happens if the values did not really change (widgets may send a value back
         rounded to their step, e.g. 0.30000000000000004 for 0.3)."""
         key = tuple(round(float(getattr(self, name)), 9) for name in SCENARIO_RANGES)
-        key += (self.runs, self.seed)
+        key += (self.vehicles, self.topology, self.runs, self.seed)
         if key == self._key:
             return
         self._key = key

@@ -8,7 +8,7 @@ import math
 import panel as pn
 
 from .. import plots, report
-from .state import SCENARIO_RANGES, DashboardState
+from .state import FORMATION_FIELDS, SCENARIO_RANGES, DashboardState
 
 pn.extension(notifications=False)
 
@@ -44,6 +44,12 @@ class Controls(pn.viewable.Viewer):
             }
             for name, step in STEPS.items()
         }
+        widgets["vehicles"] = {
+            "type": pn.widgets.IntSlider,
+            "throttled": True,
+            "name": "vehicles N (leader included)",
+        }
+        widgets["topology"] = {"type": pn.widgets.RadioButtonGroup, "name": "topology"}
         widgets["runs"] = {
             "type": pn.widgets.IntSlider,
             "throttled": True,
@@ -55,7 +61,7 @@ class Controls(pn.viewable.Viewer):
         widgets["seed"] = {"type": pn.widgets.IntInput, "name": "seed", "start": 0}
         self._panel = pn.Param(
             state,
-            parameters=[*STEPS, "runs", "seed"],
+            parameters=[*STEPS, *FORMATION_FIELDS, "runs", "seed"],
             widgets=widgets,
             show_name=False,
             sizing_mode="stretch_width",
@@ -126,23 +132,38 @@ def _upper(state: DashboardState) -> float:
 
 
 class Plots(pn.viewable.Viewer):
-    """Fig. 7 (scatter with bound circles) and Fig. 8 (histories) of the current study."""
+    """Fig. 7 (scatter with bound circles) and Fig. 8 (histories) of the current study, and
+    the formation's plan."""
 
     def __init__(self, state: DashboardState, **params):
         super().__init__(**params)
         self.state = state
         self._scatter = pn.pane.HoloViews(min_height=420)
         self._histories = pn.pane.HoloViews(sizing_mode="stretch_width", min_height=420)
+        self._formation = pn.pane.HoloViews(min_height=200)
         state.param.watch(self._refresh, ["analysis", "study"])
+        state.param.watch(self._refresh_formation, ["generation", "error"])
         self._refresh()
+        self._refresh_formation()
 
     def _refresh(self, *_):
         upper = _upper(self.state)
         self._scatter.object = plots.deviation_scatter(self.state.study, upper)
         self._histories.object = plots.deviation_histories(self.state.study, upper)
 
+    def _refresh_formation(self, *_):
+        try:
+            scenario = self.state.scenario()
+        except (TypeError, ValueError):
+            return  # the error is shown by the summary; keep the last valid plan
+        self._formation.object = plots.formation_plan(scenario)
+
     def __panel__(self):
-        return pn.Row(self._scatter, self._histories, sizing_mode="stretch_width")
+        return pn.Column(
+            pn.Row(self._scatter, self._histories, sizing_mode="stretch_width"),
+            self._formation,
+            sizing_mode="stretch_width",
+        )
 
 
 def report_html(state: DashboardState) -> str:
