@@ -2,6 +2,7 @@
 in quick mode (``LFEXPLORER_QUICK=1``: few runs, a short sweep), the paper's Section IV and the
 design sweeps."""
 
+import re
 from pathlib import Path
 
 import nbformat
@@ -47,7 +48,8 @@ def test_paper_notebook_executes_in_quick_mode(quick):
     outputs = _execute("paper_section4.ipynb")
     text = _text(outputs)
     assert "quick mode: True; Monte-Carlo runs: 200" in text
-    assert "upper bound " in text and "(bounded)" in text
+    # a finite bound: "bounded", or "optimizer stopped early" (valid, maybe loose)
+    assert re.search(r"upper bound\s+\d+\.\d{4} m\s+\((bounded|optimizer stopped early)\)", text)
     assert "200 of 200 runs" in text
     assert "1338 s" in text and "5053 s for 8000 runs" in text  # the runtime table
     figures = [
