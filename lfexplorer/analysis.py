@@ -51,6 +51,8 @@ NULL_STEP_SHRINK = 0.8
 #: (a cut stays valid at any resolution because its signal is re-simulated exactly). Starts
 #: differ only in this; the runs then take different paths and the best verified bound wins.
 CUT_SUBSTEPS = (4, 2, 3, 6)
+#: Largest number of optimizer starts (one per cut resolution above).
+MAX_STARTS = len(CUT_SUBSTEPS)
 #: Trust-region radius (relative to each entry's size) of a warm-started cutting-plane run.
 WARM_RADIUS = 0.1
 #: Times the trust region is reset after it collapsed, before the optimizer gives up.
@@ -349,7 +351,7 @@ def worst_case_gain(
         ``gamma`` is guaranteed: the RDE was verified to exist at that level for the reported
         multipliers. Numerical trouble is reported in ``status`` and ``message``, not raised.
     """
-    starts = integer_in_range("starts", starts, low=1, high=len(CUT_SUBSTEPS))
+    starts = integer_in_range("starts", starts, low=1, high=MAX_STARTS)
     workers = _workers(starts, n_jobs)
     options = dict(
         measure=measure,
@@ -392,17 +394,19 @@ def _submit(workers: int, *args):
     Monte-Carlo may be using that one from another thread at the same time).
     """
     with _POOL_LOCK:
-        for attempt in range(2):
-            if attempt or _POOL.get("workers", 0) < workers:
-                if "executor" in _POOL:
-                    _POOL["executor"].shutdown(wait=False)
-                _POOL.update(executor=ProcessPoolExecutor(max_workers=workers), workers=workers)
-            try:
-                return _POOL["executor"].submit(_one_start, *args)
-            except BrokenExecutor:  # a worker died since the last call: start afresh
-                if attempt:
-                    raise
-        raise AssertionError("unreachable")
+        if _POOL.get("workers", 0) < workers:
+            _renew_pool(workers)
+        try:
+            return _POOL["executor"].submit(_one_start, *args)
+        except BrokenExecutor:  # a worker died since the last call: start afresh
+            return _renew_pool(workers).submit(_one_start, *args)
+
+
+def _renew_pool(workers: int):
+    if "executor" in _POOL:
+        _POOL["executor"].shutdown(wait=False)
+    _POOL.update(executor=ProcessPoolExecutor(max_workers=workers), workers=workers)
+    return _POOL["executor"]
 
 
 def _workers(starts: int, n_jobs) -> int:

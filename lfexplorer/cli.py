@@ -29,6 +29,7 @@ from ._records import (
     scenario_fields,
 )
 from ._validation import integer_in_range
+from .analysis import MAX_STARTS
 from .montecarlo import DISTURBANCES, monte_carlo
 from .scenario import Scenario, analyze, paper_scenario
 
@@ -108,8 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
             type=_starts,
             default=2,
             metavar="INT",
-            help="independent runs of the IQC multiplier optimizer, 1 to 4, in parallel "
-            "processes; the smallest verified bound is kept (default 2)",
+            help=f"independent runs of the IQC multiplier optimizer, 1 to {MAX_STARTS}, in "
+            "parallel processes; the smallest verified bound is kept (default 2)",
         )
         sub.add_argument("--json", action="store_true", help="print one JSON object to stdout")
         sub.add_argument(
@@ -127,8 +128,8 @@ def _starts(text: str) -> int:
         starts = int(text)
     except ValueError:
         starts = None
-    if starts is None or not 1 <= starts <= 4:
-        raise argparse.ArgumentTypeError(f"must be an integer in [1, 4]; got {text!r}")
+    if starts is None or not 1 <= starts <= MAX_STARTS:
+        raise argparse.ArgumentTypeError(f"must be an integer in [1, {MAX_STARTS}]; got {text!r}")
     return starts
 
 

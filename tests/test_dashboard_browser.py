@@ -15,11 +15,11 @@ import time
 from pathlib import Path
 
 import pytest
+from _browser import CHROMIUM, launch, open_offline
 from playwright.sync_api import sync_playwright
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "artifacts"
-CHROMIUM = "/usr/bin/chromium"
 UPPER = re.compile(r"Upper bound \(guaranteed\)\s*(?:previous )?([0-9.]+) m")
 RUNS = re.compile(r"runs\s*(\d+) of (\d+)")
 
@@ -67,14 +67,6 @@ def server():
     process.wait(timeout=20)
 
 
-def _launch(playwright):
-    """Headless Debian Chromium (no background networking: this machine's network is closed)."""
-    return playwright.chromium.launch(
-        executable_path=CHROMIUM,
-        args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
-    )
-
-
 def _summary(page) -> str:
     # Panel renders the Markdown inside a shadow root; Playwright's CSS locators pierce it.
     table = page.locator(".lf-summary table")
@@ -97,7 +89,7 @@ def test_dashboard_in_a_real_browser(server):
     ARTIFACTS.mkdir(exist_ok=True)
     errors = []
     with sync_playwright() as playwright:
-        browser = _launch(playwright)
+        browser = launch(playwright)
         page = browser.new_page(viewport={"width": 1500, "height": 1000})
         page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
         page.on("pageerror", lambda e: errors.append(str(e)))
@@ -160,20 +152,9 @@ def test_downloaded_report_opens_offline():
     ARTIFACTS.mkdir(exist_ok=True)
     path = ARTIFACTS / "report.html"
     path.write_text(html, encoding="utf-8")
-    requests = []
     with sync_playwright() as playwright:
-        browser = _launch(playwright)
-        page = browser.new_page(viewport={"width": 1300, "height": 900})
-
-        def block(route):
-            requests.append(route.request.url)
-            route.abort()
-
-        page.route(re.compile(r"^https?://"), block)
-        errors = []
-        page.on("pageerror", lambda e: errors.append(str(e)))
-        page.goto(path.as_uri())
-        page.locator("canvas").first.wait_for(timeout=60_000)
+        browser = launch(playwright)
+        page, requests, errors = open_offline(browser, path)
         assert page.locator("canvas").count() >= 2
         page.screenshot(path=str(ARTIFACTS / "report.png"), full_page=True)
         browser.close()

@@ -10,6 +10,7 @@ import re
 from pathlib import Path
 
 import pytest
+from _browser import CHROMIUM, launch, open_offline
 from playwright.sync_api import sync_playwright
 
 from lfexplorer import cli
@@ -18,7 +19,6 @@ from lfexplorer.plots import RUN_COLOR, UPPER_COLOR
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "artifacts"
-CHROMIUM = "/usr/bin/chromium"
 
 #: Per canvas: size, painted pixels, and pixels of the given colours (within 30 per channel).
 COLOURS_JS = """(canvas, colours) => {
@@ -41,14 +41,6 @@ COLOURS_JS = """(canvas, colours) => {
 
 def _rgb(colour: str) -> list[int]:
     return [int(colour[i : i + 2], 16) for i in (1, 3, 5)]
-
-
-def _launch(playwright):
-    """Headless Debian Chromium (no background networking: this machine's network is closed)."""
-    return playwright.chromium.launch(
-        executable_path=CHROMIUM,
-        args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
-    )
 
 
 @pytest.fixture
@@ -74,20 +66,9 @@ def test_cli_report_opens_offline_with_both_figures(tmp_path, capsys, cached_ana
     for study in record["monte_carlo"]:
         assert f"{study['lower_bound_m']:.4f} m" in html
 
-    requests, errors = [], []
     with sync_playwright() as playwright:
-        browser = _launch(playwright)
-        page = browser.new_page(viewport={"width": 1300, "height": 900})
-
-        def block(route):
-            requests.append(route.request.url)
-            route.abort()
-
-        page.route("**/*", lambda route: block(route) if _remote(route) else route.continue_())
-        page.on("pageerror", lambda e: errors.append(str(e)))
-        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-        page.goto(path.as_uri())
-        page.locator("canvas").first.wait_for(timeout=60_000)
+        browser = launch(playwright)
+        page, requests, errors = open_offline(browser, path, console_errors=True)
         page.wait_for_timeout(500)  # let Bokeh paint
         colours = [_rgb(UPPER_COLOR), _rgb(RUN_COLOR)]
         found = page.locator("canvas")
@@ -101,7 +82,3 @@ def test_cli_report_opens_offline_with_both_figures(tmp_path, capsys, cached_ana
     # Fig. 7 (circle) and Fig. 8 (line) both draw the upper bound in red and the runs in grey.
     drawn = [c for c in figures if c["counts"][0] > 100 and c["counts"][1] > 100]
     assert len(drawn) == 2, canvases
-
-
-def _remote(route) -> bool:
-    return route.request.url.startswith(("http://", "https://"))
