@@ -185,6 +185,33 @@ def nominal_gain(system: UncertainSystem, horizon: float, *, measure: str = "ter
     return search.gamma_star(np.zeros((0, 0)), upper * (1 + 1e-9), tolerance=1e-10).upper
 
 
+def robustly_stable(system: UncertainSystem, horizon: float, multipliers: dict) -> bool:
+    """Do these multipliers certify robust stability on [0, T] (d and e dropped)?
+
+    Parameters
+    ----------
+    system : UncertainSystem
+    horizon : float
+        T > 0 [s].
+    multipliers : dict of str to (m, m) ndarray
+        PSD matrices labelled as in :attr:`WorstCaseGainResult.multipliers` for ``system``.
+
+    Returns
+    -------
+    bool
+        True if ``R`` is negative definite and the RDE of the interconnection exists on [0, T].
+    """
+    system = _check_system(system)
+    horizon = _check_horizon(horizon)
+    extended = ExtendedSystem.build(system.without_trivial_blocks(), "terminal")
+    matrices = _initial_matrices(extended.iqc, multipliers, name="multipliers")
+    search = _GammaSearch(extended, horizon, 0.0, balance=True)
+    M = extended.iqc.multiplier(matrices)
+    with threadpool_limits(limits=1, user_api="blas"):
+        margin, _, _ = search.solve(M, math.inf, disturbance=False, performance=False)
+    return margin > 0
+
+
 @dataclass
 class _Evaluation:
     upper: float  # a level at which the RDE exists (the bound); inf if none found
@@ -204,12 +231,14 @@ class _GammaSearch:
         *,
         riccati: str = "hamiltonian",
         reference: float | None = None,
+        balance: bool = False,
     ):
         self.extended = extended
         self.horizon = horizon
         self.nominal = nominal  # a proven lower bound of every gamma*(M)
         self.reference = max(nominal, reference or 0.0, 1e-12)  # the problem's gain scale
         self.riccati = riccati
+        self.balance = balance
         self.solves = 0
         self.steps = None  # Hamiltonian steps of the last solve: the first guess for the next
 
@@ -230,8 +259,10 @@ class _GammaSearch:
             return -1.0, None, None
         self.solves += 1
         if record or self.riccati == "hamiltonian":
-            solution = solve_rde(data, self.horizon, record=record, steps_hint=self.steps)
-            if solution.exists or solution.steps > 1:
+            solution = solve_rde(
+                data, self.horizon, record=record, steps_hint=self.steps, balance=self.balance
+            )
+            if solution.balanced == 1.0 and (solution.exists or solution.steps > 1):
                 self.steps = solution.steps if solution.exists else self.steps
         else:
             solution = solve_rde(data, self.horizon, method="ode")
@@ -305,6 +336,8 @@ def worst_case_gain(
     riccati: str = "hamiltonian",
     disturbance: bool = True,
     initial_multipliers: dict | None = None,
+    start_multipliers: dict | None = None,
+    balance: bool = False,
     starts: int = 2,
     n_jobs: int | None = None,
 ) -> WorstCaseGainResult:
@@ -335,6 +368,17 @@ def worst_case_gain(
         uncertainty structure). Labels that do not match this problem's IQC are an error.
         The optimizer then starts from them with a small trust region and skips the coarse
         scaling phase; the bound is verified for this problem as always.
+    start_multipliers : dict of str to (m, m) ndarray, optional
+        A starting point for the full (cold) optimizer instead of its default, e.g. one built
+        from the structure of the problem: the search for a robustly stabilizing multiplier
+        begins there, then the scaling phase and the trust region run as without it. Cannot
+        be combined with ``initial_multipliers``.
+    balance : bool
+        Solve again with a balanced Hamiltonian any Riccati equation that is too stiff as
+        given (see :func:`lfexplorer.riccati.solve_rde`). Needed when the multipliers span
+        many decades, as in the cascade start of a chain; off by default because the default
+        start search then accepts badly scaled certificates and the optimizer does worse
+        from them (measured on the paper's scenario).
     starts : int
         Independent runs of the multiplier optimizer, in [1, 4]. They differ in the resolution
         of the signals behind their cuts, so they take different paths; the smallest verified
@@ -361,6 +405,8 @@ def worst_case_gain(
         riccati=riccati,
         disturbance=disturbance,
         initial_multipliers=initial_multipliers,
+        start_multipliers=start_multipliers,
+        balance=balance,
     )
     begin = time.perf_counter()
     if workers == 1:
@@ -457,6 +503,8 @@ def _worst_case_gain(
     riccati,
     disturbance,
     initial_multipliers,
+    start_multipliers,
+    balance,
     cut_substeps,
 ) -> WorstCaseGainResult:
     start = time.perf_counter()
@@ -474,13 +522,20 @@ def _worst_case_gain(
         nominal = terminal_gain(system.A, system.B_d, system.C_e, horizon)[0]
     else:
         nominal = nominal_gain(system, horizon, measure=measure)
-    search = _GammaSearch(extended, horizon, nominal, riccati=riccati)
+    search = _GammaSearch(extended, horizon, nominal, riccati=riccati, balance=bool(balance))
     coordinates = Coordinates(extended.iqc.sizes)
     outer = _Outer(search, coordinates, tolerance, cut_substeps=cut_substeps)
+    if initial_multipliers is not None and start_multipliers is not None:
+        raise ValueError(
+            "initial_multipliers (a warm start) and start_multipliers (a cold start) cannot be "
+            "combined; pass one of them"
+        )
     start_matrices = _initial_matrices(extended.iqc, initial_multipliers)
     warm = start_matrices is not None
     if not warm:
-        start_matrices = coordinates.matrices(np.zeros(coordinates.dimension))
+        start_matrices = _initial_matrices(
+            extended.iqc, start_multipliers, name="start_multipliers"
+        ) or coordinates.matrices(np.zeros(coordinates.dimension))
     converged = outer.run(optimizer, max_evaluations, start=start_matrices, warm=warm)
     best = outer.best
     M = extended.iqc.multiplier(outer.best_matrices)
@@ -616,7 +671,11 @@ class _Outer:
         if self.coordinates.dimension == 0:
             self.evaluate_matrices([])
             return True
-        self._common_scale(self._robust_start(start))
+        matrices = self._robust_start(start)
+        if self.start_failure is not None:
+            # Robust stability is scale-free: no common scale of these multipliers can work.
+            return False
+        self._common_scale(matrices)
         if not math.isfinite(self.best.upper) or budget == 0:
             return budget == 0 and math.isfinite(self.best.upper)
         if optimizer == "cutting-plane":
@@ -640,12 +699,15 @@ class _Outer:
         cuts = []
         only_r = True
         self.start_failure = "budget"
-        for _ in range(attempts):
+        for attempt in range(attempts):
             M = extended.iqc.multiplier(matrices)
             margin, data, solution = self.search.solve(
                 M, math.inf, disturbance=False, performance=False, record=True
             )
-            if margin > 0:
+            # A certificate that needed a balanced solve is badly scaled (measured: the
+            # optimizer then starts thousands of times above the bound); the search goes on,
+            # but the caller's start is accepted as it is.
+            if margin > 0 and (attempt == 0 or solution.balanced == 1.0):
                 self.start_failure = None
                 return matrices
             if data is None:
@@ -653,8 +715,14 @@ class _Outer:
             else:
                 only_r = False
                 gains = extended.feedback(M, math.inf, disturbance=False, performance=False)
-                cut = self._escape_cut(
-                    data, solution, gains, with_disturbance=False, performance=False
+                # An escape seen only after balancing is treated as "too stiff", as before
+                # balancing existed: its R cut steers the search better than its escape cut.
+                cut = (
+                    None
+                    if solution.balanced != 1.0 or margin > 0
+                    else self._escape_cut(
+                        data, solution, gains, with_disturbance=False, performance=False
+                    )
                 )
                 # Too stiff to resolve (R nearly singular): push away from singular R.
                 cuts.extend(self._r_cut(M, None) if cut is None else [cut])
@@ -829,25 +897,30 @@ class _Outer:
         return cuts
 
 
-def _initial_matrices(iqc, initial: dict | None) -> list[np.ndarray] | None:
-    """The warm-start matrices in the IQC's order, validated (None without a warm start)."""
+def _initial_matrices(
+    iqc, initial: dict | None, *, name: str = "initial_multipliers"
+) -> list[np.ndarray] | None:
+    """Start matrices in the IQC's order, validated (None without them)."""
     if initial is None:
         return None
     if not isinstance(initial, Mapping):
         raise TypeError(
-            "initial_multipliers must be a dict of label to matrix (e.g. result.multipliers); "
+            f"{name} must be a dict of label to matrix (e.g. result.multipliers); "
             f"got {type(initial).__name__}"
         )
     if set(initial) != set(iqc.labels):
-        raise ValueError(
-            f"initial_multipliers must have the labels {sorted(iqc.labels)}; got {sorted(initial)}"
-        )
+        raise ValueError(f"{name} must have the labels {sorted(iqc.labels)}; got {sorted(initial)}")
     matrices = []
     for label, size in zip(iqc.labels, iqc.sizes, strict=True):
-        X = finite_matrix(f"initial_multipliers[{label!r}]", initial[label], shape=(size, size))
+        X = finite_matrix(f"{name}[{label!r}]", initial[label], shape=(size, size))
         X = 0.5 * (X + X.T)
-        if np.linalg.eigvalsh(X)[0] < 0:
-            raise ValueError(f"initial_multipliers[{label!r}] must be positive semidefinite")
+        values = np.linalg.eigvalsh(X)
+        # Rank-deficient optima (common: multipliers on the PSD boundary) carry rounding noise.
+        if values[0] < -1e-10 * max(float(np.abs(values).max()), 1e-300):
+            raise ValueError(
+                f"{name}[{label!r}] must be positive semidefinite; its smallest "
+                f"eigenvalue is {values[0]:.3g}"
+            )
         matrices.append(X)
     return matrices
 

@@ -18,6 +18,7 @@ on the whole horizon or escapes to ``+inf`` at a finite time. Two solvers share 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -77,6 +78,9 @@ class RiccatiSolution:
         With ``record=True``: LU factors ``(lu, piv)`` (0-based pivots, as from
         ``scipy.linalg.lu_factor``) of ``X_k^T``, where ``[X_k; Y_k] = e^{H step} [I; P_k]``,
         for each step ``k`` that completed its factorization.
+    balanced : float
+        1, or the factor sigma > 1 of a balanced solve: the data was too stiff for the step
+        growth limit as given, and ``P / sigma`` was integrated instead (same answer).
     """
 
     exists: bool
@@ -87,6 +91,7 @@ class RiccatiSolution:
     trajectory: list = field(default_factory=list)
     propagator: np.ndarray | None = None
     factors: list = field(default_factory=list)
+    balanced: float = 1.0
 
 
 def feasibility_margin(solution: RiccatiSolution, horizon: float, scale: float) -> float:
@@ -134,6 +139,7 @@ def solve_rde(
     steps_hint: int | None = None,
     record: bool = False,
     rtol: float = 1e-9,
+    balance: bool = False,
 ) -> RiccatiSolution:
     """Integrate the RDE backward over ``[0, horizon]`` and report whether it escapes.
 
@@ -156,11 +162,69 @@ def solve_rde(
         Keep the step-start solutions and the propagator (for worst-case signals).
     rtol : float
         Relative tolerance of the ODE path.
+    balance : bool
+        If the data is too stiff as given (the step growth limit is exceeded even with
+        ``max_steps`` steps), solve again for ``P / sigma`` with a balanced Hamiltonian
+        (``sigma G`` and ``Q / sigma`` of one size): needed when the multipliers span many
+        decades. The answer is the same question's; ``balanced`` reports sigma.
     """
     if method == "ode":
         return _solve_ode(data, horizon, rtol=rtol)
     if method != "hamiltonian":
         raise ValueError(f"method must be 'hamiltonian' or 'ode'; got {method!r}")
+    solution = _solve_hamiltonian(data, horizon, min_steps, max_steps, steps_hint, record)
+    if not balance or solution.steps > 0 or not math.isfinite(solution.step):
+        return solution
+    # Too stiff as given: retry with a balanced Hamiltonian (only then, so that every solve
+    # that needs no balancing is unchanged to the last bit).
+    sigma = _balancing_factor(data, horizon)
+    if sigma == 1.0:
+        return solution
+    scaled = RiccatiData(data.F, sigma * data.G, data.Q / sigma, data.P_T / sigma)
+    return _unscaled(
+        _solve_hamiltonian(scaled, horizon, min_steps, max_steps, steps_hint, record), sigma
+    )
+
+
+def _balancing_factor(data: RiccatiData, horizon: float) -> float:
+    """A power of two ``sigma >= 1`` with ``sigma G`` and ``Q / sigma`` of one size if it exists.
+
+    ``P / sigma`` solves the RDE with data ``(F, sigma G, Q / sigma, P_T / sigma)``: the same
+    question (existence, escape time) with a balanced Hamiltonian, whose step growth
+    ``||e^{H h}||`` no longer carries the ratio of the multipliers' scale to the gain's.
+    """
+    g = float(np.abs(data.G).max(initial=0.0))
+    q = max(
+        float(np.abs(data.Q).max(initial=0.0)), float(np.abs(data.P_T).max(initial=0.0)) / horizon
+    )
+    if not (g > 0 and q > 0 and math.isfinite(g) and math.isfinite(q)):
+        return 1.0
+    # Only large multipliers are scaled away: G much larger than Q means R is nearly singular,
+    # a truly ill-conditioned problem whose "too stiff" answer the start search relies on.
+    return 2.0 ** max(0, round(0.5 * math.log2(q / g)))
+
+
+def _unscaled(solution: RiccatiSolution, sigma: float) -> RiccatiSolution:
+    """The solution of the original data from that of the balanced data (``P = sigma P'``).
+
+    The LU factors of ``X_k`` are the same for both: ``X = Phi'_11 + Phi'_12 P'``.
+    """
+    propagator = solution.propagator
+    if propagator is not None:
+        n = propagator.shape[0] // 2
+        propagator = propagator.copy()
+        propagator[:n, n:] /= sigma
+        propagator[n:, :n] *= sigma
+    return dataclasses.replace(
+        solution,
+        P0=None if solution.P0 is None else sigma * solution.P0,
+        trajectory=[sigma * P for P in solution.trajectory],
+        propagator=propagator,
+        balanced=sigma,
+    )
+
+
+def _solve_hamiltonian(data, horizon, min_steps, max_steps, steps_hint, record):
     n = data.F.shape[0]
     H = hamiltonian(data)
     van_loan = np.block([[-data.F.T, data.Q], [np.zeros((n, n)), data.F]])
@@ -210,6 +274,8 @@ def solve_rde(
         with np.errstate(all="ignore"):  # overflow shows up as a failed check below
             P_lin = E.T @ P @ E + W
         tolerance = 1e-9 * (size + float(np.abs(P_lin).max()) + scale)
+        if not math.isfinite(tolerance):
+            return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
         _, info = _potrf(P_new - P_lin + tolerance * eye, lower=1, overwrite_a=1, clean=0)
         if info != 0:
             return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)

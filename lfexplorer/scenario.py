@@ -29,6 +29,7 @@ import numpy as np
 
 from ._validation import choice, integer_in_range, real_in_range
 from .analysis import Status, WorstCaseGainResult, worst_case_gain
+from .cascade import cascade_start
 from .system import UncertainSystem
 from .uav.dynamics import STATES, trim_state, vehicle_rhs
 from .uav.formation import (
@@ -433,14 +434,15 @@ def analyze(
         the observed follower (exact: the others do not reach the output). A star is then
         always a pair, a chain observed at follower m has m + 1 vehicles.
     fallback : bool
-        With two or more links in the analysed formation (a chain of three or more), if no
-        multiplier certifying robust stability is found with the delays' non-expansiveness
-        IQC, analyse again without it (``nonexpansive=False``: fewer constraints on the
-        delays, so the bound stays guaranteed, only possibly looser). ``analysed`` and
-        ``message`` then say so. Measured at T = 20 s: the chain of three is certified only
-        this way (3.25-3.37 m, against 0.64-0.66 m for the pair); chains of four and five
-        are certified neither way (the start search of :func:`lfexplorer.worst_case_gain`
-        finds no multiplier and rules none out).
+        With two or more links in the analysed formation, if the default start search finds
+        no multiplier certifying robust stability: first analyse again without the delays'
+        non-expansiveness IQC (``nonexpansive=False``: fewer constraints on the delays, so the
+        bound stays guaranteed, only possibly looser); if that fails too and the formation is
+        a chain, analyse it as given from the cascade start of :mod:`lfexplorer.cascade` (the
+        pair's multipliers scaled down the chain). ``analysed`` and ``message`` say which
+        attempt gave the result. Measured at T = 20 s (2 cores): the chain of three is
+        certified by the second attempt (3.25-3.37 m, against 0.64-0.66 m for the pair), the
+        chains of four and five only by the third (see the README for the figures).
     **options
         Passed to :func:`lfexplorer.worst_case_gain` (e.g. ``tolerance``).
     """
@@ -448,27 +450,48 @@ def analyze(
         raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
     start = time.perf_counter()
     analysed = scenario.reduced() if reduce else scenario
+    if analysed.vehicles > 2 and options.get("initial_multipliers") is not None:
+        # A warm start from a chain's certificate (e.g. the cascade's, badly scaled by design).
+        options = {"balance": True, **options}
     result = worst_case_gain(
-        analysed.uncertain_system(), scenario.horizon, measure="terminal", **options
+        analysed.uncertain_system(), analysed.horizon, measure="terminal", **options
     )
     message = result.message
-    retry = (
-        fallback
-        and result.status == Status.NOT_ROBUSTLY_STABLE
-        and analysed.nonexpansive
-        and analysed.vehicles > 2
-        and analysed.max_delay > 0
-    )
-    if retry:
-        failed = result
-        analysed = dataclasses.replace(analysed, nonexpansive=False)
-        result = worst_case_gain(
-            analysed.uncertain_system(), scenario.horizon, measure="terminal", **options
+    links = analysed.vehicles > 2 and analysed.max_delay > 0
+    if fallback and links and result.status == Status.NOT_ROBUSTLY_STABLE:
+        first, first_scenario = result, analysed
+        notes = [f"{first.riccati_solves} Riccati solves on the default attempt"]
+        if analysed.nonexpansive:
+            analysed = dataclasses.replace(analysed, nonexpansive=False)
+            result = worst_case_gain(
+                analysed.uncertain_system(), analysed.horizon, measure="terminal", **options
+            )
+            notes.append(f"{result.riccati_solves} without the non-expansiveness IQC")
+            message = (
+                f"{result.message} (analysed without the delays' non-expansiveness IQC: with it, "
+                f"{first.message}; {first.riccati_solves} Riccati solves spent on that attempt)"
+            )
+        user_start = options.get("initial_multipliers") is not None or (
+            options.get("start_multipliers") is not None
         )
-        message = (
-            f"{result.message} (analysed without the delays' non-expansiveness IQC: with it, "
-            f"{failed.message}; {failed.riccati_solves} Riccati solves spent on that attempt)"
-        )
+        chain = analysed.topology == "chain"
+        if result.status == Status.NOT_ROBUSTLY_STABLE and chain and not user_start:
+            cascade = cascade_start(first_scenario)
+            if cascade.multipliers is not None:
+                analysed = first_scenario
+                result = worst_case_gain(
+                    analysed.uncertain_system(),
+                    analysed.horizon,
+                    measure="terminal",
+                    **{**options, "start_multipliers": cascade.multipliers, "balance": True},
+                )
+                message = (
+                    f"{result.message} (the default start search found no multiplier "
+                    f"certifying robust stability; {cascade.message}; "
+                    f"{', '.join(notes)} before)"
+                )
+            else:
+                message = f"{message} ({cascade.message})"
     elapsed = time.perf_counter() - start
     return FormationAnalysis(
         result.gamma, result.status, message, elapsed, result, scenario, analysed

@@ -242,12 +242,19 @@ def formation_studies():
     return {key: lf.monte_carlo(s, runs=RUNS, seed=0, n_jobs=1) for key, s in SCENARIOS.items()}
 
 
-#: Formations whose analysis certifies a finite bound with the default settings (measured:
-#: the chain of four does not — the start search finds no multiplier certifying robust
-#: stability, with or without the delays' non-expansiveness IQC).
-CERTIFIED = [(3, "chain"), (3, "star"), (4, "star")]
+#: Formations whose analysis certifies a finite bound with the default settings: all four.
+#: The chain of three through the fallback without the delays' non-expansiveness IQC, the
+#: chain of four only from the cascade start (the default start search finds no multiplier
+#: certifying robust stability for it, with or without that IQC).
+CERTIFIED = [(3, "chain"), (4, "chain"), (3, "star"), (4, "star")]
 
 
+#: One worker runs every test that needs the N = 3, 4 analyses (they take minutes): each
+#: worker would otherwise compute its own session fixtures.
+ANALYSES = pytest.mark.xdist_group("formation-analyses")
+
+
+@ANALYSES
 @pytest.mark.parametrize("key", list(SCENARIOS))
 def test_bound_covers_the_monte_carlo_lower_bound(key, formation_analyses, formation_studies):
     scenario = SCENARIOS[key]
@@ -262,6 +269,9 @@ def test_bound_covers_the_monte_carlo_lower_bound(key, formation_analyses, forma
     if key in CERTIFIED:
         assert math.isfinite(analysis.gamma), analysis.message
         assert study.lower_bound > 0.25 * analysis.result.nominal_gamma
+    if key == (4, "chain"):
+        assert "scaled by" in analysis.message and "per follower" in analysis.message
+        assert analysis.analysed.nonexpansive
     if not math.isfinite(analysis.gamma):
         # Not certified is reported as such, after both attempts, never as a number.
         assert analysis.status == lf.Status.NOT_ROBUSTLY_STABLE
@@ -269,6 +279,7 @@ def test_bound_covers_the_monte_carlo_lower_bound(key, formation_analyses, forma
         assert not analysis.analysed.nonexpansive
 
 
+@ANALYSES
 @pytest.mark.parametrize("vehicles", [3, 4])
 def test_string_stability_of_the_chain_is_reported(vehicles, formation_analyses, formation_studies):
     scenario = SCENARIOS[(vehicles, "chain")]

@@ -357,3 +357,26 @@ def test_escape_hidden_by_whole_period_steps():
     assert scalar_closed_form(0.0, 1.0, 1.0, 1000.0, 0.0)[1] < 2e-3
     assert not solve_rde(data, T, method="ode").exists
     assert not solve_rde(data, T).exists
+
+
+@pytest.mark.parametrize("seed", RANDOM_SEEDS[:10])
+def test_multiplier_scale_does_not_change_the_answer(seed):
+    """Multipliers s times larger give the data (F, G / s, s Q, s P_T), solved by s P: the same
+    verdict, escape step and s P0. With s = 1e13 the unbalanced Hamiltonian's step growth
+    carries a factor s; with balance=True the solver balances it (P / sigma) instead of declaring
+    it too stiff."""
+    data, T, base, _ = compare(seed)
+    s = 1e13
+    big = RiccatiData(data.F, data.G / s, s * data.Q, s * data.P_T)
+    scaled = solve_rde(big, T, balance=True)
+    assert scaled.exists == base.exists
+    # Without balancing the same data is either answered alike or declared too stiff (an
+    # escape at once, never a claim of existence).
+    plain = solve_rde(big, T)
+    assert plain.exists == base.exists or (not plain.exists and plain.steps == 0)
+    if base.exists:
+        np.testing.assert_allclose(
+            scaled.P0 / s, base.P0, rtol=0, atol=1e-8 * np.abs(base.P0).max()
+        )
+    else:
+        assert scaled.escape_time == pytest.approx(base.escape_time, abs=base.step + 1e-9)
