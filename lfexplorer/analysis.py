@@ -396,6 +396,11 @@ def worst_case_gain(
         multipliers. Numerical trouble is reported in ``status`` and ``message``, not raised.
     """
     starts = integer_in_range("starts", starts, low=1, high=MAX_STARTS)
+    if initial_multipliers is not None and start_multipliers is not None:
+        raise ValueError(
+            "initial_multipliers (a warm start) and start_multipliers (a cold start) cannot be "
+            "combined; pass one of them"
+        )
     workers = _workers(starts, n_jobs)
     options = dict(
         measure=measure,
@@ -525,11 +530,6 @@ def _worst_case_gain(
     search = _GammaSearch(extended, horizon, nominal, riccati=riccati, balance=bool(balance))
     coordinates = Coordinates(extended.iqc.sizes)
     outer = _Outer(search, coordinates, tolerance, cut_substeps=cut_substeps)
-    if initial_multipliers is not None and start_multipliers is not None:
-        raise ValueError(
-            "initial_multipliers (a warm start) and start_multipliers (a cold start) cannot be "
-            "combined; pass one of them"
-        )
     start_matrices = _initial_matrices(extended.iqc, initial_multipliers)
     warm = start_matrices is not None
     if not warm:
@@ -719,7 +719,7 @@ class _Outer:
                 # balancing existed: its R cut steers the search better than its escape cut.
                 cut = (
                     None
-                    if solution.balanced != 1.0 or margin > 0
+                    if solution.balanced != 1.0
                     else self._escape_cut(
                         data, solution, gains, with_disturbance=False, performance=False
                     )

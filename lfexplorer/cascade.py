@@ -41,12 +41,11 @@ class CascadeStart:
     message: str
 
 
-def _roles(scenario) -> list[tuple[str, int]]:
-    """(kind, depth) of every non-trivial block of ``scenario.uncertain_system()``: the
-    rotors of vehicles 0 .. N-1, then the links 1 .. N-1 (link k feeds vehicle k)."""
-    system = scenario.uncertain_system()
-    roles = [("rotor", k) for k in range(scenario.vehicles)]
-    roles += [("link", k) for k in range(1, scenario.vehicles)]
+def _roles(vehicles: int, system) -> list[tuple[str, int]]:
+    """(kind, depth) of every non-trivial block of ``system``, a formation's
+    :meth:`Scenario.uncertain_system`: the rotors of vehicles 0 .. N-1, then the links
+    1 .. N-1 (link k feeds vehicle k)."""
+    roles = [("rotor", k) for k in range(vehicles)] + [("link", k) for k in range(1, vehicles)]
     return [role for role, block in zip(roles, system.blocks, strict=True) if not block.is_trivial]
 
 
@@ -64,9 +63,8 @@ def chain_multipliers(pair_multipliers: dict, pair_roles, chain_roles, ratio: fl
         by_role.setdefault(pair_roles[index], []).append((rest, X))
     out = {}
     for index, (kind, depth) in enumerate(chain_roles):
-        source = (kind, 0) if depth == 0 else (kind, 1)
-        factor = 1.0 if depth == 0 else ratio ** (depth - 1)
-        for rest, X in by_role[source]:
+        factor = ratio ** max(depth - 1, 0)
+        for rest, X in by_role[(kind, min(depth, 1))]:
             out[f"block[{index}]{rest}"] = X * factor
     return out
 
@@ -86,8 +84,9 @@ def cascade_start(scenario) -> CascadeStart:
         ratio in :data:`RATIOS` certifies the chain; the message says which.
     """
     pair = dataclasses.replace(scenario, vehicles=2, observed=None)
+    pair_system, system = pair.uncertain_system(), scenario.uncertain_system()
     pair_result = worst_case_gain(
-        pair.uncertain_system(), pair.horizon, max_evaluations=0, starts=1, disturbance=False
+        pair_system, pair.horizon, max_evaluations=0, starts=1, disturbance=False
     )
     solves = pair_result.riccati_solves
     if not math.isfinite(pair_result.gamma):
@@ -97,8 +96,7 @@ def cascade_start(scenario) -> CascadeStart:
             solves,
             f"no cascade start: the pair is not certified ({pair_result.message})",
         )
-    pair_roles, chain_roles = _roles(pair), _roles(scenario)
-    system = scenario.uncertain_system()
+    pair_roles, chain_roles = _roles(2, pair_system), _roles(scenario.vehicles, system)
     for ratio in RATIOS:
         multipliers = chain_multipliers(pair_result.multipliers, pair_roles, chain_roles, ratio)
         solves += 1

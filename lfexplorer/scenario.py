@@ -453,46 +453,54 @@ def analyze(
     if analysed.vehicles > 2 and options.get("initial_multipliers") is not None:
         # A warm start from a chain's certificate (e.g. the cascade's, badly scaled by design).
         options = {"balance": True, **options}
-    result = worst_case_gain(
-        analysed.uncertain_system(), analysed.horizon, measure="terminal", **options
-    )
+    result = _bound(analysed, options)
     message = result.message
     links = analysed.vehicles > 2 and analysed.max_delay > 0
     if fallback and links and result.status == Status.NOT_ROBUSTLY_STABLE:
-        first, first_scenario = result, analysed
-        notes = [f"{first.riccati_solves} Riccati solves on the default attempt"]
-        if analysed.nonexpansive:
-            analysed = dataclasses.replace(analysed, nonexpansive=False)
-            result = worst_case_gain(
-                analysed.uncertain_system(), analysed.horizon, measure="terminal", **options
-            )
-            notes.append(f"{result.riccati_solves} without the non-expansiveness IQC")
-            message = (
-                f"{result.message} (analysed without the delays' non-expansiveness IQC: with it, "
-                f"{first.message}; {first.riccati_solves} Riccati solves spent on that attempt)"
-            )
-        user_start = options.get("initial_multipliers") is not None or (
-            options.get("start_multipliers") is not None
-        )
-        chain = analysed.topology == "chain"
-        if result.status == Status.NOT_ROBUSTLY_STABLE and chain and not user_start:
-            cascade = cascade_start(first_scenario)
-            if cascade.multipliers is not None:
-                analysed = first_scenario
-                result = worst_case_gain(
-                    analysed.uncertain_system(),
-                    analysed.horizon,
-                    measure="terminal",
-                    **{**options, "start_multipliers": cascade.multipliers, "balance": True},
-                )
-                message = (
-                    f"{result.message} (the default start search found no multiplier "
-                    f"certifying robust stability; {cascade.message}; "
-                    f"{', '.join(notes)} before)"
-                )
-            else:
-                message = f"{message} ({cascade.message})"
+        analysed, result, message = _fallbacks(analysed, result, options)
     elapsed = time.perf_counter() - start
     return FormationAnalysis(
         result.gamma, result.status, message, elapsed, result, scenario, analysed
     )
+
+
+def _bound(analysed: Scenario, options: dict) -> WorstCaseGainResult:
+    return worst_case_gain(
+        analysed.uncertain_system(), analysed.horizon, measure="terminal", **options
+    )
+
+
+#: Options of :func:`worst_case_gain` by which the caller chooses the optimizer's start.
+_START_OPTIONS = ("initial_multipliers", "start_multipliers")
+
+
+def _fallbacks(
+    first_scenario: Scenario, first: WorstCaseGainResult, options: dict
+) -> tuple[Scenario, WorstCaseGainResult, str]:
+    """The attempts of :func:`analyze` after the default start search found no robustly
+    stabilizing multiplier: without the non-expansiveness IQC, then (a chain) from the cascade
+    start. Returns the scenario analysed, its result and the message."""
+    analysed, result, message = first_scenario, first, first.message
+    notes = [f"{first.riccati_solves} Riccati solves on the default attempt"]
+    if analysed.nonexpansive:
+        analysed = dataclasses.replace(analysed, nonexpansive=False)
+        result = _bound(analysed, options)
+        notes.append(f"{result.riccati_solves} without the non-expansiveness IQC")
+        message = (
+            f"{result.message} (analysed without the delays' non-expansiveness IQC: with it, "
+            f"{first.message}; {first.riccati_solves} Riccati solves spent on that attempt)"
+        )
+    user_start = any(options.get(name) is not None for name in _START_OPTIONS)
+    if result.status != Status.NOT_ROBUSTLY_STABLE or analysed.topology != "chain" or user_start:
+        return analysed, result, message
+    cascade = cascade_start(first_scenario)
+    if cascade.multipliers is None:
+        return analysed, result, f"{message} ({cascade.message})"
+    result = _bound(
+        first_scenario, {**options, "start_multipliers": cascade.multipliers, "balance": True}
+    )
+    message = (
+        f"{result.message} (the default start search found no multiplier certifying robust "
+        f"stability; {cascade.message}; {', '.join(notes)} before)"
+    )
+    return first_scenario, result, message

@@ -11,11 +11,15 @@ from scipy.integrate import solve_ivp
 
 import lfexplorer as lf
 from lfexplorer.analysis import robustly_stable
-from lfexplorer.cascade import RATIOS, _roles, cascade_start, chain_multipliers
+from lfexplorer.cascade import RATIOS, _label_parts, _roles, cascade_start, chain_multipliers
 from lfexplorer.extended import ExtendedSystem
 from lfexplorer.riccati import solve_rde
 
 CHAIN = lf.Scenario(vehicles=4, horizon=20.0)
+
+
+def roles(scenario):
+    return _roles(scenario.vehicles, scenario.uncertain_system())
 
 
 def chain_labels(scenario):
@@ -24,9 +28,9 @@ def chain_labels(scenario):
 
 
 def test_roles_follow_the_block_order_and_drop_trivial_blocks():
-    assert _roles(CHAIN) == [("rotor", k) for k in range(4)] + [("link", k) for k in (1, 2, 3)]
-    assert _roles(dataclasses.replace(CHAIN, bound=0.0)) == [("link", k) for k in (1, 2, 3)]
-    assert _roles(dataclasses.replace(CHAIN, max_delay=0.0)) == [("rotor", k) for k in range(4)]
+    assert roles(CHAIN) == [("rotor", k) for k in range(4)] + [("link", k) for k in (1, 2, 3)]
+    assert roles(dataclasses.replace(CHAIN, bound=0.0)) == [("link", k) for k in (1, 2, 3)]
+    assert roles(dataclasses.replace(CHAIN, max_delay=0.0)) == [("rotor", k) for k in range(4)]
 
 
 def test_chain_multipliers_scale_each_follower_by_the_ratio():
@@ -36,7 +40,7 @@ def test_chain_multipliers_scale_each_follower_by_the_ratio():
     for label in chain_labels(pair):
         L = rng.standard_normal((2, 2)) if ".X" in label else rng.standard_normal((1, 1))
         pair_matrices[label] = L @ L.T
-    out = chain_multipliers(pair_matrices, _roles(pair), _roles(CHAIN), 0.1)
+    out = chain_multipliers(pair_matrices, roles(pair), roles(CHAIN), 0.1)
     assert set(out) == set(chain_labels(CHAIN))
     np.testing.assert_array_equal(out["block[0].X"], pair_matrices["block[0].X"])
     for vehicle in (1, 2, 3):
@@ -78,10 +82,10 @@ def test_cascade_start_certifies_the_chain(start):
     hamiltonian = solve_rde(data, CHAIN.horizon)
     assert hamiltonian.exists
     np.testing.assert_allclose(hamiltonian.P0, P0, rtol=0, atol=1e-5 * np.abs(P0).max())
-    roles = _roles(CHAIN)
+    chain_roles = roles(CHAIN)
     unscaled = {}
     for label, X in start.multipliers.items():
-        depth = roles[int(label[len("block[") : label.index("]")])][1]
+        depth = chain_roles[_label_parts(label)[0]][1]
         unscaled[label] = X / start.ratio ** max(0, depth - 1)
     assert not robustly_stable(system, CHAIN.horizon, unscaled)
 
