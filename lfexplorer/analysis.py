@@ -17,6 +17,7 @@ scipy's derivative-free optimizers run on the coordinates of :mod:`lfexplorer._p
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import multiprocessing
 import os
@@ -37,6 +38,9 @@ from ._cutting_plane import Cut, RawCoordinates, TrustRegionCuttingPlane, feasib
 from ._parameters import Coordinates
 from ._validation import choice, finite_matrix, integer_in_range, real_in_range
 from .extended import MEASURES, ExtendedSystem
+from .engine.piecewise import PiecewiseSystem, check_horizon
+from .engine.piecewise_gain import check_measure as check_piecewise_measure
+from .engine.piecewise_gain import piecewise_nominal_gain, piecewise_worst_case_gain
 from .gramian import adjoint_worst_input, terminal_gain
 from .riccati import feasibility_margin, hamiltonian, solve_rde
 from .system import UncertainSystem
@@ -161,9 +165,10 @@ def nominal_gain(system: UncertainSystem, horizon: float, *, measure: str = "ter
 
     Parameters
     ----------
-    system : UncertainSystem
+    system : UncertainSystem or PiecewiseSystem
+        A piecewise-constant system: Gramian forward through the segments (terminal).
     horizon : float
-        T > 0 [s].
+        T > 0 [s] (for a piecewise system, the sum of its durations).
     measure : {"terminal", "energy"}
 
     Returns
@@ -171,6 +176,9 @@ def nominal_gain(system: UncertainSystem, horizon: float, *, measure: str = "ter
     float
         The gain, in e's units per unit ``||d||_2``.
     """
+    if isinstance(system, PiecewiseSystem):
+        check_horizon(system, horizon)
+        return piecewise_nominal_gain(system, check_piecewise_measure(system, measure))
     system = _check_system(system)
     horizon = _check_horizon(horizon)
     measure = _check_measure(system, measure)
@@ -345,10 +353,15 @@ def worst_case_gain(
 
     Parameters
     ----------
-    system : UncertainSystem
+    system : UncertainSystem or PiecewiseSystem
         Nominal system and uncertainty blocks (blocks with bound 0 or max_delay 0 are dropped).
+        A :class:`~lfexplorer.engine.PiecewiseSystem` (matrices switching at known times) is
+        bounded with multipliers optimized on its longest segment as a time-invariant
+        surrogate, or with ``initial_multipliers`` as given, and verified on the piecewise
+        Riccati equation (:mod:`lfexplorer.engine.piecewise_gain`); its worst-case disturbance
+        is the nominal system's exact one.
     horizon : float
-        T > 0 [s].
+        T > 0 [s] (for a piecewise system, the sum of its durations).
     measure : {"terminal", "energy"}
         ``sup ||e(T)|| / ||d||_2`` (needs no feedthrough to e) or ``sup ||e||_2 / ||d||_2``.
     tolerance : float
@@ -396,6 +409,24 @@ def worst_case_gain(
         multipliers. Numerical trouble is reported in ``status`` and ``message``, not raised.
     """
     starts = integer_in_range("starts", starts, low=1, high=MAX_STARTS)
+    if isinstance(system, PiecewiseSystem):
+        return piecewise_worst_case_gain(
+            system,
+            horizon,
+            measure=measure,
+            tolerance=tolerance,
+            disturbance=disturbance,
+            initial_multipliers=initial_multipliers,
+            balance=balance,
+            surrogate_options=dict(
+                optimizer=optimizer,
+                max_evaluations=max_evaluations,
+                riccati=riccati,
+                start_multipliers=start_multipliers,
+                starts=starts,
+                n_jobs=n_jobs,
+            ),
+        )
     if initial_multipliers is not None and start_multipliers is not None:
         raise ValueError(
             "initial_multipliers (a warm start) and start_multipliers (a cold start) cannot be "
@@ -431,6 +462,55 @@ def worst_case_gain(
             except BrokenExecutor:  # a worker died (e.g. killed): redo its start here
                 results.append(_one_start(system, horizon, options, k))
     return _best_start(results, time.perf_counter() - begin)
+
+
+def worst_case_gains(problems, *, n_jobs: int | None = None) -> list[WorstCaseGainResult]:
+    """Several :func:`worst_case_gain` problems at once, one optimizer start each.
+
+    The first runs in this process, the others in the processes kept for optimizer starts
+    (at most ``n_jobs`` at a time; None: one per CPU). Each result is what
+    ``worst_case_gain(system, horizon, starts=1, **options)`` returns.
+
+    Parameters
+    ----------
+    problems : sequence of (UncertainSystem, float, dict)
+        ``(system, horizon, options)``; options are keywords of :func:`worst_case_gain`
+        other than ``starts`` and ``n_jobs``.
+    n_jobs : int, optional
+    """
+    problems = list(problems)
+    defaults = {
+        name: parameter.default
+        for name, parameter in inspect.signature(worst_case_gain).parameters.items()
+        if parameter.kind is inspect.Parameter.KEYWORD_ONLY and name not in ("starts", "n_jobs")
+    }
+    jobs = []
+    for index, (system, horizon, options) in enumerate(problems):
+        unknown = set(options) - set(defaults)
+        if unknown:
+            raise TypeError(f"problems[{index}] has unknown options {sorted(unknown)}")
+        if isinstance(system, PiecewiseSystem):
+            raise TypeError(f"problems[{index}] must be time invariant (an UncertainSystem)")
+        jobs.append((_check_system(system), _check_horizon(horizon), {**defaults, **options}))
+    workers = _workers(len(jobs), n_jobs)
+    begin = time.perf_counter()
+    if workers == 1:
+        results = [_one_start(system, horizon, options, 0) for system, horizon, options in jobs]
+    else:
+        others = [_submit(workers - 1, *job, 0) for job in jobs[1:]]
+        try:
+            results = [_one_start(*jobs[0], 0)]
+        except BaseException:
+            for future in others:
+                future.cancel()
+            raise
+        for job, future in zip(jobs[1:], others, strict=True):
+            try:
+                results.append(future.result())
+            except BrokenExecutor:
+                results.append(_one_start(*job, 0))
+    elapsed = time.perf_counter() - begin
+    return [dataclasses.replace(result, elapsed=min(result.elapsed, elapsed)) for result in results]
 
 
 _POOL: dict = {}  # "executor" and its "workers", kept for later calls

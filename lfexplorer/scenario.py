@@ -30,6 +30,9 @@ import numpy as np
 from ._validation import choice, integer_in_range, real_in_range
 from .analysis import Status, WorstCaseGainResult, worst_case_gain
 from .cascade import cascade_start
+from .formation.cells import DelayCell, DelayCover
+from .formation.shift import ShiftNotExact, shifted_formation
+from .formation.shifted_bound import shifted_bound
 from .system import UncertainSystem
 from .uav.dynamics import STATES, trim_state, vehicle_rhs
 from .uav.formation import (
@@ -54,6 +57,8 @@ from .uncertainty import DELAY_COVERS, DelayUncertainty, DynamicUncertainty
 ROTORS = 4
 LINK = len(LINK_SIGNALS)
 DISTURBANCES = 2
+#: How the link delays are analysed: exact time shifts with delay cells, or the cover IQC.
+DELAY_MODELS = ("shift", "cover")
 
 
 @dataclass(frozen=True)
@@ -96,6 +101,13 @@ class Scenario:
         Who follows whom (see :mod:`lfexplorer.uav.topology`; irrelevant for two vehicles).
     observed : int or None
         The follower (1 .. N-1) whose deviation is the performance output; None: the last.
+    delay_model : {"shift", "cover"}
+        How :func:`analyze` treats the link delays. ``"shift"`` (default): exactly, as time
+        shifts of each follower's own time frame, the observed link's delay range covered by
+        cells (:mod:`lfexplorer.formation`). ``"cover"``: as operators inside the delay IQCs
+        above (``delay_cover``, ``delay_basis_*``, ``nonexpansive``), the first release's
+        analysis, kept for comparison; it is also used, with a note, where the shift is not
+        exact.
     """
 
     bound: float = 0.2
@@ -118,6 +130,7 @@ class Scenario:
     vehicles: int = 2
     topology: str = "chain"
     observed: int | None = None
+    delay_model: str = "shift"
 
     def __post_init__(self):
         real_in_range("bound", self.bound, low=0.0, high=1.0, high_open=True)
@@ -145,6 +158,7 @@ class Scenario:
         choice("topology", self.topology, TOPOLOGIES)
         if self.observed is not None:
             integer_in_range("observed", self.observed, low=1, high=self.vehicles - 1)
+        choice("delay_model", self.delay_model, DELAY_MODELS)
 
     @property
     def bearing(self) -> float:
@@ -405,6 +419,11 @@ class FormationAnalysis:
     analysed : Scenario
         The scenario whose uncertain system was analysed: ``scenario.reduced()`` (the same
         performance output with only the vehicles that reach it), or ``scenario`` itself.
+    delay_model : {"shift", "cover"}
+        How the delays were analysed (``"cover"`` also where the shift was not exact).
+    cover : DelayCover or None
+        With the shift: the fixed delays evaluated and the cells over the observed link's
+        delay range (None without delays).
     """
 
     gamma: float
@@ -414,6 +433,18 @@ class FormationAnalysis:
     result: WorstCaseGainResult = field(repr=False)
     scenario: Scenario = field(repr=False)
     analysed: Scenario | None = field(default=None, repr=False)
+    delay_model: str = "cover"
+    cover: DelayCover | None = field(default=None, repr=False)
+
+    @property
+    def cells(self) -> tuple[DelayCell, ...]:
+        """The delay cells of the observed link (empty without the shift or without delay)."""
+        return () if self.cover is None else self.cover.cells
+
+    @property
+    def worst_cell(self) -> DelayCell | None:
+        """The cell with the largest bound (None without cells)."""
+        return None if self.cover is None else self.cover.worst_cell
 
 
 def paper_scenario() -> Scenario:
@@ -444,12 +475,36 @@ def analyze(
         certified by the second attempt (3.25-3.37 m, against 0.64-0.66 m for the pair), the
         chains of four and five only by the third (see the README for the figures).
     **options
-        Passed to :func:`lfexplorer.worst_case_gain` (e.g. ``tolerance``).
+        Passed to :func:`lfexplorer.worst_case_gain` (e.g. ``tolerance``). With
+        ``delay_model="shift"`` they apply to the undelayed formation's analysis, and the
+        undelayed and the curvature analysis run one optimizer start each, side by side.
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
     start = time.perf_counter()
     analysed = scenario.reduced() if reduce else scenario
+    note = ""
+    if analysed.delay_model == "shift":
+        try:
+            shifted = shifted_formation(analysed)
+        except ShiftNotExact as exc:
+            note = f" ({exc}; analysed with the delay cover IQC instead)"
+        else:
+            found = shifted_bound(
+                shifted, analysed.max_delay, options, n_jobs=options.get("n_jobs")
+            )
+            result = found.result
+            return FormationAnalysis(
+                result.gamma,
+                result.status,
+                result.message,
+                time.perf_counter() - start,
+                result,
+                scenario,
+                analysed,
+                delay_model="shift",
+                cover=found.cover,
+            )
     if analysed.vehicles > 2 and options.get("initial_multipliers") is not None:
         # A warm start from a chain's certificate (e.g. the cascade's, badly scaled by design).
         options = {"balance": True, **options}
@@ -460,7 +515,7 @@ def analyze(
         analysed, result, message = _fallbacks(analysed, result, options)
     elapsed = time.perf_counter() - start
     return FormationAnalysis(
-        result.gamma, result.status, message, elapsed, result, scenario, analysed
+        result.gamma, result.status, message + note, elapsed, result, scenario, analysed
     )
 
 

@@ -1,0 +1,178 @@
+r"""The formation's guaranteed bound with exact link delays (the ``"shift"`` delay model).
+
+1. The undelayed formation (:mod:`lfexplorer.formation.shift`) is analysed with the
+   multiplier optimizer: the bound at delay 0 and the multipliers used at every delay.
+2. At the same time, in a second process, the curvature bound kappa: the undelayed formation
+   with the observed follower's acceleration part of ``delta_E`` as output (any valid bound
+   serves; a looser one only makes the cells a little wider apart).
+3. The observed link's delay range ``[0, tau_max]`` is covered by cells
+   (:mod:`lfexplorer.formation.cells`); the bound is the largest cell bound.
+
+The upstream links of a chain need no cells: their delays only shift the read-out time of the
+parent, and the worst case over them is no shift (see :mod:`lfexplorer.formation.shift`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+
+from ..analysis import Status, WorstCaseGainResult, worst_case_gains
+from ..engine.piecewise import PiecewiseSystem, nominal_worst_disturbance
+from ..extended import ExtendedSystem
+from .cells import CELL_TOLERANCE, DelayCover, DelayPoint, cover_delays
+from .shift import ShiftedFormation
+
+#: Relative accuracy of the curvature bound (it only sets how finely cells must be split).
+CURVATURE_TOLERANCE = 1e-2
+#: Optimizer budget of the curvature bound.
+CURVATURE_EVALUATIONS = 120
+
+
+@dataclass(frozen=True, eq=False)
+class ShiftedBound:
+    """What the time-shift analysis found.
+
+    Attributes
+    ----------
+    result : WorstCaseGainResult
+        The overall bound (``gamma`` = the largest cell bound) with the undelayed analysis's
+        multipliers, the worst cell's worst-case gust and the solve counts of every step.
+    undelayed : WorstCaseGainResult
+        The analysis at delay 0.
+    curvature : WorstCaseGainResult or None
+        The bound kappa on the follower's acceleration part of ``delta_E`` (None without delay).
+    cover : DelayCover or None
+        The cells (None without delay, or when a step before them was not bounded).
+    """
+
+    result: WorstCaseGainResult
+    undelayed: WorstCaseGainResult
+    curvature: WorstCaseGainResult | None
+    cover: DelayCover | None
+
+
+def shifted_bound(
+    shifted: ShiftedFormation,
+    max_delay: float,
+    options: dict,
+    *,
+    cell_tolerance: float = CELL_TOLERANCE,
+    n_jobs: int | None = None,
+) -> ShiftedBound:
+    """Guaranteed bound over link delays in ``[0, max_delay]`` by time shifts and cells.
+
+    Parameters
+    ----------
+    shifted : ShiftedFormation
+    max_delay : float
+        tau_max [s] of every link.
+    options : dict
+        Keywords of :func:`lfexplorer.worst_case_gain` for the undelayed analysis (``starts``
+        and ``n_jobs`` excepted: the undelayed and the curvature analysis take one process
+        each).
+    cell_tolerance : float
+        See :func:`lfexplorer.formation.cells.cover_delays`.
+    n_jobs : int, optional
+        Processes (and threads for the cells); None: one per CPU.
+    """
+    begin = time.perf_counter()
+    horizon = shifted.horizon
+    options = {k: v for k, v in options.items() if k not in ("starts", "n_jobs")}
+    if max_delay == 0:
+        (undelayed,) = worst_case_gains([(shifted.system, horizon, options)], n_jobs=n_jobs)
+        return ShiftedBound(undelayed, undelayed, None, None)
+    curvature_options = dict(
+        measure="terminal",
+        tolerance=CURVATURE_TOLERANCE,
+        max_evaluations=CURVATURE_EVALUATIONS,
+        disturbance=False,
+        balance=bool(options.get("balance", False)),
+    )
+    undelayed, curvature = worst_case_gains(
+        [
+            (shifted.system, horizon, options),
+            (shifted.derivative_system(2), horizon, curvature_options),
+        ],
+        n_jobs=n_jobs,
+    )
+    if not undelayed.bounded:
+        return ShiftedBound(
+            _with_message(undelayed, f"{undelayed.message} (the undelayed formation)"),
+            undelayed,
+            curvature,
+            None,
+        )
+    if not curvature.bounded:
+        message = (
+            f"no bound on the follower's acceleration, which the delay cells need "
+            f"({curvature.message}); the undelayed formation is bounded by "
+            f"{undelayed.gamma:.6g} m, but no guarantee over the delays is claimed: try "
+            "delay_model='cover'"
+        )
+        failed = dataclasses.replace(
+            undelayed, gamma=math.inf, status=curvature.status, message=message
+        )
+        return ShiftedBound(failed, undelayed, curvature, None)
+    labels = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal").iqc.labels
+    cover = cover_delays(
+        shifted,
+        max_delay,
+        [undelayed.multipliers[label] for label in labels],
+        curvature.gamma,
+        first=DelayPoint(0.0, undelayed.gamma, undelayed.nominal_gamma),
+        cell_tolerance=cell_tolerance,
+        tolerance=float(options.get("tolerance", 1e-3)),
+        n_jobs=-1 if n_jobs is None else n_jobs,
+    )
+    return ShiftedBound(
+        _combined(shifted, undelayed, curvature, cover, time.perf_counter() - begin),
+        undelayed,
+        curvature,
+        cover,
+    )
+
+
+def _with_message(result: WorstCaseGainResult, message: str) -> WorstCaseGainResult:
+    return dataclasses.replace(result, message=message)
+
+
+def _combined(shifted, undelayed, curvature, cover: DelayCover, elapsed) -> WorstCaseGainResult:
+    worst = cover.worst_cell
+    point = cover.worst_point
+    gust = None
+    critical = worst.high if worst.ends[1] >= worst.ends[0] else worst.low
+    if math.isfinite(cover.bound):
+        system = shifted.at_delay(critical)
+        if not isinstance(system, PiecewiseSystem):
+            system = PiecewiseSystem([system], [shifted.horizon])
+        gust = nominal_worst_disturbance(system)
+        status = undelayed.status
+        message = (
+            f"worst-case deviation <= {cover.bound:.6g} m over T = {shifted.horizon:g} s for "
+            f"every link delay in [0, {cover.cells[-1].high:g}] s (exact time shifts, "
+            f"{len(cover.cells)} delay cells; the worst fixed delay {point.delay:.4g} s gives "
+            f"{point.bound:.6g} m, the cells add {100 * cover.split_cost:.2f} %); undelayed "
+            f"analysis: {undelayed.message}"
+        )
+    else:
+        status = Status.NOT_ROBUSTLY_STABLE
+        bad = [p.delay for p in cover.points if not math.isfinite(p.bound)]
+        message = (
+            f"the undelayed formation's multipliers certify no bound at delay(s) "
+            f"{', '.join(f'{d:.4g}' for d in bad)} s; try delay_model='cover'"
+        )
+    return dataclasses.replace(
+        undelayed,
+        gamma=cover.bound,
+        status=status,
+        message=message,
+        elapsed=elapsed,
+        worst_case_disturbance=gust,
+        nominal_gamma=max(p.nominal for p in cover.points),
+        lower_gamma=math.nan,
+        riccati_solves=undelayed.riccati_solves + curvature.riccati_solves + cover.solves,
+        evaluations=undelayed.evaluations + curvature.evaluations + len(cover.points) - 1,
+    )
