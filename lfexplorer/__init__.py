@@ -1,17 +1,19 @@
 """lfexplorer: guaranteed worst-case bounds for uncertain leader-follower formations.
 
 The core (this package minus ``lfexplorer.dashboard`` and the plotting/report modules)
-imports numpy, scipy, python-control and joblib (dask.distributed only when asked for); no
-Panel and no plotting.
+imports numpy, scipy and joblib (dask.distributed only when asked for); no Panel and no
+plotting.
 """
 
 from .analysis import Status, WorstCaseGainResult, nominal_gain, worst_case_gain
+from .engine import PiecewiseSystem
 from .formations import StringStabilityReport, string_stability
 from .iqc import IQC, block_iqc, delay_cover
 from .montecarlo import MonteCarloResult, RunSamples, monte_carlo
 from .riccati import RiccatiData, RiccatiSolution, solve_rde
 from .scenario import FormationAnalysis, Scenario, analyze, paper_scenario
 from .system import UncertainSystem
+from .uav.member_search import MemberSearch, search_members
 from .uncertainty import DelayUncertainty, DynamicUncertainty
 from .worstcase import WorstCaseDisturbance
 
@@ -19,7 +21,9 @@ __version__ = "0.1.0"
 
 __all__ = [
     "IQC",
+    "MemberSearch",
     "MonteCarloResult",
+    "PiecewiseSystem",
     "RunSamples",
     "FormationAnalysis",
     "Scenario",
@@ -39,6 +43,7 @@ __all__ = [
     "monte_carlo",
     "nominal_gain",
     "solve_rde",
+    "search_members",
     "string_stability",
     "StringStabilityReport",
     "worst_case_gain",

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scenario import Scenario
+from .scenario import DELAY_MODELS, Scenario
 from .uncertainty import DELAY_COVERS
 
 
@@ -55,6 +55,12 @@ SCENARIO_FIELDS = {
     "vehicles": FieldInfo("", "number of vehicles N, the leader included"),
     "topology": FieldInfo("", "who follows whom: chain or star"),
     "observed": FieldInfo("", "the follower (1 .. N-1) whose deviation is bounded; auto: the last"),
+    "delay_model": FieldInfo(
+        "",
+        "how the analysis treats the link delays: exact time shifts with delay cells, or the "
+        "delay cover IQC",
+        DELAY_MODELS,
+    ),
 }
 
 _PLAIN = (bool, int, float, str)
@@ -156,6 +162,8 @@ def analysis_record(analysis) -> dict:
         "riccati_solves": result.riccati_solves,
         "evaluations": result.evaluations,
         "states": result.states,
+        "delay_model": analysis.delay_model,
+        **delay_cover_record(analysis.cover),
         "multipliers": [
             {
                 "label": m.label,
@@ -165,6 +173,28 @@ def analysis_record(analysis) -> dict:
             }
             for m in multiplier_summaries(result)
         ],
+    }
+
+
+def delay_cover_record(cover) -> dict:
+    """The delay cells and fixed delays of a time-shift analysis (empty lists without)."""
+    if cover is None:
+        return {"delay_cells": [], "delay_points": [], "curvature_m_per_s2": None}
+    return {
+        "delay_cells": [
+            {
+                "low_s": cell.low,
+                "high_s": cell.high,
+                "upper_bound_m": finite(cell.bound),
+                "end_bounds_m": [finite(b) for b in cell.ends],
+            }
+            for cell in cover.cells
+        ],
+        "delay_points": [
+            {"delay_s": p.delay, "upper_bound_m": finite(p.bound), "nominal_gain_m": p.nominal}
+            for p in cover.points
+        ],
+        "curvature_m_per_s2": finite(cover.curvature),
     }
 
 

@@ -37,10 +37,10 @@ from threadpoolctl import threadpool_limits
 from ._cutting_plane import Cut, RawCoordinates, TrustRegionCuttingPlane, feasibility_point
 from ._parameters import Coordinates
 from ._validation import choice, finite_matrix, integer_in_range, real_in_range
-from .extended import MEASURES, ExtendedSystem
 from .engine.piecewise import PiecewiseSystem, check_horizon
 from .engine.piecewise_gain import check_measure as check_piecewise_measure
 from .engine.piecewise_gain import piecewise_nominal_gain, piecewise_worst_case_gain
+from .extended import MEASURES, ExtendedSystem
 from .gramian import adjoint_worst_input, terminal_gain
 from .riccati import feasibility_margin, hamiltonian, solve_rde
 from .system import UncertainSystem

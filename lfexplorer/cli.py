@@ -374,7 +374,8 @@ def _print_analysis(analysis) -> None:
         print(f"upper bound   {analysis.gamma:.4f} m (guaranteed for the linearized loop)")
     else:
         print("upper bound   none: the analysis found no bound")
-    print(f"nominal       {result.nominal_gamma:.4f} m (no uncertainty, exact)")
+    where = ", at the worst delay evaluated" if analysis.cover is not None else ""
+    print(f"nominal       {result.nominal_gamma:.4f} m (no uncertainty, exact{where})")
     if math.isfinite(result.lower_gamma) and math.isfinite(analysis.gamma):
         accuracy = analysis.gamma / result.lower_gamma - 1
         print(
@@ -382,6 +383,8 @@ def _print_analysis(analysis) -> None:
             f"({100 * accuracy:.2f} %)"
         )
     print(f"status        {analysis.status.value}: {analysis.message}")
+    for line in _delay_lines(analysis):
+        print(line)
     summaries = multiplier_summaries(result)
     if summaries and math.isfinite(analysis.gamma):
         low = min(float(m.eigenvalues.min()) for m in summaries)
@@ -394,6 +397,27 @@ def _print_analysis(analysis) -> None:
         f"IQC runtime   {analysis.elapsed:.1f} s ({result.riccati_solves} Riccati solves, "
         f"{result.evaluations} multiplier evaluations, {result.states} states)"
     )
+
+
+def _delay_lines(analysis) -> list[str]:
+    """The delay cells of a time-shift analysis, one line per cell."""
+    cover = analysis.cover
+    if cover is None:
+        how = "exact time shifts" if analysis.delay_model == "shift" else "delay cover IQC"
+        return [f"delays        {how}"]
+    worst = cover.worst_cell
+    lines = [
+        f"delays        exact time shifts, {len(cover.cells)} cells over [0, "
+        f"{cover.cells[-1].high:g}] s; worst [{worst.low:.4g}, {worst.high:.4g}] s: "
+        f"{worst.bound:.4f} m (cells add {100 * cover.split_cost:.2f} % to the worst fixed "
+        f"delay; curvature {cover.curvature:.3g} m/s^2)"
+    ]
+    for cell in cover.cells:
+        lines.append(
+            f"  tau in [{cell.low:.4f}, {cell.high:.4f}] s   bound {cell.bound:.4f} m   "
+            f"(ends {cell.ends[0]:.4f} / {cell.ends[1]:.4f} m)"
+        )
+    return lines
 
 
 def _print_study(study, upper: float) -> None:

@@ -5,6 +5,8 @@
 * :func:`deviation_histories` — the paper's Fig. 8: ``||delta~_E(t)||`` of every run drawn as
   one NaN-separated path (one glyph for thousands of runs), with the bound as a line.
 * :func:`formation_plan` — the formation at trim: vehicles, links, the observed follower.
+* :func:`delay_bounds` — the guaranteed bound against the observed link's delay: the cells
+  as steps, the fixed-delay bounds as points, the exact nominal gain as a line.
 """
 
 from __future__ import annotations
@@ -129,6 +131,58 @@ def formation_plan(scenario, *, size: int = 260):
         xlim=(float(x.min()) - pad, float(x.max()) + pad),
         ylim=(float(y.min()) - pad, float(y.max()) + 2 * pad),
         frame_width=size,
+        shared_axes=False,
+        show_grid=True,
+    )
+
+
+def delay_bounds(cover=None, *, height: int = 300):
+    """The bound against the delay of the observed link (a time-shift analysis's cover).
+
+    Parameters
+    ----------
+    cover : lfexplorer.formation.DelayCover or None
+        None draws an empty frame (no delay cells: the cover IQC, or no delay).
+    height : int
+        Plot height [px].
+    """
+    kdim, vdim = "delay τ [s]", "bound on ||δE(T)|| [m]"
+    if cover is None or not cover.cells:
+        return hv.Curve([], kdim, vdim).opts(
+            title="No delay cells (delay cover IQC, or no delay)",
+            height=height,
+            responsive=True,
+            shared_axes=False,
+        )
+    steps = [(c.low, c.bound, c.high, c.bound) for c in cover.cells if math.isfinite(c.bound)]
+    worst = cover.worst_cell
+    delays = [p.delay for p in cover.points if math.isfinite(p.bound)]
+    bounds = [p.bound for p in cover.points if math.isfinite(p.bound)]
+    layers = [
+        hv.Segments(steps, [kdim, vdim, "τ1", "b1"], label="bound over each cell").opts(
+            color=UPPER_COLOR, line_width=3
+        ),
+        hv.Scatter((delays, bounds), kdim, vdim, label="bound at a fixed delay").opts(
+            color=UPPER_COLOR, size=7, marker="circle"
+        ),
+    ]
+    if len(cover.nominal_curve) == 2:
+        grid, nominal = cover.nominal_curve
+        layers.append(
+            hv.Curve((grid, nominal), kdim, vdim, label="nominal loop (exact)").opts(
+                color=LOWER_COLOR, line_width=2, line_dash="dashed"
+            )
+        )
+    low = min([*bounds, *(cover.nominal_curve[1] if cover.nominal_curve else [])])
+    return hv.Overlay(layers).opts(
+        title=(
+            f"Bound against the link delay: worst cell [{worst.low:.3g}, {worst.high:.3g}] s, "
+            f"{worst.bound:.4f} m"
+        ),
+        ylim=(0.97 * low, 1.02 * cover.bound),
+        height=height,
+        responsive=True,
+        legend_position="bottom_right",
         shared_axes=False,
         show_grid=True,
     )

@@ -38,7 +38,8 @@ EXPLANATION = """\
 
 * **Upper bound (guaranteed).** For the *linearized* formation loop, every uncertainty
   ‖Δᵢ‖∞ ≤ b (causal LTI, any order), every constant link delay in
-  [0, τmax] and every wind gust of energy ‖d‖₂ ≤ 1 N s^0.5 on [0, T], the
+  [0, τmax] (exactly, as time shifts, with the default delay model) and every wind
+  gust of energy ‖d‖₂ ≤ 1 N s^0.5 on [0, T], the
   follower's deviation ‖δE(T)‖ is at most this number. It is returned only after
   the Riccati differential equation was verified to have no escape on [0, T] for the listed
   multipliers (the certificate).
@@ -135,6 +136,35 @@ def _certificate(analysis) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _delay_cells(analysis) -> str:
+    cover = analysis.cover
+    if cover is None:
+        how = (
+            "exact time shifts (no delay range to cover)"
+            if analysis.delay_model == "shift"
+            else "the delay cover IQC (delay_model = cover)"
+        )
+        return f"### Link delays\n\nAnalysed with {how}.\n"
+    lines = [
+        "### Link delays: exact time shifts and delay cells\n",
+        "Each follower is analysed in its own shifted time frame, where the formation has no "
+        "delay; a fixed delay of the observed link is exact (the follower's state is read "
+        "that much earlier). Between two fixed delays a cell's bound adds "
+        f"h²/8 × {cover.curvature:.3g} m/s² (h the cell width; the curvature bound is on "
+        "the follower's acceleration part of δE). Upstream link delays of a chain only shift "
+        "the parent's read-out time and cannot raise the bound.\n",
+        f"Worst cell [{cover.worst_cell.low:.4g}, {cover.worst_cell.high:.4g}] s; the cells "
+        f"add {_percent(cover.split_cost, 2)} to the worst fixed-delay bound.\n",
+        "| delay cell [s] | bound over the cell | bounds at its ends |\n|---|---|---|",
+    ]
+    for cell in cover.cells:
+        lines.append(
+            f"| [{cell.low:.4f}, {cell.high:.4f}] | {_metres(cell.bound)} | "
+            f"{_metres(cell.ends[0])}, {_metres(cell.ends[1])} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def _percent(value: float, digits: int = 1) -> str:
     return f"{100 * value:.{digits}f} %" if math.isfinite(value) else "-"
 
@@ -216,6 +246,7 @@ def report_markdown(scenario: Scenario | None, *, analysis=None, studies=(), not
         "\n".join(head),
         "### Scenario\n\n" + _scenario_table(scenario),
         _certificate(analysis) if analysis is not None else "### Certificate\n\nNo analysis.\n",
+        _delay_cells(analysis) if analysis is not None else "",
         "### Monte-Carlo lower bounds\n\n" + _studies_table(studies, upper),
     ]
     for s in studies:
@@ -247,6 +278,11 @@ def report_layout(scenario: Scenario | None, *, analysis=None, studies=(), notes
             pn.pane.HoloViews(
                 plots.deviation_histories(study, upper).opts(responsive=False, width=700)
             ),
+        ),
+        pn.pane.HoloViews(
+            plots.delay_bounds(getattr(analysis, "cover", None)).opts(
+                responsive=False, width=width - 40
+            )
         ),
         pn.pane.Markdown(
             _timings(analysis, studies) + "\n" + _versions() + "\n" + EXPLANATION, width=width

@@ -98,9 +98,62 @@ def run_generator(seed: int, run: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run,)))
 
 
-def sample_delta(rng: np.random.Generator, bound: float, order: int | None = None):
-    """One 4 x 4 uncertainty with ``||Delta||_inf = bound``; returns the padded
-    ``(A, B, C, D, order, poles)`` of :class:`DeltaSamples` for one run."""
+@dataclass(frozen=True, eq=False)
+class DeltaParameters:
+    """What defines one sampled uncertainty (see the module docstring).
+
+    Attributes
+    ----------
+    U, V : (4, 4) ndarray
+        Orthogonal.
+    gain_zero, gain_inf : (4,) ndarray
+        ``Delta_0,i`` and ``Delta_inf,i`` of the first ``order`` channels (the rest unused).
+    static : (4,) ndarray
+        Gains of the static channels ``i >= order`` (the first ``order`` entries unused).
+    poles : (order,) ndarray
+        ``a_i`` [rad/s].
+    """
+
+    U: np.ndarray
+    V: np.ndarray
+    gain_zero: np.ndarray
+    gain_inf: np.ndarray
+    static: np.ndarray
+    poles: np.ndarray
+
+    @property
+    def order(self) -> int:
+        return int(self.poles.size)
+
+    def norm(self) -> float:
+        """``||Delta||_inf`` (exact: the largest channel gain)."""
+        k = self.order
+        gains = [np.abs(self.gain_zero[:k]), np.abs(self.gain_inf[:k]), np.abs(self.static[k:])]
+        return float(np.concatenate(gains).max(initial=0.0))
+
+    def realization(self) -> tuple:
+        """The padded ``(A, B, C, D, order, poles)`` of :class:`DeltaSamples` for one run."""
+        order = self.order
+        A = -np.eye(MAX_ORDER)
+        B = np.zeros((MAX_ORDER, CHANNELS))
+        C = np.zeros((CHANNELS, MAX_ORDER))
+        static = self.static.copy()
+        static[:order] = self.gain_inf[:order]
+        for i in range(order):
+            # delta_i = Delta_inf + (Delta_0 - Delta_inf) a / (s + a) on channel i of V^T v.
+            A[i, i] = -self.poles[i]
+            B[i] = self.poles[i] * self.V[:, i]
+            C[:, i] = (self.gain_zero[i] - self.gain_inf[i]) * self.U[:, i]
+        D = (self.U * static) @ self.V.T
+        padded = np.full(MAX_ORDER, np.nan)
+        padded[:order] = self.poles
+        return A, B, C, D, order, padded
+
+
+def draw_delta_parameters(
+    rng: np.random.Generator, bound: float, order: int | None = None
+) -> DeltaParameters:
+    """One 4 x 4 uncertainty with ``||Delta||_inf = bound`` (its defining parameters)."""
     if order is None:
         order = int(rng.integers(1, MAX_ORDER + 1))
     U = ortho_group.rvs(CHANNELS, random_state=rng)
@@ -111,20 +164,13 @@ def sample_delta(rng: np.random.Generator, bound: float, order: int | None = Non
     gain_zero = bound * np.where(which == 0, at_bound, inside)
     gain_inf = bound * np.where(which == 0, inside, at_bound)
     poles = np.exp(rng.uniform(*np.log(POLE_RANGE), size=order))
-    A = -np.eye(MAX_ORDER)
-    B = np.zeros((MAX_ORDER, CHANNELS))
-    C = np.zeros((CHANNELS, MAX_ORDER))
-    static = bound * at_bound  # order-0 channels: delta_i = +-b
-    static[:order] = gain_inf[:order]
-    for i in range(order):
-        # delta_i = Delta_inf + (Delta_0 - Delta_inf) a / (s + a) on channel i of V^T v.
-        A[i, i] = -poles[i]
-        B[i] = poles[i] * V[:, i]
-        C[:, i] = (gain_zero[i] - gain_inf[i]) * U[:, i]
-    D = (U * static) @ V.T
-    padded = np.full(MAX_ORDER, np.nan)
-    padded[:order] = poles
-    return A, B, C, D, order, padded
+    return DeltaParameters(U, V, gain_zero, gain_inf, bound * at_bound, poles)
+
+
+def sample_delta(rng: np.random.Generator, bound: float, order: int | None = None):
+    """One 4 x 4 uncertainty with ``||Delta||_inf = bound``; returns the padded
+    ``(A, B, C, D, order, poles)`` of :class:`DeltaSamples` for one run."""
+    return draw_delta_parameters(rng, bound, order).realization()
 
 
 def sample_deltas(rngs, bound: float) -> DeltaSamples:

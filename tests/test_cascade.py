@@ -113,17 +113,17 @@ def test_start_multipliers_are_validated_and_exclusive(paper_analysis):
         lf.worst_case_gain(system, 20.0, start_multipliers={"block[0].X": np.eye(2)})
 
 
-def test_a_cold_start_from_the_certificate_keeps_its_bound(paper_analysis):
+def test_a_cold_start_from_the_certificate_keeps_its_bound(paper_cover_analysis):
     """Started (cold, no optimizer budget) from the paper analysis' certificate, the bound is
     that certificate's to the search tolerance: the start is used, and rescaled only if that
     helps."""
     result = lf.worst_case_gain(
         lf.paper_scenario().uncertain_system(),
         20.0,
-        start_multipliers=paper_analysis.result.multipliers,
+        start_multipliers=paper_cover_analysis.result.multipliers,
         max_evaluations=0,
         starts=1,
         disturbance=False,
     )
-    assert result.gamma <= paper_analysis.gamma * (1 + 2e-3)
+    assert result.gamma <= paper_cover_analysis.gamma * (1 + 2e-3)
     assert result.gamma >= result.nominal_gamma

@@ -104,8 +104,10 @@ def test_dashboard_in_a_real_browser(server):
         assert page.locator("canvas").count() >= 2
         page.screenshot(path=str(ARTIFACTS / "dashboard.png"), full_page=True)
 
-        # Move the uncertainty-bound slider one step to the right with the keyboard.
-        handle = page.locator(".noUi-handle").first
+        # Move the delay-margin slider (the second) one step to the right with the keyboard:
+        # tau_max 0.5 -> 0.55 s changes the bound by a few mm (b by one step changes it by
+        # less than the three digits shown, since the delay dominates the bound).
+        handle = page.locator(".noUi-handle").nth(1)
         handle.focus()
         moved = time.perf_counter()
         handle.press("ArrowRight")

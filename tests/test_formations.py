@@ -270,8 +270,9 @@ def test_bound_covers_the_monte_carlo_lower_bound(key, formation_analyses, forma
         assert math.isfinite(analysis.gamma), analysis.message
         assert study.lower_bound > 0.25 * analysis.result.nominal_gamma
     if key == (4, "chain"):
-        assert "scaled by" in analysis.message and "per follower" in analysis.message
-        assert analysis.analysed.nonexpansive
+        # Exact time shifts: one delay range (the observed link's) covered by cells.
+        assert analysis.delay_model == "shift" and "exact time shifts" in analysis.message
+        assert analysis.cells[-1].high == scenario.max_delay
     if not math.isfinite(analysis.gamma):
         # Not certified is reported as such, after both attempts, never as a number.
         assert analysis.status == lf.Status.NOT_ROBUSTLY_STABLE
@@ -303,10 +304,10 @@ def test_string_stability_of_the_chain_is_reported(vehicles, formation_analyses,
         assert report.upper_grows is None
     if vehicles == 3:
         # What the numbers show with the default gains (200 runs, seed 0): the guaranteed
-        # bound grows along the chain (the pair's 0.66 m to several metres: the cascade of
-        # delay IQCs is conservative), while the simulated deviation of the second follower
-        # from the first is smaller than the first's from the leader (0.22 vs 0.28 m).
-        assert report.upper_grows and report.upper_ratio > 2
+        # bound grows along the chain (the pair's 0.45 m to 0.50 m: the first follower's
+        # uncertainty adds to the second's), while the simulated deviation of the second
+        # follower from the first is smaller than the first's from the leader (0.22 vs 0.28 m).
+        assert report.upper_grows and 1.0 < report.upper_ratio < 1.3
         assert not report.lower_grows and report.lower_ratio < 0.9
 
 

@@ -79,6 +79,7 @@ def test_cli_report_opens_offline_with_both_figures(tmp_path, capsys, cached_ana
     assert not requests, requests
     assert not errors, errors
     figures = [c for c in canvases if c and c["width"] > 200 and c["height"] > 200 and c["ink"]]
-    # Fig. 7 (circle) and Fig. 8 (line) both draw the upper bound in red and the runs in grey.
+    # Three figures draw the upper bound in red beside grey: Fig. 7 (circle), Fig. 8 (line)
+    # and the bound against the delay (its cells).
     drawn = [c for c in figures if c["counts"][0] > 100 and c["counts"][1] > 100]
-    assert len(drawn) == 2, canvases
+    assert len(drawn) == 3, canvases

@@ -132,8 +132,8 @@ def _upper(state: DashboardState) -> float:
 
 
 class Plots(pn.viewable.Viewer):
-    """Fig. 7 (scatter with bound circles) and Fig. 8 (histories) of the current study, and
-    the formation's plan."""
+    """Fig. 7 (scatter with bound circles) and Fig. 8 (histories) of the current study, the
+    formation's plan and the bound against the link delay."""
 
     def __init__(self, state: DashboardState, **params):
         super().__init__(**params)
@@ -141,6 +141,7 @@ class Plots(pn.viewable.Viewer):
         self._scatter = pn.pane.HoloViews(min_height=420)
         self._histories = pn.pane.HoloViews(sizing_mode="stretch_width", min_height=420)
         self._formation = pn.pane.HoloViews(min_height=200)
+        self._delays = pn.pane.HoloViews(sizing_mode="stretch_width", min_height=300)
         state.param.watch(self._refresh, ["analysis", "study"])
         state.param.watch(self._refresh_formation, ["generation", "error"])
         self._refresh()
@@ -150,6 +151,8 @@ class Plots(pn.viewable.Viewer):
         upper = _upper(self.state)
         self._scatter.object = plots.deviation_scatter(self.state.study, upper)
         self._histories.object = plots.deviation_histories(self.state.study, upper)
+        analysis = self.state.analysis
+        self._delays.object = plots.delay_bounds(getattr(analysis, "cover", None))
 
     def _refresh_formation(self, *_):
         try:
@@ -161,7 +164,7 @@ class Plots(pn.viewable.Viewer):
     def __panel__(self):
         return pn.Column(
             pn.Row(self._scatter, self._histories, sizing_mode="stretch_width"),
-            self._formation,
+            pn.Row(self._formation, self._delays, sizing_mode="stretch_width"),
             sizing_mode="stretch_width",
         )
 

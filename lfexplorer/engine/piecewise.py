@@ -68,8 +68,7 @@ class PiecewiseSystem:
         segments = tuple(self.segments) if isinstance(self.segments, Sequence) else None
         if not segments:
             raise ValueError(
-                "segments must be a non-empty sequence of UncertainSystem; "
-                f"got {self.segments!r}"
+                f"segments must be a non-empty sequence of UncertainSystem; got {self.segments!r}"
             )
         for j, segment in enumerate(segments):
             if not isinstance(segment, UncertainSystem):
@@ -116,7 +115,9 @@ class PiecewiseSystem:
         rows = []
         for j, (row, segment) in enumerate(zip(self.active, segments, strict=True)):
             if not isinstance(row, Sequence) or len(row) != blocks:
-                raise ValueError(f"active[{j}] must have one bool per block ({blocks}); got {row!r}")
+                raise ValueError(
+                    f"active[{j}] must have one bool per block ({blocks}); got {row!r}"
+                )
             w_at = 0
             for k, (flag, block) in enumerate(zip(row, segment.blocks, strict=True)):
                 if not isinstance(flag, bool | np.bool_):

@@ -90,7 +90,9 @@ def piecewise_bound(
     M : (n_z, n_z) ndarray
         The multiplier.
     floor : float
-        A proven lower bound (e.g. the exact nominal gain): the search starts there.
+        A proven lower bound (e.g. the exact nominal gain): the search starts there, and
+        levels up to ``GAMMA_RANGE`` times it are searched (1 if it is 0 and no
+        ``reference`` is given).
     hint : float, optional
         A first guess of the upper end.
     tolerance : float
@@ -113,13 +115,11 @@ def piecewise_bound(
     if math.isnan(r_floor):
         return PiecewiseBound(math.inf, math.nan, solves, "R")
     lo = max(r_floor, floor)
-    scale = max(lo, reference or 0.0, 1e-12)
+    scale = max(lo, reference or 0.0) or 1.0  # the gain scale of the search's range
     hi = hint if hint is not None and hint > lo * (1 + tolerance) else 2.0 * scale
     if not exists(hi):
         solves += 1
-        stable = solve_piecewise(
-            extended, M, math.inf, disturbance=False, balance=balance
-        )
+        stable = solve_piecewise(extended, M, math.inf, disturbance=False, balance=balance)
         if stable is None or not stable.exists:
             return PiecewiseBound(math.inf, math.inf, solves, "unstable")
         growth = 1.25
@@ -145,18 +145,23 @@ def piecewise_nominal_gain(system: PiecewiseSystem, measure: str) -> float:
     relative 1e-10, searched up to 1e12)."""
     if measure == "terminal":
         return nominal_terminal_gain(system)[0]
-    nominal = PiecewiseSystem(
-        [segment.nominal() for segment in system.segments], system.durations
-    )
+    nominal = PiecewiseSystem([segment.nominal() for segment in system.segments], system.durations)
     extended = PiecewiseExtended.build(nominal, "energy")
-    found = piecewise_bound(
-        extended, np.zeros((0, 0)), hint=1.0, reference=1e6, tolerance=1e-10
-    )
+    found = piecewise_bound(extended, np.zeros((0, 0)), hint=1.0, reference=1e6, tolerance=1e-10)
     return found.upper
 
 
-def piecewise_worst_case_gain(system: PiecewiseSystem, horizon: float, *, measure, tolerance,
-                              disturbance, initial_multipliers, balance, surrogate_options):
+def piecewise_worst_case_gain(
+    system: PiecewiseSystem,
+    horizon: float,
+    *,
+    measure,
+    tolerance,
+    disturbance,
+    initial_multipliers,
+    balance,
+    surrogate_options,
+):
     """:func:`lfexplorer.worst_case_gain` for a :class:`PiecewiseSystem` (called from there).
 
     The multipliers come from ``initial_multipliers`` verbatim if given (no optimization),

@@ -36,6 +36,8 @@ from ..extended import ExtendedSystem
 CELL_TOLERANCE = 0.005
 #: Largest number of fixed delays evaluated for one delay range.
 MAX_POINTS = 64
+#: Delays at which the exact nominal gain is drawn beside the cells.
+NOMINAL_POINTS = 26
 
 
 @dataclass(frozen=True)
@@ -52,12 +54,16 @@ class DelayPoint:
         The exact gain [m] of the nominal loop at this delay (a lower bound of ``bound``).
     solves : int
         Piecewise Riccati solves used.
+    lower : float
+        A level [m] at which the Riccati equation escapes for the multipliers used (nan if
+        none was seen): ``bound`` is accurate to ``bound / lower - 1`` for them.
     """
 
     delay: float
     bound: float
     nominal: float
     solves: int = 0
+    lower: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -106,6 +112,9 @@ class DelayCover:
         Wall time [s].
     solves : int
         Piecewise Riccati solves in total.
+    nominal_curve : ((K,) ndarray, (K,) ndarray)
+        Delays [s] on a uniform grid over the range and the exact nominal gain [m] at each:
+        what the bound is compared with when it is drawn against the delay.
     """
 
     points: tuple
@@ -115,6 +124,7 @@ class DelayCover:
     split_cost: float
     elapsed: float
     solves: int
+    nominal_curve: tuple = ()
 
     @property
     def worst_cell(self) -> DelayCell:
@@ -139,7 +149,7 @@ def evaluate_delay(shifted, delay: float, M: np.ndarray, *, ratio: float, tolera
     system = shifted.at_delay(delay)
     if not isinstance(system, PiecewiseSystem):
         system = PiecewiseSystem([system], [shifted.horizon])
-    nominal = nominal_terminal_gain(system)[0]
+    nominal = _nominal_gain(shifted, delay)
     with threadpool_limits(limits=1, user_api="blas"):
         found = piecewise_bound(
             PiecewiseExtended.build(system.without_trivial_blocks(), "terminal"),
@@ -148,7 +158,8 @@ def evaluate_delay(shifted, delay: float, M: np.ndarray, *, ratio: float, tolera
             hint=nominal * ratio * (1 + 2 * tolerance),
             tolerance=tolerance,
         )
-    return DelayPoint(delay, found.upper, nominal, found.solves)
+    lower = found.lower if math.isfinite(found.upper) else math.nan
+    return DelayPoint(delay, found.upper, nominal, found.solves, lower)
 
 
 def cover_delays(
@@ -194,7 +205,9 @@ def cover_delays(
     ratio = first.bound / first.nominal if first.nominal > 0 else 1.0
     scale = max(first.bound, 1e-12)
     # A first grid fine enough that a cell costs ~4 x the tolerance where the bound is largest.
-    width = math.sqrt(8.0 * 4.0 * cell_tolerance * scale / curvature) if curvature > 0 else max_delay
+    width = (
+        math.sqrt(8.0 * 4.0 * cell_tolerance * scale / curvature) if curvature > 0 else max_delay
+    )
     count = max(1, min(max_points // 2, math.ceil(max_delay / width)))
     points = {0.0: first}
     todo = [max_delay * i / count for i in range(1, count + 1)]
@@ -217,6 +230,8 @@ def cover_delays(
         todo = [0.5 * (c.low + c.high) for c in cells if c.bound > target]
     cells = _cells(points, curvature)
     ordered = tuple(points[tau] for tau in sorted(points))
+    grid = np.linspace(0.0, max_delay, NOMINAL_POINTS)
+    nominal = np.array(pool(delayed(_nominal_gain)(shifted, tau) for tau in grid))
     best = max(p.bound for p in ordered)
     bound = max(c.bound for c in cells)
     return DelayCover(
@@ -227,7 +242,16 @@ def cover_delays(
         split_cost=bound / best - 1.0 if math.isfinite(bound) else math.inf,
         elapsed=time.perf_counter() - begin,
         solves=sum(p.solves for p in ordered),
+        nominal_curve=(grid, nominal),
     )
+
+
+def _nominal_gain(shifted, delay: float) -> float:
+    system = shifted.at_delay(delay)
+    if not isinstance(system, PiecewiseSystem):
+        system = PiecewiseSystem([system], [shifted.horizon])
+    with threadpool_limits(limits=1, user_api="blas"):
+        return nominal_terminal_gain(system)[0]
 
 
 def _cells(points: dict, curvature: float) -> list[DelayCell]:

@@ -32,8 +32,8 @@ import numpy as np
 from .._validation import real_in_range
 from ..engine.piecewise import PiecewiseSystem
 from ..system import UncertainSystem
-from ..uncertainty import DynamicUncertainty
 from ..uav.dynamics import STATES
+from ..uncertainty import DynamicUncertainty
 
 ROTORS = 4
 

@@ -122,7 +122,9 @@ def shifted_bound(
         max_delay,
         [undelayed.multipliers[label] for label in labels],
         curvature.gamma,
-        first=DelayPoint(0.0, undelayed.gamma, undelayed.nominal_gamma),
+        first=DelayPoint(
+            0.0, undelayed.gamma, undelayed.nominal_gamma, lower=undelayed.lower_gamma
+        ),
         cell_tolerance=cell_tolerance,
         tolerance=float(options.get("tolerance", 1e-3)),
         n_jobs=-1 if n_jobs is None else n_jobs,
@@ -144,6 +146,7 @@ def _combined(shifted, undelayed, curvature, cover: DelayCover, elapsed) -> Wors
     point = cover.worst_point
     gust = None
     critical = worst.high if worst.ends[1] >= worst.ends[0] else worst.low
+    at_critical = next(p for p in cover.points if p.delay == critical)
     if math.isfinite(cover.bound):
         system = shifted.at_delay(critical)
         if not isinstance(system, PiecewiseSystem):
@@ -172,7 +175,7 @@ def _combined(shifted, undelayed, curvature, cover: DelayCover, elapsed) -> Wors
         elapsed=elapsed,
         worst_case_disturbance=gust,
         nominal_gamma=max(p.nominal for p in cover.points),
-        lower_gamma=math.nan,
+        lower_gamma=at_critical.lower,
         riccati_solves=undelayed.riccati_solves + curvature.riccati_solves + cover.solves,
         evaluations=undelayed.evaluations + curvature.evaluations + len(cover.points) - 1,
     )

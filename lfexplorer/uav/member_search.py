@@ -1,0 +1,244 @@
+r"""A search for the worst members of the uncertainty set (the lower bound, from below).
+
+Random sampling finds the members near the worst case slowly. Here the members
+``(Delta_0 .. Delta_{N-1}, tau_1 .. tau_{N-1})`` are *searched*: each is scored by the exact
+worst-gust gain of the linearized loop (:func:`lfexplorer.uav.linear_worst.member_worst_gusts`,
+batched over members), a random population is drawn, and then an evolution strategy mutates
+the best members — rotations of ``U``, ``V``, the channel gains (kept on the boundary
+``||Delta_i||_inf = b``, where worst cases sit), the poles and the delays — with a shrinking
+step. The best members are finally run on the nonlinear simulator with their own worst gusts:
+each result is a real member driven by a unit-energy gust, so every number is a lower bound.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from .._validation import integer_in_range
+from ..sampling import POLE_RANGE, DeltaSamples, draw_delta_parameters, run_generator
+from .batch import grid_step, simulate_batch
+from .linear_worst import HOLD, member_worst_gusts
+
+#: Members scored per call of the batched scorer (bounds the memory of one batch).
+BATCH = 250
+
+
+@dataclass(frozen=True, eq=False)
+class Member:
+    """One member of the set: per-vehicle uncertainties and per-link delays.
+
+    Attributes
+    ----------
+    deltas : tuple of DeltaParameters
+        One per vehicle, the leader's first.
+    delays : (N - 1,) ndarray
+        tau_k [s].
+    """
+
+    deltas: tuple
+    delays: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class MemberSearch:
+    """Outcome of :func:`search_members`.
+
+    Attributes
+    ----------
+    members : tuple of Member
+        The best members found, best first.
+    gains : (k,) ndarray
+        Their linearized loop's ``||delta_E(T)||`` [m] for their own worst gust, held constant
+        over each simulator step (a lower bound of each member's worst case; the search itself
+        scores with gusts held over :data:`~lfexplorer.uav.linear_worst.HOLD`).
+    nonlinear : (k,) ndarray
+        ``||delta~_E(T)||`` [m] of the nonlinear simulator for the same members and gusts
+        (nan if not simulated).
+    forces : (k, S, 2) ndarray
+        Those gusts on the simulator's grid [N].
+    evaluations : int
+        Members scored.
+    history : (generations + 1,) ndarray
+        The best gain after the random stage and after each generation [m].
+    elapsed : float
+        Wall time [s].
+    """
+
+    members: tuple
+    gains: np.ndarray
+    nonlinear: np.ndarray
+    forces: np.ndarray
+    evaluations: int
+    history: np.ndarray
+    elapsed: float
+
+    @property
+    def linear_lower_bound(self) -> float:
+        """The largest gain found on the linearized loop [m]."""
+        return float(self.gains.max()) if self.gains.size else math.nan
+
+    @property
+    def lower_bound(self) -> float:
+        """The largest nonlinear ``||delta~_E(T)||`` of the best members [m]."""
+        return float(np.nanmax(self.nonlinear)) if np.any(np.isfinite(self.nonlinear)) else math.nan
+
+
+def search_members(
+    scenario,
+    *,
+    candidates: int = 500,
+    generations: int = 6,
+    children: int = 100,
+    elite: int = 4,
+    keep: int = 8,
+    seed: int = 0,
+    simulate: bool = True,
+) -> MemberSearch:
+    """Search the members of ``scenario``'s uncertainty set for the largest deviation.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    candidates : int
+        Random members of the first stage (half with every delay at tau_max).
+    generations, children, elite : int
+        The evolution strategy: each generation mutates the ``elite`` best members into
+        ``children`` new ones (the step shrinks by 0.7 per generation).
+    keep : int
+        Members returned (and simulated), best first.
+    seed : int
+        Randomness (the search is reproducible).
+    simulate : bool
+        Run the kept members on the nonlinear simulator with their worst gusts.
+    """
+    candidates = integer_in_range("candidates", candidates, low=1)
+    generations = integer_in_range("generations", generations, low=0)
+    children = integer_in_range("children", children, low=1)
+    elite = integer_in_range("elite", elite, low=1)
+    keep = integer_in_range("keep", keep, low=1)
+    begin = time.perf_counter()
+    model = scenario.linearize()
+    step = grid_step(scenario.horizon)
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2**31,)))
+    population = [
+        _random_member(scenario, run_generator(seed, r), r % 2 == 0) for r in range(candidates)
+    ]
+    gains = _score(scenario, model, population, step)
+    history = [float(gains.max())]
+    sigma = 0.3
+    for _ in range(generations):
+        best = np.argsort(gains)[::-1][:elite]
+        offspring = [
+            _mutate(population[best[i % elite]], scenario, sigma, rng) for i in range(children)
+        ]
+        population += offspring
+        gains = np.concatenate([gains, _score(scenario, model, offspring, step)])
+        history.append(float(gains.max()))
+        sigma *= 0.7
+    order = np.argsort(gains)[::-1][:keep]
+    members = tuple(population[i] for i in order)
+    # The kept members' gusts on the simulator's own grid: closer to each one's true worst.
+    forces, predicted = _gusts(scenario, model, members, step, hold=step)
+    nonlinear = np.full(len(members), np.nan)
+    if simulate:
+        run = simulate_batch(
+            scenario, forces, delays=_delays(members), deltas=_deltas(members, scenario), step=step
+        )
+        nonlinear = np.linalg.norm(run.final, axis=1)
+    return MemberSearch(
+        members=members,
+        gains=predicted,
+        nonlinear=nonlinear,
+        forces=forces,
+        evaluations=len(population),
+        history=np.array(history),
+        elapsed=time.perf_counter() - begin,
+    )
+
+
+def _random_member(scenario, rng, at_max: bool) -> Member:
+    links = scenario.vehicles - 1
+    delays = (
+        np.full(links, scenario.max_delay)
+        if at_max
+        else rng.uniform(0.0, scenario.max_delay, size=links)
+    )
+    deltas = tuple(draw_delta_parameters(rng, scenario.bound) for _ in range(scenario.vehicles))
+    return Member(deltas, delays)
+
+
+def _rotation(rng, sigma: float) -> np.ndarray:
+    skew = rng.normal(size=(4, 4))
+    return sla.expm(sigma * (skew - skew.T) / 2)
+
+
+def _mutate(member: Member, scenario, sigma: float, rng) -> Member:
+    bound = scenario.bound
+    deltas = []
+    for p in member.deltas:
+        gains = [
+            g + sigma * bound * rng.normal(size=g.shape)
+            for g in (p.gain_zero, p.gain_inf, p.static)
+        ]
+        gains = [np.clip(g, -bound, bound) for g in gains]
+        new = dataclasses.replace(
+            p,
+            U=p.U @ _rotation(rng, sigma),
+            V=p.V @ _rotation(rng, sigma),
+            gain_zero=gains[0],
+            gain_inf=gains[1],
+            static=gains[2],
+            poles=np.clip(p.poles * np.exp(sigma * rng.normal(size=p.poles.shape)), *POLE_RANGE),
+        )
+        norm = new.norm()
+        if norm > 0:  # back onto the boundary ||Delta||_inf = b
+            factor = bound / norm
+            new = dataclasses.replace(
+                new,
+                gain_zero=new.gain_zero * factor,
+                gain_inf=new.gain_inf * factor,
+                static=new.static * factor,
+            )
+        deltas.append(new)
+    tau_max = scenario.max_delay
+    delays = np.clip(
+        member.delays + sigma * tau_max * rng.normal(size=member.delays.shape), 0, tau_max
+    )
+    return Member(tuple(deltas), delays)
+
+
+def _deltas(members, scenario) -> list[DeltaSamples]:
+    return [
+        DeltaSamples.from_draws([m.deltas[k].realization() for m in members])
+        for k in range(scenario.vehicles)
+    ]
+
+
+def _delays(members) -> np.ndarray:
+    return np.array([m.delays for m in members], dtype=float)
+
+
+def _gusts(scenario, model, members, step, hold=HOLD):
+    return member_worst_gusts(
+        model,
+        _deltas(members, scenario),
+        _delays(members),
+        formation=scenario.formation,
+        observed=scenario.observed_follower,
+        horizon=scenario.horizon,
+        step=step,
+        hold=hold,
+    )
+
+
+def _score(scenario, model, members, step) -> np.ndarray:
+    gains = []
+    for at in range(0, len(members), BATCH):
+        gains.append(_gusts(scenario, model, members[at : at + BATCH], step)[1])
+    return np.concatenate(gains)

@@ -1,0 +1,57 @@
+"""The member search: real members of the set (norm exactly b, delays in range), reproducible,
+improving on its random stage, and never above the guaranteed bound."""
+
+import numpy as np
+import pytest
+
+import lfexplorer as lf
+from lfexplorer.uav.member_search import search_members
+
+SMALL = dict(candidates=24, generations=2, children=12, elite=2, keep=3)
+
+
+@pytest.fixture(scope="module")
+def short():
+    return lf.Scenario(horizon=4.0)
+
+
+@pytest.fixture(scope="module")
+def found(short):
+    return search_members(short, seed=1, **SMALL)
+
+
+def test_members_are_in_the_set(short, found):
+    assert len(found.members) == 3
+    for member in found.members:
+        assert np.all((member.delays >= 0) & (member.delays <= short.max_delay))
+        for delta in member.deltas:
+            assert delta.norm() == pytest.approx(short.bound, rel=1e-12)
+            U, V = delta.U, delta.V
+            np.testing.assert_allclose(U.T @ U, np.eye(4), atol=1e-10)
+            np.testing.assert_allclose(V.T @ V, np.eye(4), atol=1e-10)
+
+
+def test_search_improves_and_orders_its_members(found):
+    assert np.all(np.diff(found.history) >= 0)
+    assert found.evaluations == 24 + 2 * 12
+    assert np.all(np.isfinite(found.nonlinear)) and found.lower_bound > 0
+    energy = np.sum(found.forces**2, axis=(1, 2)) * (4.0 / found.forces.shape[1])
+    np.testing.assert_allclose(energy, 1.0, rtol=1e-9)
+
+
+def test_search_is_reproducible(short, found):
+    again = search_members(short, seed=1, simulate=False, **SMALL)
+    np.testing.assert_array_equal(again.gains, found.gains)
+    assert np.all(np.isnan(again.nonlinear))
+
+
+def test_validation():
+    with pytest.raises(ValueError, match=r"candidates must be an integer in \[1, inf\]; got 0"):
+        search_members(lf.Scenario(), candidates=0)
+
+
+@pytest.mark.xdist_group("formations")
+def test_members_found_stay_below_the_bound(paper_analysis):
+    found = search_members(paper_analysis.scenario, seed=0, simulate=False, **SMALL)
+    assert found.linear_lower_bound > 0.43
+    assert found.linear_lower_bound <= paper_analysis.gamma

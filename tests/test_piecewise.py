@@ -1,0 +1,229 @@
+"""Piecewise-constant systems: validation, the nominal Gramian, the piecewise Riccati solve and
+the bound, each against an independent reference (scipy's ODE paths, a single-segment system,
+simulation of the worst input)."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import lfexplorer as lf
+from lfexplorer.engine import PiecewiseExtended, PiecewiseSystem, piecewise_bound, solve_piecewise
+from lfexplorer.engine.piecewise import nominal_gramian, nominal_worst_disturbance
+from lfexplorer.extended import ExtendedSystem
+
+
+def random_segment(rng, n=3, bound=0.3, stable=True):
+    A = rng.normal(size=(n, n))
+    if stable:
+        A -= (np.abs(np.linalg.eigvals(A).real).max() + 0.5) * np.eye(n)
+    B = rng.normal(size=(n, 2))  # [w, d]
+    C = rng.normal(size=(2, n))  # [v, e]
+    D = np.zeros((2, 2))
+    return lf.UncertainSystem(A, B, C, D, blocks=[lf.DynamicUncertainty(bound, 1, 1)])
+
+
+def random_piecewise(seed, *, segments=3, horizon=3.0, bound=0.3):
+    rng = np.random.default_rng(seed)
+    parts = [random_segment(rng, bound=bound) for _ in range(segments)]
+    cuts = np.sort(rng.uniform(0.2, 0.8, size=segments - 1)) * horizon
+    durations = np.diff(np.concatenate([[0.0], cuts, [horizon]]))
+    return PiecewiseSystem(parts, durations)
+
+
+# ---------------------------------------------------------------------------------------------
+# validation
+# ---------------------------------------------------------------------------------------------
+
+
+def test_validation_names_the_argument():
+    rng = np.random.default_rng(0)
+    a, b = random_segment(rng), random_segment(rng)
+    with pytest.raises(ValueError, match="segments must be a non-empty sequence"):
+        PiecewiseSystem([], [])
+    with pytest.raises(TypeError, match=r"segments\[1\] must be an lfexplorer.UncertainSystem"):
+        PiecewiseSystem([a, "b"], [1.0, 1.0])
+    with pytest.raises(ValueError, match="durations must have one entry per segment"):
+        PiecewiseSystem([a, b], [1.0])
+    with pytest.raises(ValueError, match=r"durations\[1\] must be in \(0, inf\]; got -1"):
+        PiecewiseSystem([a, b], [1.0, -1.0])
+    bigger = lf.UncertainSystem(
+        np.eye(4) * -1, np.ones((4, 2)), np.ones((2, 4)), np.zeros((2, 2)), blocks=a.blocks
+    )
+    with pytest.raises(ValueError, match=r"segments\[1\] must have the states"):
+        PiecewiseSystem([a, bigger], [1.0, 1.0])
+    other = lf.UncertainSystem(b.A, b.B, b.C, b.D, blocks=[lf.DynamicUncertainty(0.1, 1, 1)])
+    with pytest.raises(ValueError, match=r"segments\[1\] must have the blocks of segments\[0\]"):
+        PiecewiseSystem([a, other], [1.0, 1.0])
+    with pytest.raises(ValueError, match="active must have one entry per segment"):
+        PiecewiseSystem([a, b], [1.0, 1.0], active=[(True,)])
+    with pytest.raises(ValueError, match=r"active\[0\] must have one bool per block"):
+        PiecewiseSystem([a, b], [1.0, 1.0], active=[(True, True), (True,)])
+    with pytest.raises(TypeError, match=r"active\[1\]\[0\] must be a bool"):
+        PiecewiseSystem([a, b], [1.0, 1.0], active=[(True,), (1,)])
+    with pytest.raises(ValueError, match=r"active\[1\]\[0\] is False but block 0's output w"):
+        PiecewiseSystem([a, b], [1.0, 1.0], active=[(True,), (False,)])
+    system = PiecewiseSystem([a, b], [1.0, 2.0])
+    with pytest.raises(ValueError, match=r"horizon must equal the sum of .* \(3 s\); got 2.5"):
+        lf.worst_case_gain(system, 2.5)
+    with pytest.raises(ValueError, match="horizon must equal the sum"):
+        lf.nominal_gain(system, 4.0)
+    feedthrough = lf.UncertainSystem(b.A, b.B, b.C, np.ones((2, 2)) * 0.1, blocks=b.blocks)
+    with pytest.raises(ValueError, match="needs no feedthrough to e on the last segment"):
+        lf.nominal_gain(PiecewiseSystem([a, feedthrough], [1.0, 1.0]), 2.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# nominal gain: Gramian through the segments
+# ---------------------------------------------------------------------------------------------
+
+
+def ode_gramian(system):
+    """W(T) from W' = A W + W A^T + B B^T by scipy's ODE solver, segment by segment."""
+    n = system.segments[0].states
+    W = np.zeros(n * n)
+    for segment, duration in zip(system.segments, system.durations, strict=True):
+        A, B = segment.A, segment.B_d
+
+        def rhs(_t, w, A=A, B=B):
+            X = w.reshape(n, n)
+            return (A @ X + X @ A.T + B @ B.T).ravel()
+
+        W = solve_ivp(rhs, (0.0, duration), W, rtol=1e-11, atol=1e-13).y[:, -1]
+    return W.reshape(n, n)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_nominal_gramian_matches_the_ode(seed):
+    system = random_piecewise(seed)
+    np.testing.assert_allclose(nominal_gramian(system), ode_gramian(system), rtol=1e-7, atol=1e-10)
+
+
+def test_one_segment_split_in_two_is_the_time_invariant_system():
+    rng = np.random.default_rng(5)
+    segment = random_segment(rng)
+    split = PiecewiseSystem([segment, segment], [0.7, 1.3])
+    assert lf.nominal_gain(split, 2.0) == pytest.approx(lf.nominal_gain(segment, 2.0), rel=1e-10)
+    energy = lf.nominal_gain(split, 2.0, measure="energy")
+    assert energy == pytest.approx(lf.nominal_gain(segment, 2.0, measure="energy"), rel=1e-8)
+
+
+def test_worst_disturbance_reaches_the_nominal_gain():
+    """Simulate the piecewise nominal system with its worst input: ||e(T)|| is the gain."""
+    system = random_piecewise(7)
+    gain = lf.nominal_gain(system, system.horizon)
+    signal = nominal_worst_disturbance(system, points=4001)
+    assert signal.energy() == pytest.approx(1.0, rel=1e-12)
+    x = np.zeros(system.segments[0].states)
+    starts = np.concatenate([system.starts, [system.horizon]])
+    for j, segment in enumerate(system.segments):
+        inside = (signal.t >= starts[j]) & (signal.t <= starts[j + 1])
+        t, d = signal.t[inside], signal.d[inside]
+
+        def rhs(time, state, t=t, d=d, segment=segment):
+            u = np.array([np.interp(time, t, d[:, i]) for i in range(d.shape[1])])
+            return segment.A @ state + segment.B_d @ u
+
+        x = solve_ivp(rhs, (starts[j], starts[j + 1]), x, rtol=1e-10, atol=1e-12).y[:, -1]
+    reached = float(np.linalg.norm(system.segments[-1].C_e @ x))
+    assert reached == pytest.approx(gain, rel=2e-3)
+
+
+# ---------------------------------------------------------------------------------------------
+# piecewise Riccati: the Hamiltonian path against scipy's ODE path
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_piecewise_riccati_matches_the_ode_path(seed):
+    system = random_piecewise(seed)
+    extended = PiecewiseExtended.build(system, "terminal")
+    rng = np.random.default_rng(100 + seed)
+    X = rng.uniform(0.5, 2.0) * np.eye(2) + 0.1 * np.ones((2, 2))
+    M = extended.iqc.multiplier([X])
+    nominal = lf.nominal_gain(system, system.horizon)
+    for level in (0.7 * nominal, 1.5 * nominal, 4.0 * nominal):
+        exact = solve_piecewise(extended, M, level)
+        ode = solve_piecewise(extended, M, level, method="ode")
+        if exact is None:
+            assert ode is None
+            continue
+        assert exact.exists == ode.exists
+        if exact.exists:
+            np.testing.assert_allclose(exact.P0, ode.P0, rtol=1e-5, atol=1e-7)
+        else:
+            # The Hamiltonian reports the step in which it escaped, the ODE its blow-up time.
+            assert exact.segment == ode.segment
+            assert abs(exact.escape_time - ode.escape_time) < 0.35
+
+
+def test_hidden_escape_inside_a_segment_is_caught():
+    """Tiny gamma: the solution escapes (many times) inside each segment; existence is never
+    claimed, below the exact nominal gain, on any segment layout."""
+    system = random_piecewise(11, segments=2, horizon=6.0)
+    extended = PiecewiseExtended.build(system, "terminal")
+    M = extended.iqc.multiplier([np.eye(2)])
+    nominal = lf.nominal_gain(system, system.horizon)
+    floor = extended.gamma_floor(M)
+    for level in np.geomspace(max(floor, 1e-8) * 1.0001, 0.999 * nominal, 9):
+        solution = solve_piecewise(extended, M, float(level))
+        assert solution is None or not solution.exists
+
+
+# ---------------------------------------------------------------------------------------------
+# the bound
+# ---------------------------------------------------------------------------------------------
+
+
+def test_bound_without_uncertainty_is_the_nominal_gain():
+    system = random_piecewise(3, bound=0.0)
+    bound = lf.worst_case_gain(system, system.horizon)
+    assert bound.status == lf.Status.BOUNDED
+    nominal = lf.nominal_gain(system, system.horizon)
+    assert nominal <= bound.gamma <= nominal * (1 + 1e-3)
+
+
+def test_bound_covers_sampled_members():
+    """Every sampled static member w = delta v (|delta| <= b) has an exact gain below the bound."""
+    system = random_piecewise(4, bound=0.3)
+    result = lf.worst_case_gain(system, system.horizon, n_jobs=1)
+    assert result.bounded
+    assert result.gamma >= result.nominal_gamma
+    for delta in np.linspace(-0.3, 0.3, 7):
+        closed = []
+        for segment in system.segments:
+            A = segment.A + delta * np.outer(segment.B_w[:, 0], segment.C_v[0])
+            closed.append(lf.UncertainSystem(A, segment.B_d, segment.C_e, np.zeros((1, 1))))
+        member = PiecewiseSystem(closed, system.durations)
+        assert lf.nominal_gain(member, system.horizon) <= result.gamma * (1 + 1e-9)
+
+
+def test_fixed_multipliers_bisection_brackets_the_bound():
+    system = random_piecewise(6)
+    extended = PiecewiseExtended.build(system, "terminal")
+    certificate = lf.worst_case_gain(system, system.horizon, n_jobs=1).multipliers
+    M = extended.iqc.multiplier([certificate[label] for label in extended.iqc.labels])
+    found = piecewise_bound(extended, M, tolerance=1e-4)
+    assert found.reason == "ok"
+    assert found.lower < found.upper <= found.lower * (1 + 1e-4) + 1e-15
+    assert solve_piecewise(extended, M, found.upper).exists
+    below = solve_piecewise(extended, M, found.lower)
+    assert below is None or not below.exists
+
+
+def test_inactive_block_freezes_its_filter_and_drops_its_input():
+    rng = np.random.default_rng(9)
+    a = random_segment(rng)
+    B = a.B.copy()
+    B[:, 0] = 0.0
+    silent = lf.UncertainSystem(a.A, B, a.C, a.D, blocks=a.blocks)
+    system = PiecewiseSystem([a, silent], [1.0, 0.5], active=[(True,), (False,)])
+    extended = PiecewiseExtended.build(system, "terminal")
+    last = extended.segments[1]
+    reference = ExtendedSystem.build(silent, "terminal")
+    assert last.n_w == 0 and last.B.shape[1] == reference.B.shape[1] - 1
+    filters = slice(a.states, reference.states)
+    assert not np.any(last.A[filters]) and not np.any(last.C1)
+    bound = lf.worst_case_gain(system, 1.5, n_jobs=1)
+    assert bound.bounded and math.isfinite(bound.gamma)
