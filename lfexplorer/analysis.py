@@ -40,7 +40,7 @@ from ._validation import choice, finite_matrix, integer_in_range, real_in_range
 from .engine.piecewise import PiecewiseSystem, check_horizon
 from .engine.piecewise_gain import check_measure as check_piecewise_measure
 from .engine.piecewise_gain import piecewise_nominal_gain, piecewise_worst_case_gain
-from .extended import MEASURES, ExtendedSystem
+from .extended import ExtendedSystem, check_measure
 from .gramian import adjoint_worst_input, terminal_gain
 from .riccati import feasibility_margin, hamiltonian, solve_rde
 from .system import UncertainSystem
@@ -144,16 +144,7 @@ def _check_system(system) -> UncertainSystem:
 
 
 def _check_measure(system: UncertainSystem, measure) -> str:
-    choice("measure", measure, MEASURES)
-    if measure == "terminal":
-        feedthrough = np.hstack([system.D_ew, system.D_ed])
-        if np.any(feedthrough != 0):
-            raise ValueError(
-                "measure='terminal' needs no feedthrough to e (D_ew = 0 and D_ed = 0, the rows "
-                f"of D for e); max |entry| is {np.abs(feedthrough).max():g}. "
-                "Use measure='energy' or remove the feedthrough."
-            )
-    return measure
+    return check_measure(system, measure)
 
 
 def nominal_gain(system: UncertainSystem, horizon: float, *, measure: str = "terminal") -> float:

@@ -20,11 +20,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._validation import choice
 from .iqc import IQC, block_iqc, combine
 from .riccati import RiccatiData
 from .system import UncertainSystem
 
 MEASURES = ("terminal", "energy")
+
+
+def check_measure(system: UncertainSystem, measure, *, where: str = "") -> str:
+    """``measure`` after checking it is known and, for "terminal", that ``system`` has no
+    feedthrough to e (``where`` names the system in the message, e.g. "on the last segment")."""
+    choice("measure", measure, MEASURES)
+    if measure == "terminal":
+        feedthrough = np.hstack([system.D_ew, system.D_ed])
+        if np.any(feedthrough != 0):
+            raise ValueError(
+                f"measure='terminal' needs no feedthrough to e{where} (D_ew = 0 and D_ed = 0, "
+                f"the rows of D for e); max |entry| is {np.abs(feedthrough).max():g}. "
+                "Use measure='energy' or remove the feedthrough."
+            )
+    return measure
 
 
 @dataclass(frozen=True, eq=False)

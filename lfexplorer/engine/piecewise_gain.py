@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import choice, real_in_range
-from ..extended import MEASURES
+from .._validation import real_in_range
+from ..extended import check_measure as check_extended_measure
 from .piecewise import (
     PiecewiseExtended,
     PiecewiseSystem,
@@ -59,17 +59,8 @@ class PiecewiseBound:
 
 
 def check_measure(system: PiecewiseSystem, measure) -> str:
-    choice("measure", measure, MEASURES)
-    if measure == "terminal":
-        last = system.segments[-1]
-        feedthrough = np.hstack([last.D_ew, last.D_ed])
-        if np.any(feedthrough != 0):
-            raise ValueError(
-                "measure='terminal' needs no feedthrough to e on the last segment (D_ew = 0, "
-                f"D_ed = 0); max |entry| is {np.abs(feedthrough).max():g}. "
-                "Use measure='energy' or remove the feedthrough."
-            )
-    return measure
+    """``measure`` after checking that the last segment (where e(T) is read) allows it."""
+    return check_extended_measure(system.segments[-1], measure, where=" on the last segment")
 
 
 def piecewise_bound(
