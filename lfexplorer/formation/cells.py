@@ -27,7 +27,12 @@ import numpy as np
 from joblib import Parallel, delayed
 from threadpoolctl import threadpool_limits
 
-from ..engine.piecewise import PiecewiseExtended, PiecewiseSystem, nominal_terminal_gain
+from ..engine.piecewise import (
+    PiecewiseExtended,
+    PiecewiseSystem,
+    nominal_terminal_gain,
+    solve_piecewise,
+)
 from ..engine.piecewise_gain import piecewise_bound
 from ..extended import ExtendedSystem
 
@@ -115,6 +120,10 @@ class DelayCover:
     nominal_curve : ((K,) ndarray, (K,) ndarray)
         Delays [s] on a uniform grid over the range and the exact nominal gain [m] at each:
         what the bound is compared with when it is drawn against the delay.
+    multipliers : tuple of ndarray or None
+        The multiplier matrices (in the IQC's order) that certify every fixed delay but 0
+        when they were rescaled (``polish``); None: the ones passed in certify them all.
+        Delay 0 is always the undelayed analysis's.
     """
 
     points: tuple
@@ -125,6 +134,7 @@ class DelayCover:
     elapsed: float
     solves: int
     nominal_curve: tuple = ()
+    multipliers: tuple | None = None
 
     @property
     def worst_cell(self) -> DelayCell:
@@ -173,6 +183,7 @@ def cover_delays(
     tolerance: float = 1e-3,
     n_jobs: int = -1,
     max_points: int = MAX_POINTS,
+    polish: bool = True,
     progress=None,
 ) -> DelayCover:
     """Cells covering ``[0, max_delay]`` of the observed link, refined where they matter.
@@ -196,6 +207,11 @@ def cover_delays(
         Threads for the fixed delays of one refinement round (-1: all CPUs).
     max_points : int
         Budget of fixed delays; when it runs out the cover is returned as it is (still valid).
+    polish : bool
+        After the first round, rescale the multiplier matrices one at a time
+        (:func:`polish_multipliers`) at the worst fixed delay, and use the result from then
+        on: the multipliers come from the undelayed formation, whose optimum they are not at
+        the longest delays.
     progress : callable, optional
         ``progress(points_done, cells)`` after every round.
     """
@@ -210,6 +226,8 @@ def cover_delays(
     )
     count = max(1, min(max_points // 2, math.ceil(max_delay / width)))
     points = {0.0: first}
+    multipliers = [np.asarray(X, dtype=float) for X in multipliers]
+    polished, polish_solves, rescaled = False, 0, None
     todo = [max_delay * i / count for i in range(1, count + 1)]
     pool = Parallel(n_jobs=n_jobs, prefer="threads")
     while todo and len(points) < max_points:
@@ -226,6 +244,20 @@ def cover_delays(
         best = max(p.bound for p in points.values())
         if not math.isfinite(best):
             break
+        if polish and not polished:
+            polished = True
+            worst = max(points.values(), key=lambda p: p.bound)
+            if worst.delay > 0 and math.isfinite(worst.bound):
+                multipliers, spent, kept = polish_multipliers(
+                    shifted, worst, multipliers, tolerance=tolerance
+                )
+                polish_solves += spent
+                if kept:
+                    # Every fixed delay but 0 is evaluated (again) with the rescaled matrices.
+                    M = extended.iqc.multiplier(multipliers)
+                    rescaled = multipliers
+                    todo = sorted(tau for tau in points if tau > 0)
+                    continue
         target = (1.0 + cell_tolerance) * best
         todo = [0.5 * (c.low + c.high) for c in cells if c.bound > target]
     cells = _cells(points, curvature)
@@ -241,8 +273,9 @@ def cover_delays(
         bound=bound,
         split_cost=bound / best - 1.0 if math.isfinite(bound) else math.inf,
         elapsed=time.perf_counter() - begin,
-        solves=sum(p.solves for p in ordered),
+        solves=sum(p.solves for p in ordered) + polish_solves,
         nominal_curve=(grid, nominal),
+        multipliers=None if rescaled is None else tuple(rescaled),
     )
 
 
@@ -252,6 +285,45 @@ def _nominal_gain(shifted, delay: float) -> float:
         system = PiecewiseSystem([system], [shifted.horizon])
     with threadpool_limits(limits=1, user_api="blas"):
         return nominal_terminal_gain(system)[0]
+
+
+def polish_multipliers(
+    shifted,
+    point: DelayPoint,
+    multipliers,
+    *,
+    tolerance: float,
+    factors=(2.0, 0.5, 1.3, 1 / 1.3),
+    sweeps: int = 2,
+):
+    """Greedy rescaling of one multiplier matrix at a time at ``point``'s delay.
+
+    A move is kept when the piecewise Riccati equation exists at ``1 - tolerance`` times the
+    level reached so far (one solve per trial). Returns ``(multipliers, solves)``: the
+    rescaled matrices and the solves spent (0 solves kept means no move was kept).
+    """
+    system = shifted.at_delay(point.delay)
+    if not isinstance(system, PiecewiseSystem):
+        system = PiecewiseSystem([system], [shifted.horizon])
+    extended = PiecewiseExtended.build(system.without_trivial_blocks(), "terminal")
+    level, solves, kept = point.bound, 0, False
+    current = list(multipliers)
+    with threadpool_limits(limits=1, user_api="blas"):
+        for _ in range(sweeps):
+            moved = False
+            for j in range(len(current)):
+                for factor in factors:
+                    trial = list(current)
+                    trial[j] = current[j] * factor
+                    target = level * (1.0 - tolerance)
+                    solves += 1
+                    found = solve_piecewise(extended, extended.iqc.multiplier(trial), target)
+                    if found is not None and found.exists:
+                        current, level, moved, kept = trial, target, True, True
+                        break
+            if not moved:
+                break
+    return current, solves, kept
 
 
 def _cells(points: dict, curvature: float) -> list[DelayCell]:

@@ -19,6 +19,8 @@ import math
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from ..analysis import Status, WorstCaseGainResult, worst_case_gains
 from ..engine.piecewise import PiecewiseSystem, nominal_worst_disturbance
 from ..extended import ExtendedSystem
@@ -38,8 +40,10 @@ class ShiftedBound:
     Attributes
     ----------
     result : WorstCaseGainResult
-        The overall bound (``gamma`` = the largest cell bound) with the undelayed analysis's
-        multipliers, the worst cell's worst-case gust and the solve counts of every step.
+        The overall bound (``gamma`` = the largest cell bound) with the multipliers that
+        certify the worst cell's critical delay (the undelayed analysis's, rescaled at the
+        worst delay when that helped: ``cover.multipliers``), the worst cell's worst-case gust
+        and the solve counts of every step.
     undelayed : WorstCaseGainResult
         The analysis at delay 0.
     curvature : WorstCaseGainResult or None
@@ -126,7 +130,9 @@ def shifted_bound(
             0.0, undelayed.gamma, undelayed.nominal_gamma, lower=undelayed.lower_gamma
         ),
         cell_tolerance=cell_tolerance,
-        tolerance=float(options.get("tolerance", 1e-3)),
+        # The cells compare fixed-delay bounds with each other: ten times finer than the
+        # optimizer's tolerance, so that bisection noise does not decide a comparison.
+        tolerance=0.1 * float(options.get("tolerance", 1e-3)),
         n_jobs=-1 if n_jobs is None else n_jobs,
     )
     return ShiftedBound(
@@ -167,9 +173,17 @@ def _combined(shifted, undelayed, curvature, cover: DelayCover, elapsed) -> Wors
             f"the undelayed formation's multipliers certify no bound at delay(s) "
             f"{', '.join(f'{d:.4g}' for d in bad)} s; try delay_model='cover'"
         )
+    multipliers = undelayed.multipliers
+    if cover.multipliers is not None and critical > 0:
+        multipliers = {}
+        for label, X in zip(undelayed.multipliers, cover.multipliers, strict=True):
+            X = np.array(X, dtype=float)
+            X.setflags(write=False)
+            multipliers[label] = X
     return dataclasses.replace(
         undelayed,
         gamma=cover.bound,
+        multipliers=multipliers,
         status=status,
         message=message,
         elapsed=elapsed,
