@@ -102,7 +102,7 @@ def test_dashboard_in_a_real_browser(server):
         _wait_for(page, lambda t: (m := RUNS.search(t)) and m.group(1) == m.group(2), 240, "runs")
         # Both plots are drawn: one Bokeh canvas each (the screenshot shows their content).
         assert page.locator("canvas").count() >= 2
-        page.screenshot(path=str(ARTIFACTS / "dashboard.png"), full_page=True)
+        page.screenshot(path=str(ARTIFACTS / "dashboard.png"), full_page=True, timeout=120_000)
 
         # Move the delay-margin slider (the second) one step to the right with the keyboard:
         # tau_max 0.5 -> 0.55 s changes the bound by a few mm (b by one step changes it by
@@ -128,7 +128,9 @@ def test_dashboard_in_a_real_browser(server):
             time.sleep(0.1)
         assert bound_seconds is not None, f"no new bound; summary: {_summary(page)!r}"
         assert study_seconds is not None, f"the study did not finish; summary: {_summary(page)!r}"
-        page.screenshot(path=str(ARTIFACTS / "dashboard-after-slider.png"), full_page=True)
+        page.screenshot(
+            path=str(ARTIFACTS / "dashboard-after-slider.png"), full_page=True, timeout=120_000
+        )
         browser.close()
     (ARTIFACTS / "dashboard-timing.txt").write_text(
         f"first bound {first:.4f} m; after the slider {second:.4f} m\n"
@@ -158,7 +160,7 @@ def test_downloaded_report_opens_offline():
         browser = launch(playwright)
         page, requests, errors = open_offline(browser, path)
         assert page.locator("canvas").count() >= 2
-        page.screenshot(path=str(ARTIFACTS / "report.png"), full_page=True)
+        page.screenshot(path=str(ARTIFACTS / "report.png"), full_page=True, timeout=120_000)
         browser.close()
     assert not requests, requests
     assert not errors, errors

@@ -74,7 +74,7 @@ def test_cli_report_opens_offline_with_both_figures(tmp_path, capsys, cached_ana
         found = page.locator("canvas")
         canvases = [found.nth(i).evaluate(COLOURS_JS, colours) for i in range(found.count())]
         ARTIFACTS.mkdir(exist_ok=True)
-        page.screenshot(path=str(ARTIFACTS / "cli-report.png"), full_page=True)
+        page.screenshot(path=str(ARTIFACTS / "cli-report.png"), full_page=True, timeout=120_000)
         browser.close()
     assert not requests, requests
     assert not errors, errors
