@@ -29,7 +29,6 @@ from threadpoolctl import threadpool_limits
 
 from ..engine.piecewise import (
     PiecewiseExtended,
-    PiecewiseSystem,
     nominal_terminal_gain,
     solve_piecewise,
 )
@@ -156,11 +155,9 @@ def evaluate_delay(shifted, delay: float, M: np.ndarray, *, ratio: float, tolera
     ``ratio`` (the bound / nominal ratio seen elsewhere) places the first guess; the exact
     nominal gain is the floor of the search.
     """
-    system = shifted.at_delay(delay)
-    if not isinstance(system, PiecewiseSystem):
-        system = PiecewiseSystem([system], [shifted.horizon])
-    nominal = _nominal_gain(shifted, delay)
+    system = shifted.piecewise_at(delay)
     with threadpool_limits(limits=1, user_api="blas"):
+        nominal = nominal_terminal_gain(system)[0]
         found = piecewise_bound(
             PiecewiseExtended.build(system.without_trivial_blocks(), "terminal"),
             M,
@@ -280,9 +277,7 @@ def cover_delays(
 
 
 def _nominal_gain(shifted, delay: float) -> float:
-    system = shifted.at_delay(delay)
-    if not isinstance(system, PiecewiseSystem):
-        system = PiecewiseSystem([system], [shifted.horizon])
+    system = shifted.piecewise_at(delay)
     with threadpool_limits(limits=1, user_api="blas"):
         return nominal_terminal_gain(system)[0]
 
@@ -302,9 +297,7 @@ def polish_multipliers(
     level reached so far (one solve per trial). Returns ``(multipliers, solves)``: the
     rescaled matrices and the solves spent (0 solves kept means no move was kept).
     """
-    system = shifted.at_delay(point.delay)
-    if not isinstance(system, PiecewiseSystem):
-        system = PiecewiseSystem([system], [shifted.horizon])
+    system = shifted.piecewise_at(point.delay)
     extended = PiecewiseExtended.build(system.without_trivial_blocks(), "terminal")
     level, solves, kept = point.bound, 0, False
     current = list(multipliers)

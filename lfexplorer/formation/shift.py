@@ -92,6 +92,13 @@ class ShiftedFormation:
             [self.system, frozen], [self.horizon - delay, delay], active=[every, active]
         )
 
+    def piecewise_at(self, delay: float) -> PiecewiseSystem:
+        """:meth:`at_delay` as a :class:`PiecewiseSystem` always (one segment for delay 0)."""
+        system = self.at_delay(delay)
+        if isinstance(system, PiecewiseSystem):
+            return system
+        return PiecewiseSystem([system], [self.horizon])
+
     def frozen(self) -> UncertainSystem:
         """The formation with the observed follower's state held (and its Delta silent)."""
         system = self.system

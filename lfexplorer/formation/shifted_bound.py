@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..analysis import Status, WorstCaseGainResult, worst_case_gains
-from ..engine.piecewise import PiecewiseSystem, nominal_worst_disturbance
+from ..engine.piecewise import nominal_worst_disturbance
 from ..extended import ExtendedSystem
 from .cells import CELL_TOLERANCE, DelayCover, DelayPoint, cover_delays
 from .shift import ShiftedFormation
@@ -154,9 +154,7 @@ def _combined(shifted, undelayed, curvature, cover: DelayCover, elapsed) -> Wors
     critical = worst.high if worst.ends[1] >= worst.ends[0] else worst.low
     at_critical = next(p for p in cover.points if p.delay == critical)
     if math.isfinite(cover.bound):
-        system = shifted.at_delay(critical)
-        if not isinstance(system, PiecewiseSystem):
-            system = PiecewiseSystem([system], [shifted.horizon])
+        system = shifted.piecewise_at(critical)
         gust = nominal_worst_disturbance(system)
         status = undelayed.status
         message = (
