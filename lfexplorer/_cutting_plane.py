@@ -28,6 +28,10 @@ from .iqc import IQC
 
 #: LP re-solves per proposal that refine the outer approximation of X >= 0.
 PSD_ROUNDS = 2
+#: The same for the lower bound over the whole class (tighter: it is reported).
+GLOBAL_PSD_ROUNDS = 8
+#: Relative safety margin of the reported lower bound for the LP's tolerances.
+LOWER_BOUND_MARGIN = 1e-6
 
 
 class RawCoordinates:
@@ -115,6 +119,7 @@ class TrustRegionCuttingPlane:
         self.psd_cuts: list[np.ndarray] = _pair_cuts(raw)
         self._arrays = None
         self._lp = _IncrementalLP(raw.dimension)
+        self._global_lp = None  # the model over the whole class, for the lower bound
 
     def add(self, cut) -> None:
         """Add a cut, a list of cuts, or nothing (None)."""
@@ -190,6 +195,104 @@ class TrustRegionCuttingPlane:
             np.any((np.abs(p - low) < slack) & (low > 0)) or np.any(np.abs(p - high) < slack)
         )
         return raw.project_psd(p), float(x[-1]), binding
+
+
+    def value(self, p: np.ndarray) -> float:
+        """The cut model at p: the largest graph cut (-inf without one)."""
+        a, B, c = self.arrays()
+        graph = c > 0
+        if not np.any(graph):
+            return -math.inf
+        return float(np.max((a[graph] + B[graph] @ p) / c[graph]))
+
+    def separates(self, p: np.ndarray, level: float, *, since: int = 0) -> bool:
+        """Does a cut (from index ``since`` on) put p above ``level`` or outside the domain?"""
+        a, B, c = self.arrays()
+        a, B, c = a[since:], B[since:], c[since:]
+        if a.size == 0:
+            return False
+        lifted = a + B @ p
+        graph = c > 0
+        above = lifted[graph] > level * (1 + 1e-9) * c[graph]
+        outside = lifted[~graph] > 0
+        return bool(np.any(above) or np.any(outside))
+
+    def project_to_level(self, center: np.ndarray, level: float) -> np.ndarray | None:
+        """The multiplier nearest to ``center`` (scaled max-norm) where the model is <= level.
+
+        The level method's step: a linear program over the cuts (the graph cuts at
+        ``level``, the domain cuts with a small margin), the outer approximation of X >= 0 and
+        a box ``|p - center| <= r * scales`` with r minimized. Returns p projected onto X >= 0,
+        or None when the level set of the model is empty (then ``level`` is below the
+        model's minimum) or the LP fails.
+        """
+        raw = self.raw
+        n = raw.dimension
+        scales = raw.scales(center)
+        a, B, c = self.arrays()
+        graph = c > 0
+        margin = 1e-6 * (np.abs(B) @ np.abs(center) + np.abs(a))
+        divisor = np.where(graph, c, 1.0)
+        rows = [B / divisor[:, None]]
+        rhs = [np.where(graph, level - a / divisor, -a - margin)]
+        # |p_i - center_i| <= r s_i as two rows each, in the variables [p; r].
+        eye = np.eye(n)
+        box_rows = np.vstack([np.hstack([eye, -scales[:, None]]), np.hstack([-eye, -scales[:, None]])])
+        box_rhs = np.concatenate([center, -center])
+        bounds = [(0.0, None) if i == j else (None, None) for _, i, j in raw.entries]
+        bounds.append((0.0, None))
+        objective = np.zeros(n + 1)
+        objective[-1] = 1.0
+        p = None
+        for _ in range(PSD_ROUNDS + 1):
+            psd = -np.array(self.psd_cuts).reshape(-1, n)
+            A_ub = np.vstack(
+                [np.hstack([np.vstack(rows + [psd]), np.zeros((B.shape[0] + psd.shape[0], 1))]), box_rows]
+            )
+            b_ub = np.concatenate(rhs + [np.zeros(psd.shape[0]), box_rhs])
+            result = linprog(objective, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs")
+            if result.status != 0:
+                return None
+            p = result.x[:n]
+            if not self._add_psd_cuts(p):
+                break
+        return raw.project_psd(p)
+
+    def class_minimum(self, floor: float) -> tuple[float, np.ndarray | None]:
+        """A proven lower bound on ``min f`` over the whole IQC class: the cut model's minimum.
+
+        Every cut minorizes f, every domain cut is necessary for f < inf, and the polyhedron
+        of the pair and eigenvector rows contains every PSD multiplier, so the minimum of the
+        model over it (no trust region) is at most the class optimum. ``floor`` is a proven
+        lower bound of f everywhere (the nominal gain squared); the LP's t is kept above it,
+        which also keeps the LP bounded.
+
+        Returns ``(value, p)``: the bound (``floor`` when the model says nothing better, nan
+        if the LP failed) and the model's minimizer, projected onto X >= 0.
+        """
+        raw = self.raw
+        if not any(cut.c > 0 for cut in self.cuts):
+            return floor, None
+        if self._global_lp is None:
+            self._global_lp = _IncrementalLP(raw.dimension)
+        lp = self._global_lp
+        a, B, c = self.arrays()
+        lp.sync_cuts(a, B, c)
+        inf = highspy.kHighsInf
+        low = np.array([0.0 if i == j else -inf for _, i, j in raw.entries])
+        lp.set_box(low, np.full(raw.dimension, inf))
+        lp.set_floor(floor)
+        x = None
+        for _ in range(GLOBAL_PSD_ROUNDS):
+            lp.sync_psd(self.psd_cuts)
+            x = lp.solve()
+            if x is None:
+                return math.nan, None
+            if not self._add_psd_cuts(x[:-1]):
+                break
+        # The LP is solved to HiGHS's tolerances (1e-7, relative): a margin covers them.
+        value = float(x[-1]) * (1.0 - LOWER_BOUND_MARGIN)
+        return max(floor, value), raw.project_psd(x[:-1])
 
 
 def feasibility_point(raw: RawCoordinates, cuts: list[Cut], scales=None, *, box: float = 10.0):
@@ -365,6 +468,12 @@ class _IncrementalLP:
             np.arange(self.n, dtype=np.int32),
             np.asarray(low, float),
             np.asarray(high, float),
+        )
+
+    def set_floor(self, floor: float) -> None:
+        """``t >= floor`` (the column bound of t)."""
+        self.highs.changeColsBounds(
+            1, np.array([self.n], dtype=np.int32), np.array([floor]), np.array([highspy.kHighsInf])
         )
 
     def solve(self) -> np.ndarray | None:

@@ -158,6 +158,8 @@ def analysis_record(analysis) -> dict:
         "nominal_gain_m": finite(result.nominal_gamma),
         "lower_gamma_m": finite(result.lower_gamma),
         "relative_accuracy": finite(accuracy(result)),
+        "class_lower_bound_m": finite(analysis.class_lower_bound),
+        "optimality_gap": finite(analysis.optimality_gap),
         "elapsed_s": analysis.elapsed,
         "riccati_solves": result.riccati_solves,
         "evaluations": result.evaluations,

@@ -44,6 +44,7 @@ from .extended import ExtendedSystem, check_measure
 from .gramian import adjoint_worst_input, terminal_gain
 from .riccati import feasibility_margin, hamiltonian, solve_rde
 from .system import UncertainSystem
+from .uncertainty import DEFAULT_BASIS_POLE, DynamicUncertainty, automatic_pole
 from .worstcase import WorstCaseDisturbance, escape_trajectory, from_escape, unit_energy
 
 OPTIMIZERS = ("cutting-plane", "cobyla", "cobyqa", "nelder-mead")
@@ -61,6 +62,16 @@ MAX_STARTS = len(CUT_SUBSTEPS)
 WARM_RADIUS = 0.1
 #: Times the trust region is reset after it collapsed, before the optimizer gives up.
 RESTARTS = 2
+#: Level of the level method between the proven lower bound (0) and the best bound (1).
+LEVEL_FRACTION = 0.3
+#: Default largest proven optimality gap ``1 - class_lower_bound / gamma`` of status BOUNDED.
+OPTIMALITY = 0.01
+#: Accuracy of the gamma* evaluations of the certification phase, relative to the gap asked.
+CERTIFY_TOLERANCE = 0.25
+#: Largest number of multiplier evaluations of the certification phase (per start).
+CERTIFY_EVALUATIONS = 40
+#: Halvings of the step towards the best multiplier when an evaluation gave no cut.
+CERTIFY_BACKTRACKS = 4
 
 
 class Status(StrEnum):
@@ -109,6 +120,18 @@ class WorstCaseGainResult:
     start_gammas : tuple of float
         The bound of each optimizer start (``gamma`` is the smallest); ``riccati_solves``,
         ``evaluations`` and ``elapsed`` are totals over the starts.
+    class_lower_bound : float
+        A proven lower bound on the best bound that *any* multiplier of this IQC class can
+        certify (the minimum of the optimizer's cut model over the whole class, at least the
+        nominal gain; the largest over the starts). nan when none is proven (not bounded, or
+        a piecewise system, whose multipliers come from a surrogate).
+    optimality : float
+        The gap asked for: status BOUNDED means ``optimality_gap <= optimality``.
+    system : UncertainSystem or PiecewiseSystem
+        The system the bound is for (automatic basis poles chosen).
+    stiff_solves : int
+        Riccati solves too stiff to resolve as given (counted as escapes); when the result
+        is not bounded because of them, the analysis was repeated with ``balance=True``.
     """
 
     gamma: float
@@ -125,10 +148,33 @@ class WorstCaseGainResult:
     evaluations: int
     states: int
     start_gammas: tuple = ()
+    class_lower_bound: float = math.nan
+    optimality: float = math.nan
+    system: object = field(default=None, repr=False)
+    stiff_solves: int = 0
 
     @property
     def bounded(self) -> bool:
         return math.isfinite(self.gamma)
+
+    def save_certificate(self, path):
+        """Write the certificate as JSON (see :mod:`lfexplorer.engine.certificate`); re-check
+        it with ``lfexplorer verify PATH`` or :func:`lfexplorer.verify_certificate`.
+
+        Returns the path. Raises ValueError for a result without a finite bound or of a
+        piecewise system.
+        """
+        from .engine.certificate import save_certificate
+
+        return save_certificate(self, path)
+
+    @property
+    def optimality_gap(self) -> float:
+        """``1 - class_lower_bound / gamma``: how much the class could still lower the bound
+        at most (nan when no lower bound is proven)."""
+        if not (math.isfinite(self.gamma) and math.isfinite(self.class_lower_bound)):
+            return math.nan
+        return max(0.0, 1.0 - self.class_lower_bound / self.gamma)
 
 
 def _check_horizon(horizon) -> float:
@@ -239,6 +285,7 @@ class _GammaSearch:
         self.riccati = riccati
         self.balance = balance
         self.solves = 0
+        self.stiff = 0  # solves too stiff to resolve without balancing (counted as escapes)
         self.steps = None  # Hamiltonian steps of the last solve: the first guess for the next
 
     def solve(
@@ -261,6 +308,8 @@ class _GammaSearch:
             solution = solve_rde(
                 data, self.horizon, record=record, steps_hint=self.steps, balance=self.balance
             )
+            if solution.steps == 0 and math.isfinite(solution.step) and not self.balance:
+                self.stiff += 1
             if solution.balanced == 1.0 and (solution.exists or solution.steps > 1):
                 self.steps = solution.steps if solution.exists else self.steps
         else:
@@ -339,6 +388,7 @@ def worst_case_gain(
     balance: bool = False,
     starts: int = 2,
     n_jobs: int | None = None,
+    optimality: float = OPTIMALITY,
 ) -> WorstCaseGainResult:
     """Guaranteed upper bound on the finite-horizon worst-case gain of an uncertain system.
 
@@ -392,6 +442,14 @@ def worst_case_gain(
     n_jobs : int, optional
         Processes for the starts (None: one per start up to the number of CPUs; 1: all starts
         in this process, one after the other; -1: all CPUs). The result does not depend on it.
+    optimality : float
+        Largest proven optimality gap ``1 - class_lower_bound / gamma`` (in (0, 1)) for status
+        BOUNDED; with a larger gap the status is STOPPED_EARLY and the message gives the gap.
+        The cutting-plane optimizer keeps going (a level method with exact evaluations, at most
+        ``CERTIFY_EVALUATIONS`` of them) while the gap is larger. The lower bound is the
+        minimum of the optimizer's cut model over the whole class: every escape of the
+        Riccati equation gives a signal whose dissipation is affine in the multiplier, a valid
+        minorant of gamma*^2.
 
     Returns
     -------
@@ -416,6 +474,7 @@ def worst_case_gain(
                 start_multipliers=start_multipliers,
                 starts=starts,
                 n_jobs=n_jobs,
+                optimality=optimality,
             ),
         )
     if initial_multipliers is not None and start_multipliers is not None:
@@ -434,6 +493,7 @@ def worst_case_gain(
         initial_multipliers=initial_multipliers,
         start_multipliers=start_multipliers,
         balance=balance,
+        optimality=real_in_range("optimality", optimality, low=0.0, high=1.0, low_open=True),
     )
     begin = time.perf_counter()
     if workers == 1:
@@ -452,7 +512,20 @@ def worst_case_gain(
                 results.append(future.result())
             except BrokenExecutor:  # a worker died (e.g. killed): redo its start here
                 results.append(_one_start(system, horizon, options, k))
-    return _best_start(results, time.perf_counter() - begin)
+    found = _best_start(results, time.perf_counter() - begin, system)
+    if found.status is Status.NOT_ROBUSTLY_STABLE and not balance and found.stiff_solves:
+        # Stiff equations count as escapes: what looked unstable may be stiffness alone.
+        retry = worst_case_gain(
+            system, horizon, **{**options, "balance": True}, starts=starts, n_jobs=n_jobs
+        )
+        return dataclasses.replace(
+            retry,
+            message=f"{retry.message} (solved with balanced Hamiltonians: {found.stiff_solves} "
+            "Riccati equations were too stiff as given)",
+            elapsed=time.perf_counter() - begin,
+            riccati_solves=retry.riccati_solves + found.riccati_solves,
+        )
+    return found
 
 
 def worst_case_gains(problems, *, n_jobs: int | None = None) -> list[WorstCaseGainResult]:
@@ -544,28 +617,67 @@ def _workers(starts: int, n_jobs) -> int:
 
 
 def _one_start(system, horizon, options, index: int) -> WorstCaseGainResult:
+    resolved = _resolved_basis(system, index)
+    # Starts in another IQC class need no other cut resolution to take another path.
+    substeps = CUT_SUBSTEPS[index]
+    if index > 0 and resolved.blocks != _resolved_basis(system, 0).blocks:
+        substeps = CUT_SUBSTEPS[0]
     # Small dense matrices: one BLAS thread is several times faster than two here.
     with threadpool_limits(limits=1, user_api="blas"):
-        return _worst_case_gain(system, horizon, cut_substeps=CUT_SUBSTEPS[index], **options)
+        return _worst_case_gain(resolved, horizon, cut_substeps=substeps, **options)
 
 
-def _best_start(results: list[WorstCaseGainResult], elapsed: float) -> WorstCaseGainResult:
-    """The start with the smallest bound (the first on ties), with the totals of all starts."""
+def _resolved_basis(system, index: int):
+    """The system with its automatic basis poles chosen for start ``index``: -1 for the first,
+    the plant's time scale (:func:`lfexplorer.uncertainty.automatic_pole`) for the others
+    unless it is within a factor 1.5 of 1 rad/s."""
+    if not isinstance(system, UncertainSystem) or not any(
+        isinstance(b, DynamicUncertainty) and b.basis_pole is None for b in system.blocks
+    ):
+        return system
+    pole = DEFAULT_BASIS_POLE
+    if index > 0:
+        candidate = automatic_pole(system.A)
+        if abs(math.log(candidate / DEFAULT_BASIS_POLE)) > math.log(1.5):
+            pole = candidate
+    return system.with_basis_pole(pole)
+
+
+def _same_class(one, other) -> bool:
+    return getattr(one, "blocks", None) == getattr(other, "blocks", None)
+
+
+def _best_start(
+    results: list[WorstCaseGainResult], elapsed: float, system: UncertainSystem
+) -> WorstCaseGainResult:
+    """The start with the smallest bound (the first on ties), with the totals of all starts
+    and the largest of their class lower bounds (each is valid for the same class)."""
     best = min(range(len(results)), key=lambda k: (results[k].gamma, k))
     chosen = results[best]
     gammas = tuple(r.gamma for r in results)
-    message = chosen.message
-    if len(results) > 1:
-        listed = ", ".join(f"{g:.6g}" for g in gammas)
-        message = f"{message} [best of {len(results)} optimizer starts: {listed}]"
-    return dataclasses.replace(
+    # Starts with another automatic basis pole bound another IQC class: not combined.
+    lowers = [
+        r.class_lower_bound
+        for r in results
+        if math.isfinite(r.class_lower_bound) and _same_class(r.system, chosen.system)
+    ]
+    combined = dataclasses.replace(
         chosen,
-        message=message,
         elapsed=elapsed,
         riccati_solves=sum(r.riccati_solves for r in results),
         evaluations=sum(r.evaluations for r in results),
+        stiff_solves=sum(r.stiff_solves for r in results),
         start_gammas=gammas,
+        class_lower_bound=min(chosen.gamma, max(lowers)) if lowers else chosen.class_lower_bound,
     )
+    if len(results) > 1:
+        combined = _judged(combined, system.without_trivial_blocks())
+        listed = ", ".join(f"{g:.6g}" for g in gammas)
+        combined = dataclasses.replace(
+            combined,
+            message=f"{combined.message} [best of {len(results)} optimizer starts: {listed}]",
+        )
+    return combined
 
 
 def _worst_case_gain(
@@ -582,6 +694,7 @@ def _worst_case_gain(
     start_multipliers,
     balance,
     cut_substeps,
+    optimality=OPTIMALITY,
 ) -> WorstCaseGainResult:
     start = time.perf_counter()
     system = _check_system(system)
@@ -600,7 +713,9 @@ def _worst_case_gain(
         nominal = nominal_gain(system, horizon, measure=measure)
     search = _GammaSearch(extended, horizon, nominal, riccati=riccati, balance=bool(balance))
     coordinates = Coordinates(extended.iqc.sizes)
-    outer = _Outer(search, coordinates, tolerance, cut_substeps=cut_substeps)
+    outer = _Outer(
+        search, coordinates, tolerance, cut_substeps=cut_substeps, optimality=optimality
+    )
     start_matrices = _initial_matrices(extended.iqc, initial_multipliers)
     warm = start_matrices is not None
     if not warm:
@@ -632,7 +747,10 @@ def _worst_case_gain(
         stalled=outer.stalled,
         evaluations=outer.evaluations,
     )
-    return WorstCaseGainResult(
+    class_lower = math.nan
+    if math.isfinite(gamma):
+        class_lower = min(gamma, nominal if not reduced.blocks else outer.lower_bound())
+    result = WorstCaseGainResult(
         gamma=gamma,
         status=status,
         message=message,
@@ -646,6 +764,42 @@ def _worst_case_gain(
         riccati_solves=search.solves,
         evaluations=outer.evaluations,
         states=extended.states,
+        class_lower_bound=class_lower,
+        optimality=optimality,
+        system=system,
+        stiff_solves=search.stiff,
+    )
+    return _judged(result, reduced, stalled=outer.stalled)
+
+
+def _judged(
+    result: WorstCaseGainResult, system: UncertainSystem, *, stalled: bool = False
+) -> WorstCaseGainResult:
+    """Status and message of a finite bound from its proven optimality gap."""
+    if not math.isfinite(result.gamma):
+        return result
+    blocks = "; ".join(b.describe() for b in system.blocks) or "no uncertainty"
+    gamma, lower, gap = result.gamma, result.class_lower_bound, result.optimality_gap
+    head = f"worst-case gain <= {gamma:.6g} over T = {result.horizon:g} s ({blocks})"
+    if gap <= result.optimality:
+        return dataclasses.replace(
+            result,
+            status=Status.BOUNDED,
+            message=(
+                f"{head}; proven within {100 * gap:.2f} % of the best bound of this IQC class "
+                f"(no multiplier of it certifies less than {lower:.6g})"
+            ),
+        )
+    why = "stalled" if stalled else f"stopped after {result.evaluations} evaluations"
+    return dataclasses.replace(
+        result,
+        status=Status.STOPPED_EARLY,
+        message=(
+            f"{head}, valid but maybe loose: the multiplier optimizer {why} with a proven gap "
+            f"of {100 * gap:.2f} % (asked: {100 * result.optimality:.2f} %); the best bound "
+            f"of this IQC class lies in [{lower:.6g}, {gamma:.6g}]: raise max_evaluations, "
+            "start from initial_multipliers= of a nearby case, or try another IQC basis"
+        ),
     )
 
 
@@ -663,7 +817,9 @@ class _Outer:
         tolerance: float,
         *,
         cut_substeps: int,
+        optimality: float = 0.01,
     ):
+        self.optimality = optimality
         self.search = search
         self.cut_substeps = cut_substeps
         self.coordinates = coordinates
@@ -675,13 +831,16 @@ class _Outer:
         self.best = _Evaluation(math.inf, math.nan, "unstable")
         self.evaluations = 0
         self.stalled = False
+        self.class_lower = 0.0  # proven lower bound on the class optimum (gamma, not squared)
 
     # Evaluations -----------------------------------------------------------------------------
-    def evaluate_matrices(self, matrices, *, lower: float = 0.0) -> float:
+    def evaluate_matrices(self, matrices, *, lower: float = 0.0, tolerance=None) -> float:
         self.evaluations += 1
         M = self.search.extended.iqc.multiplier(matrices)
         hint = self.best.upper if math.isfinite(self.best.upper) else None
-        result = self.search.gamma_star(M, hint, tolerance=self.tolerance, lower=lower, record=True)
+        result = self.search.gamma_star(
+            M, hint, tolerance=tolerance or self.tolerance, lower=lower, record=True
+        )
         self.model.add(self._cut(M, result))
         if result.upper < self.best.upper or (
             not math.isfinite(self.best.upper)
@@ -754,7 +913,12 @@ class _Outer:
                 self.model.radius = WARM_RADIUS
             else:
                 budget -= self._scale_search(budget)
-            return self._cutting_plane(budget)
+            used = self.evaluations
+            converged = self._cutting_plane(budget)
+            left = budget - (self.evaluations - used)
+            if self.lower_bound() < (1.0 - self.optimality) * self.best.upper and left > 0:
+                converged = self._certify(min(left, CERTIFY_EVALUATIONS), self.optimality)
+            return converged
         return self._scipy(optimizer, budget)
 
     def _robust_start(self, matrices: list[np.ndarray], attempts: int = 150):
@@ -921,6 +1085,51 @@ class _Outer:
                     self.stalled = True  # no longer improving, but not proven optimal
                     return False
         return False
+
+    def lower_bound(self) -> float:
+        """Refresh and return the proven lower bound on the class optimum gamma (not squared)."""
+        value, _ = self.model.class_minimum(self.search.nominal**2)
+        if math.isfinite(value) and value > self.class_lower**2:
+            self.class_lower = math.sqrt(value)
+        return self.class_lower
+
+    def _certify(self, budget: int, optimality: float) -> bool:
+        """Close the proven optimality gap: a level method with exact evaluations.
+
+        Each iteration: the cut model's minimum over the whole class is a proven lower bound
+        ``f_low`` of the class optimum (squared); the next multiplier is the one nearest the
+        best so far where the model reaches ``f_low + LEVEL_FRACTION (f_best - f_low)``, and
+        gamma* is computed there by bisection, so that its cut is tight (a subgradient). True
+        when the gap ``1 - lower / gamma`` is at most ``optimality``.
+        """
+        model = self.model
+        for _ in range(budget):
+            gamma_low = self.lower_bound()
+            if gamma_low >= (1.0 - optimality) * self.best.upper:
+                return True
+            f_best = self.best.upper**2
+            f_low = gamma_low**2
+            level = f_low + LEVEL_FRACTION * (f_best - f_low)
+            center = self.raw.from_matrices(self.best_matrices)
+            p = model.project_to_level(center, level)
+            if p is None:
+                return False
+            # A point whose evaluation leaves no cut that removes it (e.g. a solve too stiff
+            # to give a signal) would be proposed again: step back towards the best point.
+            for _ in range(CERTIFY_BACKTRACKS):
+                before = len(model.cuts)
+                value = self.evaluate_matrices(
+                    self.raw.matrices(p),
+                    lower=math.sqrt(max(model.value(p), 0.0)),
+                    tolerance=CERTIFY_TOLERANCE * optimality,
+                )
+                if value**2 <= level or model.separates(p, level, since=before):
+                    break
+                p = 0.5 * (p + center)
+            else:
+                self.stalled = True
+                return False
+        return self.lower_bound() >= (1.0 - optimality) * self.best.upper
 
     def evaluate_level(self, matrices, level: float) -> bool:
         """Does the RDE exist at ``level`` for these multipliers? Adds a cut when it does not."""

@@ -103,6 +103,25 @@ def build_parser() -> argparse.ArgumentParser:
         default=Path("lfexplorer-report.html"),
         help="the HTML file to write (default lfexplorer-report.html)",
     )
+    for sub in (analyze_, report):
+        sub.add_argument(
+            "--certificate",
+            type=Path,
+            default=None,
+            metavar="PATH",
+            help="also write the bound's certificate as JSON (re-check it with "
+            "'lfexplorer verify PATH'; needs --delay-model cover)",
+        )
+    verify = command(
+        "verify",
+        "re-check a certificate file independently (scipy's ODE solver)",
+        "Rebuild the system and the IQC multipliers from a certificate written by "
+        "'analyze --certificate' or result.save_certificate(), and integrate the Riccati "
+        "equation at its gamma with scipy's ODE solver. Exit 0: the claim holds; 3: it does "
+        "not; 2: the file is malformed or for another system.",
+    )
+    verify.add_argument("path", type=Path, metavar="PATH", help="the certificate (JSON)")
+    verify.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     for sub in (analyze_, mc, report):
         sub.add_argument(
             "--starts",
@@ -382,6 +401,11 @@ def _print_analysis(analysis) -> None:
             f"accuracy      the RDE escapes at {result.lower_gamma:.4f} m with these multipliers "
             f"({100 * accuracy:.2f} %)"
         )
+    if math.isfinite(analysis.optimality_gap):
+        print(
+            f"optimality    no multiplier of this IQC class certifies less than "
+            f"{analysis.class_lower_bound:.4f} m (proven gap {100 * analysis.optimality_gap:.2f} %)"
+        )
     print(f"status        {analysis.status.value}: {analysis.message}")
     for line in _delay_lines(analysis):
         print(line)
@@ -448,15 +472,68 @@ def _emit(record: dict) -> None:
     print(json.dumps(record, indent=2, allow_nan=False))
 
 
+def _check_output(path: Path | None, option: str) -> None:
+    """Fail before a long analysis when an output file cannot be written."""
+    if path is not None and not path.parent.resolve().is_dir():
+        raise FileNotFoundError(f"{option} {path}: the folder {str(path.parent)!r} does not exist")
+
+
+def _write_certificate(analysis, path: Path | None) -> str | None:
+    """Write the certificate if asked; returns why not (None when written or not asked)."""
+    if path is None or not math.isfinite(analysis.gamma):
+        return None if path is None else "no certificate: there is no bound"
+    try:
+        analysis.save_certificate(path)
+    except ValueError as error:
+        return f"no certificate: {error}"
+    return None
+
+
 def run_analyze(args) -> int:
     scenario = scenario_from(args)
+    _check_output(args.certificate, "--certificate")
     analysis = _run_analysis(scenario, args)
+    problem = _write_certificate(analysis, args.certificate)
     if args.json:
-        _emit({"command": "analyze", **analysis_record(analysis)})
+        record = {"command": "analyze", **analysis_record(analysis)}
+        if args.certificate is not None:
+            record["certificate"] = None if problem else str(args.certificate)
+        _emit(record)
     else:
         print(f"scenario      {_scenario_line(scenario)}")
         _print_analysis(analysis)
+        if args.certificate is not None and problem is None:
+            print(f"certificate   written to {args.certificate} (lfexplorer verify PATH)")
+    if problem is not None:
+        print(f"lfexplorer analyze: {problem}", file=sys.stderr)
+        return EXIT_FAILED
     return _exit_code(analysis)
+
+
+def run_verify(args) -> int:
+    from .engine.certificate import CertificateError, verify_certificate  # noqa: PLC0415
+
+    try:
+        verification = verify_certificate(args.path)
+    except CertificateError as error:
+        raise BadInput(f"{args.path}: {error}") from error
+    if args.json:
+        _emit(
+            {
+                "command": "verify",
+                "path": str(args.path),
+                "verdict": verification.verdict.value,
+                "holds": verification.holds,
+                "gamma": verification.gamma,
+                "message": verification.message,
+            }
+        )
+    else:
+        print(f"certificate   {args.path}")
+        print(f"verdict       {verification.verdict.value}: {verification.message}")
+    if verification.holds:
+        return EXIT_OK
+    return EXIT_BAD_INPUT if verification.verdict.value == "refused" else EXIT_UNBOUNDED
 
 
 def run_montecarlo(args) -> int:
@@ -488,9 +565,14 @@ def run_montecarlo(args) -> int:
 def run_report(args) -> int:
     scenario = scenario_from(args)
     options = _study_options(args)
+    _check_output(args.output, "--output")
+    _check_output(args.certificate, "--certificate")
     from . import report  # noqa: PLC0415 (Panel is imported only for reports)
 
     analysis = _run_analysis(scenario, args)
+    problem = _write_certificate(analysis, args.certificate)
+    if problem is not None:
+        print(f"lfexplorer report: {problem}", file=sys.stderr)
     kinds = DISTURBANCES if args.disturbance == "both" else (args.disturbance,)
     studies = [_run_study(scenario, options, kind, analysis, args) for kind in kinds]
     report.save_report(args.output, scenario, analysis=analysis, studies=studies)
@@ -557,6 +639,7 @@ COMMANDS = {
     "montecarlo": run_montecarlo,
     "report": run_report,
     "example": run_example,
+    "verify": run_verify,
 }
 
 

@@ -1,4 +1,5 @@
-"""Built-in example systems: a small robust-control loop and random test systems."""
+"""Built-in example systems: a small robust-control loop, a published benchmark, and random
+test systems."""
 
 from __future__ import annotations
 
@@ -26,6 +27,44 @@ def actuator_delay_loop(
     return UncertainSystem(
         A, B, C, D, blocks=[DynamicUncertainty(bound), DelayUncertainty(max_delay)]
     )
+
+
+#: Best finite-horizon bound published for :func:`fast_plant_benchmark` (LTVTools' LTI
+#: uncertainty demo, T = 20 s, basis order 1, pole -10: "Robust gain = 1.2168").
+FAST_PLANT_PUBLISHED_BOUND = 1.2168
+
+
+def fast_plant_benchmark(
+    *, bound: float = 1.0, basis_order: int = 1, basis_pole: float | None = None
+) -> UncertainSystem:
+    """A 4-state plant with fast, lightly damped modes and one SISO LTI uncertainty.
+
+    The data of LTVTools' "Uncertain LTV example" (``LTIUncExData1``, system 7, entries rounded
+    to 0.1 as there); analysed there with the induced L2 measure over T = 20 s. Its modes are
+    near 12 rad/s, so the IQC basis pole -1 (this package's default) is far from the plant's
+    time scale; the automatic basis (``basis_pole=None``, the default) also tries one there.
+    Inputs ``[w; d]``, outputs ``[v; e]``.
+
+    Parameters
+    ----------
+    bound : float
+        ``||Delta||_inf <= bound`` (1 in the publication).
+    basis_order, basis_pole : int, float or None
+        The IQC basis of the block (:class:`lfexplorer.DynamicUncertainty`).
+    """
+    A = np.array(
+        [
+            [-0.8, -1.3, -2.1, -2.5],
+            [2.0, -0.9, -8.4, 0.7],
+            [2.0, 8.6, -0.5, 12.5],
+            [2.1, -0.3, -12.6, -0.6],
+        ]
+    )
+    B = np.array([[-0.6, 1.0], [0.0, 0.2], [0.0, 0.4], [-1.3, -0.2]])
+    C = np.array([[-1.4, 0.0, 0.5, 0.0], [0.0, -0.1, 1.0, 0.0]])
+    D = np.array([[-0.3, 0.0], [0.0, 0.0]])
+    block = DynamicUncertainty(bound, basis_order=basis_order, basis_pole=basis_pole)
+    return UncertainSystem(A, B, C, D, blocks=[block])
 
 
 def random_stable_matrix(n: int, rng, *, slowest: float = 0.2, fastest: float = 3.0):

@@ -113,7 +113,7 @@ def _unit(n: int, i: int, j: int) -> np.ndarray:
 
 def dynamic_iqc(block: DynamicUncertainty) -> IQC:
     """The IQC of a full-block LTI uncertainty (see the module docstring)."""
-    basis = basis_filter(block.basis_order, block.basis_pole)
+    basis = basis_filter(block.basis_order, block.pole)
     nv, nw, m = block.inputs, block.outputs, block.basis_order + 1
     psi = append(kron_eye(basis, nv), kron_eye(basis, nw))
     tensor = np.zeros((m, m, m * (nv + nw), m * (nv + nw)))

@@ -111,6 +111,10 @@ def _certificate(analysis) -> str:
         f"| nominal gain (no uncertainty, exact) | {_metres(result.nominal_gamma)} |",
         f"| RDE escapes at (these multipliers) | {_metres(result.lower_gamma)} |",
         f"| relative accuracy gamma / lower_gamma - 1 | {_percent(accuracy(result), 3)} |",
+        f"| proven: no multiplier of this IQC class certifies less than | "
+        f"{_metres(analysis.class_lower_bound)} |",
+        f"| optimality gap 1 - class lower bound / bound | "
+        f"{_percent(analysis.optimality_gap, 2)} |",
         f"| Riccati solves, multiplier evaluations | {result.riccati_solves}, "
         f"{result.evaluations} |",
         f"| states of the extended system | {result.states} |",

@@ -437,6 +437,27 @@ class FormationAnalysis:
     cover: DelayCover | None = field(default=None, repr=False)
 
     @property
+    def class_lower_bound(self) -> float:
+        """Proven lower bound [m] on the best bound this IQC class can certify (nan if none).
+
+        Cover model: the optimizer's, for the analysed system. Shift model: the larger of the
+        undelayed loop's and the exact nominal deviation at the delays evaluated (any valid
+        bound is at least the true worst case, so this gap also holds the IQCs'
+        conservatism at the worst delay).
+        """
+        return self.result.class_lower_bound
+
+    @property
+    def optimality_gap(self) -> float:
+        """``1 - class_lower_bound / gamma`` (nan when no lower bound is proven)."""
+        return self.result.optimality_gap
+
+    def save_certificate(self, path):
+        """Write the bound's certificate (cover model only); see
+        :meth:`lfexplorer.WorstCaseGainResult.save_certificate`."""
+        return self.result.save_certificate(path)
+
+    @property
     def cells(self) -> tuple[DelayCell, ...]:
         """The delay cells of the observed link (empty without the shift or without delay)."""
         return () if self.cover is None else self.cover.cells

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._validation import finite_matrix
-from .uncertainty import DelayUncertainty, DynamicUncertainty
+from .uncertainty import DelayUncertainty, DynamicUncertainty, with_basis_pole
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,6 +148,13 @@ class UncertainSystem:
         return UncertainSystem(
             self.A, self.B[:, cols], self.C[rows], self.D[np.ix_(rows, cols)], blocks=kept
         )
+
+    def with_basis_pole(self, pole: float) -> UncertainSystem:
+        """The same system with every automatic dynamic basis pole (None) set to ``pole``."""
+        blocks = with_basis_pole(self.blocks, pole)
+        if blocks == self.blocks:
+            return self
+        return UncertainSystem(self.A, self.B, self.C, self.D, blocks=blocks)
 
     def nominal(self) -> UncertainSystem:
         """The nominal system from d to e (all blocks removed, w = 0)."""

@@ -7,12 +7,17 @@ describes its own analysis; see :mod:`lfexplorer.iqc` for the multipliers themse
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+
+import numpy as np
 
 from ._validation import choice, integer_in_range, real_in_range
 
 #: Covers ``phi`` of the delay deviation ``e^{-s tau} - 1`` that the IQC library ships.
 DELAY_COVERS = ("first", "second")
+#: Basis pole of a dynamic uncertainty without one [rad/s].
+DEFAULT_BASIS_POLE = -1.0
 
 
 @dataclass(frozen=True)
@@ -27,15 +32,18 @@ class DynamicUncertainty:
         Sizes of ``v`` (what Delta reads) and ``w`` (what Delta returns).
     basis_order : int, keyword-only
         Order a of the IQC basis ``[1, 1/(s-p), ..., 1/(s-p)^a]``; 0 gives static scalings.
-    basis_pole : float, keyword-only
-        Pole p < 0 of the basis [rad/s].
+    basis_pole : float or None, keyword-only
+        Pole p < 0 of the basis [rad/s]. None (default): automatic. The multiplier optimizer
+        then runs its first start with -1 (:data:`DEFAULT_BASIS_POLE`) and the others with a
+        pole from the plant's time scale (:func:`automatic_pole`); the smallest verified
+        bound wins. Where no choice is made (e.g. a single start) it is -1.
     """
 
     bound: float
     inputs: int = 1
     outputs: int = 1
     basis_order: int = 1
-    basis_pole: float = -1.0
+    basis_pole: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "bound", real_in_range("bound", self.bound, low=0.0))
@@ -44,11 +52,17 @@ class DynamicUncertainty:
         object.__setattr__(
             self, "basis_order", integer_in_range("basis_order", self.basis_order, low=0, high=6)
         )
-        object.__setattr__(
-            self,
-            "basis_pole",
-            real_in_range("basis_pole", self.basis_pole, high=0.0, high_open=True),
-        )
+        if self.basis_pole is not None:
+            object.__setattr__(
+                self,
+                "basis_pole",
+                real_in_range("basis_pole", self.basis_pole, high=0.0, high_open=True),
+            )
+
+    @property
+    def pole(self) -> float:
+        """The basis pole used when none is chosen automatically [rad/s]."""
+        return DEFAULT_BASIS_POLE if self.basis_pole is None else self.basis_pole
 
     @property
     def is_trivial(self) -> bool:
@@ -129,3 +143,23 @@ class DelayUncertainty:
 
 
 UncertaintyBlock = DynamicUncertainty | DelayUncertainty
+
+
+def automatic_pole(A) -> float:
+    """A basis pole at the plant's time scale: minus the geometric mean of the moduli of A's
+    eigenvalues (those not at 0), clipped to [0.1, 100] rad/s; -1 if all are at 0."""
+    moduli = np.abs(np.linalg.eigvals(np.asarray(A, dtype=float)))
+    moduli = moduli[moduli > 1e-6 * max(float(moduli.max(initial=0.0)), 1e-300)]
+    if moduli.size == 0:
+        return DEFAULT_BASIS_POLE
+    return -float(np.clip(np.exp(np.mean(np.log(moduli))), 0.1, 100.0))
+
+
+def with_basis_pole(blocks, pole: float) -> tuple:
+    """``blocks`` with every automatic dynamic basis pole (None) set to ``pole``."""
+    return tuple(
+        dataclasses.replace(b, basis_pole=pole)
+        if isinstance(b, DynamicUncertainty) and b.basis_pole is None
+        else b
+        for b in blocks
+    )

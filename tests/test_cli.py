@@ -223,7 +223,7 @@ def test_report_into_a_missing_directory_fails_with_1(capsys, tmp_path, cached_a
     code, _, err = run(capsys, "report", "-o", str(target), "--runs", "10", "--jobs", "1")
     assert code == cli.EXIT_FAILED
     assert "lfexplorer report: failed:" in err and "missing" in err
-    assert len(cached_analysis) == 1
+    assert len(cached_analysis) == 0  # checked before the analysis, not after it
 
 
 def test_example_command_still_works(capsys):

@@ -252,7 +252,14 @@ class DashboardState(param.Parameterized):
         both = current and math.isfinite(upper) and math.isfinite(lower)
         gap = (upper - lower) / upper if both else math.nan
         shown = _metres(upper, analysis)
+        class_lower = analysis.class_lower_bound if analysis is not None else math.nan
+        proven = (
+            "-"
+            if not (current and math.isfinite(class_lower) and math.isfinite(upper))
+            else f"{class_lower:.3f} m ({100 * analysis.optimality_gap:.2f} % below)"
+        )
         return {
+            "class_lower": proven,
             "upper": shown if current or analysis is None else f"previous {shown}",
             "lower": "..." if math.isnan(lower) else f"{lower:.3f} m",
             "gap": "-" if math.isnan(gap) else f"{100 * gap:.1f} %",

@@ -112,6 +112,7 @@ class Summary(pn.viewable.Viewer):
             f"| **Upper bound** (guaranteed) | **{numbers['upper']}**{running} |\n"
             f"| **Lower bound** (Monte-Carlo) | {numbers['lower']} |\n"
             f"| gap (upper - lower) / upper | {numbers['gap']} |\n"
+            f"| best bound this IQC class can prove, at least | {numbers['class_lower']} |\n"
             f"| IQC analysis time | {numbers['iqc_time']} |\n"
             f"| Monte-Carlo time | {numbers['mc_time']} |\n"
             f"| runs | {numbers['runs']} |\n\n"

@@ -161,6 +161,14 @@ class PiecewiseSystem:
             [tuple(row[k] for k in keep) for row in self.active],
         )
 
+    def with_basis_pole(self, pole: float) -> PiecewiseSystem:
+        """The same system with every automatic basis pole (None) set to ``pole``."""
+        return PiecewiseSystem(
+            [segment.with_basis_pole(pole) for segment in self.segments],
+            self.durations,
+            self.active,
+        )
+
     def longest_segment(self) -> int:
         """Index of the longest segment (the first on ties)."""
         return int(np.argmax(self.durations))

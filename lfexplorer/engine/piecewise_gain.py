@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validation import real_in_range
+from ..uncertainty import DEFAULT_BASIS_POLE
 from ..extended import check_measure as check_extended_measure
 from .piecewise import (
     PiecewiseExtended,
@@ -169,7 +170,9 @@ def piecewise_worst_case_gain(
     horizon = check_horizon(system, horizon)
     measure = check_measure(system, measure)
     tolerance = real_in_range("tolerance", tolerance, low=0.0, high=0.5, low_open=True)
-    reduced = system.without_trivial_blocks()
+    # Automatic basis poles are fixed to the default: the surrogate and the piecewise
+    # equation must use one IQC class.
+    reduced = system.without_trivial_blocks().with_basis_pole(DEFAULT_BASIS_POLE)
     extended = PiecewiseExtended.build(reduced, measure)
     matrices = _initial_matrices(extended.iqc, initial_multipliers)
     nominal = piecewise_nominal_gain(reduced, measure)
@@ -247,4 +250,5 @@ def piecewise_worst_case_gain(
         evaluations=1 + (0 if surrogate is None else surrogate.evaluations),
         states=extended.states,
         start_gammas=() if surrogate is None else surrogate.start_gammas,
+        system=system,
     )

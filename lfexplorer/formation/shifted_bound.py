@@ -171,6 +171,16 @@ def _combined(shifted, undelayed, curvature, cover: DelayCover, elapsed) -> Wors
             f"the undelayed formation's multipliers certify no bound at delay(s) "
             f"{', '.join(f'{d:.4g}' for d in bad)} s; try delay_model='cover'"
         )
+    # Any bound over the delays is at least the class's best at delay 0 and at least the
+    # exact nominal deviation at every delay (a lower bound of the true worst case).
+    class_lower = max([undelayed.class_lower_bound] + [p.nominal for p in cover.points])
+    if math.isfinite(cover.bound):
+        gap = max(0.0, 1.0 - class_lower / cover.bound)
+        message += (
+            f"; proven: no multiplier of this IQC class can certify less than "
+            f"{class_lower:.6g} m ({100 * gap:.2f} % below the bound; the undelayed loop's "
+            f"multipliers are within {100 * undelayed.optimality_gap:.2f} % of its class optimum)"
+        )
     multipliers = undelayed.multipliers
     if cover.multipliers is not None and critical > 0:
         multipliers = {}
@@ -190,4 +200,6 @@ def _combined(shifted, undelayed, curvature, cover: DelayCover, elapsed) -> Wors
         lower_gamma=at_critical.lower,
         riccati_solves=undelayed.riccati_solves + curvature.riccati_solves + cover.solves,
         evaluations=undelayed.evaluations + curvature.evaluations + len(cover.points) - 1,
+        class_lower_bound=class_lower if math.isfinite(cover.bound) else math.nan,
+        system=None,  # several claims (the delay points, the curvature): no single certificate
     )

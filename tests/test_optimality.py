@@ -1,0 +1,96 @@
+"""The proven optimality gap: the class lower bound is honest, and BOUNDED means a small gap."""
+
+import math
+
+import numpy as np
+import pytest
+
+import lfexplorer as lf
+from lfexplorer.examples import actuator_delay_loop
+
+HORIZON = 5.0
+
+
+@pytest.fixture(scope="module")
+def static_loop():
+    """The actuator loop with one static scaling: the IQC class has a single parameter."""
+    loop = actuator_delay_loop(bound=0.3, max_delay=0.0)
+    return lf.UncertainSystem(
+        loop.A, loop.B[:, [0, 2]], loop.C[[0, 2]], loop.D[np.ix_([0, 2], [0, 2])],
+        blocks=[lf.DynamicUncertainty(0.3, basis_order=0)],
+    )
+
+
+def _gain_with(system, scale: float) -> float:
+    """The bound certified by the single multiplier ``X = [[scale]]`` (no optimization)."""
+    piecewise = lf.PiecewiseSystem([system], [HORIZON])
+    label = "block[0].X"
+    result = lf.worst_case_gain(
+        piecewise, HORIZON, initial_multipliers={label: np.array([[scale]])}, tolerance=1e-5
+    )
+    return result.gamma
+
+
+@pytest.fixture(scope="module")
+def scanned_optimum(static_loop):
+    """The class optimum located by a fine scan of the one parameter (two rounds)."""
+    grid = np.geomspace(1e-3, 1e3, 25)
+    values = [_gain_with(static_loop, x) for x in grid]
+    k = int(np.argmin(values))
+    fine = np.geomspace(grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)], 25)
+    return min(values + [_gain_with(static_loop, x) for x in fine])
+
+
+@pytest.mark.parametrize("optimizer", ["cutting-plane", "nelder-mead", "cobyqa"])
+def test_class_lower_bound_is_below_every_optimizer_and_the_scanned_optimum(
+    static_loop, scanned_optimum, optimizer
+):
+    result = lf.worst_case_gain(static_loop, HORIZON, optimizer=optimizer, n_jobs=1)
+    assert result.bounded
+    lower = result.class_lower_bound
+    assert math.isfinite(lower)
+    assert result.nominal_gamma <= lower <= result.gamma
+    # The class optimum (scanned) can be no lower than the proven lower bound.
+    assert lower <= scanned_optimum * (1 + 1e-6)
+    if optimizer == "cutting-plane":
+        assert result.status is lf.Status.BOUNDED
+        assert result.optimality_gap <= 0.01
+        # ... and the optimizer's bound is within its gap of the scanned optimum.
+        assert result.gamma <= scanned_optimum * (1 + 2e-3)
+
+
+def test_the_lower_bound_is_a_bound_of_every_start_and_tight_to_the_gap(static_loop):
+    result = lf.worst_case_gain(static_loop, HORIZON, starts=2, n_jobs=1)
+    assert all(g >= result.class_lower_bound for g in result.start_gammas)
+    assert result.optimality_gap == pytest.approx(1 - result.class_lower_bound / result.gamma)
+    assert "proven within" in result.message
+
+
+def test_a_gap_larger_than_asked_is_stopped_early_with_the_gap_in_the_message(static_loop):
+    result = lf.worst_case_gain(static_loop, HORIZON, optimality=1e-7, n_jobs=1, starts=1)
+    assert result.bounded  # still a valid bound
+    assert result.status is lf.Status.STOPPED_EARLY
+    assert "proven gap" in result.message
+    assert f"{result.class_lower_bound:.6g}" in result.message
+
+
+def test_optimality_is_validated(static_loop):
+    with pytest.raises(ValueError, match="optimality"):
+        lf.worst_case_gain(static_loop, HORIZON, optimality=0.0)
+
+
+def test_no_lower_bound_is_claimed_without_a_bound():
+    loop = actuator_delay_loop(bound=5.0, max_delay=0.0)
+    result = lf.worst_case_gain(loop, HORIZON, n_jobs=1, starts=1, max_evaluations=30)
+    assert not result.bounded
+    assert math.isnan(result.class_lower_bound)
+    assert math.isnan(result.optimality_gap)
+
+
+def test_formation_forwards_the_gap(paper_analysis):
+    assert 0 < paper_analysis.class_lower_bound <= paper_analysis.gamma
+    # Shift model: at least the exact nominal deviation at the worst delay evaluated.
+    assert paper_analysis.class_lower_bound >= paper_analysis.result.nominal_gamma
+    assert paper_analysis.optimality_gap == pytest.approx(
+        1 - paper_analysis.class_lower_bound / paper_analysis.gamma
+    )
