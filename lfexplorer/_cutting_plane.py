@@ -196,7 +196,6 @@ class TrustRegionCuttingPlane:
         )
         return raw.project_psd(p), float(x[-1]), binding
 
-
     def value(self, p: np.ndarray) -> float:
         """The cut model at p: the largest graph cut (-inf without one)."""
         a, B, c = self.arrays()
@@ -237,7 +236,9 @@ class TrustRegionCuttingPlane:
         rhs = [np.where(graph, level - a / divisor, -a - margin)]
         # |p_i - center_i| <= r s_i as two rows each, in the variables [p; r].
         eye = np.eye(n)
-        box_rows = np.vstack([np.hstack([eye, -scales[:, None]]), np.hstack([-eye, -scales[:, None]])])
+        box_rows = np.vstack(
+            [np.hstack([eye, -scales[:, None]]), np.hstack([-eye, -scales[:, None]])]
+        )
         box_rhs = np.concatenate([center, -center])
         bounds = [(0.0, None) if i == j else (None, None) for _, i, j in raw.entries]
         bounds.append((0.0, None))
@@ -247,7 +248,10 @@ class TrustRegionCuttingPlane:
         for _ in range(PSD_ROUNDS + 1):
             psd = -np.array(self.psd_cuts).reshape(-1, n)
             A_ub = np.vstack(
-                [np.hstack([np.vstack(rows + [psd]), np.zeros((B.shape[0] + psd.shape[0], 1))]), box_rows]
+                [
+                    np.hstack([np.vstack(rows + [psd]), np.zeros((B.shape[0] + psd.shape[0], 1))]),
+                    box_rows,
+                ]
             )
             b_ub = np.concatenate(rhs + [np.zeros(psd.shape[0]), box_rhs])
             result = linprog(objective, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs")

@@ -68,7 +68,8 @@ LEVEL_FRACTION = 0.3
 OPTIMALITY = 0.01
 #: Accuracy of the gamma* evaluations of the certification phase, relative to the gap asked.
 CERTIFY_TOLERANCE = 0.25
-#: Largest number of multiplier evaluations of the certification phase (per start).
+#: Largest number of iterations of the certification phase (per start; each evaluates one
+#: multiplier, or up to CERTIFY_BACKTRACKS when it must step back).
 CERTIFY_EVALUATIONS = 40
 #: Halvings of the step towards the best multiplier when an evaluation gave no cut.
 CERTIFY_BACKTRACKS = 4
@@ -713,9 +714,7 @@ def _worst_case_gain(
         nominal = nominal_gain(system, horizon, measure=measure)
     search = _GammaSearch(extended, horizon, nominal, riccati=riccati, balance=bool(balance))
     coordinates = Coordinates(extended.iqc.sizes)
-    outer = _Outer(
-        search, coordinates, tolerance, cut_substeps=cut_substeps, optimality=optimality
-    )
+    outer = _Outer(search, coordinates, tolerance, cut_substeps=cut_substeps, optimality=optimality)
     start_matrices = _initial_matrices(extended.iqc, initial_multipliers)
     warm = start_matrices is not None
     if not warm:

@@ -110,7 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
             default=None,
             metavar="PATH",
             help="also write the bound's certificate as JSON (re-check it with "
-            "'lfexplorer verify PATH'; needs --delay-model cover)",
+            "'lfexplorer verify PATH')",
         )
     verify = command(
         "verify",

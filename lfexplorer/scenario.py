@@ -424,6 +424,11 @@ class FormationAnalysis:
     cover : DelayCover or None
         With the shift: the fixed delays evaluated and the cells over the observed link's
         delay range (None without delays).
+    undelayed : WorstCaseGainResult or None
+        With the shift: the multiplier optimization on the undelayed formation (its
+        ``optimality_gap`` is the optimizer's proven gap there).
+    curvature : WorstCaseGainResult or None
+        With the shift and a delay: the bound kappa on the follower's acceleration part.
     """
 
     gamma: float
@@ -435,6 +440,8 @@ class FormationAnalysis:
     analysed: Scenario | None = field(default=None, repr=False)
     delay_model: str = "cover"
     cover: DelayCover | None = field(default=None, repr=False)
+    undelayed: WorstCaseGainResult | None = field(default=None, repr=False)
+    curvature: WorstCaseGainResult | None = field(default=None, repr=False)
 
     @property
     def class_lower_bound(self) -> float:
@@ -453,8 +460,17 @@ class FormationAnalysis:
         return self.result.optimality_gap
 
     def save_certificate(self, path):
-        """Write the bound's certificate (cover model only); see
-        :meth:`lfexplorer.WorstCaseGainResult.save_certificate`."""
+        """Write the bound's certificate as JSON; returns the path.
+
+        With the time shift and a delay it holds every fixed delay's claim, the curvature
+        claim and the cells (kind "delay-cells"); otherwise the analysis's single claim.
+        Re-check it with ``lfexplorer verify PATH``. Raises ValueError without a bound.
+        """
+        from .engine.certificate import save_record
+        from .formation.certificate import shift_certificate_record
+
+        if self.cover is not None:
+            return save_record(shift_certificate_record(self), path)
         return self.result.save_certificate(path)
 
     @property
@@ -525,6 +541,8 @@ def analyze(
                 analysed,
                 delay_model="shift",
                 cover=found.cover,
+                undelayed=found.undelayed,
+                curvature=found.curvature,
             )
     if analysed.vehicles > 2 and options.get("initial_multipliers") is not None:
         # A warm start from a chain's certificate (e.g. the cascade's, badly scaled by design).

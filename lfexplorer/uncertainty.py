@@ -20,6 +20,15 @@ DELAY_COVERS = ("first", "second")
 DEFAULT_BASIS_POLE = -1.0
 
 
+def _check_basis(block) -> None:
+    """Validate (in place) the basis order in [0, 6] and the basis pole (< 0, or None)."""
+    order = integer_in_range("basis_order", block.basis_order, low=0, high=6)
+    object.__setattr__(block, "basis_order", order)
+    if block.basis_pole is not None:
+        pole = real_in_range("basis_pole", block.basis_pole, high=0.0, high_open=True)
+        object.__setattr__(block, "basis_pole", pole)
+
+
 @dataclass(frozen=True)
 class DynamicUncertainty:
     """A full-block LTI uncertainty ``w = Delta v`` with ``||Delta||_inf <= bound``.
@@ -49,15 +58,7 @@ class DynamicUncertainty:
         object.__setattr__(self, "bound", real_in_range("bound", self.bound, low=0.0))
         object.__setattr__(self, "inputs", integer_in_range("inputs", self.inputs, low=1))
         object.__setattr__(self, "outputs", integer_in_range("outputs", self.outputs, low=1))
-        object.__setattr__(
-            self, "basis_order", integer_in_range("basis_order", self.basis_order, low=0, high=6)
-        )
-        if self.basis_pole is not None:
-            object.__setattr__(
-                self,
-                "basis_pole",
-                real_in_range("basis_pole", self.basis_pole, high=0.0, high_open=True),
-            )
+        _check_basis(self)
 
     @property
     def pole(self) -> float:
@@ -106,15 +107,7 @@ class DelayUncertainty:
         object.__setattr__(self, "max_delay", real_in_range("max_delay", self.max_delay, low=0.0))
         object.__setattr__(self, "channels", integer_in_range("channels", self.channels, low=1))
         choice("cover", self.cover, DELAY_COVERS)
-        object.__setattr__(
-            self, "basis_order", integer_in_range("basis_order", self.basis_order, low=0, high=6)
-        )
-        if self.basis_pole is not None:
-            object.__setattr__(
-                self,
-                "basis_pole",
-                real_in_range("basis_pole", self.basis_pole, high=0.0, high_open=True),
-            )
+        _check_basis(self)
 
     @property
     def inputs(self) -> int:

@@ -7,7 +7,15 @@ import pytest
 
 import lfexplorer as lf
 from lfexplorer.cli import main
-from lfexplorer.engine.certificate import CertificateError, Verdict, verify_certificate
+from lfexplorer.engine.certificate import (
+    CertificateError,
+    Verdict,
+    claim_record,
+    delay_cells_record,
+    load_certificate,
+    save_record,
+    verify_certificate,
+)
 from lfexplorer.examples import actuator_delay_loop
 
 
@@ -101,6 +109,56 @@ def test_not_json_and_missing_files(tmp_path, capsys):
     assert "no certificate file" in capsys.readouterr().err
 
 
-def test_results_without_a_single_claim_have_no_certificate(paper_analysis, tmp_path):
-    with pytest.raises(ValueError, match="delay_model='cover'"):
-        paper_analysis.save_certificate(tmp_path / "paper.json")
+@pytest.fixture(scope="module")
+def cells_record(result):
+    """A small "delay-cells" certificate: delay 0 time-invariant, delay 0.1 piecewise."""
+    system = result.system
+    piecewise = lf.PiecewiseSystem([system, system], [4.5, 0.5])
+    later = lf.worst_case_gain(piecewise, 5.0, initial_multipliers=result.multipliers)
+    kappa = result.gamma  # any certified bound serves as the curvature claim here
+    bound = max(result.gamma, later.gamma) + 0.1**2 / 8 * kappa
+    return delay_cells_record(
+        bound,
+        [
+            (0.0, claim_record(system, result.multipliers, result.gamma, 5.0, "terminal")),
+            (0.1, claim_record(piecewise, later.multipliers, later.gamma, 5.0, "terminal")),
+        ],
+        claim_record(system, result.multipliers, kappa, 5.0, "terminal"),
+        [(0.0, 0.1)],
+        0.1,
+    )
+
+
+def test_delay_cells_certificate_holds_and_checks_the_cells(cells_record, tmp_path):
+    path = save_record(cells_record, tmp_path / "cells.json")
+    verification = verify_certificate(path)
+    assert verification.verdict is Verdict.HOLDS, verification.message
+    assert "cells cover [0, 0.1] s" in verification.message
+    # A bound below what the cells give: the arithmetic fails.
+    lowered = _edited(path, lambda r: r.update(gamma=r["gamma"] * 0.999))
+    assert "is bounded by" in verify_certificate(lowered).message
+    # A fixed delay's gamma edited down: its own claim fails.
+    point = _edited(path, lambda r: r["points"][1].update(gamma=0.8 * r["points"][1]["gamma"]))
+    failed = verify_certificate(point)
+    assert (
+        failed.verdict is Verdict.FAILS and "piecewise Riccati equation escapes" in failed.message
+    )
+    # Cells that stop short of max_delay.
+    short = _edited(path, lambda r: r.update(max_delay=0.2))
+    assert "do not cover" in verify_certificate(short).message
+    assert main(["verify", str(short)]) == 3
+
+
+def test_the_paper_bound_writes_every_claim(paper_analysis, tmp_path):
+    path = paper_analysis.save_certificate(tmp_path / "paper.json")
+    record = json.loads(path.read_text())
+    assert record["kind"] == "delay-cells"
+    assert [p["delay"] for p in record["points"]] == [p.delay for p in paper_analysis.cover.points]
+    assert record["gamma"] == paper_analysis.gamma
+    assert record["curvature"]["gamma"] == paper_analysis.cover.curvature
+    assert len(record["cells"]) == len(paper_analysis.cells)
+    assert "segments" in record["points"][1]["system"]  # a piecewise claim
+    # Structure and hashes are checked on loading (the ODE re-check of all five fixed delays
+    # takes minutes: benchmarks/bench_optimality.py times it).
+    certificate = load_certificate(path)
+    assert len(certificate.claims) == len(record["points"]) + 1

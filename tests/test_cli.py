@@ -55,6 +55,8 @@ def test_analyze_json_is_the_paper_analysis(capsys, paper_analysis):
     assert record["nominal_gain_m"] <= record["lower_gamma_m"] < record["upper_bound_m"]
     expected = record["upper_bound_m"] / record["lower_gamma_m"] - 1
     assert record["relative_accuracy"] == pytest.approx(expected)
+    assert record["nominal_gain_m"] <= record["class_lower_bound_m"] <= record["upper_bound_m"]
+    assert record["optimality_gap"] == pytest.approx(paper_analysis.optimality_gap)
     assert [m["label"] for m in record["multipliers"]] == list(paper_analysis.result.multipliers)
     for multiplier in record["multipliers"]:
         matrix = np.array(multiplier["matrix"])
@@ -215,6 +217,27 @@ def test_every_plain_scenario_field_is_an_option_with_its_unit(capsys):
     for unit in ("[s]", "[m]", "[deg]", "[1/s]", "[rad/(s m)]", "[m/s]", "N s^0.5"):
         assert unit in help_text
     assert "exit codes: 0 ok" in help_text
+
+
+def test_certificates_from_analyze(capsys, tmp_path, monkeypatch, paper_cover_analysis):
+    target = tmp_path / "cover.json"
+    monkeypatch.setattr(cli, "analyze", lambda scenario, *, starts: paper_cover_analysis)
+    code, out, err = run(capsys, "analyze", "--delay-model", "cover", "--certificate", str(target))
+    assert code == cli.EXIT_OK, err
+    assert f"certificate   written to {target}" in out
+    assert "optimality    no multiplier of this IQC class certifies less than" in out
+    code, out, _ = run(capsys, "verify", str(target))
+    assert code == cli.EXIT_OK and "verdict       holds" in out
+    code, _, err = run(capsys, "analyze", "--certificate", str(tmp_path / "no" / "x.json"))
+    assert code == cli.EXIT_FAILED and "does not exist" in err
+
+
+def test_the_time_shift_bound_writes_a_delay_cells_certificate(capsys, tmp_path, cached_analysis):
+    target = tmp_path / "shift.json"
+    code, out, err = run(capsys, "analyze", "--certificate", str(target))
+    assert code == cli.EXIT_OK, err
+    assert json.loads(target.read_text())["kind"] == "delay-cells"
+    assert f"certificate   written to {target}" in out
 
 
 # report and example --------------------------------------------------------------------------

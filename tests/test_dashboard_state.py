@@ -41,6 +41,8 @@ def test_first_results_arrive_and_are_consistent(state):
     summary = s.summary()
     assert re.fullmatch(r"\d+\.\d{3} m", summary["upper"])
     assert re.fullmatch(r"\d+\.\d{3} m", summary["lower"])
+    # The proven lower bound on what the IQC class can certify, with its distance to the bound.
+    assert re.fullmatch(r"\d+\.\d{3} m \(\d+\.\d{2} % below\)", summary["class_lower"])
     assert s.study.lower_bound <= s.analysis.gamma
     assert summary["consistent"]
     assert summary["runs"] == "100 of 100"
@@ -112,6 +114,7 @@ def test_an_unstable_case_is_a_message_not_a_traceback(state):
     assert "not robustly stable" in s.analysis_message
     assert "Traceback" not in s.analysis_message
     assert s.summary()["gap"] == "-"
+    assert s.summary()["class_lower"] == "-"  # no lower bound is claimed without a bound
 
 
 def test_a_formation_of_three_is_analysed_and_simulated(state):

@@ -16,7 +16,10 @@ def static_loop():
     """The actuator loop with one static scaling: the IQC class has a single parameter."""
     loop = actuator_delay_loop(bound=0.3, max_delay=0.0)
     return lf.UncertainSystem(
-        loop.A, loop.B[:, [0, 2]], loop.C[[0, 2]], loop.D[np.ix_([0, 2], [0, 2])],
+        loop.A,
+        loop.B[:, [0, 2]],
+        loop.C[[0, 2]],
+        loop.D[np.ix_([0, 2], [0, 2])],
         blocks=[lf.DynamicUncertainty(0.3, basis_order=0)],
     )
 
@@ -94,3 +97,25 @@ def test_formation_forwards_the_gap(paper_analysis):
     assert paper_analysis.optimality_gap == pytest.approx(
         1 - paper_analysis.class_lower_bound / paper_analysis.gamma
     )
+
+
+def test_nested_uncertainty_sets_give_monotone_bounds_on_the_paper_scenario(paper_analysis):
+    """Fewer vehicle uncertainty or a shorter delay range: never a larger bound."""
+    smaller_b = lf.analyze(lf.Scenario(bound=0.18))
+    shorter_delay = lf.analyze(lf.Scenario(max_delay=0.25))
+    for smaller in (smaller_b, shorter_delay):
+        assert smaller.status is lf.Status.BOUNDED, smaller.message
+        assert smaller.gamma <= paper_analysis.gamma
+        assert smaller.undelayed.optimality_gap <= 0.01
+    assert paper_analysis.undelayed.optimality_gap <= 0.01
+
+
+def test_the_default_basis_reaches_the_published_bound_of_the_fast_plant():
+    """LTVTools' LTI-uncertainty demo: published 1.2168 (pole -10); pole -1 alone gives 1.66."""
+    from lfexplorer.examples import FAST_PLANT_PUBLISHED_BOUND, fast_plant_benchmark
+
+    result = lf.worst_case_gain(fast_plant_benchmark(), 20.0, measure="energy")
+    assert result.status is lf.Status.BOUNDED, result.message
+    assert result.gamma <= 1.22
+    assert result.gamma <= 1.01 * FAST_PLANT_PUBLISHED_BOUND
+    assert any(b.basis_pole not in (None, -1.0) for b in result.system.blocks)

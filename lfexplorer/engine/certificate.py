@@ -8,7 +8,14 @@ versions that produced it). :func:`verify_certificate` rebuilds the extended sys
 file and integrates the Riccati equation with scipy's ODE solver, not with the Hamiltonian
 stepping that produced the bound, so the check shares no solver with the claim.
 
-Only time-invariant bounds (:class:`lfexplorer.UncertainSystem`) have certificates for now.
+A certificate holds one claim (``kind: "bound"``: a time-invariant
+:class:`lfexplorer.UncertainSystem`), or several that together prove a formation's
+time-shift bound (``kind: "delay-cells"``): one claim per fixed delay evaluated (a
+:class:`~lfexplorer.engine.PiecewiseSystem`, or the undelayed system at delay 0), one for the
+curvature bound kappa, and the cells; the verifier checks every claim and recomputes each
+cell's bound ``max(gamma(a), gamma(b)) + (b - a)^2 / 8 kappa``. That these numbers combine to
+a bound over the whole delay range is the mathematics of :mod:`lfexplorer.formation.cells`
+(exact time shifts and the chord inequality), which a file cannot check.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from ..extended import ExtendedSystem
 from ..riccati import feasibility_margin, solve_rde
 from ..system import UncertainSystem
 from ..uncertainty import DelayUncertainty, DynamicUncertainty
+from .piecewise import PiecewiseExtended, PiecewiseSystem, solve_piecewise
 
 FORMAT = "lfexplorer-certificate/1"
 #: Relative tolerance of the ODE re-check.
@@ -75,9 +83,16 @@ class Verification:
         return self.verdict is Verdict.HOLDS
 
 
-def system_hash(system: UncertainSystem) -> str:
-    """SHA-256 of the system's matrices (float64, C order, with shapes) and blocks."""
+def system_hash(system) -> str:
+    """SHA-256 of a system's matrices (float64, C order, with shapes) and blocks; for a
+    piecewise system also its durations and active flags."""
     digest = hashlib.sha256()
+    if isinstance(system, PiecewiseSystem):
+        for segment in system.segments:
+            digest.update(system_hash(segment).encode())
+        digest.update(np.ascontiguousarray(system.durations, dtype="<f8").tobytes())
+        digest.update(json.dumps([list(map(bool, row)) for row in system.active]).encode())
+        return digest.hexdigest()
     for name in "ABCD":
         matrix = np.ascontiguousarray(getattr(system, name), dtype="<f8")
         digest.update(f"{name}{matrix.shape}".encode())
@@ -86,58 +101,96 @@ def system_hash(system: UncertainSystem) -> str:
     return digest.hexdigest()
 
 
-def certificate_record(result) -> dict:
-    """The JSON-ready record of a :class:`lfexplorer.WorstCaseGainResult`."""
-    from .. import __version__
+def claim_record(system, multipliers: dict, gamma: float, horizon: float, measure: str) -> dict:
+    """One claim: the RDE of ``system`` with these multipliers exists on [0, T] at gamma.
 
+    Parameters
+    ----------
+    system : UncertainSystem or PiecewiseSystem
+    multipliers : dict of str to (m, m) ndarray
+    gamma, horizon : float
+        The level and T [s].
+    measure : {"terminal", "energy"}
+    """
+    if not math.isfinite(gamma):
+        raise ValueError(f"there is no bound to certify (gamma = {gamma})")
+    iqc = _extended(system, measure).iqc
+    return {
+        "gamma": float(gamma),
+        "horizon": float(horizon),
+        "measure": measure,
+        "system": _system_record(system),
+        "system_sha256": system_hash(system),
+        "iqc": {"labels": list(iqc.labels), "sizes": list(iqc.sizes)},
+        "multipliers": {label: np.asarray(X).tolist() for label, X in multipliers.items()},
+    }
+
+
+def certificate_record(result) -> dict:
+    """The JSON-ready record of a :class:`lfexplorer.WorstCaseGainResult` (kind "bound")."""
     system = getattr(result, "system", None)
     if system is None:
         raise ValueError(
             "this bound combines several claims (the time-shift delay model's fixed delays, "
-            "curvature and cells), which one certificate file cannot hold yet; analyse with "
-            "delay_model='cover' for a bound with a certificate"
+            "curvature and cells): write it with FormationAnalysis.save_certificate"
         )
     if not isinstance(system, UncertainSystem):
         raise ValueError(
-            "only bounds of a time-invariant UncertainSystem have a certificate file; this "
-            f"result's system is {type(system).__name__} (for a formation, use "
-            "delay_model='cover', whose bound is one time-invariant claim)"
+            "only bounds of a time-invariant UncertainSystem have a single-claim certificate; "
+            f"this result's system is {type(system).__name__}"
         )
     if not math.isfinite(result.gamma):
         raise ValueError(
             f"there is no bound to certify: status {result.status!s} ({result.message})"
         )
-    reduced = system.without_trivial_blocks()
-    iqc = ExtendedSystem.build(reduced, result.measure).iqc
-    return {
-        "format": FORMAT,
-        "claim": (
-            f"the worst-case gain is at most gamma = {result.gamma!r} over T = "
-            f"{result.horizon!r} s ({result.measure} measure): the Riccati equation of the "
-            "system with these IQC multipliers exists on [0, T] at that level"
-        ),
-        "gamma": float(result.gamma),
-        "horizon": float(result.horizon),
-        "measure": result.measure,
-        "system": {
-            "A": system.A.tolist(),
-            "B": system.B.tolist(),
-            "C": system.C.tolist(),
-            "D": system.D.tolist(),
-            "blocks": [_block_record(b) for b in system.blocks],
+    claim = claim_record(system, result.multipliers, result.gamma, result.horizon, result.measure)
+    return _envelope(
+        "bound",
+        f"the worst-case gain is at most gamma = {result.gamma!r} over T = {result.horizon!r} s "
+        f"({result.measure} measure): the Riccati equation of the system with these IQC "
+        "multipliers exists on [0, T] at that level",
+        claim,
+        class_lower_bound=_finite_or_none(result.class_lower_bound),
+    )
+
+
+def delay_cells_record(bound: float, points, curvature: dict, cells, max_delay: float) -> dict:
+    """The record of a time-shift bound (kind "delay-cells").
+
+    Parameters
+    ----------
+    bound : float
+        The claimed bound over every delay in ``[0, max_delay]``.
+    points : sequence of (float, dict)
+        ``(delay, claim)`` for every fixed delay evaluated (see :func:`claim_record`).
+    curvature : dict
+        The claim of the curvature bound kappa (its gamma).
+    cells : sequence of (float, float)
+        The cells' delay intervals.
+    max_delay : float
+    """
+    return _envelope(
+        "delay-cells",
+        f"for every link delay in [0, {max_delay!r}] s the worst-case deviation is at most "
+        f"{bound!r}: each fixed delay's claim holds, the curvature claim bounds kappa, and "
+        "every cell [a, b] is bounded by max(gamma(a), gamma(b)) + (b - a)^2 / 8 kappa",
+        {
+            "gamma": float(bound),
+            "max_delay": float(max_delay),
+            "points": [{"delay": float(delay), **claim} for delay, claim in points],
+            "curvature": curvature,
+            "cells": [[float(low), float(high)] for low, high in cells],
         },
-        "system_sha256": system_hash(system),
-        "iqc": {"labels": list(iqc.labels), "sizes": list(iqc.sizes)},
-        "multipliers": {label: np.asarray(X).tolist() for label, X in result.multipliers.items()},
-        "class_lower_bound": _finite_or_none(result.class_lower_bound),
-        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "versions": {
-            "lfexplorer": __version__,
-            "numpy": np.__version__,
-            "scipy": scipy.__version__,
-            "python": platform.python_version(),
-        },
-    }
+    )
+
+
+def save_record(record: dict, path) -> Path:
+    """Write a certificate record as JSON; returns the path."""
+    path = Path(path)
+    if not path.parent.resolve().is_dir():
+        raise FileNotFoundError(f"path's folder {str(path.parent)!r} does not exist")
+    path.write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
+    return path
 
 
 def save_certificate(result, path) -> Path:
@@ -146,26 +199,37 @@ def save_certificate(result, path) -> Path:
     Raises
     ------
     ValueError
-        For a result without a finite bound, or of a piecewise system.
+        For a result without a finite bound, of a piecewise system, or combined of several
+        claims.
     """
-    record = certificate_record(result)
-    path = Path(path)
-    if path.parent and not path.parent.exists():
-        raise FileNotFoundError(f"path's folder {str(path.parent)!r} does not exist")
-    path.write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
-    return path
+    return save_record(certificate_record(result), path)
 
 
 @dataclass(frozen=True)
-class Certificate:
-    """A parsed certificate file."""
+class Claim:
+    """One parsed claim: the system, the level, the multipliers."""
 
-    system: UncertainSystem
+    system: object
     gamma: float
     horizon: float
     measure: str
     multipliers: dict
+    where: str
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """A parsed certificate file: its claims (and, for "delay-cells", the cells)."""
+
+    kind: str
+    gamma: float
+    claims: tuple
     record: dict
+
+    @property
+    def system(self):
+        """The system of a single-claim certificate."""
+        return self.claims[0].system
 
 
 def load_certificate(path) -> Certificate:
@@ -186,45 +250,40 @@ def load_certificate(path) -> Certificate:
     if not isinstance(record, dict) or record.get("format") != FORMAT:
         found = record.get("format") if isinstance(record, dict) else type(record).__name__
         raise CertificateError(f"format must be {FORMAT!r}; got {found!r}")
+    kind = record.get("kind", "bound")
+    if kind == "bound":
+        claim = _load_claim(record, "")
+        return Certificate(kind, claim.gamma, (claim,), record)
+    if kind != "delay-cells":
+        raise CertificateError(f"kind must be 'bound' or 'delay-cells'; got {kind!r}")
     gamma = _number(record, "gamma", positive=True)
-    horizon = _number(record, "horizon", positive=True)
-    measure = record.get("measure")
-    if measure not in ("terminal", "energy"):
-        raise CertificateError(f"measure must be 'terminal' or 'energy'; got {measure!r}")
-    data = record.get("system")
-    if not isinstance(data, dict):
-        raise CertificateError("system must be an object with A, B, C, D and blocks")
-    try:
-        matrices = {name: np.array(data[name], dtype=float) for name in "ABCD"}
-        blocks = [_block(b, k) for k, b in enumerate(data.get("blocks", []))]
-        system = UncertainSystem(**matrices, blocks=blocks)
-    except KeyError as missing:
-        raise CertificateError(f"system.{missing.args[0]} is missing") from None
-    except (TypeError, ValueError) as error:
-        raise CertificateError(f"system is malformed: {error}") from None
-    if record.get("system_sha256") != system_hash(system):
-        raise CertificateError(
-            "system_sha256 does not match the system's matrices and blocks: the file was "
-            "edited after it was written"
-        )
-    multipliers = record.get("multipliers")
-    if not isinstance(multipliers, dict):
-        raise CertificateError("multipliers must be an object of label to matrix")
-    try:
-        multipliers = {k: np.array(v, dtype=float) for k, v in multipliers.items()}
-    except (TypeError, ValueError) as error:
-        raise CertificateError(f"multipliers are malformed: {error}") from None
-    return Certificate(system, gamma, horizon, measure, multipliers, record)
+    _number(record, "max_delay", positive=True)
+    points = record.get("points")
+    if not isinstance(points, list) or not points:
+        raise CertificateError("points must be a non-empty list of claims")
+    claims = [_load_claim(point, f"points[{k}].") for k, point in enumerate(points)]
+    for k, point in enumerate(points):
+        _number(point, "delay", positive=False, where=f"points[{k}].")
+    if not isinstance(record.get("curvature"), dict):
+        raise CertificateError("curvature must be a claim (an object)")
+    claims.append(_load_claim(record["curvature"], "curvature."))
+    cells = record.get("cells")
+    if not isinstance(cells, list) or not all(
+        isinstance(c, list) and len(c) == 2 and all(_is_number(x) for x in c) for c in cells
+    ):
+        raise CertificateError("cells must be a list of [low, high] delay pairs")
+    return Certificate(kind, gamma, tuple(claims), record)
 
 
-def verify_certificate(certificate, *, system: UncertainSystem | None = None) -> Verification:
+def verify_certificate(certificate, *, system=None) -> Verification:
     """Re-check a certificate with scipy's ODE solver.
 
     Parameters
     ----------
     certificate : str, Path or Certificate
     system : UncertainSystem, optional
-        The system the caller means: a certificate for any other system is REFUSED.
+        The system the caller means (single-claim certificates): a certificate for any other
+        system is REFUSED.
 
     Returns
     -------
@@ -238,69 +297,217 @@ def verify_certificate(certificate, *, system: UncertainSystem | None = None) ->
     if not isinstance(certificate, Certificate):
         certificate = load_certificate(certificate)
     gamma = certificate.gamma
-    if system is not None and system_hash(system) != system_hash(certificate.system):
+    if system is not None and (
+        certificate.kind != "bound" or system_hash(system) != system_hash(certificate.system)
+    ):
         return Verification(
             Verdict.REFUSED,
             "this certificate is for another system (its matrices or blocks differ from the "
-            f"system given: hash {certificate.record['system_sha256'][:12]}... against "
+            f"system given: hash {system_hash(certificate.system)[:12]}... against "
             f"{system_hash(system)[:12]}...)",
             gamma,
         )
-    reduced = certificate.system.without_trivial_blocks()
-    extended = ExtendedSystem.build(reduced, certificate.measure)
+    margins = []
+    for claim in certificate.claims:
+        failure, margin = _verify_claim(claim)
+        if failure is not None:
+            return Verification(Verdict.FAILS, failure, gamma, margin)
+        margins.append(margin)
+    if certificate.kind == "bound":
+        claim = certificate.claims[0]
+        return Verification(
+            Verdict.HOLDS,
+            f"the claim holds: the Riccati equation exists on [0, {claim.horizon:g}] s at "
+            f"gamma = {gamma:.6g} (scipy ODE solver, rtol {VERIFY_RTOL:g}), so the worst-case "
+            f"gain ({claim.measure}) is at most {gamma:.6g}",
+            gamma,
+            margins[0],
+        )
+    failure = _check_cells(certificate)
+    if failure is not None:
+        return Verification(Verdict.FAILS, failure, gamma, min(margins))
+    return Verification(
+        Verdict.HOLDS,
+        f"the claim holds: all {len(certificate.claims) - 1} fixed-delay claims and the "
+        f"curvature claim hold (scipy ODE solver, rtol {VERIFY_RTOL:g}) and the "
+        f"{len(certificate.record['cells'])} cells cover [0, "
+        f"{certificate.record['max_delay']:g}] s with bounds of at most {gamma:.6g}",
+        gamma,
+        min(margins),
+    )
+
+
+def _check_cells(certificate: Certificate) -> str | None:
+    """Why the cells do not prove the bound (None if they do)."""
+    record = certificate.record
+    at = {
+        point["delay"]: claim.gamma
+        for point, claim in zip(record["points"], certificate.claims[:-1], strict=True)
+    }
+    kappa = certificate.claims[-1].gamma
+    cells = sorted(record["cells"])
+    if not cells or cells[0][0] != 0.0 or cells[-1][1] < record["max_delay"]:
+        return f"the cells do not cover [0, {record['max_delay']:g}] s"
+    for (low, high), following in zip(cells, [*cells[1:], None], strict=True):
+        if following is not None and following[0] != high:
+            return f"the cells leave a gap or overlap after {high:g} s"
+        if low not in at or high not in at:
+            return f"cell [{low:g}, {high:g}] s has no claim at one of its ends"
+        bound = max(at[low], at[high]) + (high - low) ** 2 / 8.0 * kappa
+        if bound > certificate.gamma * (1 + 1e-12):
+            return (
+                f"cell [{low:g}, {high:g}] s is bounded by {bound:.6g} only, more than the "
+                f"claimed {certificate.gamma:.6g}"
+            )
+    return None
+
+
+def _verify_claim(claim: Claim) -> tuple[str | None, float]:
+    """``(why it fails or None, the ODE solve's margin)``."""
+    extended = _extended(claim.system.without_trivial_blocks(), claim.measure)
     iqc = extended.iqc
-    if set(certificate.multipliers) != set(iqc.labels):
+    where = claim.where
+    if set(claim.multipliers) != set(iqc.labels):
         raise CertificateError(
-            f"multipliers must have the labels {sorted(iqc.labels)} of this system's IQC "
-            f"class; got {sorted(certificate.multipliers)}"
+            f"{where}multipliers must have the labels {sorted(iqc.labels)} of this system's "
+            f"IQC class; got {sorted(claim.multipliers)}"
         )
     matrices = []
     for label, size in zip(iqc.labels, iqc.sizes, strict=True):
-        X = certificate.multipliers[label]
+        X = claim.multipliers[label]
         if X.shape != (size, size) or not np.all(np.isfinite(X)):
             raise CertificateError(
-                f"multipliers[{label!r}] must be a finite {size}x{size} matrix; got shape "
-                f"{X.shape}"
+                f"{where}multipliers[{label!r}] must be a finite {size}x{size} matrix; got "
+                f"shape {X.shape}"
             )
         if not np.allclose(X, X.T, rtol=1e-12, atol=0.0):
-            return Verification(
-                Verdict.FAILS, f"multipliers[{label!r}] is not symmetric: no valid IQC", gamma
-            )
+            return f"{where}multipliers[{label!r}] is not symmetric: no valid IQC", math.nan
         values = np.linalg.eigvalsh(X)
         if values[0] < -PSD_TOLERANCE * max(float(np.abs(values).max()), 1e-300):
-            return Verification(
-                Verdict.FAILS,
-                f"multipliers[{label!r}] is not positive semidefinite (smallest eigenvalue "
-                f"{values[0]:.3g}): it is not a valid IQC multiplier",
-                gamma,
+            return (
+                f"{where}multipliers[{label!r}] is not positive semidefinite (smallest "
+                f"eigenvalue {values[0]:.3g}): it is not a valid IQC multiplier",
+                math.nan,
             )
         matrices.append(X)
     M = iqc.multiplier(matrices)
+    gamma = claim.gamma
+    if isinstance(extended, PiecewiseExtended):
+        solution = solve_piecewise(extended, M, gamma, method="ode")
+        if solution is None:
+            return f"{where}R is not negative definite at gamma = {gamma:.6g}", math.nan
+        if solution.exists:
+            return None, 1.0
+        return (
+            f"the claim does not hold: {where}the piecewise Riccati equation escapes (segment "
+            f"{solution.segment}) at gamma = {gamma:.6g} with these multipliers (scipy ODE "
+            "solver)",
+            -1.0,
+        )
     data = extended.riccati_data(M, gamma)
     if data is None:
-        return Verification(
-            Verdict.FAILS,
-            f"R is not negative definite at gamma = {gamma:.6g}: the claim does not hold",
-            gamma,
+        return (
+            f"{where}R is not negative definite at gamma = {gamma:.6g}: the claim does not hold",
+            math.nan,
         )
-    solution = solve_rde(data, certificate.horizon, method="ode", rtol=VERIFY_RTOL)
-    margin = feasibility_margin(solution, certificate.horizon, data.scale)
+    solution = solve_rde(data, claim.horizon, method="ode", rtol=VERIFY_RTOL)
+    margin = feasibility_margin(solution, claim.horizon, data.scale)
     if margin > 0:
-        return Verification(
-            Verdict.HOLDS,
-            f"the claim holds: the Riccati equation exists on [0, {certificate.horizon:g}] s "
-            f"at gamma = {gamma:.6g} (scipy ODE solver, rtol {VERIFY_RTOL:g}), so the "
-            f"worst-case gain ({certificate.measure}) is at most {gamma:.6g}",
-            gamma,
-            margin,
-        )
-    return Verification(
-        Verdict.FAILS,
-        f"the claim does not hold: the Riccati equation escapes before t = 0 at gamma = "
+        return None, margin
+    return (
+        f"the claim does not hold: {where}the Riccati equation escapes before t = 0 at gamma = "
         f"{gamma:.6g} with these multipliers (scipy ODE solver)",
-        gamma,
         margin,
     )
+
+
+def _extended(system, measure: str):
+    if isinstance(system, PiecewiseSystem):
+        return PiecewiseExtended.build(system.without_trivial_blocks(), measure)
+    return ExtendedSystem.build(system.without_trivial_blocks(), measure)
+
+
+def _envelope(kind: str, claim: str, body: dict, **extra) -> dict:
+    from .. import __version__
+
+    return {
+        "format": FORMAT,
+        "kind": kind,
+        "claim": claim,
+        **body,
+        **extra,
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "versions": {
+            "lfexplorer": __version__,
+            "numpy": np.__version__,
+            "scipy": scipy.__version__,
+            "python": platform.python_version(),
+        },
+    }
+
+
+def _system_record(system) -> dict:
+    if isinstance(system, PiecewiseSystem):
+        return {
+            "segments": [_system_record(segment) for segment in system.segments],
+            "durations": [float(d) for d in system.durations],
+            "active": [[bool(flag) for flag in row] for row in system.active],
+        }
+    return {
+        "A": system.A.tolist(),
+        "B": system.B.tolist(),
+        "C": system.C.tolist(),
+        "D": system.D.tolist(),
+        "blocks": [_block_record(b) for b in system.blocks],
+    }
+
+
+def _load_system(data, where: str):
+    if not isinstance(data, dict):
+        raise CertificateError(f"{where}system must be an object")
+    if "segments" in data:
+        try:
+            segments = [
+                _load_system(segment, f"{where}segments[{k}].")
+                for k, segment in enumerate(data["segments"])
+            ]
+            return PiecewiseSystem(segments, data["durations"], data.get("active"))
+        except KeyError as missing:
+            raise CertificateError(f"{where}system.{missing.args[0]} is missing") from None
+        except (TypeError, ValueError) as error:
+            raise CertificateError(f"{where}system is malformed: {error}") from None
+    try:
+        matrices = {name: np.array(data[name], dtype=float) for name in "ABCD"}
+        blocks = [_block(b, k, where) for k, b in enumerate(data.get("blocks", []))]
+        return UncertainSystem(**matrices, blocks=blocks)
+    except KeyError as missing:
+        raise CertificateError(f"{where}system.{missing.args[0]} is missing") from None
+    except (TypeError, ValueError) as error:
+        raise CertificateError(f"{where}system is malformed: {error}") from None
+
+
+def _load_claim(record: dict, where: str) -> Claim:
+    gamma = _number(record, "gamma", positive=True, where=where)
+    horizon = _number(record, "horizon", positive=True, where=where)
+    measure = record.get("measure")
+    if measure not in ("terminal", "energy"):
+        raise CertificateError(f"{where}measure must be 'terminal' or 'energy'; got {measure!r}")
+    if "system" not in record:
+        raise CertificateError(f"{where}system is missing")
+    system = _load_system(record["system"], where)
+    if record.get("system_sha256") != system_hash(system):
+        raise CertificateError(
+            f"{where}system_sha256 does not match the system's matrices and blocks: the file "
+            "was edited after it was written"
+        )
+    multipliers = record.get("multipliers")
+    if not isinstance(multipliers, dict):
+        raise CertificateError(f"{where}multipliers must be an object of label to matrix")
+    try:
+        multipliers = {k: np.array(v, dtype=float) for k, v in multipliers.items()}
+    except (TypeError, ValueError) as error:
+        raise CertificateError(f"{where}multipliers are malformed: {error}") from None
+    return Claim(system, gamma, horizon, measure, multipliers, where)
 
 
 def _block_record(block) -> dict:
@@ -324,23 +531,29 @@ def _block_record(block) -> dict:
     }
 
 
-def _block(record, index: int):
+def _block(record, index: int, where: str = ""):
     if not isinstance(record, dict) or record.get("type") not in ("dynamic", "delay"):
-        raise CertificateError(f"system.blocks[{index}] must have type 'dynamic' or 'delay'")
+        raise CertificateError(f"{where}system.blocks[{index}] must have type 'dynamic' or 'delay'")
     fields = {k: v for k, v in record.items() if k != "type"}
     kind = DynamicUncertainty if record["type"] == "dynamic" else DelayUncertainty
     try:
         return kind(**fields)
     except (TypeError, ValueError) as error:
-        raise CertificateError(f"system.blocks[{index}] is malformed: {error}") from None
+        raise CertificateError(f"{where}system.blocks[{index}] is malformed: {error}") from None
 
 
-def _number(record: dict, name: str, *, positive: bool) -> float:
+def _is_number(value) -> bool:
+    return not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
+
+
+def _number(record: dict, name: str, *, positive: bool, where: str = "") -> float:
     value = record.get(name)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise CertificateError(f"{name} must be a finite number; got {value!r}")
+    if not _is_number(value):
+        raise CertificateError(f"{where}{name} must be a finite number; got {value!r}")
     if positive and value <= 0:
-        raise CertificateError(f"{name} must be > 0; got {value!r}")
+        raise CertificateError(f"{where}{name} must be > 0; got {value!r}")
+    if not positive and value < 0:
+        raise CertificateError(f"{where}{name} must be >= 0; got {value!r}")
     return float(value)
 
 

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validation import real_in_range
-from ..uncertainty import DEFAULT_BASIS_POLE
 from ..extended import check_measure as check_extended_measure
+from ..uncertainty import DEFAULT_BASIS_POLE
 from .piecewise import (
     PiecewiseExtended,
     PiecewiseSystem,

@@ -31,6 +31,8 @@ from .shift import ShiftedFormation
 CURVATURE_TOLERANCE = 1e-2
 #: Optimizer budget of the curvature bound.
 CURVATURE_EVALUATIONS = 120
+#: Optimality gap asked of the curvature bound.
+CURVATURE_OPTIMALITY = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,6 +96,9 @@ def shifted_bound(
         max_evaluations=CURVATURE_EVALUATIONS,
         disturbance=False,
         balance=bool(options.get("balance", False)),
+        # Any valid bound serves (a looser one only splits the cells a little more): no
+        # certification phase.
+        optimality=CURVATURE_OPTIMALITY,
     )
     undelayed, curvature = worst_case_gains(
         [
