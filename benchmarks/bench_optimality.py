@@ -1,6 +1,6 @@
 """Benchmark: the multiplier optimizer's proven optimality gap, its cost, and steady answers.
 
-Run: ``python benchmarks/bench_optimality.py [--skip-cover] [--skip-sweep]``.
+Run: ``python benchmarks/bench_optimality.py [--skip-cover] [--skip-sweep] [--verify]``.
 
 Prints, on this machine:
 
@@ -11,6 +11,7 @@ Prints, on this machine:
   the formation's class lower bound, solves and wall time;
 * with the delay cover IQC (``delay_model="cover"``): bound, gap, solves, time;
 * the b sweep 0.18 ... 0.22 with the time shift: monotone?
+* with ``--verify``: the time the ODE re-check of the paper bound's certificate takes.
 
 Every figure is the analysis's own (``class_lower_bound``, ``optimality_gap``,
 ``riccati_solves``); times are wall times of the calls.
@@ -21,11 +22,14 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 import lfexplorer as lf
+from lfexplorer.engine.certificate import verify_certificate
 from lfexplorer.examples import FAST_PLANT_PUBLISHED_BOUND, fast_plant_benchmark
 
 
@@ -61,7 +65,7 @@ def fast_plant():
             print(f"  target <= 1.22: {verdict(result.gamma <= 1.22)}")
 
 
-def paper_shift():
+def paper_shift(verify: bool):
     analysis, elapsed = timed(lf.analyze, lf.paper_scenario())
     undelayed_gap = 100 * analysis.undelayed.optimality_gap
     print(
@@ -75,6 +79,14 @@ def paper_shift():
         f"{100 * analysis.optimality_gap:.2f} %, against the exact nominal deviation at the "
         "worst delay)"
     )
+    if verify:
+        with tempfile.TemporaryDirectory() as folder:
+            path = analysis.save_certificate(Path(folder) / "paper.json")
+            verification, seconds = timed(verify_certificate, path)
+        print(
+            f"  certificate ({path.stat().st_size // 1024} kB, kind delay-cells): "
+            f"{verification.verdict.value} after {seconds:.0f} s of ODE re-checks"
+        )
 
 
 def paper_cover():
@@ -102,12 +114,13 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--skip-cover", action="store_true")
     parser.add_argument("--skip-sweep", action="store_true")
+    parser.add_argument("--verify", action="store_true", help="re-check the paper certificate")
     args = parser.parse_args()
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     )
     fast_plant()
-    paper_shift()
+    paper_shift(args.verify)
     if not args.skip_cover:
         paper_cover()
     if not args.skip_sweep:

@@ -183,8 +183,7 @@ def _combined(shifted, undelayed, curvature, cover: DelayCover, elapsed) -> Wors
         gap = max(0.0, 1.0 - class_lower / cover.bound)
         message += (
             f"; proven: no multiplier of this IQC class can certify less than "
-            f"{class_lower:.6g} m ({100 * gap:.2f} % below the bound; the undelayed loop's "
-            f"multipliers are within {100 * undelayed.optimality_gap:.2f} % of its class optimum)"
+            f"{class_lower:.6g} m over the delays ({100 * gap:.2f} % below the bound)"
         )
     multipliers = undelayed.multipliers
     if cover.multipliers is not None and critical > 0:
