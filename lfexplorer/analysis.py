@@ -10,7 +10,10 @@ Inner loop: for fixed multipliers M, a bisection on gamma over "the RDE has no e
 [0, T]" (:mod:`lfexplorer.riccati`). Outer loop: the multiplier parameters. The default uses
 that gamma*^2 is convex in the multiplier entries and that every escape yields a cut
 (:mod:`lfexplorer._cutting_plane`): a robustly stabilizing start from a largest-margin LP, a
-scan of scales, then a trust-region level method with one Riccati solve per multiplier.
+scan of scales, then a trust-region level method with one Riccati solve per multiplier. The
+cut model's minimum over the whole class is a proven lower bound on the best bound the class
+can certify (``class_lower_bound``); while the gap to it exceeds ``optimality``, a level method
+with exact evaluations goes on (``_Outer._certify``).
 scipy's derivative-free optimizers run on the coordinates of :mod:`lfexplorer._parameters`.
 """
 
