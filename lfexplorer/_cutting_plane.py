@@ -262,7 +262,7 @@ class TrustRegionCuttingPlane:
                 break
         return raw.project_psd(p)
 
-    def class_minimum(self, floor: float) -> tuple[float, np.ndarray | None]:
+    def class_minimum(self, floor: float) -> float:
         """A proven lower bound on ``min f`` over the whole IQC class: the cut model's minimum.
 
         Every cut minorizes f, every domain cut is necessary for f < inf, and the polyhedron
@@ -271,12 +271,11 @@ class TrustRegionCuttingPlane:
         lower bound of f everywhere (the nominal gain squared); the LP's t is kept above it,
         which also keeps the LP bounded.
 
-        Returns ``(value, p)``: the bound (``floor`` when the model says nothing better, nan
-        if the LP failed) and the model's minimizer, projected onto X >= 0.
+        Returns the bound: ``floor`` when the model says nothing better, nan if the LP failed.
         """
         raw = self.raw
         if not any(cut.c > 0 for cut in self.cuts):
-            return floor, None
+            return floor
         if self._global_lp is None:
             self._global_lp = _IncrementalLP(raw.dimension)
         lp = self._global_lp
@@ -291,12 +290,12 @@ class TrustRegionCuttingPlane:
             lp.sync_psd(self.psd_cuts)
             x = lp.solve()
             if x is None:
-                return math.nan, None
+                return math.nan
             if not self._add_psd_cuts(x[:-1]):
                 break
         # The LP is solved to HiGHS's tolerances (1e-7, relative): a margin covers them.
         value = float(x[-1]) * (1.0 - LOWER_BOUND_MARGIN)
-        return max(floor, value), raw.project_psd(x[:-1])
+        return max(floor, value)
 
 
 def feasibility_point(raw: RawCoordinates, cuts: list[Cut], scales=None, *, box: float = 10.0):

@@ -623,9 +623,8 @@ def _workers(starts: int, n_jobs) -> int:
 def _one_start(system, horizon, options, index: int) -> WorstCaseGainResult:
     resolved = _resolved_basis(system, index)
     # Starts in another IQC class need no other cut resolution to take another path.
-    substeps = CUT_SUBSTEPS[index]
-    if index > 0 and resolved.blocks != _resolved_basis(system, 0).blocks:
-        substeps = CUT_SUBSTEPS[0]
+    other_class = index > 0 and resolved.blocks != _resolved_basis(system, 0).blocks
+    substeps = CUT_SUBSTEPS[0] if other_class else CUT_SUBSTEPS[index]
     # Small dense matrices: one BLAS thread is several times faster than two here.
     with threadpool_limits(limits=1, user_api="blas"):
         return _worst_case_gain(resolved, horizon, cut_substeps=substeps, **options)
@@ -1090,7 +1089,7 @@ class _Outer:
 
     def lower_bound(self) -> float:
         """Refresh and return the proven lower bound on the class optimum gamma (not squared)."""
-        value, _ = self.model.class_minimum(self.search.nominal**2)
+        value = self.model.class_minimum(self.search.nominal**2)
         if math.isfinite(value) and value > self.class_lower**2:
             self.class_lower = math.sqrt(value)
         return self.class_lower
