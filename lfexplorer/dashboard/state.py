@@ -18,25 +18,15 @@ from concurrent.futures import ThreadPoolExecutor
 import param
 
 from ..analysis import Status
+from ..fields import FIELDS, FORMATION_CHOICES, FORMATION_FIELDS
 from ..montecarlo import monte_carlo
 from ..scenario import Scenario, analyze, paper_scenario
 
-#: Scenario fields the dashboard exposes, with (low, high) ranges and units.
+#: Scenario fields the dashboard exposes: ((low, high), unit, label) by name.
 SCENARIO_RANGES = {
-    "bound": ((0.0, 0.6), "", "uncertainty bound b"),
-    "max_delay": ((0.0, 1.5), "s", "delay margin tau_max"),
-    "horizon": ((2.0, 40.0), "s", "horizon T"),
-    "k_v": ((0.05, 2.0), "1/s", "speed gain K_v"),
-    "k_omega": ((0.05, 2.0), "rad/(s m)", "turn gain K_omega"),
-    "separation": ((0.5, 10.0), "m", "separation d_ref"),
-    "bearing_deg": ((-80.0, 80.0), "deg", "bearing phi_ref"),
+    name: ((field.low, field.high), field.unit, field.text) for name, field in FIELDS.items()
 }
 
-
-#: Formation choices the dashboard exposes beside the numbers: vehicle count and topology.
-#: The count stops at 6: the analysis of a larger formation takes minutes (DESIGN.md, issue 7).
-FORMATION_CHOICES = {"vehicles": (2, 6), "topology": ("chain", "star")}
-FORMATION_FIELDS = tuple(FORMATION_CHOICES)
 
 #: Budget of a warm-started analysis; if it does not converge, a cold start follows.
 WARM_EVALUATIONS = 150

@@ -8,20 +8,13 @@ import math
 import panel as pn
 
 from .. import plots, report
+from ..fields import FIELDS
 from .state import FORMATION_FIELDS, SCENARIO_RANGES, DashboardState
 
 pn.extension(notifications=False)
 
 #: Slider steps of the scenario parameters.
-STEPS = {
-    "bound": 0.01,
-    "max_delay": 0.05,
-    "horizon": 1.0,
-    "k_v": 0.05,
-    "k_omega": 0.05,
-    "separation": 0.1,
-    "bearing_deg": 1.0,
-}
+STEPS = {name: field.step for name, field in FIELDS.items()}
 
 
 def _label(name: str) -> str:
