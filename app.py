@@ -1,5 +1,10 @@
-"""``panel serve app.py``: the lfexplorer dashboard on the paper's scenario."""
+"""``panel serve app.py --warm``: the lfexplorer dashboard on the paper's scenario.
 
-from lfexplorer.dashboard import app
+``--warm`` runs this file once when the server starts: the paper's bound and study are then
+computed (or read from the cache) before the first page opens.
+"""
 
-app().servable(title="lfexplorer")
+from lfexplorer.dashboard import serve_page, warm_up
+
+warm_up()
+serve_page().servable(title="lfexplorer")

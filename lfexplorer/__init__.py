@@ -6,12 +6,14 @@ plotting.
 """
 
 from .analysis import Status, WorstCaseGainResult, nominal_gain, worst_case_gain
+from .cache import ResultCache  # noqa: I001 (after .scenario, which it uses)
 from .engine import PiecewiseSystem
 from .formations import StringStabilityReport, string_stability
 from .iqc import IQC, block_iqc, delay_cover
 from .montecarlo import MonteCarloResult, RunSamples, monte_carlo
 from .riccati import RiccatiData, RiccatiSolution, solve_rde
 from .scenario import FormationAnalysis, Scenario, analyze, paper_scenario
+from .sweep import SweepResult, sweep
 from .system import UncertainSystem
 from .uav.member_search import MemberSearch, search_members
 from .uncertainty import DelayUncertainty, DynamicUncertainty
@@ -24,7 +26,9 @@ __all__ = [
     "MemberSearch",
     "MonteCarloResult",
     "PiecewiseSystem",
+    "ResultCache",
     "RunSamples",
+    "SweepResult",
     "FormationAnalysis",
     "Scenario",
     "analyze",
@@ -45,6 +49,7 @@ __all__ = [
     "solve_rde",
     "search_members",
     "string_stability",
+    "sweep",
     "StringStabilityReport",
     "worst_case_gain",
 ]

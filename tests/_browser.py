@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import re
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 CHROMIUM = "/usr/bin/chromium"
 
@@ -35,3 +41,87 @@ def open_offline(browser, path, *, console_errors: bool = False):
     page.goto(path.as_uri())
     page.locator("canvas").first.wait_for(timeout=60_000)
     return page, requests, errors
+
+
+ROOT = Path(__file__).resolve().parents[1]
+UPPER = re.compile(r"Upper bound \(guaranteed\)\s*([0-9.]+) m")
+HOLDS = re.compile(r"the bound holds for\s*(b = [^\n]*)")
+RUNS = re.compile(r"runs\s*(\d+) of (\d+)")
+IQC_STATE = re.compile(r"IQC analysis\s*(\w+)")
+MC_STATE = re.compile(r"Monte-Carlo\s*(\w+),")
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def start_server(cache_dir, *, timeout: float = 90.0):
+    """``panel serve app.py --warm`` with its own cache folder; returns (process, url)."""
+    port = free_port()
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "panel",
+            "serve",
+            str(ROOT / "app.py"),
+            "--warm",
+            "--port",
+            str(port),
+            "--address",
+            "127.0.0.1",
+            "--allow-websocket-origin",
+            f"127.0.0.1:{port}",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "LFEXPLORER_CACHE": str(cache_dir)},
+    )
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            return process, f"http://127.0.0.1:{port}/app"
+        except OSError:
+            time.sleep(0.2)
+    process.kill()
+    raise RuntimeError("panel serve did not start: " + (process.stdout.read() or ""))
+
+
+def summary_text(page) -> str:
+    """The summary table's text (Panel renders Markdown in a shadow root; locators pierce it)."""
+    table = page.locator(".lf-summary table")
+    return table.first.inner_text() if table.count() else ""
+
+
+def watch_until(page, done, timeout: float, what: str, *, check=None, every: float = 0.1):
+    """Poll the summary until ``done(text)`` is truthy; ``check(text)`` asserts on each."""
+    deadline = time.monotonic() + timeout
+    text = ""
+    while time.monotonic() < deadline:
+        text = summary_text(page)
+        if check is not None:
+            check(text)
+        value = done(text)
+        if value:
+            return value
+        time.sleep(every)
+    raise AssertionError(f"timed out waiting for {what}; summary: {text!r}")
+
+
+def bound_for(text: str, needle: str):
+    """The bound shown if the summary says it holds for values containing ``needle``."""
+    upper, holds = UPPER.search(text), HOLDS.search(text)
+    if upper and holds and needle in holds.group(1):
+        return float(upper.group(1))
+    return None
+
+
+def finished(text: str) -> bool:
+    """Both the bound and the study of the values shown are finished."""
+    iqc, mc = IQC_STATE.search(text), MC_STATE.search(text)
+    return bool(iqc and mc and iqc.group(1) == "finished" and mc.group(1) == "finished")

@@ -2,25 +2,38 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 
-import lfexplorer.dashboard.state as state_module
-from lfexplorer.dashboard.state import DashboardState
+import lfexplorer.montecarlo as montecarlo_module
+from lfexplorer.cache import ResultCache
+from lfexplorer.dashboard.jobs import shared_board
+from lfexplorer.dashboard.state import DashboardState, dashboard_message
+from lfexplorer.scenario import paper_scenario
 
 FAST = {"horizon": 10.0, "runs": 100}
 
 
 @pytest.fixture
-def state():
+def cache(tmp_path):
+    return ResultCache(tmp_path / "cache")
+
+
+@pytest.fixture
+def state(cache):
     created = []
 
     def make(**options):
-        s = DashboardState(**{**FAST, **options})
+        options = {**FAST, **options}
+        options.setdefault("cache", cache)
+        options.setdefault("prefetch", False)
+        s = DashboardState(**options)
         created.append(s)
         return s
 
@@ -70,20 +83,25 @@ def test_a_newer_generation_is_never_overwritten_by_a_stale_one(state):
 
 def test_superseded_monte_carlo_is_cancelled(state, monkeypatch):
     finished = []
-    original = state_module.monte_carlo
+    original = montecarlo_module.monte_carlo
 
     def recording(*args, **kwargs):
         result = original(*args, **kwargs)
         finished.append(result)
         return result
 
-    monkeypatch.setattr(state_module, "monte_carlo", recording)
+    monkeypatch.setattr(montecarlo_module, "monte_carlo", recording)
     s = state(runs=2000)
     started = threading.Event()
     s.param.watch(lambda event: started.set(), ["mc_done"])
     assert started.wait(120)  # the first study is running
+    messages = []
+    s.param.watch(lambda event: messages.append(event.new), ["mc_message"])
     s.seed = 1  # supersede it
     assert s.wait(300)
+    # The superseded study's cancellation is never shown as the new one's status.
+    assert not any("cancelled" in m for m in messages), messages
+    assert s.mc_state == "finished"
     assert finished[0].partial and finished[0].status == "cancelled"
     assert finished[0].runs < 2000
     assert not finished[-1].partial and s.study is finished[-1]
@@ -128,3 +146,79 @@ def test_a_formation_of_three_is_analysed_and_simulated(state):
     assert s.generation == generation + 1  # a new formation is a new scenario
     s.topology = "chain"
     assert s.generation == generation + 1  # the same value again starts nothing
+
+
+def test_a_bare_state_computes_nothing_until_started(cache):
+    s = DashboardState(autostart=False, cache=cache, **FAST)
+    try:
+        time.sleep(0.5)
+        assert s.generation == 0 and s.analysis_state == "idle" and s.mc_state == "idle"
+        assert not any(cache.location.rglob("output.pkl"))
+    finally:
+        s.close()
+
+
+def test_a_larger_sets_bound_is_shown_at_once_then_the_exact_one(state, cache):
+    short = {"horizon": 4.0, "runs": 20}
+    larger = cache.analysis(
+        dataclasses.replace(paper_scenario(), horizon=4.0, bound=0.22, max_delay=0.5)
+    )
+    began = time.perf_counter()
+    s = state(bound=0.2, **short)
+    seen = threading.Event()
+    s.param.watch(lambda event: event.new is not None and seen.set(), ["provisional"])
+    assert seen.wait(30) or s.analysis is not None
+    if s.analysis is None or s.provisional is not None:
+        assert time.perf_counter() - began < 10.0  # generous: it is a file read
+        assert s.provisional.gamma == larger.gamma
+        assert "valid for bound = 0.2" in s.analysis_message
+        assert "valid, from a larger set" in s.summary()["upper"]
+    assert s.wait(240)
+    assert s.provisional is None and s.analysis.scenario.bound == 0.2
+    assert s.analysis_state == "finished" and "waited" in s.summary()["iqc_time"]
+    # Stored now: a second session (tab) shows it without computing.
+    other = state(bound=0.2, **short)
+    assert other.wait(60)
+    assert other.analysis.gamma == s.analysis.gamma
+    assert "(stored result)" in other.analysis_message
+
+
+def test_closing_a_session_stops_its_analysis(state, cache):
+    s = state(horizon=4.0, runs=20)
+    deadline = time.monotonic() + 30
+    while not s._held and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert s._held, "the analysis job did not start"
+    ((_, job),) = s._held
+    s.close()
+    assert job.done()
+    assert not shared_board(cache).running(s.scenario())
+
+
+def test_the_idle_state_analyses_the_neighbours(state, cache):
+    s = state(horizon=3.0, runs=20, prefetch=True)
+    assert s.wait(240)
+    neighbours = s.neighbours()
+    assert len(neighbours) == 14  # every field one step either way, within its range
+    assert neighbours[0].bound == 0.21 and neighbours[1].bound == 0.19
+    deadline = time.monotonic() + 60
+    while not cache.has_analysis(neighbours[0]) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert cache.has_analysis(neighbours[0])
+    s.bound = 0.21  # now one step up: stored, shown at once
+    assert s.wait(30)
+    assert "(stored result)" in s.analysis_message
+    name, values, bounds, current = s.trend
+    assert name == "bound" and 0.2 in values and 0.21 in values and current == 0.21
+
+
+def test_advice_names_what_the_dashboard_offers():
+    python = (
+        "worst-case gain <= 1.2 (stopped early), valid but maybe loose: the best bound of this "
+        "IQC class lies in [1, 1.2]: raise max_evaluations=, start from initial_multipliers= "
+        "of a nearby case"
+    )
+    shown = dashboard_message(python)
+    assert "max_evaluations=," not in shown and "initial_multipliers=" not in shown
+    assert "--max-evaluations" in shown and shown.startswith("worst-case gain <= 1.2")
+    assert dashboard_message("bounded") == "bounded"

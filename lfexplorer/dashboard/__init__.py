@@ -2,13 +2,14 @@
 browser. The state (:class:`DashboardState`, module ``state``) imports no Panel; the views
 (module ``views``) are thin and are imported only when asked for."""
 
+from .jobs import warm_up
 from .state import DashboardState
 
-__all__ = ["Dashboard", "DashboardState", "app", "report_html"]
+__all__ = ["Dashboard", "DashboardState", "app", "report_html", "serve_page", "warm_up"]
 
 
 def __getattr__(name):
-    if name in ("Dashboard", "app", "report_html"):
+    if name in ("Dashboard", "app", "report_html", "serve_page"):
         from . import views  # noqa: PLC0415 (Panel is imported only with the views)
 
         return getattr(views, name)

@@ -1,39 +1,67 @@
 """The dashboard's state: scenario parameters, run settings and results (no Panel import).
 
-A change of any scenario parameter (or of the run settings) starts a new *generation*: the
-IQC analysis and the Monte-Carlo study run in background threads, the previous generation's
-Monte-Carlo is cancelled between chunks, and a result is only stored if its generation is
-still the current one, so a stale result never overwrites a newer one. The analysis starts
-from the previous analysis's multipliers when the uncertainty structure is unchanged.
+A change of any scenario parameter (or of the run settings) starts a new *generation*:
+
+1. The bound. A stored analysis of these exact values (the shared
+   :class:`~lfexplorer.cache.ResultCache`) is shown at once. Otherwise the smallest stored
+   bound of a *containing* set (larger b or tau_max, :mod:`lfexplorer.formation.nested`) is
+   shown at once as ``provisional`` — a guarantee for the values shown, labelled with the set
+   it comes from — while the exact analysis runs in a child process
+   (:mod:`lfexplorer.dashboard.jobs`), which is stopped as soon as the values move on.
+2. The Monte-Carlo study runs in worker processes and shows its runs as chunks arrive; a
+   superseded study is cancelled between chunks and never shown.
+3. When both are done, the neighbours of the slider positions (one step either way) are
+   analysed in the background into the cache, so that the next step is answered at once.
+
+A result is only stored in the state if its generation is still the current one, so a stale
+result never overwrites a newer one.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
 import param
 
-from ..analysis import Status
+from ..background import JobCancelled, JobFailed
+from ..cache import ResultCache, canonical, shared_cache
 from ..fields import FIELDS, FORMATION_CHOICES, FORMATION_FIELDS
-from ..montecarlo import monte_carlo
-from ..scenario import Scenario, analyze, paper_scenario
+from ..scenario import Scenario, paper_scenario
+from .jobs import shared_board
 
 #: Scenario fields the dashboard exposes: ((low, high), unit, label) by name.
 SCENARIO_RANGES = {
     name: ((field.low, field.high), field.unit, field.text) for name, field in FIELDS.items()
 }
-
-
-#: Budget of a warm-started analysis; if it does not converge, a cold start follows.
-WARM_EVALUATIONS = 150
+#: Steps either side of the current value drawn in the bound-vs-parameter plot.
+TREND_STEPS = 10
+#: What the status fields can say.
+ANALYSIS_STATES = ("idle", "running", "finished", "failed")
+MC_STATES = ("idle", "running", "finished", "cancelled", "failed")
 
 
 def _defaults() -> Scenario:
     return paper_scenario()
+
+
+_ADVICE = re.compile(r"(: raise max_evaluations=.*|: start from initial_multipliers=.*)")
+
+
+def dashboard_message(message: str) -> str:
+    """An analysis message with its Python-only advice replaced by what the dashboard offers."""
+    if not _ADVICE.search(message):
+        return message
+    return _ADVICE.sub(
+        ". The dashboard runs the default analysis; for a larger optimizer budget run "
+        "'lfexplorer analyze' with --max-evaluations (or max_evaluations= in Python)",
+        message,
+        count=1,
+    )
 
 
 class DashboardState(param.Parameterized):
@@ -41,12 +69,18 @@ class DashboardState(param.Parameterized):
 
     Scenario parameters are bounded numbers, the vehicle count and the topology; ``runs`` and
     ``seed`` set the Monte-Carlo study.
-    Results: ``analysis`` (FormationAnalysis or None), ``study`` (MonteCarloResult, partial
-    while it runs, or None), ``mc_done``/``mc_total`` for the progress bar, and messages.
 
-    ``n_jobs`` (keyword) sets the Monte-Carlo worker processes (default 2). They are
-    processes, not threads, so that the study does not compete with the IQC analysis (a
-    thread of this process) for the GIL.
+    Results: ``analysis`` (the FormationAnalysis of the values shown, or None),
+    ``provisional`` (a NestedBound valid for the values shown while ``analysis`` is computed,
+    or None), ``study`` (MonteCarloResult, partial while it runs, or None),
+    ``mc_done``/``mc_total`` for the progress bar, ``analysis_state``/``mc_state`` (what is
+    happening, truthfully), ``waited_seconds`` (from the change to the exact bound) and
+    ``trend`` (stored bounds along the parameter moved last).
+
+    Keywords: ``n_jobs`` (Monte-Carlo worker processes, default 2), ``cache`` (a
+    ResultCache; default the shared one), ``autostart`` (start at once; False: call
+    :meth:`start`, as the server does when a browser has loaded the page), ``prefetch``
+    (analyse the neighbours when idle).
     """
 
     bound = param.Number(0.2, bounds=SCENARIO_RANGES["bound"][0], inclusive_bounds=(True, False))
@@ -61,164 +95,348 @@ class DashboardState(param.Parameterized):
     runs = param.Integer(1000, bounds=(10, 20000))
     seed = param.Integer(0, bounds=(0, 2**31 - 1))
 
-    analysis = param.Parameter(None, doc="FormationAnalysis of the current scenario")
+    analysis = param.Parameter(None, doc="FormationAnalysis of the current values")
+    provisional = param.Parameter(None, doc="NestedBound valid for the current values")
     study = param.Parameter(None, doc="MonteCarloResult (partial while running)")
     mc_done = param.Integer(0)
     mc_total = param.Integer(1)
+    analysis_state = param.Selector(default="idle", objects=list(ANALYSIS_STATES))
+    mc_state = param.Selector(default="idle", objects=list(MC_STATES))
     analysis_running = param.Boolean(False)
     mc_running = param.Boolean(False)
     analysis_message = param.String("")
     mc_message = param.String("")
-    error = param.String("", doc="why the current scenario could not be analysed")
+    error = param.String("", doc="why the current values could not be analysed")
     generation = param.Integer(0)
-    analysis_seconds = param.Number(math.nan, doc="wall time until the bound appeared [s]")
+    first_bound_seconds = param.Number(math.nan, doc="wall time until a valid bound [s]")
+    waited_seconds = param.Number(math.nan, doc="wall time until the exact bound [s]")
+    analysis_seconds = param.Number(math.nan, doc="alias of waited_seconds")
+    moved = param.String("bound", doc="the field changed last")
+    trend = param.Parameter(None, doc="(field, values, bounds) stored along `moved`")
+    prefetching = param.String("", doc="what the idle prefetcher analyses")
 
-    def __init__(self, *, n_jobs: int = 2, autostart: bool = True, **params):
+    def __init__(
+        self,
+        *,
+        n_jobs: int = 2,
+        autostart: bool = True,
+        cache: ResultCache | None = None,
+        prefetch: bool = True,
+        **params,
+    ):
         super().__init__(**params)
         self.n_jobs = n_jobs
+        self.cache = cache if cache is not None else shared_cache()
+        self._board = shared_board(self.cache)
+        self._prefetch_enabled = prefetch
         self._lock = threading.Lock()
         self._cancel = threading.Event()
-        self._analysis_pool = ThreadPoolExecutor(1, thread_name_prefix="lfexplorer-iqc")
-        self._mc_pool = ThreadPoolExecutor(1, thread_name_prefix="lfexplorer-mc")
-        self._warm = None
+        self._pool = ThreadPoolExecutor(4, thread_name_prefix="lfexplorer-dashboard")
+        self._held: list = []  # (scenario, job) this state holds on the board
+        self._stale: list = []  # held by superseded generations, released once superseded
         self._key = None
+        self._started = time.perf_counter()
+        self._closed = False
         if autostart:
-            self.restart()
+            self.start()
 
     # Scenario --------------------------------------------------------------------------------
     def scenario(self) -> Scenario:
         """The scenario of the current parameters (ValueError if they do not make one)."""
         values = {name: getattr(self, name) for name in (*SCENARIO_RANGES, *FORMATION_FIELDS)}
-        return dataclasses.replace(_defaults(), **values)
+        return canonical(dataclasses.replace(_defaults(), **values))
+
+    def start(self):
+        """Start the first generation (the server calls this once the page has loaded)."""
+        self.restart()
 
     @param.depends(*SCENARIO_RANGES, *FORMATION_FIELDS, "runs", "seed", watch=True)
     def restart(self):
-        """Start a new generation: cancel the running study, start analysis and study.
+        """Start a new generation: drop stale work, show what is known, compute the rest.
 
         Nothing happens if the values did not really change (widgets may send a value back
         rounded to their step, e.g. 0.30000000000000004 for 0.3)."""
+        if self._closed:
+            return
         key = tuple(round(float(getattr(self, name)), 9) for name in SCENARIO_RANGES)
         key += (self.vehicles, self.topology, self.runs, self.seed)
         if key == self._key:
             return
+        if self._key is not None:
+            numbers = len(SCENARIO_RANGES)
+            changed = [
+                name
+                for name, old, new in zip(
+                    SCENARIO_RANGES, self._key[:numbers], key[:numbers], strict=True
+                )
+                if old != new
+            ]
+            if changed:
+                self.moved = changed[0]
         self._key = key
         with self._lock:
             self._cancel.set()
             self._cancel = cancel = threading.Event()
             self.generation += 1
             generation = self.generation
+            self._stale.extend(self._held)
+            self._held = []
         try:
             scenario = self.scenario()
         except (TypeError, ValueError) as error:
+            self._release_stale()
             self.param.update(
                 error=str(error),
                 analysis=None,
+                provisional=None,
                 study=None,
+                analysis_state="failed",
+                mc_state="idle",
                 analysis_running=False,
                 mc_running=False,
                 analysis_message="",
                 mc_message="",
+                prefetching="",
             )
             return
+        self._started = time.perf_counter()
         self.param.update(
             error="",
+            analysis=None,  # a bound of other values must never be shown as this one's
+            provisional=None,
+            analysis_state="running",
             analysis_running=True,
+            mc_state="running",
             mc_running=True,
-            study=None,  # a lower bound of another scenario must not be shown as this one's
+            study=None,
             mc_done=0,
             mc_total=self.runs,
-            analysis_message="computing the guaranteed bound ...",
-            mc_message=f"simulating {self.runs} runs ...",
+            first_bound_seconds=math.nan,
+            waited_seconds=math.nan,
+            analysis_seconds=math.nan,
+            analysis_message="looking for a stored bound of these values ...",
+            mc_message=f"running: 0 of {self.runs} runs",
+            prefetching="",
         )
-        started = time.perf_counter()
-        self._analysis_pool.submit(self._run_analysis, scenario, generation, started)
-        self._mc_pool.submit(self._run_study, scenario, generation, cancel)
+        self._pool.submit(self._run_analysis, scenario, generation)
+        self._pool.submit(self._run_study, scenario, generation, cancel)
+
+    def _release_stale(self):
+        """Let go of the superseded generations' jobs (after the new one took what it needs,
+        so that a neighbour being prefetched for exactly the new values goes on)."""
+        with self._lock:
+            stale, self._stale = self._stale, []
+        for scenario, job in stale:
+            self._board.release(scenario, job)
 
     def _current(self, generation: int) -> bool:
-        return generation == self.generation
+        return generation == self.generation and not self._closed
 
-    # Background jobs -------------------------------------------------------------------------
-    def _run_analysis(self, scenario: Scenario, generation: int, started: float):
-        """Warm start first (fast); if that does not converge, also a cold start, and the
-        smaller of the two verified bounds is kept."""
-        if not self._current(generation):
-            return
+    def _elapsed(self) -> float:
+        return time.perf_counter() - self._started
+
+    # The bound -------------------------------------------------------------------------------
+    def _run_analysis(self, scenario: Scenario, generation: int):
         try:
-            result = self._warm_analysis(scenario)
-            if result is not None and self._current(generation):
-                self._show(result, started)
-            if (result is None or result.status != Status.BOUNDED) and self._current(generation):
-                cold = analyze(scenario)
-                if result is None or cold.gamma < result.gamma:
-                    result = cold
-        except Exception as error:  # noqa: BLE001 (shown to the user, never a traceback)
+            stored = self.cache.cached_analysis(scenario)
+            if stored is not None:
+                self._release_stale()
+                self._finish_analysis(stored, generation, note="(stored result)")
+                return
+            nested = self.cache.nested(scenario)
+            if not self._current(generation):
+                return
+            if nested is not None and nested.bounded:
+                self.param.update(
+                    provisional=nested,
+                    first_bound_seconds=self._elapsed(),
+                    analysis_message=(
+                        f"{nested.message}; the exact bound of these values is being computed"
+                    ),
+                )
+            else:
+                self.analysis_message = "running: the exact bound of these values"
+            job = self._board.acquire(scenario)
+            with self._lock:
+                current = self._current(generation)
+                if current:
+                    self._held.append((scenario, job))
+            self._release_stale()
+            if not current:
+                self._board.release(scenario, job)
+                return
+            result = job.result()
+        except JobCancelled:
+            return
+        except (JobFailed, Exception) as error:  # noqa: BLE001 (shown, never a traceback)
             if self._current(generation):
                 self.param.update(
                     analysis=None,
+                    analysis_state="failed",
                     analysis_running=False,
+                    waited_seconds=self._elapsed(),
                     analysis_message=f"analysis failed: {error}",
                 )
+                self._maybe_idle(generation)
             return
+        self._finish_analysis(result, generation)
+
+    def _finish_analysis(self, result, generation: int, *, note: str = ""):
         if not self._current(generation):
             return
-        if math.isfinite(result.gamma):
-            self._warm = result.result.multipliers
-        self._show(result, started)
-        self.analysis_running = False
-
-    def _show(self, result, started: float):
+        waited = self._elapsed()
+        first = self.first_bound_seconds
         self.param.update(
             analysis=result,
-            analysis_seconds=time.perf_counter() - started,
-            analysis_message=result.message,
+            provisional=None,
+            analysis_state="finished",
+            analysis_running=False,
+            waited_seconds=waited,
+            analysis_seconds=waited,
+            first_bound_seconds=waited if math.isnan(first) else first,
+            analysis_message=dashboard_message(f"{result.message} {note}".strip()),
         )
+        self._refresh_trend()
+        self._maybe_idle(generation)
 
-    def _warm_analysis(self, scenario: Scenario):
-        if self._warm is None:
-            return None
-        try:
-            # One start: a warm start is meant to be quick (the cold fallback uses two).
-            return analyze(
-                scenario,
-                initial_multipliers=self._warm,
-                max_evaluations=WARM_EVALUATIONS,
-                starts=1,
-            )
-        except ValueError:
-            return None  # another uncertainty structure (e.g. tau_max = 0): start cold
-
+    # The Monte-Carlo study -------------------------------------------------------------------
     def _run_study(self, scenario: Scenario, generation: int, cancel: threading.Event):
         if not self._current(generation):
             return
 
         def progress(done, total):
             if self._current(generation):
-                self.param.update(mc_done=done, mc_total=total)
+                self.param.update(
+                    mc_done=done, mc_total=total, mc_message=f"running: {done} of {total} runs"
+                )
 
         def partial(result):
             if self._current(generation):
-                self.param.update(study=result, mc_message=result.message)
+                self.param.update(
+                    study=result,
+                    mc_message=(
+                        f"running: {result.runs} of {self.runs} runs, largest deviation so far "
+                        f"{result.lower_bound:.4g} m"
+                    ),
+                )
 
+        if self.cache.study_in_progress(scenario, runs=self.runs, seed=self.seed):
+            self.mc_message = (
+                "running: the same study is running for another session (or since the server "
+                "started); its runs appear when it finishes"
+            )
         try:
-            result = monte_carlo(
+            result = self.cache.study(
                 scenario,
                 runs=self.runs,
                 seed=self.seed,
                 n_jobs=self.n_jobs,
-                chunk_size=max(100, min(500, math.ceil(self.runs / 4))),
                 progress=progress,
                 cancel=cancel,
+                chunk_size=max(50, min(250, math.ceil(self.runs / 8))),
                 on_partial=partial,
             )
         except Exception as error:  # noqa: BLE001
             if self._current(generation):
-                self.param.update(mc_running=False, mc_message=f"Monte-Carlo failed: {error}")
+                self.param.update(
+                    mc_state="failed", mc_running=False, mc_message=f"Monte-Carlo failed: {error}"
+                )
             return
-        if self._current(generation):
-            self.param.update(study=result, mc_running=False, mc_message=result.message)
+        if not self._current(generation):
+            return  # superseded: never shown (and not stored, since it was cancelled)
+        state = "finished" if result.status == "complete" else "cancelled"
+        self.param.update(
+            study=result,
+            mc_done=result.runs,
+            mc_state=state,
+            mc_running=False,
+            mc_message=f"{state}: {result.message}",
+        )
+        self._maybe_idle(generation)
 
+    # Idle work -------------------------------------------------------------------------------
+    def _maybe_idle(self, generation: int):
+        if self._prefetch_enabled and self._current(generation):
+            if not (self.analysis_running or self.mc_running):
+                self._pool.submit(self._prefetch, generation)
+
+    def neighbours(self) -> list[Scenario]:
+        """The scenarios one slider step from the current values, nested fields first."""
+        try:
+            scenario = self.scenario()
+        except (TypeError, ValueError):
+            return []
+        found = []
+        for name, field in FIELDS.items():
+            value = getattr(scenario, name)
+            for sign in (1, -1):
+                moved = round(value + sign * field.step, 9)
+                if field.allows(moved):
+                    try:
+                        found.append(canonical(dataclasses.replace(scenario, **{name: moved})))
+                    except ValueError:
+                        continue
+        return found
+
+    def _prefetch(self, generation: int):
+        for scenario in self.neighbours():
+            if not self._current(generation):
+                return
+            if self.cache.has_analysis(scenario):
+                continue
+            changed = next(
+                f"{name} = {getattr(scenario, name):g}"
+                for name in FIELDS
+                if getattr(scenario, name) != getattr(self.scenario(), name)
+            )
+            job = self._board.acquire(scenario)
+            with self._lock:
+                if not self._current(generation):
+                    self._board.release(scenario, job)
+                    return
+                self._held.append((scenario, job))
+            self.prefetching = f"analysing the neighbour {changed} in the background"
+            try:
+                job.result()
+            except (JobCancelled, JobFailed):
+                pass
+            with self._lock:
+                if (scenario, job) in self._held:
+                    self._held.remove((scenario, job))
+            self._board.release(scenario, job)
+            if self._current(generation):
+                self._refresh_trend()
+        if self._current(generation):
+            self.prefetching = ""
+
+    def _refresh_trend(self):
+        """Stored bounds along the field moved last, around the current value."""
+        try:
+            scenario = self.scenario()
+        except (TypeError, ValueError):
+            return
+        name = self.moved
+        field = FIELDS[name]
+        value = getattr(scenario, name)
+        values, bounds = [], []
+        for k in range(-TREND_STEPS, TREND_STEPS + 1):
+            candidate = round(value + k * field.step, 9)
+            if not field.allows(candidate):
+                continue
+            try:
+                stored = self.cache.cached_analysis(
+                    dataclasses.replace(scenario, **{name: candidate})
+                )
+            except ValueError:
+                continue
+            if stored is not None:
+                values.append(candidate)
+                bounds.append(stored.gamma)
+        self.trend = (name, tuple(values), tuple(bounds), value)
+
+    # Lifecycle -------------------------------------------------------------------------------
     def wait(self, timeout: float = 120.0) -> bool:
-        """Block until the current generation's jobs are done (for tests and scripts)."""
+        """Block until the current generation's bound and study are done (tests, scripts)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if not (self.analysis_running or self.mc_running):
@@ -226,44 +444,90 @@ class DashboardState(param.Parameterized):
             time.sleep(0.05)
         return False
 
+    def wait_idle(self, timeout: float = 600.0) -> bool:
+        """Block until the neighbours are analysed too (benchmarks)."""
+        deadline = time.monotonic() + timeout
+        if not self.wait(timeout):
+            return False
+        time.sleep(0.2)
+        while time.monotonic() < deadline:
+            if not self.prefetching and all(self.cache.has_analysis(s) for s in self.neighbours()):
+                return True
+            time.sleep(0.1)
+        return False
+
     def close(self):
-        """Cancel running work and stop the worker threads."""
+        """Stop running work (the session ended): cancel the study, release the analyses."""
+        self._closed = True
         self._cancel.set()
-        self._analysis_pool.shutdown(wait=False, cancel_futures=True)
-        self._mc_pool.shutdown(wait=False, cancel_futures=True)
+        with self._lock:
+            self._stale.extend(self._held)
+            self._held = []
+        self._release_stale()
+        self._pool.shutdown(wait=False, cancel_futures=True)
 
     # Summary ----------------------------------------------------------------------------------
     def summary(self) -> dict:
         """Numbers for the summary panel (strings ready to show)."""
-        analysis, study = self.analysis, self.study
+        analysis, study, provisional = self.analysis, self.study, self.provisional
         upper = analysis.gamma if analysis is not None else math.nan
         lower = study.lower_bound if study is not None and study.runs else math.nan
-        current = not self.analysis_running  # else `analysis` is the previous scenario's
-        both = current and math.isfinite(upper) and math.isfinite(lower)
+        both = math.isfinite(upper) and math.isfinite(lower)
         gap = (upper - lower) / upper if both else math.nan
-        shown = _metres(upper, analysis)
+        if analysis is not None:
+            shown = _metres(upper)
+        elif provisional is not None:
+            shown = f"{_metres(provisional.gamma)} (valid, from a larger set; refining ...)"
+        elif self.analysis_state == "running":
+            shown = "computing ..."
+        else:
+            shown = "-"
         class_lower = analysis.class_lower_bound if analysis is not None else math.nan
         proven = (
             "-"
-            if not (current and math.isfinite(class_lower) and math.isfinite(upper))
+            if not (math.isfinite(class_lower) and math.isfinite(upper))
             else f"{class_lower:.3f} m ({100 * analysis.optimality_gap:.2f} % below)"
         )
+        waited = self.waited_seconds
+        first = self.first_bound_seconds
+        holder = analysis if analysis is not None else provisional
         return {
+            "valid_for": "-" if holder is None else values_text(holder.scenario),
             "class_lower": proven,
-            "upper": shown if current or analysis is None else f"previous {shown}",
+            "upper": shown,
             "lower": "..." if math.isnan(lower) else f"{lower:.3f} m",
             "gap": "-" if math.isnan(gap) else f"{100 * gap:.1f} %",
-            "iqc_time": "-" if analysis is None else f"{analysis.elapsed:.1f} s",
+            "iqc_time": (
+                "-"
+                if math.isnan(waited)
+                else f"{waited:.1f} s waited"
+                + (
+                    f" (a valid bound after {first:.1f} s)"
+                    if math.isfinite(first) and first < waited - 0.05
+                    else ""
+                )
+            ),
             "mc_time": "-" if study is None else f"{study.elapsed:.1f} s",
             "runs": f"{self.mc_done} of {self.mc_total}",
             "status": analysis.status.value if analysis is not None else "",
+            "analysis_state": self.analysis_state,
+            "mc_state": self.mc_state,
             "consistent": not (both and lower > upper),
         }
 
 
-def _metres(value: float, analysis) -> str:
-    if analysis is None:
-        return "..."
+def values_text(scenario) -> str:
+    """The interface fields of ``scenario`` as "b = 0.2, tau_max = 0.5 s, ..."."""
+    parts = []
+    for name, field in FIELDS.items():
+        symbol = field.text.split()[-1]
+        unit = f" {field.unit}" if field.unit else ""
+        parts.append(f"{symbol} = {getattr(scenario, name):g}{unit}")
+    parts.append(f"N = {scenario.vehicles} ({scenario.topology})")
+    return ", ".join(parts)
+
+
+def _metres(value: float) -> str:
     if math.isinf(value):
         return "none (inf)"
     return f"{value:.3f} m"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import math
 
+import holoviews as hv
 import panel as pn
 
 from .. import plots, report
@@ -85,8 +86,11 @@ class Summary(pn.viewable.Viewer):
                 "mc_total",
                 "analysis_message",
                 "mc_message",
-                "analysis_running",
-                "mc_running",
+                "analysis_state",
+                "mc_state",
+                "provisional",
+                "prefetching",
+                "waited_seconds",
             ],
         )
         self._refresh()
@@ -94,23 +98,24 @@ class Summary(pn.viewable.Viewer):
     def _refresh(self, *_):
         state = self.state
         numbers = state.summary()
-        running = " (computing ...)" if state.analysis_running else ""
         warning = (
             "\n\n**Lower bound above upper bound: this is a bug, please report it.**"
             if not numbers["consistent"]
             else ""
         )
+        background = f"\n\n*{state.prefetching}*" if state.prefetching else ""
         self._text.object = (
             f"| result | value |\n|---|---|\n"
-            f"| **Upper bound** (guaranteed) | **{numbers['upper']}**{running} |\n"
+            f"| **Upper bound** (guaranteed) | **{numbers['upper']}** |\n"
+            f"| the bound holds for | {numbers['valid_for']} |\n"
             f"| **Lower bound** (Monte-Carlo) | {numbers['lower']} |\n"
             f"| gap (upper - lower) / upper | {numbers['gap']} |\n"
             f"| best bound this IQC class can prove, at least | {numbers['class_lower']} |\n"
-            f"| IQC analysis time | {numbers['iqc_time']} |\n"
-            f"| Monte-Carlo time | {numbers['mc_time']} |\n"
+            f"| IQC analysis | {numbers['analysis_state']}, {numbers['iqc_time']} |\n"
+            f"| Monte-Carlo | {numbers['mc_state']}, {numbers['mc_time']} |\n"
             f"| runs | {numbers['runs']} |\n\n"
             f"**IQC:** {state.analysis_message}\n\n**Monte-Carlo:** {state.mc_message}"
-            f"{warning}"
+            f"{warning}{background}"
         )
         self._alert.object = state.error
         self._alert.visible = bool(state.error)
@@ -122,7 +127,34 @@ class Summary(pn.viewable.Viewer):
 
 
 def _upper(state: DashboardState) -> float:
-    return state.analysis.gamma if state.analysis is not None else math.nan
+    """The bound valid for the values shown: the exact one, or one from a larger set."""
+    if state.analysis is not None:
+        return state.analysis.gamma
+    if state.provisional is not None:
+        return state.provisional.gamma
+    return math.nan
+
+
+def bound_trend(trend) -> hv.Overlay:
+    """The stored bounds along the parameter moved last, the current value marked."""
+    name, values, bounds, current = trend if trend is not None else ("bound", (), (), math.nan)
+    field = FIELDS[name]
+    finite = [(v, g) for v, g in zip(values, bounds, strict=True) if math.isfinite(g)]
+    curve = hv.Curve(finite, field.label, "guaranteed bound [m]", label="stored bounds")
+    points = hv.Scatter(finite, field.label, "guaranteed bound [m]")
+    here = [(v, g) for v, g in finite if abs(v - current) < 1e-9]
+    marker = hv.Scatter(here, field.label, "guaranteed bound [m]", label="current values")
+    return (
+        curve.opts(color="#c0392b")
+        * points.opts(color="#c0392b", size=5)
+        * marker.opts(color="black", size=10, marker="diamond")
+    ).opts(
+        title=f"bound vs {field.text} (stored results; neighbours fill in while idle)",
+        responsive=True,
+        min_height=260,
+        legend_position="top_left",
+        show_grid=True,
+    )
 
 
 class Plots(pn.viewable.Viewer):
@@ -136,10 +168,13 @@ class Plots(pn.viewable.Viewer):
         self._histories = pn.pane.HoloViews(sizing_mode="stretch_width", min_height=420)
         self._formation = pn.pane.HoloViews(min_height=200)
         self._delays = pn.pane.HoloViews(sizing_mode="stretch_width", min_height=300)
-        state.param.watch(self._refresh, ["analysis", "study"])
+        self._trend = pn.pane.HoloViews(sizing_mode="stretch_width", min_height=280)
+        state.param.watch(self._refresh, ["analysis", "provisional", "study"])
+        state.param.watch(self._refresh_trend, ["trend"])
         state.param.watch(self._refresh_formation, ["generation", "error"])
         self._refresh()
         self._refresh_formation()
+        self._refresh_trend()
 
     def _refresh(self, *_):
         upper = _upper(self.state)
@@ -147,6 +182,9 @@ class Plots(pn.viewable.Viewer):
         self._histories.object = plots.deviation_histories(self.state.study, upper)
         analysis = self.state.analysis
         self._delays.object = plots.delay_bounds(getattr(analysis, "cover", None))
+
+    def _refresh_trend(self, *_):
+        self._trend.object = bound_trend(self.state.trend)
 
     def _refresh_formation(self, *_):
         try:
@@ -159,6 +197,7 @@ class Plots(pn.viewable.Viewer):
         return pn.Column(
             pn.Row(self._scatter, self._histories, sizing_mode="stretch_width"),
             pn.Row(self._formation, self._delays, sizing_mode="stretch_width"),
+            self._trend,
             sizing_mode="stretch_width",
         )
 
@@ -173,7 +212,7 @@ def report_html(state: DashboardState) -> str:
     if state.error:
         notes.append(state.error)
     if state.analysis_running:
-        notes.append("A new upper bound was being computed when the report was saved.")
+        notes.append("The exact upper bound was still being computed when the report was saved.")
     return report.report_html(
         scenario,
         analysis=state.analysis,
@@ -183,7 +222,7 @@ def report_html(state: DashboardState) -> str:
 
 
 class Dashboard(pn.viewable.Viewer):
-    """The whole app: controls on the left; summary, progress, plots and download on the right."""
+    """The whole app: controls and download on the left; summary, progress and plots."""
 
     def __init__(self, state: DashboardState | None = None, **params):
         super().__init__(**params)
@@ -194,23 +233,57 @@ class Dashboard(pn.viewable.Viewer):
             label="Download HTML report",
             button_type="primary",
         )
+        self.controls = Controls(self.state)
+        self.summary = Summary(self.state)
+        self.plots = Plots(self.state)
 
     def _report(self):
         return io.BytesIO(report_html(self.state).encode("utf-8"))
 
+    def sidebar(self) -> pn.Column:
+        return pn.Column(self.controls, self._download, sizing_mode="stretch_width")
+
+    def main(self) -> pn.Column:
+        return pn.Column(self.summary, self.plots, sizing_mode="stretch_width")
+
     def __panel__(self):
         return pn.Row(
-            pn.Column(Controls(self.state), self._download, width=330),
-            pn.Column(
-                "## lfexplorer: how far can the follower drift?",
-                Summary(self.state),
-                Plots(self.state),
-                sizing_mode="stretch_width",
-            ),
+            pn.Column(self.sidebar(), width=330),
+            pn.Column(TITLE_MARKDOWN, self.main(), sizing_mode="stretch_width"),
             sizing_mode="stretch_width",
         )
 
+    def page(self) -> pn.template.FastListTemplate:
+        """The served page: a template with the controls in its sidebar."""
+        return pn.template.FastListTemplate(
+            title=TITLE,
+            sidebar=[self.sidebar()],
+            main=[self.main()],
+            sidebar_width=340,
+            accent="#c0392b",
+            font_url="",  # the default fetches a web font: this page works offline
+        )
+
+
+TITLE = "lfexplorer: how far can the follower drift?"
+TITLE_MARKDOWN = f"## {TITLE}"
+
 
 def app(**state_options) -> Dashboard:
-    """The dashboard for ``panel serve`` or a notebook cell (one state per call)."""
+    """The dashboard for a notebook cell (one state per call; it starts computing at once)."""
     return Dashboard(DashboardState(**state_options))
+
+
+def serve_page(**state_options) -> pn.template.FastListTemplate:
+    """The page of one server session (``app.py``).
+
+    Nothing is computed for a bare page fetch: the work starts when a browser has loaded the
+    page (``pn.state.onload``) and stops when the session ends
+    (``pn.state.on_session_destroyed``). Sessions share results through the cache and the
+    analyses in progress (:mod:`lfexplorer.dashboard.jobs`).
+    """
+    state = DashboardState(autostart=False, **state_options)
+    dashboard = Dashboard(state)
+    pn.state.onload(state.start)
+    pn.state.on_session_destroyed(lambda _context: state.close())
+    return dashboard.page()

@@ -1,0 +1,122 @@
+"""The dashboard's response times in a real browser (headless Chromium), as a user sees them.
+
+Starts ``panel serve app.py --warm`` with an empty cache (or ``--cache DIR``), opens the page
+and measures, on the summary the page shows:
+
+* page opened -> first bound, -> first 200 runs, -> all runs;
+* one step of b (0.20 -> 0.21) and of tau_max (0.50 -> 0.55 s) once the idle server has
+  stored those neighbours: seconds until a bound valid for the new values is shown
+  (target 2 s), then until its study has its first 200 runs (target 2 s) and all (8 s);
+* one step of the speed gain K_v (0.50 -> 0.55): seconds until the exact bound (target 10 s).
+
+Run: ``python benchmarks/bench_dashboard.py`` (about 3-5 minutes on 2 cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import re
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from _browser import RUNS, bound_for, launch, start_server, watch_until  # noqa: E402
+from playwright.sync_api import sync_playwright  # noqa: E402
+
+from lfexplorer.cache import ResultCache  # noqa: E402
+from lfexplorer.scenario import paper_scenario  # noqa: E402
+
+HANDLES = {"bound": 0, "max_delay": 1, "k_v": 3}
+
+
+def _runs_at_least(count: int):
+    def done(text):
+        found = RUNS.search(text)
+        return found is not None and int(found.group(1)) >= count
+
+    return done
+
+
+def _all_runs(text: str) -> bool:
+    return re.search(r"runs\s*(\d+) of \1\b", text) is not None
+
+
+def _step(page, cache, name: str, value: float, needle: str, *, wait_stored: bool):
+    target = dataclasses.replace(paper_scenario(), **{name: value})
+    if wait_stored:
+        deadline = time.monotonic() + 600
+        while not cache.has_analysis(target) and time.monotonic() < deadline:
+            time.sleep(0.5)
+    handle = page.locator(".noUi-handle").nth(HANDLES[name])
+    handle.focus()
+    moved = time.perf_counter()
+    handle.press("ArrowRight")
+    bound = watch_until(page, lambda t: bound_for(t, needle), 600, f"a bound for {needle}")
+    answered = time.perf_counter() - moved
+    first = None
+    try:
+        watch_until(page, lambda t: needle in t and _runs_at_least(200)(t), 600, "200 runs")
+        first = time.perf_counter() - moved
+        watch_until(page, lambda t: needle in t and _all_runs(t), 600, "all runs")
+    finally:
+        total = time.perf_counter() - moved
+    handle.press("ArrowLeft")  # back to the paper's values (stored: answered at once)
+    watch_until(page, lambda t: bound_for(t, "b = 0.2,") and "K_v = 0.5 " in t, 600, "back")
+    return bound, answered, first, total
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cache", type=Path, help="cache folder (default: a new empty one)")
+    args = parser.parse_args()
+    cache_dir = args.cache or Path(tempfile.mkdtemp(prefix="lfexplorer-bench-"))
+    started = time.perf_counter()
+    process, url = start_server(cache_dir, timeout=300)
+    print(f"machine: {os.cpu_count()} CPUs; cache {cache_dir}")
+    print(f"server listening after {time.perf_counter() - started:.1f} s (--warm)")
+    cache = ResultCache(cache_dir)
+    try:
+        with sync_playwright() as playwright:
+            browser = launch(playwright)
+            page = browser.new_page(viewport={"width": 1500, "height": 1000})
+            opened = time.perf_counter()
+            page.goto(url, timeout=120_000)
+            first = watch_until(page, lambda t: bound_for(t, "b = 0.2,"), 600, "first bound")
+            print(f"first page: bound {first:.4f} m after {time.perf_counter() - opened:.1f} s")
+            watch_until(page, _runs_at_least(200), 600, "200 runs")
+            print(f"first page: 200 runs after {time.perf_counter() - opened:.1f} s")
+            watch_until(page, _all_runs, 600, "all runs")
+            print(f"first page: all runs after {time.perf_counter() - opened:.1f} s")
+            rows = []
+            for name, value, needle, stored in (
+                ("bound", 0.21, "b = 0.21,", True),
+                ("max_delay", 0.55, "tau_max = 0.55 s", True),
+                ("k_v", 0.55, "K_v = 0.55 1/s", False),
+            ):
+                bound, answered, runs200, total = _step(
+                    page, cache, name, value, needle, wait_stored=stored
+                )
+                rows.append((name, value, bound, answered, runs200, total))
+            browser.close()
+    finally:
+        process.terminate()
+        process.wait(timeout=30)
+    print()
+    print(f"{'step':<18}{'bound [m]':>10}{'bound after':>13}{'200 runs':>10}{'all runs':>10}")
+    targets = {"bound": 2.0, "max_delay": 2.0, "k_v": 10.0}
+    for name, value, bound, answered, runs200, total in rows:
+        ratio = answered / targets[name]
+        print(
+            f"{name + ' -> ' + format(value, 'g'):<18}{bound:>10.4f}{answered:>11.1f} s"
+            f"{runs200:>8.1f} s{total:>8.1f} s   (bound: {ratio:.2f} x the target "
+            f"{targets[name]:g} s)"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,252 @@
+"""A persistent cache of analyses and Monte-Carlo studies, shared by the dashboard, the CLI,
+sweeps and notebooks.
+
+Results are stored on disk with :class:`joblib.Memory`, keyed by the scenario (its numbers
+rounded to 1e-9, so that 0.21000000000000002 and 0.21 are one scenario), the study settings
+and :func:`code_version` — the library version *and* a hash of the core's source files, so
+that a changed analysis never serves an old number. Only the default analysis
+(``lfexplorer.analyze(scenario)``) and complete studies are stored: a cached number is the
+number the CLI prints for the same scenario. Errors and cancelled studies are not stored.
+
+Two threads (e.g. two browser tabs) asking for the same result at once compute it once: the
+second waits for the first and then reads the cache.
+
+The location is ``$LFEXPLORER_CACHE`` if set, else ``~/.cache/lfexplorer``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import itertools
+import os
+import threading
+from pathlib import Path
+
+import joblib
+
+from .fields import FIELDS
+from .scenario import FormationAnalysis, Scenario, analyze
+
+#: Environment variable naming the cache folder.
+CACHE_ENV = "LFEXPLORER_CACHE"
+#: Decimals kept of every scenario number in the key.
+KEY_DECIMALS = 9
+#: Presentation modules whose changes do not change a number.
+_PRESENTATION = ("dashboard", "plots.py", "report.py", "cli.py", "__main__.py")
+
+
+def default_location() -> Path:
+    """``$LFEXPLORER_CACHE`` or ``~/.cache/lfexplorer``."""
+    given = os.environ.get(CACHE_ENV)
+    return Path(given).expanduser() if given else Path.home() / ".cache" / "lfexplorer"
+
+
+@functools.cache
+def code_version() -> str:
+    """``"<version>+<12 hex digits>"``: the version and a SHA-256 over the core's sources."""
+    from . import __version__  # noqa: PLC0415 (the package imports this module)
+
+    root = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        relative = path.relative_to(root).as_posix()
+        if relative.split("/")[0] in _PRESENTATION:
+            continue
+        digest.update(relative.encode())
+        digest.update(path.read_bytes())
+    return f"{__version__}+{digest.hexdigest()[:12]}"
+
+
+def canonical(scenario: Scenario) -> Scenario:
+    """``scenario`` with its interface numbers rounded to ``KEY_DECIMALS`` decimals."""
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
+    rounded = {name: round(float(getattr(scenario, name)), KEY_DECIMALS) for name in FIELDS}
+    return dataclasses.replace(scenario, **rounded)
+
+
+class _Incomplete(Exception):
+    """Carries a study that must not be stored (cancelled or partial)."""
+
+    def __init__(self, result):
+        super().__init__("incomplete study")
+        self.result = result
+
+
+def _analysis(scenario: Scenario, version: str, n_jobs=None) -> FormationAnalysis:
+    return analyze(scenario, n_jobs=n_jobs)
+
+
+def _study(
+    scenario, runs, seed, disturbance, version, n_jobs=None, progress=None, cancel=None, extra=None
+):
+    from .montecarlo import monte_carlo  # noqa: PLC0415 (keeps this module light)
+
+    result = monte_carlo(
+        scenario,
+        runs=runs,
+        seed=seed,
+        disturbance=disturbance,
+        n_jobs=n_jobs,
+        progress=progress,
+        cancel=cancel,
+        **(extra or {}),
+    )
+    if result.partial or result.status != "complete":
+        raise _Incomplete(result)
+    return result
+
+
+class ResultCache:
+    """Analyses and studies on disk.
+
+    Parameters
+    ----------
+    location : path-like, optional
+        The folder (created if missing); None: :func:`default_location`.
+    """
+
+    def __init__(self, location=None, *, version: str | None = None):
+        self.location = Path(location) if location is not None else default_location()
+        #: The code version in every key; a copy sent to another process keeps it, so that a
+        #: job started by a server stores under the server's keys.
+        self.version = version if version is not None else code_version()
+        self.location.mkdir(parents=True, exist_ok=True)
+        self._memory = joblib.Memory(self.location, verbose=0)
+        self._analysis = self._memory.cache(_analysis, ignore=["n_jobs"])
+        self._study = self._memory.cache(_study, ignore=["n_jobs", "progress", "cancel", "extra"])
+        self._lock = threading.Lock()
+        self._running: dict = {}
+
+    def __repr__(self) -> str:
+        return f"ResultCache({str(self.location)!r})"
+
+    def __getstate__(self):
+        return {"location": self.location, "version": self.version}
+
+    def __setstate__(self, state):
+        self.__init__(state["location"], version=state["version"])
+
+    # Analyses ------------------------------------------------------------------------------
+    def has_analysis(self, scenario: Scenario) -> bool:
+        """Whether the analysis of ``scenario`` is stored."""
+        return self._analysis.check_call_in_cache(canonical(scenario), self.version)
+
+    def cached_analysis(self, scenario: Scenario) -> FormationAnalysis | None:
+        """The stored analysis of ``scenario``, or None (never computes)."""
+        if not self.has_analysis(scenario):
+            return None
+        return self._analysis(canonical(scenario), self.version)
+
+    def analysis(self, scenario: Scenario, *, n_jobs: int | None = None) -> FormationAnalysis:
+        """``lfexplorer.analyze(scenario)``, from the cache or computed and stored.
+
+        ``n_jobs`` (processes of the analysis; None: one per CPU) does not change the result.
+        """
+        args = (canonical(scenario), self.version)
+        return self._once(("analysis", *args), lambda: self._analysis(*args, n_jobs=n_jobs))
+
+    def nested(self, scenario: Scenario, *, steps: int = 10):
+        """The smallest stored bound for ``scenario`` from a containing set (or None).
+
+        Candidates are the scenario with b and tau_max raised by 0 .. ``steps`` slider steps
+        (:mod:`lfexplorer.fields`; the exact scenario included), each within its range. See
+        :mod:`lfexplorer.formation.nested`. Never computes.
+        """
+        from .formation.nested import NESTED_FIELDS, best_nested  # noqa: PLC0415
+
+        grids = []
+        for name in NESTED_FIELDS:
+            field, value = FIELDS[name], float(getattr(scenario, name))
+            grid = [value + k * field.step for k in range(steps + 1)]
+            grids.append([v for v in grid if field.allows(v) or v == value])
+        found = []
+        for values in itertools.product(*grids):
+            raised = dict(zip(NESTED_FIELDS, values, strict=True))
+            candidate = dataclasses.replace(scenario, **raised)
+            cached = self.cached_analysis(candidate)
+            if cached is not None:
+                found.append(cached)
+        return best_nested(found, canonical(scenario))
+
+    # Studies -------------------------------------------------------------------------------
+    def _study_args(self, scenario, runs, seed, disturbance):
+        return (canonical(scenario), int(runs), int(seed), disturbance, self.version)
+
+    def has_study(self, scenario, *, runs, seed, disturbance="worst-case") -> bool:
+        """Whether the complete study is stored."""
+        args = self._study_args(scenario, runs, seed, disturbance)
+        return self._study.check_call_in_cache(*args)
+
+    def cached_study(self, scenario, *, runs, seed, disturbance="worst-case"):
+        """The stored complete study, or None (never computes)."""
+        if not self.has_study(scenario, runs=runs, seed=seed, disturbance=disturbance):
+            return None
+        return self._study(*self._study_args(scenario, runs, seed, disturbance))
+
+    def study(
+        self,
+        scenario,
+        *,
+        runs: int,
+        seed: int,
+        disturbance: str = "worst-case",
+        n_jobs: int | None = None,
+        progress=None,
+        cancel=None,
+        **extra,
+    ):
+        """``lfexplorer.monte_carlo(...)``, from the cache or computed (and stored if complete).
+
+        ``n_jobs``, ``progress``, ``cancel`` and ``extra`` (e.g. ``chunk_size``,
+        ``on_partial``) do not change the result: the runs are fixed by the seed. A cancelled
+        study is returned as it is and not stored.
+        """
+        args = self._study_args(scenario, runs, seed, disturbance)
+
+        def compute():
+            try:
+                return self._study(
+                    *args, n_jobs=n_jobs, progress=progress, cancel=cancel, extra=extra
+                )
+            except _Incomplete as incomplete:
+                return incomplete.result
+
+        return self._once(("study", *args), compute)
+
+    def study_in_progress(self, scenario, *, runs, seed, disturbance="worst-case") -> bool:
+        """Whether another thread of this process is computing that study right now."""
+        token = joblib.hash(("study", *self._study_args(scenario, runs, seed, disturbance)))
+        with self._lock:
+            return token in self._running
+
+    # Shared work ---------------------------------------------------------------------------
+    def _once(self, key, compute):
+        """Compute under ``key`` once at a time: a second caller waits, then reads the cache."""
+        token = joblib.hash(key)
+        while True:
+            with self._lock:
+                running = self._running.get(token)
+                if running is None:
+                    done = self._running[token] = threading.Event()
+                    break
+            running.wait()
+        try:
+            return compute()
+        finally:
+            with self._lock:
+                del self._running[token]
+            done.set()
+
+    def clear(self):
+        """Remove every stored result."""
+        self._memory.clear(warn=False)
+
+
+@functools.cache
+def shared_cache(location: str | None = None) -> ResultCache:
+    """One :class:`ResultCache` per location in this process (None: the default location),
+    so that every session of a server shares its in-flight work."""
+    return ResultCache(location)

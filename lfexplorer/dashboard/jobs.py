@@ -1,0 +1,127 @@
+"""Analyses in child processes, shared by every session of a server (no Panel import).
+
+:class:`JobBoard` holds at most one running job per scenario: a second session (or the
+neighbour prefetcher) asking for a scenario already being analysed joins that job instead of
+starting another, and a job is stopped only when the last session holding it lets go.
+Results land in the :class:`~lfexplorer.cache.ResultCache`, which every session reads.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import joblib
+
+from .. import background
+from ..cache import ResultCache, canonical, shared_cache
+
+
+def _analyse_into(cache: ResultCache, scenario, n_jobs):
+    return cache.analysis(scenario, n_jobs=n_jobs)
+
+
+class JobBoard:
+    """Running analyses by scenario, with reference counts.
+
+    Parameters
+    ----------
+    cache : ResultCache
+    """
+
+    def __init__(self, cache: ResultCache):
+        self.cache = cache
+        self._lock = threading.Lock()
+        self._jobs: dict[str, tuple[background.Job, int]] = {}
+
+    @staticmethod
+    def key(scenario) -> str:
+        return joblib.hash(canonical(scenario))
+
+    def acquire(self, scenario, *, n_jobs: int | None = None) -> background.Job:
+        """The running job analysing ``scenario``, started if there is none."""
+        key = self.key(scenario)
+        with self._lock:
+            held = self._jobs.get(key)
+            if held is not None and not held[0].done():
+                self._jobs[key] = (held[0], held[1] + 1)
+                return held[0]
+            job = background.start(
+                _analyse_into, self.cache, scenario, n_jobs, name="lfexplorer analysis"
+            )
+            self._jobs[key] = (job, 1)
+            return job
+
+    def running(self, scenario) -> bool:
+        """Whether a job for ``scenario`` is running."""
+        with self._lock:
+            held = self._jobs.get(self.key(scenario))
+            return held is not None and not held[0].done()
+
+    def release(self, scenario, job: background.Job):
+        """Let go of ``job``; the last holder's release stops it if it is still running."""
+        key = self.key(scenario)
+        with self._lock:
+            held = self._jobs.get(key)
+            if held is None or held[0] is not job:
+                return
+            if held[1] > 1:
+                self._jobs[key] = (job, held[1] - 1)
+                return
+            del self._jobs[key]
+        job.cancel()
+
+    def close(self):
+        """Stop every job."""
+        with self._lock:
+            jobs = [job for job, _ in self._jobs.values()]
+            self._jobs.clear()
+        for job in jobs:
+            job.cancel()
+
+
+_boards: dict = {}
+_boards_lock = threading.Lock()
+
+
+def shared_board(cache: ResultCache) -> JobBoard:
+    """One board per cache folder in this process."""
+    with _boards_lock:
+        board = _boards.get(str(cache.location))
+        if board is None:
+            board = _boards[str(cache.location)] = JobBoard(cache)
+        return board
+
+
+_warmed: set = set()
+
+
+def warm_up(cache: ResultCache | None = None, *, runs: int = 1000, seed: int = 0, n_jobs=2):
+    """Compute the default scenario's bound and study into the cache, once per process.
+
+    Called by ``app.py`` when the server starts (``panel serve app.py --warm`` runs it then;
+    without ``--warm``, when the first session opens), so that the first page finds them
+    stored or in progress. Returns at once; the work runs in the background and is shared
+    with the sessions that ask for the same results meanwhile.
+    """
+    from ..scenario import paper_scenario  # noqa: PLC0415
+
+    cache = cache if cache is not None else shared_cache()
+    with _boards_lock:
+        if str(cache.location) in _warmed:
+            return
+        _warmed.add(str(cache.location))
+    scenario = canonical(paper_scenario())
+
+    def work():
+        if not cache.has_analysis(scenario):
+            board = shared_board(cache)
+            job = board.acquire(scenario)
+            try:
+                job.result()
+            except (background.JobCancelled, background.JobFailed):
+                pass
+            finally:
+                board.release(scenario, job)
+        cache.study(scenario, runs=runs, seed=seed, n_jobs=n_jobs)
+
+    threading.Thread(target=work, name="lfexplorer-warm-up", daemon=True).start()
