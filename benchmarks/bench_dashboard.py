@@ -53,9 +53,8 @@ def _step(page, cache, name: str, value: float, needle: str, *, wait_stored: boo
         while not cache.has_analysis(target) and time.monotonic() < deadline:
             time.sleep(0.5)
     handle = page.locator(".noUi-handle").nth(HANDLES[name])
-    handle.focus()
     moved = time.perf_counter()
-    handle.press("ArrowRight")
+    handle.press("ArrowRight", timeout=120_000)
     bound = watch_until(page, lambda t: bound_for(t, needle), 600, f"a bound for {needle}")
     answered = time.perf_counter() - moved
     first = None

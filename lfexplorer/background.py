@@ -11,18 +11,28 @@ of milliseconds and the parent's threads (a web server's) are never forked.
 
 from __future__ import annotations
 
+import atexit
 import multiprocessing
 import os
 import signal
 import threading
 import time
 import traceback
+import weakref
 
 #: Modules the fork server imports once for every child.
 PRELOAD = ["lfexplorer.scenario", "lfexplorer.cache", "lfexplorer.montecarlo"]
 
 _context_lock = threading.Lock()
 _context = None
+#: Jobs not yet finished, stopped (with their workers) when this process exits.
+_live: weakref.WeakSet = weakref.WeakSet()
+
+
+@atexit.register
+def _stop_live_jobs():
+    for job in list(_live):
+        job.cancel()
 
 
 def _multiprocessing_context():
@@ -73,6 +83,7 @@ class Job:
         self.started = time.perf_counter()
         self._process.start()
         sender.close()
+        _live.add(self)
 
     @property
     def pid(self) -> int | None:

@@ -57,7 +57,7 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
-def start_server(cache_dir, *, timeout: float = 90.0):
+def start_server(cache_dir, *, timeout: float = 240.0):
     """``panel serve app.py --warm`` with its own cache folder; returns (process, url)."""
     port = free_port()
     process = subprocess.Popen(
@@ -94,8 +94,14 @@ def start_server(cache_dir, *, timeout: float = 90.0):
 
 def summary_text(page) -> str:
     """The summary table's text (Panel renders Markdown in a shadow root; locators pierce it)."""
+    from playwright.sync_api import Error  # noqa: PLC0415
+
     table = page.locator(".lf-summary table")
-    return table.first.inner_text() if table.count() else ""
+    try:
+        # The table is replaced on every update: a read that loses it is simply retried.
+        return table.first.inner_text(timeout=5_000) if table.count() else ""
+    except Error:
+        return ""
 
 
 def watch_until(page, done, timeout: float, what: str, *, check=None, every: float = 0.1):

@@ -24,7 +24,6 @@ import math
 import re
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 
 import param
 
@@ -131,7 +130,6 @@ class DashboardState(param.Parameterized):
         self._prefetch_enabled = prefetch
         self._lock = threading.Lock()
         self._cancel = threading.Event()
-        self._pool = ThreadPoolExecutor(4, thread_name_prefix="lfexplorer-dashboard")
         self._held: list = []  # (scenario, job) this state holds on the board
         self._stale: list = []  # held by superseded generations, released once superseded
         self._key = None
@@ -218,8 +216,16 @@ class DashboardState(param.Parameterized):
             mc_message=f"running: 0 of {self.runs} runs",
             prefetching="",
         )
-        self._pool.submit(self._run_analysis, scenario, generation)
-        self._pool.submit(self._run_study, scenario, generation, cancel)
+        self._background(self._run_analysis, scenario, generation)
+        self._background(self._run_study, scenario, generation, cancel)
+
+    @staticmethod
+    def _background(function, *args):
+        """Run ``function(*args)`` in a daemon thread: a server that stops never waits for
+        it (its child processes are stopped with the server)."""
+        thread = threading.Thread(target=function, args=args, name="lfexplorer-dashboard")
+        thread.daemon = True
+        thread.start()
 
     def _release_stale(self):
         """Let go of the superseded generations' jobs (after the new one took what it needs,
@@ -358,7 +364,7 @@ class DashboardState(param.Parameterized):
     def _maybe_idle(self, generation: int):
         if self._prefetch_enabled and self._current(generation):
             if not (self.analysis_running or self.mc_running):
-                self._pool.submit(self._prefetch, generation)
+                self._background(self._prefetch, generation)
 
     def neighbours(self) -> list[Scenario]:
         """The scenarios one slider step from the current values, nested fields first."""
@@ -464,7 +470,6 @@ class DashboardState(param.Parameterized):
             self._stale.extend(self._held)
             self._held = []
         self._release_stale()
-        self._pool.shutdown(wait=False, cancel_futures=True)
 
     # Summary ----------------------------------------------------------------------------------
     def summary(self) -> dict:

@@ -262,6 +262,8 @@ class Dashboard(pn.viewable.Viewer):
             sidebar_width=340,
             accent="#c0392b",
             font_url="",  # the default fetches a web font: this page works offline
+            # The summary says what runs; a spinner animating for minutes only costs CPU.
+            busy_indicator=None,
         )
 
 
