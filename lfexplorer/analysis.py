@@ -798,8 +798,9 @@ def _judged(
         message=(
             f"{head}, valid but maybe loose: the multiplier optimizer {why} with a proven gap "
             f"of {100 * gap:.2f} % (asked: {100 * result.optimality:.2f} %); the best bound "
-            f"of this IQC class lies in [{lower:.6g}, {gamma:.6g}]: raise max_evaluations, "
-            "start from initial_multipliers= of a nearby case, or try another IQC basis"
+            f"of this IQC class lies in [{lower:.6g}, {gamma:.6g}]: raise max_evaluations=, "
+            "start from initial_multipliers= of a nearby case, accept a larger gap with "
+            "optimality=, or try another IQC basis"
         ),
     )
 
@@ -1350,12 +1351,13 @@ def _status(
             return Status.STOPPED_EARLY, (
                 f"the multiplier optimizer stalled after {evaluations} evaluations (no more "
                 f"progress, convergence test not met); {best.upper:.6g} is a valid bound but may "
-                "be loose: try initial_multipliers= from a nearby case or another optimizer"
+                "be loose: start from initial_multipliers= of a nearby case or try another "
+                "optimizer="
             )
         return Status.STOPPED_EARLY, (
             f"the multiplier optimizer stopped before its convergence test was met (budget "
             f"{budget} evaluations); {best.upper:.6g} is a valid bound but may be loose: raise "
-            "max_evaluations or try another optimizer"
+            "max_evaluations= or try another optimizer="
         )
     if start_failure == "R" or (start_failure is None and best.reason == "R"):
         return Status.R_NOT_NEGATIVE_DEFINITE, (

@@ -2,19 +2,34 @@
 
 Every scenario parameter is an option (built from :func:`lfexplorer._records.scenario_fields`,
 so a new :class:`~lfexplorer.Scenario` field becomes an option by itself); options that are
-not given keep the paper's values. Exit codes: :data:`EXIT_OK`, :data:`EXIT_FAILED` (e.g. an
-unreachable Dask scheduler, an unwritable output file), :data:`EXIT_BAD_INPUT` (argparse errors
-and values the scenario rejects) and :data:`EXIT_UNBOUNDED` (the IQC analysis found no bound).
-Panel is imported only by ``report``.
+not given keep the paper's values. Values outside the ranges the interfaces offer
+(:mod:`lfexplorer.fields`) are analysed with a warning on stderr, or refused with ``--strict``.
+Exit codes: :data:`EXIT_OK`, :data:`EXIT_FAILED` (e.g. an unreachable Dask scheduler, an
+unwritable output file), :data:`EXIT_BAD_INPUT` (argparse errors, values the scenario rejects,
+out-of-range values with ``--strict``) and :data:`EXIT_UNBOUNDED` (the IQC analysis found no
+bound).
+
+Output files are checked to be writable before any computation and written atomically (a
+temporary file in the same folder, then :func:`os.replace`): a failed write leaves no partial
+file, and the results computed are printed all the same. Status messages name the CLI's
+options (:func:`cli_advice`) where the library's name its keywords. Panel is imported only by
+``report``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import inspect
 import json
 import math
+import os
+import re
+import secrets
+import shutil
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -29,7 +44,8 @@ from ._records import (
     scenario_fields,
 )
 from ._validation import integer_in_range
-from .analysis import MAX_STARTS
+from .analysis import MAX_STARTS, OPTIMIZERS, worst_case_gain
+from .fields import FIELDS, FORMATION_CHOICES, out_of_range
 from .montecarlo import DISTURBANCES, monte_carlo
 from .scenario import Scenario, analyze, paper_scenario
 
@@ -43,8 +59,17 @@ the leader [N] of energy ||d||_2 = 1 N s^0.5; both bounds are on the follower's 
 nominal run. The upper bound is guaranteed for the linearized loop; the Monte-Carlo lower
 bound comes from nonlinear simulations of sampled members of the uncertainty set.
 
-exit codes: 0 ok, 1 failed (e.g. unreachable Dask scheduler), 2 bad input,
-3 the IQC analysis found no bound."""
+ranges: the scenario options show the range the dashboard offers; values outside it are
+analysed with a warning on stderr (--strict refuses them with exit code 2).
+
+exit codes: 0 ok, 1 failed (e.g. unreachable Dask scheduler, unwritable output file),
+2 bad input, 3 the IQC analysis found no bound."""
+
+#: Defaults of the analysis options the CLI passes on to :func:`lfexplorer.worst_case_gain`.
+ANALYSIS_DEFAULTS = {
+    name: inspect.signature(worst_case_gain).parameters[name].default
+    for name in ("max_evaluations", "optimality", "optimizer")
+}
 
 
 class BadInput(Exception):
@@ -123,14 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
     verify.add_argument("path", type=Path, metavar="PATH", help="the certificate (JSON)")
     verify.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     for sub in (analyze_, mc, report):
-        sub.add_argument(
-            "--starts",
-            type=_starts,
-            default=2,
-            metavar="INT",
-            help=f"independent runs of the IQC multiplier optimizer, 1 to {MAX_STARTS}, in "
-            "parallel processes; the smallest verified bound is kept (default 2)",
-        )
+        _add_analysis_options(sub)
         sub.add_argument("--json", action="store_true", help="print one JSON object to stdout")
         sub.add_argument(
             "--progress",
@@ -140,6 +158,49 @@ def build_parser() -> argparse.ArgumentParser:
         )
     _add_example(commands)
     return parser
+
+
+def _add_analysis_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("IQC analysis (the upper bound)")
+    group.add_argument(
+        "--starts",
+        type=_starts,
+        default=2,
+        metavar="INT",
+        help=f"independent runs of the IQC multiplier optimizer, 1 to {MAX_STARTS}, in "
+        "parallel processes; the smallest verified bound is kept (default 2; with --delay-model "
+        "shift the undelayed and the curvature analysis run one start each)",
+    )
+    group.add_argument(
+        "--max-evaluations",
+        type=_evaluations,
+        default=None,
+        metavar="INT",
+        help="budget of multiplier evaluations of the optimizer, >= 0 (default "
+        f"{ANALYSIS_DEFAULTS['max_evaluations']})",
+    )
+    group.add_argument(
+        "--optimality",
+        type=_optimality,
+        default=None,
+        metavar="FLOAT",
+        help="largest proven optimality gap 1 - class lower bound / bound for status "
+        f"'bounded', in (0, 1) (default {ANALYSIS_DEFAULTS['optimality']:g}); the optimizer "
+        "keeps going while the gap is larger",
+    )
+    group.add_argument(
+        "--optimizer",
+        choices=OPTIMIZERS,
+        default=None,
+        help="optimizer of the multiplier parameters: the cutting-plane method, or one of "
+        f"scipy's derivative-free methods (default {ANALYSIS_DEFAULTS['optimizer']})",
+    )
+    group.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse (exit code 2) scenario values outside the ranges the dashboard offers, "
+        "instead of a warning on stderr",
+    )
 
 
 def _starts(text: str) -> int:
@@ -152,12 +213,34 @@ def _starts(text: str) -> int:
     return starts
 
 
+def _evaluations(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0; got {text!r}")
+    return value
+
+
+def _optimality(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1); got {text!r}")
+    return value
+
+
 def _option(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
 def _add_scenario_options(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("scenario (defaults: the paper's Section IV)")
+    group = parser.add_argument_group(
+        "scenario (defaults: the paper's Section IV; 'offered': the dashboard's range)"
+    )
     for field in scenario_fields():
         info = field.info
         unit = f" [{info.unit}]" if info.unit else ""
@@ -168,12 +251,31 @@ def _add_scenario_options(parser: argparse.ArgumentParser) -> None:
             text = f"{info.text} (default: {'yes' if field.default else 'no'})"
         else:
             options["type"] = _optional(field.kind) if field.optional else field.kind
-            if info.choices:
-                options["choices"] = info.choices
+            choices = info.choices or _formation_choices(field.name)
+            if choices:
+                options["choices"] = choices
             else:
                 options["metavar"] = field.kind.__name__.upper()
-            text = f"{info.text}{unit} (default {default})"
+            text = f"{info.text}{unit} (default {default}{_offered(field.name)})"
         group.add_argument(_option(field.name), help=text, **options)
+
+
+def _formation_choices(name: str) -> tuple[str, ...]:
+    """The choices of a formation field given as strings (the topologies), else ()."""
+    choices = FORMATION_CHOICES.get(name, ())
+    return tuple(choices) if all(isinstance(c, str) for c in choices) else ()
+
+
+def _offered(name: str) -> str:
+    """``"; offered [0, 1.5] s"``: the range the dashboard offers for a field ('' if none)."""
+    if name in FIELDS:
+        field = FIELDS[name]
+        unit = f" {field.unit}" if field.unit else ""
+        return f"; offered {field.range_text()}{unit}"
+    choices = FORMATION_CHOICES.get(name, ())
+    if len(choices) == 2 and all(isinstance(c, int) for c in choices):
+        return f"; offered [{choices[0]}, {choices[1]}]"
+    return ""
 
 
 def _optional(kind: type):
@@ -266,6 +368,41 @@ def scenario_from(args: argparse.Namespace) -> Scenario:
         raise BadInput(message) from error
 
 
+def checked_scenario(args: argparse.Namespace) -> Scenario:
+    """:func:`scenario_from`, with a warning on stderr for each value outside the ranges the
+    interfaces offer (:func:`lfexplorer.fields.out_of_range`); with ``--strict`` the first
+    such value is refused (:class:`BadInput`)."""
+    scenario = scenario_from(args)
+    for message in range_warnings(args):
+        if args.strict:
+            raise BadInput(f"{message} (--strict)")
+        print(f"lfexplorer {args.command}: warning: {message}", file=sys.stderr)
+    return scenario
+
+
+def range_warnings(args: argparse.Namespace) -> list[str]:
+    """One message per scenario option given outside the range the dashboard offers."""
+    messages = []
+    for name, value in vars(args).items():
+        if name.startswith(PREFIX) and value is not None:
+            field = name[len(PREFIX) :]
+            messages += [
+                f"argument {_option(field)}: {text}; the analysis was not measured to be "
+                "quick there" + ("" if args.strict else " (--strict refuses it)")
+                for text in out_of_range({field: value})
+            ]
+    return messages
+
+
+def _analysis_options(args: argparse.Namespace) -> dict:
+    """The analysis keywords given on the command line (the others keep their defaults)."""
+    return {
+        name: getattr(args, name)
+        for name in ANALYSIS_DEFAULTS
+        if getattr(args, name, None) is not None
+    }
+
+
 def _study_options(args: argparse.Namespace) -> dict:
     try:
         runs = integer_in_range("--runs", args.runs, low=1)
@@ -278,6 +415,56 @@ def _study_options(args: argparse.Namespace) -> dict:
     if args.scheduler:
         options.update(backend="dask", scheduler=args.scheduler)
     return options
+
+
+# Advice --------------------------------------------------------------------------------------
+#: The library's advice (naming its keywords) and the same advice naming this CLI's options,
+#: applied in order. A keyword the CLI does not offer is said to be the Python API's.
+ADVICE = (
+    ("raise max_evaluations=", "raise --max-evaluations (default {max_evaluations})"),
+    (
+        "start from initial_multipliers= of a nearby case",
+        "start from the multipliers of a nearby case (Python API only: "
+        "lfexplorer.analyze(..., initial_multipliers=...))",
+    ),
+    (
+        "accept a larger gap with optimality=",
+        "accept a larger gap with --optimality (default {optimality:g})",
+    ),
+    ("try another optimizer=", "try another --optimizer"),
+    ("another IQC basis", "another IQC basis (--basis-order, --basis-pole)"),
+    (
+        "(higher basis_order, second-order delay cover)",
+        "(a higher --basis-order, or --delay-cover second)",
+    ),
+    ("reduce the uncertainty", "reduce the uncertainty (--bound, --max-delay)"),
+    ("shorten the horizon", "shorten the horizon (--horizon)"),
+)
+_KEYWORD = re.compile(r"\b([a-z]+(?:_[a-z]+)*)=(?:'([^']*)'|([\w.+-]+))?")
+
+
+def cli_advice(message: str) -> str:
+    """A status message of the analysis with its advice in terms of this CLI's options.
+
+    The library's messages name its Python keywords ("raise max_evaluations=", "try
+    delay_model='cover'"); the command line shows the options that do the same
+    (``--max-evaluations``, ``--delay-model cover``), or says that only the Python API offers
+    it. Keywords that are not options of the CLI are left as they are.
+    """
+    for python, cli in ADVICE:
+        message = message.replace(python, cli.format(**ANALYSIS_DEFAULTS))
+    options = {f.name for f in scenario_fields()} | set(ANALYSIS_DEFAULTS)
+
+    def option(match: re.Match) -> str:
+        name = match.group(1)
+        if name not in options:
+            return match.group(0)
+        value = match.group(2) if match.group(2) is not None else match.group(3)
+        if value in ("True", "False"):  # a BooleanOptionalAction: --name / --no-name
+            return _option(name if value == "True" else "no_" + name)
+        return _option(name) + (f" {value}" if value else "")
+
+    return _KEYWORD.sub(option, message)
 
 
 # Progress ------------------------------------------------------------------------------------
@@ -353,10 +540,11 @@ def _show_progress(args) -> bool:
 
 # Commands ------------------------------------------------------------------------------------
 def _run_analysis(scenario: Scenario, args):
+    options = _analysis_options(args)
     if not _show_progress(args):
-        return analyze(scenario, starts=args.starts)
+        return analyze(scenario, starts=args.starts, **options)
     with Ticker(sys.stderr, "IQC analysis"):
-        return analyze(scenario, starts=args.starts)
+        return analyze(scenario, starts=args.starts, **options)
 
 
 def _run_study(scenario: Scenario, options: dict, disturbance: str, analysis, args):
@@ -406,7 +594,7 @@ def _print_analysis(analysis) -> None:
             f"optimality    no multiplier of this IQC class certifies less than "
             f"{analysis.class_lower_bound:.4f} m (proven gap {100 * analysis.optimality_gap:.2f} %)"
         )
-    print(f"status        {analysis.status.value}: {analysis.message}")
+    print(f"status        {analysis.status.value}: {cli_advice(analysis.message)}")
     for line in _delay_lines(analysis):
         print(line)
     summaries = multiplier_summaries(result)
@@ -472,10 +660,79 @@ def _emit(record: dict) -> None:
     print(json.dumps(record, indent=2, allow_nan=False))
 
 
-def _check_output(path: Path | None, option: str) -> None:
-    """Fail before a long analysis when an output file cannot be written."""
-    if path is not None and not path.parent.resolve().is_dir():
-        raise FileNotFoundError(f"{option} {path}: the folder {str(path.parent)!r} does not exist")
+def _analysis_record(analysis) -> dict:
+    """:func:`analysis_record` with the status message in terms of the CLI's options."""
+    record = analysis_record(analysis)
+    record["message"] = cli_advice(record["message"])
+    return record
+
+
+# Output files --------------------------------------------------------------------------------
+class OutputError(OSError):
+    """An output file that cannot be written (exit code 1, like other failures)."""
+
+
+def check_output(path: Path | None, option: str) -> None:
+    """Fail before a long computation when ``path`` cannot be written.
+
+    Its folder must exist, be a folder and take a new file (tried with a temporary file, so
+    read-only file systems and permissions are caught as the write would meet them), and
+    ``path`` must not be a folder. Raises :class:`OutputError` naming the option and path.
+    """
+    if path is None:
+        return
+    where = f"{option} {path}"
+    folder = path.parent
+    if not folder.exists():
+        raise OutputError(f"{where}: the folder {str(folder)!r} does not exist")
+    if not folder.is_dir():
+        raise OutputError(f"{where}: {str(folder)!r} is not a folder")
+    if path.is_dir():
+        raise OutputError(f"{where}: is a folder; give a file name")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise OutputError(f"{where}: the file exists and is not writable")
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=f".{path.name}.", suffix=".tmp"):
+            pass
+    except OSError as error:
+        reason = error.strerror or str(error)
+        raise OutputError(
+            f"{where}: the folder {str(folder)!r} is not writable ({reason})"
+        ) from error
+
+
+def write_atomically(path: Path, write) -> Path:
+    """Call ``write(temporary_path)`` for a new file in ``path``'s folder, then move it to
+    ``path``.
+
+    :func:`os.replace` is atomic within a file system: ``path`` keeps its old content or gets
+    the complete new one, never a partial file; the temporary file is removed on failure. The
+    new file has the permissions of the file it replaces, or those of a plain
+    ``open(path, "w")``.
+    """
+    path = Path(path)
+    temporary = _new_temporary(path)
+    try:
+        write(temporary)
+        if path.exists():
+            shutil.copymode(path, temporary)
+        os.replace(temporary, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            temporary.unlink()
+        raise
+    return path
+
+
+def _new_temporary(path: Path) -> Path:
+    """A new empty file beside ``path`` (created as ``open`` would: mode 0o666 less umask)."""
+    while True:
+        candidate = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
+        try:
+            os.close(os.open(candidate, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        return candidate
 
 
 def _write_certificate(analysis, path: Path | None) -> str | None:
@@ -483,19 +740,21 @@ def _write_certificate(analysis, path: Path | None) -> str | None:
     if path is None or not math.isfinite(analysis.gamma):
         return None if path is None else "no certificate: there is no bound"
     try:
-        analysis.save_certificate(path)
+        write_atomically(path, analysis.save_certificate)
     except ValueError as error:
         return f"no certificate: {error}"
+    except OSError as error:
+        return f"failed: --certificate {path}: {error}"
     return None
 
 
 def run_analyze(args) -> int:
-    scenario = scenario_from(args)
-    _check_output(args.certificate, "--certificate")
+    scenario = checked_scenario(args)
+    check_output(args.certificate, "--certificate")
     analysis = _run_analysis(scenario, args)
     problem = _write_certificate(analysis, args.certificate)
     if args.json:
-        record = {"command": "analyze", **analysis_record(analysis)}
+        record = {"command": "analyze", **_analysis_record(analysis)}
         if args.certificate is not None:
             record["certificate"] = None if problem else str(args.certificate)
         _emit(record)
@@ -537,7 +796,7 @@ def run_verify(args) -> int:
 
 
 def run_montecarlo(args) -> int:
-    scenario = scenario_from(args)
+    scenario = checked_scenario(args)
     options = _study_options(args)
     analysis = None
     if args.disturbance == "worst-case":
@@ -550,7 +809,7 @@ def run_montecarlo(args) -> int:
                 "command": "montecarlo",
                 "scenario": dataclasses.asdict(scenario),
                 "monte_carlo": monte_carlo_record(study),
-                "analysis": None if analysis is None else analysis_record(analysis),
+                "analysis": None if analysis is None else _analysis_record(analysis),
                 "gap": finite(gap(upper, study.lower_bound)),
             }
         )
@@ -563,36 +822,52 @@ def run_montecarlo(args) -> int:
 
 
 def run_report(args) -> int:
-    scenario = scenario_from(args)
+    scenario = checked_scenario(args)
     options = _study_options(args)
-    _check_output(args.output, "--output")
-    _check_output(args.certificate, "--certificate")
+    check_output(args.output, "--output")
+    check_output(args.certificate, "--certificate")
     from . import report  # noqa: PLC0415 (Panel is imported only for reports)
 
     analysis = _run_analysis(scenario, args)
+    problems = []
     problem = _write_certificate(analysis, args.certificate)
     if problem is not None:
-        print(f"lfexplorer report: {problem}", file=sys.stderr)
+        problems.append(problem)
     kinds = DISTURBANCES if args.disturbance == "both" else (args.disturbance,)
     studies = [_run_study(scenario, options, kind, analysis, args) for kind in kinds]
-    report.save_report(args.output, scenario, analysis=analysis, studies=studies)
+    try:
+        report.save_report(
+            args.output, scenario, analysis=analysis, studies=studies, advice=cli_advice
+        )
+    except OSError as error:  # the results are printed all the same
+        problems.append(f"failed: --output {args.output}: {error}")
+        written = False
+    else:
+        written = True
     upper = analysis.gamma
     if args.json:
-        _emit(
-            {
-                "command": "report",
-                "output": str(args.output),
-                "analysis": analysis_record(analysis),
-                "monte_carlo": [monte_carlo_record(s) for s in studies],
-                "gap": [finite(gap(upper, s.lower_bound)) for s in studies],
-            }
-        )
+        record = {
+            "command": "report",
+            "output": str(args.output) if written else None,
+            "analysis": _analysis_record(analysis),
+            "monte_carlo": [monte_carlo_record(s) for s in studies],
+            "gap": [finite(gap(upper, s.lower_bound)) for s in studies],
+        }
+        if args.certificate is not None:
+            record["certificate"] = None if problem else str(args.certificate)
+        _emit(record)
     else:
         print(f"scenario      {_scenario_line(scenario)}")
         _print_analysis(analysis)
         for study in studies:
             _print_study(study, upper)
-        print(f"report        {args.output}")
+        if args.certificate is not None and problem is None:
+            print(f"certificate   written to {args.certificate} (lfexplorer verify PATH)")
+        print(f"report        {args.output}" if written else "report        not written")
+    for problem in problems:
+        print(f"lfexplorer report: {problem}", file=sys.stderr)
+    if any(p.startswith("failed:") for p in problems):
+        return EXIT_FAILED
     return _exit_code(analysis)
 
 

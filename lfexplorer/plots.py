@@ -3,8 +3,10 @@
 * :func:`deviation_scatter` — the paper's Fig. 7: ``delta~_E(T)`` of every run, the circle of
   the guaranteed upper bound and the circle of the Monte-Carlo lower bound, equal aspect.
 * :func:`deviation_histories` — the paper's Fig. 8: ``||delta~_E(t)||`` of every run drawn as
-  one NaN-separated path (one glyph for thousands of runs), with the bound as a line.
-* :func:`formation_plan` — the formation at trim: vehicles, links, the observed follower.
+  one NaN-separated line (one glyph for thousands of runs), the worst run in its own colour
+  and the bound as a marker at t = T (where it holds).
+* :func:`formation_plan` — the formation at trim: vehicles, links, the observed follower, in a
+  frame sized to the formation.
 * :func:`delay_bounds` — the guaranteed bound against the observed link's delay: the cells
   as steps, the fixed-delay bounds as points, the exact nominal gain as a line.
 """
@@ -21,9 +23,19 @@ hv.extension("bokeh", logo=False)
 UPPER_COLOR = "#c0392b"
 LOWER_COLOR = "#2471a3"
 RUN_COLOR = "#7f8c8d"
+WORST_COLOR = "#e67e22"
 #: At most this many points per history are drawn (the time grid is subsampled).
 HISTORY_POINTS = 101
 TIME, NORM = "t [s]", "||δE(t)|| [m]"
+#: Bokeh options of a plot sized by its frame (``frame_width`` and ``frame_height``, as for an
+#: equal aspect). HoloViews leaves such a figure's outer width and height unset (Bokeh sizes it
+#: around the frame, the axes and an outside legend) but declares ``sizing_mode="fixed"``,
+#: which requires both: Bokeh's W-1005 FIXED_SIZING_MODE warning. No sizing mode and the "min"
+#: policies say what is meant: as little room as the frame and its decorations need, neither
+#: stretched by a stretching row (the dashboard's) nor squeezed. (Giving ``width``/``height``
+#: does not work: with an aspect HoloViews sets them as the frame's size *and* the outer size,
+#: and Bokeh then shrinks the frame to make room for the axes and the legend: no equal aspect.)
+FRAME_SIZED = {"plot.sizing_mode": None, "plot.width_policy": "min", "plot.height_policy": "min"}
 
 
 def _circle(radius: float, color: str, label: str):
@@ -34,7 +46,11 @@ def _circle(radius: float, color: str, label: str):
 
 
 def deviation_scatter(study=None, upper: float = math.nan, *, size: int = 380):
-    """Scatter of the runs' terminal deviations with the bound circles (Fig. 7)."""
+    """Scatter of the runs' terminal deviations with the bound circles (Fig. 7).
+
+    Equal aspect, a square frame of ``size`` px; the legend sits outside, right of the frame,
+    where it hides neither a circle nor a run.
+    """
     points = np.zeros((0, 2)) if study is None else np.asarray(study.deviation, dtype=np.float32)
     layers = [
         hv.Scatter(points, "e_x [m]", "e_y [m]", label="runs").opts(
@@ -57,16 +73,42 @@ def deviation_scatter(study=None, upper: float = math.nan, *, size: int = 380):
         ylim=(-extent, extent),
         frame_width=size,
         frame_height=size,
-        legend_position="top_left",
+        backend_opts=FRAME_SIZED,
+        legend_position="right",
         shared_axes=False,
         show_grid=True,
     )
 
 
-def deviation_histories(study=None, upper: float = math.nan, *, height: int = 420):
-    """``||delta~_E(t)||`` of all runs as one path, with the upper bound line (Fig. 8)."""
+def _worst_row(study) -> int:
+    """The row of ``study.history`` with the largest final deviation ``||delta_E(T)||``."""
+    return int(np.argmax(np.linalg.norm(np.asarray(study.deviation), axis=1)))
+
+
+def deviation_histories(
+    study=None, upper: float = math.nan, *, horizon: float | None = None, height: int = 420
+):
+    """``||delta~_E(t)||`` of all runs as one line, the worst run and the bound at T (Fig. 8).
+
+    The guaranteed bound holds for ``||delta_E(T)||`` at the end of the horizon only, so it is
+    drawn as a marker at t = T ("guaranteed bound at T"), not as a line over all t. The run
+    with the largest final deviation (the Monte-Carlo lower bound) has its own colour.
+
+    Parameters
+    ----------
+    study : MonteCarloResult or None
+    upper : float
+        The guaranteed bound [m] (nan: none).
+    horizon : float, optional
+        T [s] where the bound is drawn; default the study's last time (no marker without
+        either).
+    height : int
+        Plot height [px].
+    """
+    layers = []
+    top = 0.0
     if study is None or not study.runs:
-        path = hv.Path([], [TIME, NORM])
+        layers.append(hv.Curve([], TIME, NORM))
     else:
         times = np.asarray(study.times)
         step = max(1, math.ceil(times.size / HISTORY_POINTS))
@@ -76,33 +118,61 @@ def deviation_histories(study=None, upper: float = math.nan, *, height: int = 42
         runs = histories.shape[0]
         xs = np.concatenate([np.tile(t, (runs, 1)), np.full((runs, 1), np.nan, np.float32)], 1)
         ys = np.concatenate([histories, np.full((runs, 1), np.nan, np.float32)], axis=1)
-        path = hv.Path(
-            {"t [s]": xs.ravel(), "||δE(t)|| [m]": ys.ravel()}, ["t [s]", "||δE(t)|| [m]"]
+        layers.append(  # one line broken at the NaNs: one glyph, and a legend entry
+            hv.Curve((xs.ravel(), ys.ravel()), TIME, NORM, label=f"runs ({runs})").opts(
+                color=RUN_COLOR, alpha=0.25, line_width=1
+            )
         )
-    layers = [path.opts(color=RUN_COLOR, alpha=0.25, line_width=1)]
-    top = float(np.nanmax(study.history, initial=0.0)) if study is not None and study.runs else 0.0
-    if math.isfinite(upper):
-        layers.append(hv.HLine(upper, label="upper bound").opts(color=UPPER_COLOR, line_width=2))
+        worst = _worst_row(study)
+        final = float(np.linalg.norm(np.asarray(study.deviation)[worst]))
+        number = getattr(study, "worst_run", worst)
+        layers.append(
+            hv.Curve(
+                (t, histories[worst]), TIME, NORM, label=f"worst run ({number}): {final:.3f} m at T"
+            ).opts(color=WORST_COLOR, line_width=2.5)
+        )
+        top = float(np.nanmax(study.history, initial=0.0))
+        if horizon is None:
+            horizon = float(times[-1])
+    if math.isfinite(upper) and horizon is not None:
+        layers.append(
+            hv.Scatter(([horizon], [upper]), TIME, NORM, label="guaranteed bound at T").opts(
+                color=UPPER_COLOR, marker="dash", size=40, line_width=6
+            )
+        )
         top = max(top, upper)
-    return hv.Overlay(layers).opts(
-        ylim=(0.0, 1.08 * top if top > 0 else 1.0),
+    overlay = hv.Overlay(layers).opts(
+        ylim=(0.0, 1.2 * top if top > 0 else 1.0),
         title="||δE(t)|| of every run; the bound holds at t = T",
         height=height,
         responsive=True,
+        # One row at the top, in the band above the data (see ylim): it hides no run. (Outside
+        # the frame it would take the width or the height of a fixed-size plot from it.)
+        legend_position="top_left",
+        legend_cols=3,
         shared_axes=False,
         show_grid=True,
     )
+    if horizon is not None:
+        overlay = overlay.opts(xlim=(0.0, 1.05 * horizon))  # room for the marker at T
+    return overlay
 
 
-def formation_plan(scenario, *, size: int = 260):
+def formation_plan(scenario, *, size: int = 260, margin: float = 0.6):
     """The formation at trim in the plan frame: every vehicle, who follows whom, and the
     observed follower (whose deviation both bounds are about) highlighted.
+
+    The frame fits the formation: equal aspect, the larger side ``size`` px, the data bounds
+    with ``margin`` on every side (more above, for the names), the smaller side at least
+    0.7 ``size`` (its range widened to match), room for the title.
 
     Parameters
     ----------
     scenario : lfexplorer.Scenario
     size : int
-        Frame width and height [px].
+        The frame's larger side [px].
+    margin : float
+        Space around the vehicles [m].
     """
     positions = np.asarray(scenario.trim().vehicles)[:, :2]
     formation = scenario.formation
@@ -114,7 +184,15 @@ def formation_plan(scenario, *, size: int = 260):
     ]
     x, y = positions[:, 0], positions[:, 1]
     table = {"x [m]": x, "y [m]": y, "vehicle": names, "color": colors}
-    pad = 0.2 * max(1.0, float(np.ptp(x)), float(np.ptp(y)))
+    label_room = 1.5 * margin  # the names sit above the points
+    xlim = [float(x.min()) - margin, float(x.max()) + margin]
+    ylim = [float(y.min()) - margin, float(y.max()) + margin + label_room]
+    spans = [xlim[1] - xlim[0], ylim[1] - ylim[0]]
+    scale = size / max(spans)  # px per m
+    for lim, span in ((xlim, spans[0]), (ylim, spans[1])):
+        grow = max(0.0, 0.7 * size / scale - span)  # keep the smaller side readable
+        lim[0], lim[1] = lim[0] - grow / 2, lim[1] + grow / 2
+    frame = [round(scale * (xlim[1] - xlim[0])), round(scale * (ylim[1] - ylim[0]))]
     return hv.Overlay(
         [
             hv.Segments(links, ["x [m]", "y [m]", "x1", "y1"]).opts(color=RUN_COLOR, line_width=2),
@@ -122,15 +200,17 @@ def formation_plan(scenario, *, size: int = 260):
                 color="color", size=12, tools=["hover"]
             ),
             hv.Labels(table, ["x [m]", "y [m]"], "vehicle").opts(
-                yoffset=0.6 * pad, text_font_size="9pt"
+                yoffset=0.75 * label_room, text_font_size="9pt", text_color="#333333"
             ),
         ]
     ).opts(
         title=f"{scenario.topology} of {scenario.vehicles} (red: observed)",
         data_aspect=1,
-        xlim=(float(x.min()) - pad, float(x.max()) + pad),
-        ylim=(float(y.min()) - pad, float(y.max()) + 2 * pad),
-        frame_width=size,
+        xlim=tuple(xlim),
+        ylim=tuple(ylim),
+        frame_width=frame[0],
+        frame_height=frame[1],
+        backend_opts=FRAME_SIZED,
         shared_axes=False,
         show_grid=True,
     )

@@ -10,12 +10,17 @@ opens without a network. The command line (``lfexplorer report``) and the dashbo
 from __future__ import annotations
 
 import base64
+import contextlib
 import dataclasses
 import io
 import math
+import os
 import platform
 import re
+import secrets
+import shutil
 import time
+from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 
@@ -102,11 +107,15 @@ def _matrix(matrix: np.ndarray) -> str:
     return "[" + ", ".join(rows) + "]"
 
 
-def _certificate(analysis) -> str:
+def _as_is(message: str) -> str:
+    return message
+
+
+def _certificate(analysis, advice: Callable[[str], str] = _as_is) -> str:
     result = analysis.result
     lines = [
         "### Certificate\n",
-        f"**{analysis.status.value}:** {analysis.message}\n",
+        f"**{analysis.status.value}:** {advice(analysis.message)}\n",
         "| quantity | value |\n|---|---|",
         f"| nominal gain (no uncertainty, exact) | {_metres(result.nominal_gamma)} |",
         f"| RDE escapes at (these multipliers) | {_metres(result.lower_gamma)} |",
@@ -219,8 +228,11 @@ def _versions() -> str:
     return f"### Software\n\n| package | version |\n|---|---|\n{rows}\n"
 
 
-def report_markdown(scenario: Scenario | None, *, analysis=None, studies=(), notes=()) -> str:
+def report_markdown(
+    scenario: Scenario | None, *, analysis=None, studies=(), notes=(), advice=None
+) -> str:
     """The report's text (Markdown) without the figures; see :func:`report_html`."""
+    advice = _as_is if advice is None else advice
     studies = list(studies)
     upper = analysis.gamma if analysis is not None else math.nan
     warnings = list(notes)
@@ -249,16 +261,18 @@ def report_markdown(scenario: Scenario | None, *, analysis=None, studies=(), not
     parts = [
         "\n".join(head),
         "### Scenario\n\n" + _scenario_table(scenario),
-        _certificate(analysis) if analysis is not None else "### Certificate\n\nNo analysis.\n",
+        _certificate(analysis, advice)
+        if analysis is not None
+        else "### Certificate\n\nNo analysis.\n",
         _delay_cells(analysis) if analysis is not None else "",
         "### Monte-Carlo lower bounds\n\n" + _studies_table(studies, upper),
     ]
     for s in studies:
-        parts.append(f"*{s.disturbance}:* {s.message}\n")
+        parts.append(f"*{s.disturbance}:* {advice(s.message)}\n")
     return "\n".join(parts)
 
 
-def report_layout(scenario: Scenario | None, *, analysis=None, studies=(), notes=()):
+def report_layout(scenario: Scenario | None, *, analysis=None, studies=(), notes=(), advice=None):
     """The widget-free Panel layout of the report (figures of the first study)."""
     studies = list(studies)
     upper = analysis.gamma if analysis is not None else math.nan
@@ -266,21 +280,26 @@ def report_layout(scenario: Scenario | None, *, analysis=None, studies=(), notes
     caption = (
         f"Figures: the {study.disturbance} study ({study.runs} runs). Left, the paper's Fig. 7: "
         "each run's deviation at T with the circles of the upper and lower bound. Right, "
-        "Fig. 8: every run's ||delta_E(t)||; the bound holds at t = T."
+        "Fig. 8: every run's ||delta_E(t)||, the worst run highlighted; the guaranteed bound "
+        "is on ||delta_E(T)|| at the end of the horizon only (the marker at t = T)."
         if study is not None
         else "Figures: no Monte-Carlo study; only the upper bound is drawn."
     )
     width = 1240
     return pn.Column(
         pn.pane.Markdown(
-            report_markdown(scenario, analysis=analysis, studies=studies, notes=notes),
+            report_markdown(
+                scenario, analysis=analysis, studies=studies, notes=notes, advice=advice
+            ),
             width=width,
         ),
         pn.pane.Markdown(caption, width=width),
         pn.Row(
             pn.pane.HoloViews(plots.deviation_scatter(study, upper)),
             pn.pane.HoloViews(
-                plots.deviation_histories(study, upper).opts(responsive=False, width=700)
+                plots.deviation_histories(
+                    study, upper, horizon=getattr(scenario, "horizon", None)
+                ).opts(responsive=False, width=660)
             ),
         ),
         pn.pane.HoloViews(
@@ -294,7 +313,9 @@ def report_layout(scenario: Scenario | None, *, analysis=None, studies=(), notes
     )
 
 
-def report_html(scenario: Scenario | None, *, analysis=None, studies=(), notes=()) -> str:
+def report_html(
+    scenario: Scenario | None, *, analysis=None, studies=(), notes=(), advice=None
+) -> str:
     """The standalone HTML report (all JavaScript and CSS inline: it opens offline).
 
     Parameters
@@ -307,20 +328,51 @@ def report_html(scenario: Scenario | None, *, analysis=None, studies=(), notes=(
         Monte-Carlo studies; the figures show the first.
     notes : sequence of str
         Extra remarks printed under the result table.
+    advice : callable, optional
+        Rewrites the status messages for the interface that writes the report (e.g.
+        :func:`lfexplorer.cli.cli_advice`: the CLI's options instead of Python keywords);
+        default: the messages as the library words them.
     """
-    layout = report_layout(scenario, analysis=analysis, studies=studies, notes=notes)
+    layout = report_layout(scenario, analysis=analysis, studies=studies, notes=notes, advice=advice)
     buffer = io.StringIO()
     with set_resource_mode("inline"):
         layout.save(buffer, resources=INLINE, title="lfexplorer report")
     return _inline_panel_stylesheets(buffer.getvalue())
 
 
-def save_report(path, scenario: Scenario | None, *, analysis=None, studies=(), notes=()) -> Path:
-    """Write :func:`report_html` to ``path`` (UTF-8) and return the path."""
+def save_report(
+    path, scenario: Scenario | None, *, analysis=None, studies=(), notes=(), advice=None
+) -> Path:
+    """Write :func:`report_html` to ``path`` (UTF-8) and return the path.
+
+    The file is written atomically: the document is rendered first, written to a temporary
+    file in the same folder and moved to ``path`` by :func:`os.replace`, so a failure leaves
+    ``path`` as it was (no partial file). Raises OSError when it cannot be written.
+    """
     path = Path(path)
-    html = report_html(scenario, analysis=analysis, studies=studies, notes=notes)
-    path.write_text(html, encoding="utf-8")
+    html = report_html(scenario, analysis=analysis, studies=studies, notes=notes, advice=advice)
+    temporary = _new_temporary(path)
+    try:
+        temporary.write_text(html, encoding="utf-8")
+        if path.exists():
+            shutil.copymode(path, temporary)
+        os.replace(temporary, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            temporary.unlink()
+        raise
     return path
+
+
+def _new_temporary(path: Path) -> Path:
+    """A new empty file beside ``path`` (created as ``open`` would: mode 0o666 less umask)."""
+    while True:
+        candidate = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
+        try:
+            os.close(os.open(candidate, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        return candidate
 
 
 _PANEL_CDN = re.compile(

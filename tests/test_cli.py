@@ -3,12 +3,19 @@ installed console script. Results are compared with the library called directly.
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import importlib
+import inspect
 import io
 import json
+import logging
+import os
+import re
 import shutil
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -29,9 +36,9 @@ def cached_analysis(monkeypatch, paper_analysis):
     """The CLI's ``analyze`` answers with the session's analysis of the paper scenario."""
     calls = []
 
-    def analyze(scenario, *, starts):
+    def analyze(scenario, *, starts, **options):
         assert scenario == paper_analysis.scenario
-        calls.append((scenario, starts))
+        calls.append((scenario, starts, options))
         return paper_analysis
 
     monkeypatch.setattr(cli, "analyze", analyze)
@@ -111,7 +118,7 @@ def test_montecarlo_worst_case_runs_the_analysis_first(capsys, cached_analysis, 
         *("--runs", "40", "--jobs", "1", "--disturbance", "worst-case", "--starts", "3"),
     )
     assert code == cli.EXIT_OK, err
-    assert [starts for _, starts in cached_analysis] == [3]
+    assert [starts for _, starts, _ in cached_analysis] == [3]
     assert f"upper bound   {paper_analysis.gamma:.4f} m" in out
     reference = lf.monte_carlo(
         lf.paper_scenario(), runs=40, n_jobs=1, disturbance="worst-case", analysis=paper_analysis
@@ -184,6 +191,15 @@ def test_montecarlo_on_a_dask_scheduler(capsys):
         (["simulate"], "invalid choice: 'simulate'"),
         (["analyze", "--starts", "5"], "argument --starts: must be an integer in [1, 4]; got '5'"),
         (["report", "--starts", "0"], "argument --starts: must be an integer in [1, 4]; got '0'"),
+        (["analyze", "--max-evaluations", "-1"], "argument --max-evaluations: must be an integer"),
+        (["analyze", "--optimality", "1"], "argument --optimality: must be a number in (0, 1)"),
+        (["analyze", "--optimizer", "bfgs"], "argument --optimizer: invalid choice: 'bfgs'"),
+        (["analyze", "--topology", "ring"], "argument --topology: invalid choice: 'ring'"),
+        (
+            ["analyze", "--max-delay", "5", "--strict"],
+            "argument --max-delay: max_delay=5 is outside the range [0, 1.5]",
+        ),
+        (["report", "--vehicles", "7", "--strict"], "argument --vehicles: vehicles=7 is outside"),
     ],
 )
 def test_bad_input_exits_2_and_names_the_option(capsys, argv, expected):
@@ -273,3 +289,296 @@ def test_the_cli_imports_no_panel_or_plotting_without_report():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip().splitlines()[-1] == "LOADED"
+
+
+# ranges, choices and analysis options --------------------------------------------------------
+def test_values_outside_the_offered_ranges_warn(capsys, monkeypatch, paper_analysis):
+    seen = []
+    monkeypatch.setattr(cli, "analyze", lambda s, **_: seen.append(s) or paper_analysis)
+    code, out, err = run(capsys, "analyze", "--max-delay", "5", "--horizon", "50")
+    assert code == cli.EXIT_OK
+    assert [s.max_delay for s in seen] == [5.0]  # analysed all the same
+    lines = err.splitlines()
+    assert len(lines) == 2, err
+    assert lines[0].startswith("lfexplorer analyze: warning: argument --max-delay: max_delay=5 ")
+    assert "[0, 1.5]" in lines[0] and "--strict refuses it" in lines[0]
+    assert "argument --horizon: horizon=50 is outside the range [2, 40]" in lines[1]
+    assert "upper bound" in out
+    code, _, err = run(capsys, "analyze", "--max-delay", "1.5", "--bound", "0.59", "--json")
+    assert code == cli.EXIT_OK and err == ""  # the ends of the ranges are offered
+
+
+def test_help_lists_choices_and_ranges(capsys):
+    code, out, _ = run(capsys, "analyze", "--help")
+    assert code == cli.EXIT_OK
+    text = " ".join(out.split())
+    for option in (
+        "--topology {chain,star}",
+        "--delay-model {shift,cover}",
+        "--delay-cover {first,second}",
+        "--optimizer {cutting-plane,cobyla,cobyqa,nelder-mead}",
+    ):
+        assert option in text, option
+    assert "(default 0.5; offered [0, 1.5] s)" in text  # --max-delay
+    assert "(default 0.2; offered [0, 0.6))" in text  # --bound
+    assert "offered [-80, 80] deg" in text and "offered [2, 6]" in text
+    assert "--strict" in text and "--max-evaluations INT" in text and "(default 600)" in text
+    _, out, _ = run(capsys, "report", "--help")
+    assert "--disturbance {random,worst-case,both}" in " ".join(out.split())
+    _, out, _ = run(capsys, "example", "--help")
+    assert "--measure {terminal,energy}" in " ".join(out.split())
+
+
+def test_analysis_options_reach_the_analysis(capsys, cached_analysis):
+    code, _, err = run(capsys, "analyze", "--json")
+    assert code == cli.EXIT_OK, err
+    assert cached_analysis[-1][2] == {}  # nothing given: the library's defaults
+    argv = ["--max-evaluations", "50", "--optimality", "0.05", "--optimizer", "cobyla"]
+    code, _, err = run(capsys, "analyze", "--json", *argv)
+    assert code == cli.EXIT_OK, err
+    assert cached_analysis[-1][2] == {
+        "max_evaluations": 50,
+        "optimality": 0.05,
+        "optimizer": "cobyla",
+    }
+
+
+# advice ---------------------------------------------------------------------------------------
+def _status_messages() -> list[str]:
+    """The literal text of the analysis's status messages (the advice), from the source."""
+    from lfexplorer import analysis, scenario  # noqa: PLC0415
+
+    shifted_bound = importlib.import_module("lfexplorer.formation.shifted_bound")
+
+    texts = []
+    for function in (
+        analysis._status,
+        analysis._judged,
+        scenario._fallbacks,
+        shifted_bound.shifted_bound,
+    ):
+        tree = ast.parse(inspect.cleandoc("\n" + inspect.getsource(function)))
+        docstrings = {id(n.value) for n in ast.walk(tree) if isinstance(n, ast.Expr)}
+        texts += [
+            node.value
+            for node in ast.walk(tree)
+            if isinstance(node, ast.Constant)
+            and isinstance(node.value, str)
+            and id(node) not in docstrings
+        ]
+    return texts
+
+
+def test_cli_advice_names_the_cli_options():
+    keywords = set(inspect.signature(lf.worst_case_gain).parameters)
+    keywords |= {f.name for f in dataclasses.fields(lf.Scenario)}
+    named = re.compile(r"\b(" + "|".join(sorted(keywords, key=len, reverse=True)) + r")\b=?")
+    messages = [  # sentences (not dict keys) that name a keyword
+        m for m in _status_messages() if " " in m and re.search(r"\b[a-z]+_[a-z_]+\b|=", m)
+    ]
+    assert len(messages) >= 5  # the scan finds the advice
+    for message in messages:
+        advice = cli.cli_advice(message)
+        python_only = re.sub(r"\(Python API only: [^()]*(\([^()]*\))?[^()]*\)", "", advice)
+        leftover = [m.group(0) for m in named.finditer(python_only) if "_" in m.group(0)]
+        leftover += re.findall(r"\b\w+=", python_only)
+        assert not leftover, (message, advice)
+
+
+ADVICE_CASES = [
+    (
+        "raise max_evaluations= or try another optimizer=",
+        "raise --max-evaluations (default 600) or try another --optimizer",
+    ),
+    (
+        "accept a larger gap with optimality=",
+        "accept a larger gap with --optimality (default 0.01)",
+    ),
+    (
+        "bound at delay(s) 0.5 s; try delay_model='cover'",
+        "bound at delay(s) 0.5 s; try --delay-model cover",
+    ),
+    (
+        "enrich the IQCs (higher basis_order, second-order delay cover)",
+        "enrich the IQCs (a higher --basis-order, or --delay-cover second)",
+    ),
+    (
+        "reduce the uncertainty, shorten the horizon",
+        "reduce the uncertainty (--bound, --max-delay), shorten the horizon (--horizon)",
+    ),
+    ("as with nonexpansive=False", "as with --no-nonexpansive"),
+    (
+        "start from initial_multipliers= of a nearby case",
+        "(Python API only: lfexplorer.analyze(..., initial_multipliers=...))",
+    ),
+    ("the bound at T = 20 s (x=1)", "the bound at T = 20 s (x=1)"),  # not an option: as is
+]
+
+
+@pytest.mark.parametrize(("message", "expected"), ADVICE_CASES)
+def test_cli_advice_translations(message, expected):
+    assert expected in cli.cli_advice(message)
+
+
+def test_status_advice_in_the_cli_output(capsys, monkeypatch, paper_analysis):
+    loose = dataclasses.replace(
+        paper_analysis,
+        status=lf.Status.STOPPED_EARLY,
+        message="bound 0.45 m, valid but maybe loose: raise max_evaluations=, start from "
+        "initial_multipliers= of a nearby case, accept a larger gap with optimality=, or try "
+        "another IQC basis",
+    )
+    monkeypatch.setattr(cli, "analyze", lambda scenario, **_: loose)
+    _, out, _ = run(capsys, "analyze")
+    (status,) = [line for line in out.splitlines() if line.startswith("status")]
+    assert "raise --max-evaluations (default 600)" in status
+    assert "another IQC basis (--basis-order, --basis-pole)" in status
+    assert "max_evaluations=" not in status and "optimality=" not in status
+    _, out, _ = run(capsys, "analyze", "--json")
+    assert "--optimality (default 0.01)" in json.loads(out)["message"]
+
+
+# output files ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("command", ["analyze", "report"])
+def test_unwritable_outputs_fail_before_the_analysis(capsys, tmp_path, cached_analysis, command):
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    a_folder = tmp_path / "folder"
+    a_folder.mkdir()
+    option = "--certificate" if command == "analyze" else "--output"
+    cases = {
+        str(a_file / "out"): "is not a folder",
+        str(a_folder): "is a folder",
+        str(tmp_path / "missing" / "out"): "does not exist",
+    }
+    for path, reason in cases.items():
+        extra = ["--runs", "1"] if command == "report" else []
+        code, out, err = run(capsys, command, option, path, *extra)
+        assert code == cli.EXIT_FAILED, err
+        assert err.startswith(f"lfexplorer {command}: failed: {option} {path}: "), err
+        assert reason in err and out == ""
+    assert cached_analysis == []  # checked before the analysis
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write into read-only folders")
+def test_a_read_only_folder_fails_before_the_analysis(capsys, tmp_path, cached_analysis):
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o500)
+    try:
+        code, _, err = run(capsys, "analyze", "--certificate", str(folder / "c.json"))
+    finally:
+        folder.chmod(0o700)
+    assert code == cli.EXIT_FAILED and "is not writable" in err
+    assert cached_analysis == []
+
+
+def test_a_failed_write_keeps_the_results_and_the_old_file(
+    capsys, tmp_path, monkeypatch, cached_analysis, paper_analysis
+):
+    target = tmp_path / "c.json"
+    target.write_text("old")
+
+    def full(*_):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(cli.os, "replace", full)
+    code, out, err = run(capsys, "analyze", "--json", "--certificate", str(target))
+    assert code == cli.EXIT_FAILED
+    record = json.loads(out)  # the results all the same
+    assert record["upper_bound_m"] == pytest.approx(paper_analysis.gamma)
+    assert record["certificate"] is None
+    assert f"lfexplorer analyze: failed: --certificate {target}:" in err and "No space" in err
+    assert target.read_text() == "old"  # not truncated
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json"]  # no temporary left
+
+
+def test_write_atomically_replaces_in_one_step(tmp_path):
+    target = tmp_path / "a.txt"
+    target.write_text("old")
+    target.chmod(0o640)
+    seen = []
+
+    def write(temporary):
+        seen.append(temporary)
+        assert temporary.parent == tmp_path and temporary != target
+        assert target.read_text() == "old"  # untouched while writing
+        temporary.write_text("new")
+
+    assert cli.write_atomically(target, write) == target
+    assert target.read_text() == "new" and (target.stat().st_mode & 0o777) == 0o640
+
+    def fail(temporary):
+        temporary.write_text("half")
+        raise RuntimeError("interrupted")
+
+    with pytest.raises(RuntimeError, match="interrupted"):
+        cli.write_atomically(target, fail)
+    assert target.read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
+
+
+# report -----------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def small_study():
+    return lf.monte_carlo(lf.paper_scenario(), runs=10, seed=0, n_jobs=1)
+
+
+@pytest.fixture
+def cached_study(monkeypatch, small_study):
+    def monte_carlo(scenario, *, runs, seed, n_jobs, disturbance, analysis, progress):
+        assert scenario == small_study.scenario and disturbance == "random"
+        return small_study
+
+    monkeypatch.setattr(cli, "monte_carlo", monte_carlo)
+    return small_study
+
+
+class BokehLog(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.messages = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
+def test_report_writes_no_bokeh_warnings(capsys, tmp_path, cached_analysis, cached_study):
+    log = BokehLog()
+    logger = logging.getLogger("bokeh")  # Bokeh's own stderr handler, not propagated
+    logger.addHandler(log)
+    target = tmp_path / "report.html"
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            code, out, err = run(capsys, "report", "-o", str(target), "--runs", "10")
+    finally:
+        logger.removeHandler(log)
+    assert code == cli.EXIT_OK, err
+    assert "W-1005" not in err and "BokehUserWarning" not in err and "WARNING" not in err
+    assert not [m for m in log.messages if "W-" in m or "E-" in m], log.messages
+    assert not [w for w in caught if "bokeh" in type(w.message).__module__ + str(w.filename)]
+    assert f"report        {target}" in out
+    html = target.read_text(encoding="utf-8")
+    assert "guaranteed bound at T" in html
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.html"]
+
+
+def test_a_failed_report_write_prints_the_results(
+    capsys, tmp_path, monkeypatch, cached_analysis, cached_study, paper_analysis
+):
+    from lfexplorer import report  # noqa: PLC0415
+
+    def full(*_):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(report.os, "replace", full)
+    target = tmp_path / "report.html"
+    code, out, err = run(capsys, "report", "-o", str(target), "--runs", "10", "--json")
+    assert code == cli.EXIT_FAILED
+    record = json.loads(out)
+    assert record["output"] is None
+    assert record["analysis"]["upper_bound_m"] == pytest.approx(paper_analysis.gamma)
+    assert record["monte_carlo"][0]["lower_bound_m"] == pytest.approx(cached_study.lower_bound)
+    assert f"lfexplorer report: failed: --output {target}:" in err
+    assert list(tmp_path.iterdir()) == []  # neither a partial report nor a temporary file

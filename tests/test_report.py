@@ -4,8 +4,10 @@ warnings for mismatched inputs; standalone (no remote script or stylesheet)."""
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import re
+import warnings
 from importlib import metadata
 
 import panel as pn
@@ -67,3 +69,55 @@ def test_html_is_standalone(tmp_path, paper_analysis, study):
     assert not re.search(r"""<(script|link)[^>]+(src|href)=["']https?://""", html)
     assert "cdn.holoviz.org" not in html and "cdn.bokeh.org" not in html
     assert f"{paper_analysis.gamma:.4f} m" in html
+
+
+class _Log(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.messages = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
+def test_html_has_no_bokeh_warnings(paper_analysis, study):
+    log = _Log()
+    logger = logging.getLogger("bokeh")  # Bokeh logs its validation (W-1005 ...) here
+    logger.addHandler(log)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            html = report.report_html(lf.paper_scenario(), analysis=paper_analysis, studies=[study])
+    finally:
+        logger.removeHandler(log)
+    assert log.messages == []
+    assert "guaranteed bound at T" in html and "worst run" in html
+
+
+def test_advice_rewrites_the_status_messages(paper_analysis, study):
+    text = report.report_markdown(
+        lf.paper_scenario(), analysis=paper_analysis, studies=[study], advice=str.upper
+    )
+    assert f"**{paper_analysis.status.value}:** {paper_analysis.message.upper()}" in text
+    assert f"*random:* {study.message.upper()}" in text
+    plain = report.report_markdown(lf.paper_scenario(), analysis=paper_analysis)
+    assert f"**{paper_analysis.status.value}:** {paper_analysis.message}\n" in plain
+
+
+def test_save_report_is_atomic(tmp_path, monkeypatch, paper_analysis):
+    target = tmp_path / "r.html"
+    target.write_text("old report")
+    target.chmod(0o640)
+    report.save_report(target, lf.paper_scenario(), analysis=paper_analysis)
+    assert target.read_text(encoding="utf-8").startswith("<!DOCTYPE html>")
+    assert (target.stat().st_mode & 0o777) == 0o640  # the replaced file's permissions
+    before = target.read_text(encoding="utf-8")
+
+    def interrupted(*_):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(report.os, "replace", interrupted)
+    with pytest.raises(OSError, match="No space"):
+        report.save_report(target, lf.paper_scenario())
+    assert target.read_text(encoding="utf-8") == before  # neither truncated nor partial
+    assert [p.name for p in tmp_path.iterdir()] == ["r.html"]  # no temporary file left

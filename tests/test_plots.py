@@ -1,0 +1,195 @@
+"""The HoloViews figures rendered to Bokeh models: legend entries, the bound marker at t = T
+only, the worst run highlighted, frames sized to their content, and no Bokeh warnings.
+
+The studies are small stand-ins with the attributes the plots read (no simulation), so these
+tests take a second or two.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import types
+import warnings
+
+import holoviews as hv
+import numpy as np
+import pytest
+from bokeh.core.validation import check_integrity
+from bokeh.embed import file_html
+from bokeh.models import Legend, Span
+from bokeh.resources import INLINE
+
+import lfexplorer as lf
+from lfexplorer import plots
+
+UPPER = 0.45
+HORIZON = 20.0
+
+
+def fake_study(runs: int = 30, *, worst: int = 7, seed: int = 0):
+    """A study with ``runs`` histories on [0, HORIZON] whose run ``worst`` ends farthest."""
+    rng = np.random.default_rng(seed)
+    times = np.linspace(0.0, HORIZON, 401)
+    deviation = rng.uniform(-0.1, 0.1, size=(runs, 2))
+    deviation[worst] = (0.2, -0.15)  # norm 0.25, the largest
+    final = np.linalg.norm(deviation, axis=1)
+    shape = np.sin(np.pi * times / HORIZON / 2.0) ** 2  # 0 at t = 0, 1 at t = T
+    history = final[:, None] * shape[None, :] + 0.01 * rng.random((runs, times.size))
+    history[:, -1] = final
+    return types.SimpleNamespace(
+        runs=runs,
+        times=times,
+        history=history,
+        deviation=deviation,
+        lower_bound=float(final.max()),
+        worst_run=100 + worst,  # a run index, not the row
+        disturbance="random",
+    )
+
+
+class BokehLog(logging.Handler):
+    """Collects what Bokeh and param (HoloViews) log while a test runs."""
+
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.records = []
+
+    def emit(self, record):
+        self.records.append(record)
+
+    @property
+    def messages(self) -> list[str]:
+        return [record.getMessage() for record in self.records]
+
+
+@pytest.fixture
+def bokeh_log():
+    handler = BokehLog()
+    loggers = [logging.getLogger(name) for name in ("bokeh", "param")]
+    for logger in loggers:
+        logger.addHandler(handler)
+    yield handler
+    for logger in loggers:
+        logger.removeHandler(handler)
+
+
+def render(element, bokeh_log):
+    """The Bokeh figure of ``element``, validated as Bokeh validates a document it saves."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a BokehUserWarning (or any other) fails the test
+        figure = hv.render(element, backend="bokeh")
+        issues = check_integrity([figure])
+        file_html(figure, INLINE)  # saving runs Bokeh's validation and logs its warnings
+    assert not issues.warning and not issues.error, issues
+    assert bokeh_log.messages == []
+    return figure
+
+
+def legend_items(figure) -> dict:
+    """Legend label -> its renderers, over every legend of the figure."""
+    items = {}
+    for legend in figure.select(type=Legend):
+        for item in legend.items:
+            items[item.label.value] = item.renderers
+    return items
+
+
+def outside_legends(figure) -> list:
+    return [
+        m
+        for side in (figure.left, figure.right, figure.above, figure.below)
+        for m in side
+        if isinstance(m, Legend)
+    ]
+
+
+# Fig. 8 -------------------------------------------------------------------------------------
+def test_histories_draw_the_bound_at_t_equal_T_only(bokeh_log):
+    study = fake_study()
+    figure = render(plots.deviation_histories(study, UPPER), bokeh_log)
+    items = legend_items(figure)
+    assert "guaranteed bound at T" in items
+    (marker,) = items["guaranteed bound at T"]
+    data = marker.data_source.data
+    assert list(data["t [s]"]) == [HORIZON]  # one point, at T
+    assert list(data["||δE(t)|| [m]"]) == [UPPER]
+    assert not figure.select(type=Span)  # no line across all t (hv.HLine is a Span)
+    assert figure.x_range.end > HORIZON  # the marker is inside the frame
+    assert figure.y_range.end > UPPER
+
+
+def test_histories_highlight_the_worst_run(bokeh_log):
+    study = fake_study(worst=7)
+    figure = render(plots.deviation_histories(study, UPPER), bokeh_log)
+    items = legend_items(figure)
+    (label,) = [k for k in items if k.startswith("worst run")]
+    assert label == "worst run (107): 0.250 m at T"
+    (worst,) = items[label]
+    ys = np.asarray(worst.data_source.data["||δE(t)|| [m]"])
+    assert ys[-1] == pytest.approx(0.25, rel=1e-6)
+    np.testing.assert_allclose(
+        ys, study.history[7, :: math.ceil(401 / plots.HISTORY_POINTS)], rtol=1e-6
+    )
+    assert worst.glyph.line_color == plots.WORST_COLOR != plots.RUN_COLOR
+    (runs,) = items["runs (30)"]
+    assert runs.glyph.line_color == plots.RUN_COLOR
+    xs = np.asarray(runs.data_source.data["t [s]"])
+    assert np.isnan(xs).sum() == 30  # one line for all runs, broken between them
+
+
+def test_histories_take_the_horizon_without_a_study(bokeh_log):
+    figure = render(plots.deviation_histories(None, UPPER, horizon=12.0), bokeh_log)
+    (marker,) = legend_items(figure)["guaranteed bound at T"]
+    assert list(marker.data_source.data["t [s]"]) == [12.0]
+    figure = render(plots.deviation_histories(None, math.nan), bokeh_log)  # nothing to mark
+    assert "guaranteed bound at T" not in legend_items(figure)
+
+
+# Fig. 7 -------------------------------------------------------------------------------------
+def test_scatter_legend_is_outside_the_circles(bokeh_log):
+    study = fake_study()
+    figure = render(plots.deviation_scatter(study, UPPER), bokeh_log)
+    assert set(legend_items(figure)) == {"runs", "upper bound 0.450 m", "lower bound 0.250 m"}
+    (legend,) = outside_legends(figure)  # beside the frame, not on it
+    assert legend in figure.right
+    assert not [m for m in figure.center if isinstance(m, Legend)]
+    assert figure.frame_width == figure.frame_height  # round circles
+    # sized by its frame: a stretching row neither stretches nor squeezes it
+    assert (figure.width_policy, figure.height_policy) == ("min", "min")
+    assert figure.x_range.end - figure.x_range.start == pytest.approx(
+        figure.y_range.end - figure.y_range.start
+    )
+
+
+def test_scatter_without_a_study(bokeh_log):
+    figure = render(plots.deviation_scatter(None, math.nan), bokeh_log)
+    assert set(legend_items(figure)) <= {"runs"}
+
+
+# Formation plan -----------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "scenario",
+    [lf.paper_scenario(), lf.Scenario(vehicles=6), lf.Scenario(vehicles=5, topology="star")],
+    ids=["pair", "chain of 6", "star of 5"],
+)
+def test_formation_plan_fits_its_content(bokeh_log, scenario):
+    size = 260
+    figure = render(plots.formation_plan(scenario, size=size), bokeh_log)
+    x, y = np.asarray(scenario.trim().vehicles)[:, :2].T
+    xr, yr = figure.x_range, figure.y_range
+    # every vehicle inside, with a margin, and not lost in an empty frame
+    assert xr.start < x.min() - 0.3 and x.max() + 0.3 < xr.end
+    assert yr.start < y.min() - 0.3 and y.max() + 0.3 < yr.end
+    spans = (xr.end - xr.start, yr.end - yr.start)
+    data = (np.ptp(x), np.ptp(y))
+    assert max(d / s for d, s in zip(data, spans, strict=True)) > 0.5
+    # equal aspect: the same metres per pixel both ways; the larger side is `size`
+    assert spans[0] / figure.frame_width == pytest.approx(spans[1] / figure.frame_height, rel=0.02)
+    assert max(figure.frame_width, figure.frame_height) == size
+    assert min(figure.frame_width, figure.frame_height) >= 0.7 * size - 1
+
+
+# Delay bounds -------------------------------------------------------------------------------
+def test_delay_bounds_without_cells_renders_cleanly(bokeh_log):
+    render(plots.delay_bounds(None), bokeh_log)
