@@ -146,6 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
         "not; 2: the file is malformed or for another system.",
     )
     verify.add_argument("path", type=Path, metavar="PATH", help="the certificate (JSON)")
+    _add_sweep(command)
     verify.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     for sub in (analyze_, mc, report):
         _add_analysis_options(sub)
@@ -909,7 +910,102 @@ def run_example(args) -> int:
     return EXIT_OK if result.bounded else EXIT_UNBOUNDED
 
 
+#: Short names of sweep parameters (the Scenario field names work too).
+SWEEP_ALIASES = {"b": "bound", "tau": "max_delay", "tau_max": "max_delay", "T": "horizon"}
+
+
+def _add_sweep(command) -> None:
+    sweep = command(
+        "sweep",
+        "bounds along one scenario parameter, in parallel, through the shared cache",
+        "Analyse the scenario at every value of one parameter (lf.sweep): in parallel "
+        "processes (joblib) or on a Dask cluster; results are stored in the cache the "
+        "dashboard and the notebooks read ($LFEXPLORER_CACHE, default ~/.cache/lfexplorer), "
+        "and values already stored are read, not recomputed.",
+    )
+    _add_scenario_options(sweep)
+    sweep.add_argument(
+        "--param",
+        nargs=2,
+        required=True,
+        metavar=("NAME", "VALUES"),
+        help="the parameter (b, tau, T or a scenario option's name such as k_v) and its "
+        "values: 'start:stop:count' (both ends included, e.g. 0.1:0.3:11) or a comma list",
+    )
+    sweep.add_argument(
+        "--n-jobs", type=int, default=None, help="scenarios at a time (default: one per CPU)"
+    )
+    sweep.add_argument(
+        "--backend", choices=("loky", "dask"), default="loky", help="where the analyses run"
+    )
+    sweep.add_argument(
+        "--scheduler", default=None, help="with --backend dask: the scheduler's address"
+    )
+    sweep.add_argument(
+        "--cache", type=Path, default=None, metavar="DIR", help="the cache folder to use"
+    )
+    sweep.add_argument("--json", action="store_true", help="print one JSON object to stdout")
+    sweep.add_argument(
+        "--strict", action="store_true", help="refuse values outside the offered ranges"
+    )
+
+
+def run_sweep(args) -> int:
+    from .cache import ResultCache  # noqa: PLC0415
+    from .sweep import parse_range, scenarios_along, sweep  # noqa: PLC0415
+
+    base = checked_scenario(args)
+    name = SWEEP_ALIASES.get(args.param[0], args.param[0])
+    try:
+        values = parse_range(args.param[1])
+        scenarios = scenarios_along(base, name, values)
+    except (TypeError, ValueError) as error:
+        raise BadInput(f"argument --param: {error}") from error
+    for value in values:
+        for message in out_of_range({name: value}):
+            if args.strict:
+                raise BadInput(f"argument --param: {message} (--strict)")
+            print(f"lfexplorer sweep: warning: argument --param: {message}", file=sys.stderr)
+    if args.n_jobs is not None and (args.n_jobs == 0 or args.n_jobs < -1):
+        raise BadInput(f"argument --n-jobs: must be a positive integer or -1; got {args.n_jobs}")
+    cache = ResultCache(args.cache) if args.cache is not None else None
+
+    def progress(done, total):
+        if not args.json and sys.stderr.isatty():
+            print(f"\r{done} of {total} scenarios", end="", file=sys.stderr, flush=True)
+
+    result = sweep(
+        scenarios,
+        n_jobs=args.n_jobs,
+        backend=args.backend,
+        scheduler=args.scheduler,
+        cache=cache,
+        progress=progress,
+    )
+    if args.json:
+        _emit(
+            {
+                "command": "sweep",
+                "parameter": name,
+                "status": result.status,
+                "message": result.message,
+                "elapsed_s": result.elapsed,
+                "rows": [{**row, "message": cli_advice(row["message"])} for row in result.rows()],
+            }
+        )
+    else:
+        print(f"sweep of {name}: {result.message}")
+        print(f"{name:>12}  {'bound [m]':>10}  {'status':<24}  cached")
+        for row in result.rows():
+            bound = "none" if row["bound_m"] is None else f"{row['bound_m']:.4f}"
+            print(f"{row[name]:>12g}  {bound:>10}  {row['status']:<24}  {row['cached']}")
+    if result.status == "failed":
+        return EXIT_FAILED
+    return EXIT_OK if all(math.isfinite(g) for g in result.gammas) else EXIT_UNBOUNDED
+
+
 COMMANDS = {
+    "sweep": run_sweep,
     "analyze": run_analyze,
     "montecarlo": run_montecarlo,
     "report": run_report,

@@ -582,3 +582,26 @@ def test_a_failed_report_write_prints_the_results(
     assert record["monte_carlo"][0]["lower_bound_m"] == pytest.approx(cached_study.lower_bound)
     assert f"lfexplorer report: failed: --output {target}:" in err
     assert list(tmp_path.iterdir()) == []  # neither a partial report nor a temporary file
+
+
+def test_sweep_analyses_along_a_parameter_and_reads_the_cache_the_second_time(tmp_path, capsys):
+    argv = ["sweep", "--param", "b", "0.1,0.2", "--horizon", "3", "--cache", str(tmp_path)]
+    assert main([*argv, "--json"]) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert first["parameter"] == "bound" and first["status"] == "complete"
+    bounds = [row["bound_m"] for row in first["rows"]]
+    assert [row["bound"] for row in first["rows"]] == [0.1, 0.2]
+    assert bounds[0] < bounds[1]  # a larger uncertainty set: a larger bound
+    assert not any(row["cached"] for row in first["rows"])
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "2 from the cache, 0 computed" in text and f"{bounds[1]:.4f}" in text
+
+
+def test_sweep_input_is_checked(capsys):
+    assert main(["sweep", "--param", "b", "0.1:0.3"]) == 2
+    assert "start:stop:count" in capsys.readouterr().err
+    assert main(["sweep", "--param", "b", "0.7", "--strict"]) == 2
+    assert "outside the range [0, 0.6)" in capsys.readouterr().err
+    assert main(["sweep", "--param", "wind", "1"]) == 2
+    assert "must be a Scenario field" in capsys.readouterr().err

@@ -128,7 +128,7 @@ class DashboardState(param.Parameterized):
         self.cache = cache if cache is not None else shared_cache()
         self._board = shared_board(self.cache)
         self._prefetch_enabled = prefetch
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self._cancel = threading.Event()
         self._held: list = []  # (scenario, job) this state holds on the board
         self._stale: list = []  # held by superseded generations, released once superseded
@@ -143,6 +143,20 @@ class DashboardState(param.Parameterized):
         """The scenario of the current parameters (ValueError if they do not make one)."""
         values = {name: getattr(self, name) for name in (*SCENARIO_RANGES, *FORMATION_FIELDS)}
         return canonical(dataclasses.replace(_defaults(), **values))
+
+    def _reset_display(self):
+        """Nothing of the previous values stays on show (called under the lock)."""
+        self.param.update(
+            analysis=None,
+            provisional=None,
+            study=None,
+            analysis_running=True,
+            mc_running=True,
+            analysis_state="running",
+            mc_state="running",
+            mc_done=0,
+            mc_total=self.runs,
+        )
 
     def start(self):
         """Start the first generation (the server calls this once the page has loaded)."""
@@ -179,6 +193,7 @@ class DashboardState(param.Parameterized):
             generation = self.generation
             self._stale.extend(self._held)
             self._held = []
+            self._reset_display()
         try:
             scenario = self.scenario()
         except (TypeError, ValueError) as error:
@@ -235,6 +250,16 @@ class DashboardState(param.Parameterized):
         for scenario, job in stale:
             self._board.release(scenario, job)
 
+    def _publish(self, generation: int, **values) -> bool:
+        """Show ``values`` if ``generation`` is still the current one (checked and shown
+        under the lock that a new generation takes, so a stale result can never land after
+        the new generation has reset the display). Returns whether they were shown."""
+        with self._lock:
+            if not self._current(generation):
+                return False
+            self.param.update(**values)
+            return True
+
     def _current(self, generation: int) -> bool:
         return generation == self.generation and not self._closed
 
@@ -275,24 +300,23 @@ class DashboardState(param.Parameterized):
         except JobCancelled:
             return
         except (JobFailed, Exception) as error:  # noqa: BLE001 (shown, never a traceback)
-            if self._current(generation):
-                self.param.update(
-                    analysis=None,
-                    analysis_state="failed",
-                    analysis_running=False,
-                    waited_seconds=self._elapsed(),
-                    analysis_message=f"analysis failed: {error}",
-                )
+            if self._publish(
+                generation,
+                analysis=None,
+                analysis_state="failed",
+                analysis_running=False,
+                waited_seconds=self._elapsed(),
+                analysis_message=f"analysis failed: {error}",
+            ):
                 self._maybe_idle(generation)
             return
         self._finish_analysis(result, generation)
 
     def _finish_analysis(self, result, generation: int, *, note: str = ""):
-        if not self._current(generation):
-            return
         waited = self._elapsed()
         first = self.first_bound_seconds
-        self.param.update(
+        if not self._publish(
+            generation,
             analysis=result,
             provisional=None,
             analysis_state="finished",
@@ -301,7 +325,8 @@ class DashboardState(param.Parameterized):
             analysis_seconds=waited,
             first_bound_seconds=waited if math.isnan(first) else first,
             analysis_message=dashboard_message(f"{result.message} {note}".strip()),
-        )
+        ):
+            return
         self._refresh_trend()
         self._maybe_idle(generation)
 
@@ -311,25 +336,30 @@ class DashboardState(param.Parameterized):
             return
 
         def progress(done, total):
-            if self._current(generation):
-                self.param.update(
-                    mc_done=done, mc_total=total, mc_message=f"running: {done} of {total} runs"
-                )
+            self._publish(
+                generation,
+                mc_done=done,
+                mc_total=total,
+                mc_message=f"running: {done} of {total} runs",
+            )
 
         def partial(result):
-            if self._current(generation):
-                self.param.update(
-                    study=result,
-                    mc_message=(
-                        f"running: {result.runs} of {self.runs} runs, largest deviation so far "
-                        f"{result.lower_bound:.4g} m"
-                    ),
-                )
+            self._publish(
+                generation,
+                study=result,
+                mc_message=(
+                    f"running: {result.runs} of {self.runs} runs, largest deviation so far "
+                    f"{result.lower_bound:.4g} m"
+                ),
+            )
 
         if self.cache.study_in_progress(scenario, runs=self.runs, seed=self.seed):
-            self.mc_message = (
-                "running: the same study is running for another session (or since the server "
-                "started); its runs appear when it finishes"
+            self._publish(
+                generation,
+                mc_message=(
+                    "running: the same study is running for another session (or since the "
+                    "server started); its runs appear when it finishes"
+                ),
             )
         try:
             result = self.cache.study(
@@ -343,21 +373,24 @@ class DashboardState(param.Parameterized):
                 on_partial=partial,
             )
         except Exception as error:  # noqa: BLE001
-            if self._current(generation):
-                self.param.update(
-                    mc_state="failed", mc_running=False, mc_message=f"Monte-Carlo failed: {error}"
-                )
+            self._publish(
+                generation,
+                mc_state="failed",
+                mc_running=False,
+                mc_message=f"Monte-Carlo failed: {error}",
+            )
             return
-        if not self._current(generation):
-            return  # superseded: never shown (and not stored, since it was cancelled)
         state = "finished" if result.status == "complete" else "cancelled"
-        self.param.update(
+        # Superseded: never shown (and not stored, since it was cancelled).
+        if not self._publish(
+            generation,
             study=result,
             mc_done=result.runs,
             mc_state=state,
             mc_running=False,
             mc_message=f"{state}: {result.message}",
-        )
+        ):
+            return
         self._maybe_idle(generation)
 
     # Idle work -------------------------------------------------------------------------------
