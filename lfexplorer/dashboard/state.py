@@ -129,6 +129,9 @@ class DashboardState(param.Parameterized):
         self._board = shared_board(self.cache)
         self._prefetch_enabled = prefetch
         self._lock = threading.RLock()
+        # One study at a time: a superseded study stops between chunks, and the next one must
+        # not start on the worker pool while the old one is still shutting down its tasks.
+        self._study_lock = threading.Lock()
         self._cancel = threading.Event()
         self._held: list = []  # (scenario, job) this state holds on the board
         self._stale: list = []  # held by superseded generations, released once superseded
@@ -362,16 +365,19 @@ class DashboardState(param.Parameterized):
                 ),
             )
         try:
-            result = self.cache.study(
-                scenario,
-                runs=self.runs,
-                seed=self.seed,
-                n_jobs=self.n_jobs,
-                progress=progress,
-                cancel=cancel,
-                chunk_size=max(50, min(250, math.ceil(self.runs / 8))),
-                on_partial=partial,
-            )
+            with self._study_lock:
+                if not self._current(generation):
+                    return
+                result = self.cache.study(
+                    scenario,
+                    runs=self.runs,
+                    seed=self.seed,
+                    n_jobs=self.n_jobs,
+                    progress=progress,
+                    cancel=cancel,
+                    chunk_size=max(50, min(250, math.ceil(self.runs / 8))),
+                    on_partial=partial,
+                )
         except Exception as error:  # noqa: BLE001
             self._publish(
                 generation,
