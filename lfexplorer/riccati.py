@@ -251,35 +251,39 @@ def _solve_hamiltonian(data, horizon, min_steps, max_steps, steps_hint, record):
     limit = BLOWUP_FACTOR * scale
     P = np.array(data.P_T, dtype=float)
     trajectory, factors = [], []
-    eye = np.eye(n)
+    diagonal = np.arange(n), np.arange(n)
     unpivoted = np.arange(n, dtype=np.int32)  # scipy returns 0-based pivots
-    for k in range(steps):
-        if record:
-            trajectory.append(P)
-        XY = Phi_left + Phi_right @ P
-        # X^T P_new = Y^T (P_new symmetric), solved with one LAPACK call that also gives det X.
-        lu, piv, P_new, info = _gesv(XY[:n].T, XY[n:].T)
-        if info != 0:
-            return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
-        if record:
-            factors.append((lu, piv))
-        diag = np.diagonal(lu)
-        negative = int(np.count_nonzero(diag < 0)) + int(np.count_nonzero(piv != unpivoted))
-        if negative % 2 == 1:
-            return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
-        P_new = 0.5 * (P_new + P_new.T)
-        size = float(np.abs(P_new).max())
-        if not size <= limit:
-            return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
-        with np.errstate(all="ignore"):  # overflow shows up as a failed check below
+    # Overflow and invalid values only show up as failed checks (escape): no warnings, and
+    # one error-state switch for the whole loop rather than one per step.
+    with np.errstate(all="ignore"):
+        for k in range(steps):
+            if record:
+                trajectory.append(P)
+            XY = Phi_left + Phi_right @ P
+            # X^T P_new = Y^T (P_new symmetric), solved with one LAPACK call that also gives
+            # det X.
+            lu, piv, P_new, info = _gesv(XY[:n].T, XY[n:].T)
+            if info != 0:
+                return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
+            if record:
+                factors.append((lu, piv))
+            negative = np.count_nonzero(lu.diagonal() < 0) + np.count_nonzero(piv != unpivoted)
+            if negative % 2 == 1:
+                return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
+            P_new = 0.5 * (P_new + P_new.T)
+            size = float(np.abs(P_new).max())
+            if not size <= limit:
+                return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
             P_lin = E.T @ P @ E + W
-        tolerance = 1e-9 * (size + float(np.abs(P_lin).max()) + scale)
-        if not math.isfinite(tolerance):
-            return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
-        _, info = _potrf(P_new - P_lin + tolerance * eye, lower=1, overwrite_a=1, clean=0)
-        if info != 0:
-            return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
-        P = P_new
+            tolerance = 1e-9 * (size + float(np.abs(P_lin).max()) + scale)
+            if not math.isfinite(tolerance):
+                return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
+            excess = P_new - P_lin
+            excess[diagonal] += tolerance
+            _, info = _potrf(excess, lower=1, overwrite_a=1, clean=0)
+            if info != 0:
+                return _escaped(horizon, k, h, steps, trajectory, Phi, record, factors)
+            P = P_new
     return RiccatiSolution(True, P, None, steps, h, trajectory, Phi if record else None, factors)
 
 

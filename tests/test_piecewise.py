@@ -227,3 +227,73 @@ def test_inactive_block_freezes_its_filter_and_drops_its_input():
     assert not np.any(last.A[filters]) and not np.any(last.C1)
     bound = lf.worst_case_gain(system, 1.5, n_jobs=1)
     assert bound.bounded and math.isfinite(bound.gamma)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 6])
+def test_model_search_brackets_the_bound_like_bisection(seed):
+    """The model-guided search answers the bisection's question (a level where the RDE exists,
+    one where it escapes, within the tolerance), and with a hint within a percent it needs
+    fewer solves."""
+    system = random_piecewise(seed)
+    extended = PiecewiseExtended.build(system, "terminal")
+    result = lf.worst_case_gain(system, system.horizon, n_jobs=1)
+    M = extended.iqc.multiplier([result.multipliers[label] for label in extended.iqc.labels])
+    floor = lf.nominal_gain(system, system.horizon)
+    reference = piecewise_bound(extended, M, floor=floor, tolerance=1e-7, search="bisection")
+    for hint in (None, 1.01 * reference.upper, 0.995 * reference.upper):
+        found = {
+            search: piecewise_bound(
+                extended, M, floor=floor, hint=hint, tolerance=1e-4, search=search
+            )
+            for search in ("model", "bisection")
+        }
+        for search, bound in found.items():
+            assert bound.reason == "ok", search
+            assert bound.lower < bound.upper <= bound.lower * (1 + 1e-4) + 1e-15
+            assert solve_piecewise(extended, M, bound.upper).exists
+            below = solve_piecewise(extended, M, bound.lower)
+            assert bound.lower == floor or below is None or not below.exists
+            assert reference.lower <= bound.upper
+            assert bound.lower <= reference.upper
+        if hint is not None and hint > reference.upper:
+            assert found["model"].solves < found["bisection"].solves
+
+
+def test_search_is_validated():
+    system = random_piecewise(6)
+    extended = PiecewiseExtended.build(system, "terminal")
+    with pytest.raises(ValueError, match="search must be one of 'model', 'bisection'; got 'x'"):
+        piecewise_bound(extended, np.zeros((2, 2)), search="x")
+
+
+def test_short_segments_take_their_share_of_the_steps(monkeypatch):
+    """A segment a fortieth of the horizon long is stepped only as its own rotation and growth
+    ask (not 16 steps), and the answers are those of the ODE path on both sides of the bound."""
+    from lfexplorer.engine import piecewise as module
+
+    system = random_piecewise(6, segments=2)
+    system = PiecewiseSystem(system.segments, [3.9, 0.1])
+    extended = PiecewiseExtended.build(system, "terminal")
+    certificate = lf.worst_case_gain(system, system.horizon, n_jobs=1).multipliers
+    M = extended.iqc.multiplier([certificate[label] for label in extended.iqc.labels])
+    bound = piecewise_bound(extended, M, tolerance=1e-3).upper
+    steps = {}
+    solve = module.solve_rde
+
+    def spy(data, duration, **options):
+        solution = solve(data, duration, **options)
+        if options.get("method", "hamiltonian") == "hamiltonian":
+            steps[round(duration, 6)] = solution.steps
+        return solution
+
+    monkeypatch.setattr(module, "solve_rde", spy)
+    outcomes = set()
+    for gamma in (0.9 * bound, 1.1 * bound, 3.0 * bound):
+        fast = solve_piecewise(extended, M, gamma)
+        ode = solve_piecewise(extended, M, gamma, method="ode")
+        assert fast.exists == ode.exists
+        outcomes.add(fast.exists)
+        if fast.exists:
+            np.testing.assert_allclose(fast.P0, ode.P0, rtol=1e-4, atol=1e-8)
+    assert outcomes == {True, False}
+    assert steps[0.1] < 16 <= steps[3.9]

@@ -11,13 +11,15 @@ import scipy.linalg as sla
 
 import lfexplorer as lf
 from lfexplorer.engine import PiecewiseSystem
+from lfexplorer.engine.piecewise import nominal_terminal_gain
+from lfexplorer.extended import ExtendedSystem
 from lfexplorer.formation import (
     ShiftNotExact,
     cover_delays,
     shift_preconditions,
     shifted_formation,
 )
-from lfexplorer.formation.cells import DelayPoint, cell_bound, evaluate_delay
+from lfexplorer.formation.cells import DelayPoint, cell_bound, evaluate_delay, nominal_curve
 from lfexplorer.gramian import finite_gramian
 from lfexplorer.sampling import run_generator, sample_deltas
 from lfexplorer.uav.linear_worst import member_worst_gusts
@@ -150,6 +152,15 @@ def test_cells_cover_the_range_and_refine_where_the_bound_is_largest(nominal_pai
         assert all(delayed_nominal_gain(nominal_pair, t) <= cell.bound for t in inside)
 
 
+def test_nominal_curve_is_each_delays_exact_gain(nominal_pair):
+    """The stepped Gramians of the drawn nominal curve give each delay's two-segment gain."""
+    delays = np.linspace(0.0, 0.5, 11)
+    curve = nominal_curve(nominal_pair, 0.5, delays.size)
+    exact = [nominal_terminal_gain(nominal_pair.piecewise_at(tau))[0] for tau in delays]
+    np.testing.assert_allclose(curve, exact, rtol=1e-9)
+    assert curve[-1] == pytest.approx(delayed_nominal_gain(nominal_pair, 0.5), rel=1e-9)
+
+
 def test_preconditions_name_what_fails(nominal_pair):
     system = nominal_pair.system
     parents = (0,)
@@ -237,3 +248,64 @@ def test_bound_is_monotone_in_the_delay_range(paper_analysis):
     assert shorter.gamma <= paper_analysis.gamma
     # A smaller range's worst fixed delay is one the larger range evaluated below its bound.
     assert shorter.gamma >= delayed_nominal_gain(shifted_formation(shorter.analysed), 0.25)
+
+
+@pytest.mark.xdist_group("formations")
+def test_cover_counts_every_solve_and_warm_hints_save_solves(paper_analysis, monkeypatch):
+    """``cover.solves`` counts every piecewise Riccati solve (the polish's and the re-evaluated
+    delay's too); hints from a cover of the case (what a dashboard has from the scenario
+    before) give the same bound to the tolerance with fewer solves, and each fixed-delay bound
+    is a level where the Riccati equation exists with the cover's multipliers."""
+    from lfexplorer.engine import piecewise_gain
+    from lfexplorer.formation import cells
+
+    shifted = shifted_formation(paper_analysis.analysed)
+    undelayed = paper_analysis.undelayed
+    labels = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal").iqc.labels
+    multipliers = [undelayed.multipliers[label] for label in labels]
+    first = DelayPoint(0.0, undelayed.gamma, undelayed.nominal_gamma, lower=undelayed.lower_gamma)
+    counted = []
+    for module in (piecewise_gain, cells):
+        solve = module.solve_piecewise
+
+        def counting(*args, _solve=solve, **kwargs):
+            counted.append(1)
+            return _solve(*args, **kwargs)
+
+        monkeypatch.setattr(module, "solve_piecewise", counting)
+    covers = []
+    for hints in (None, paper_analysis.cover):
+        counted.clear()
+        cover = cover_delays(
+            shifted,
+            0.5,
+            multipliers,
+            paper_analysis.curvature.gamma,
+            first=first,
+            tolerance=1e-4,
+            hints=hints,
+        )
+        assert cover.solves == len(counted)
+        covers.append(cover)
+    cold, warm = covers
+    assert warm.solves < cold.solves
+    assert warm.bound == pytest.approx(cold.bound, rel=2e-4)
+    assert cold.bound == pytest.approx(paper_analysis.gamma, rel=2e-4)
+    monkeypatch.undo()
+    system = shifted.piecewise_at(0.5)
+    extended = cells.PiecewiseExtended.build(system.without_trivial_blocks(), "terminal")
+    M = extended.iqc.multiplier(list(warm.multipliers))
+    point = next(p for p in warm.points if p.delay == 0.5)
+    assert cells.solve_piecewise(extended, M, point.bound).exists
+    assert not cells.solve_piecewise(extended, M, point.lower).exists
+
+
+def test_one_process_analysis_matches_side_by_side():
+    """Without worker processes (n_jobs=1, as in a daemonic job) the curvature starts from the
+    undelayed analysis's multipliers: the same bound to the tolerance."""
+    scenario = lf.Scenario(max_delay=0.2, horizon=6.0)
+    side_by_side = lf.analyze(scenario)
+    one = lf.analyze(scenario, n_jobs=1)
+    assert one.status == side_by_side.status == lf.Status.BOUNDED
+    assert one.curvature.gamma == pytest.approx(side_by_side.curvature.gamma, rel=0.02)
+    assert one.gamma == pytest.approx(side_by_side.gamma, rel=1e-3)

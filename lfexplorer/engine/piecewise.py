@@ -36,6 +36,8 @@ from ..worstcase import WorstCaseDisturbance, unit_energy
 
 #: Relative mismatch accepted between ``sum(durations)`` and a horizon passed with them.
 HORIZON_RTOL = 1e-9
+#: Least Hamiltonian steps over the whole horizon (each segment takes its share of them).
+MIN_STEPS = 16
 
 
 @dataclass(frozen=True, eq=False)
@@ -298,10 +300,13 @@ def solve_piecewise(
     """Solve the dissipation RDE backward through the segments (None if R is not < 0).
 
     ``P(T)`` is the last segment's terminal cost; each earlier segment starts from the ``P``
-    at the beginning of the one after it.
+    at the beginning of the one after it. Each segment is stepped as
+    :func:`lfexplorer.riccati.solve_rde` steps it (rotation and growth limits per step), with
+    at least its share of ``MIN_STEPS`` steps over the horizon.
     """
     P = None
     ends = np.cumsum(extended.durations)
+    horizon = float(ends[-1])
     for j in range(len(extended.segments) - 1, -1, -1):
         data = extended.segments[j].riccati_data(
             M, gamma, disturbance=disturbance, performance=performance
@@ -311,7 +316,10 @@ def solve_piecewise(
         if P is not None:
             data = RiccatiData(data.F, data.G, data.Q, P)
         duration = float(extended.durations[j])
-        solution = solve_rde(data, duration, method=method, balance=balance)
+        # The least number of steps in proportion to the segment's share of the horizon (a
+        # short segment needs only the steps its rotation and growth limits ask for).
+        min_steps = max(1, math.ceil(MIN_STEPS * duration / horizon))
+        solution = solve_rde(data, duration, method=method, balance=balance, min_steps=min_steps)
         if not solution.exists:
             start = float(ends[j]) - duration
             return PiecewiseSolution(False, None, start + float(solution.escape_time), j)

@@ -1,9 +1,11 @@
 r"""Guaranteed worst-case gains of piecewise-constant uncertain systems.
 
-For fixed multipliers the bound is a bisection on "the piecewise RDE exists on [0, T]"
-(:func:`piecewise_bound`). The multipliers themselves are optimized on a time-invariant
-*surrogate*: the longest segment's system over the whole horizon, with the cutting-plane
-optimizer of :func:`lfexplorer.worst_case_gain`. Any multiplier of the class gives a valid
+For fixed multipliers the bound is a bracket search on "the piecewise RDE exists on [0, T]"
+(:func:`piecewise_bound`: bisection, or by default levels placed by the pole that ``P(0)``
+has at the bound; either way the bound is a level at which the RDE was solved and exists).
+The multipliers themselves are optimized on a time-invariant *surrogate*: the longest
+segment's system over the whole horizon, with the cutting-plane optimizer of
+:func:`lfexplorer.worst_case_gain`. Any multiplier of the class gives a valid
 bound, so the surrogate's choice is verified, never assumed, on the piecewise system; where a
 segment differs from the surrogate only near the end of the horizon (vehicles that stop, the
 time-shift analysis of :mod:`lfexplorer.formation`), the surrogate's multipliers are close to
@@ -73,8 +75,13 @@ def piecewise_bound(
     tolerance: float = 1e-3,
     balance: bool = False,
     reference: float | None = None,
+    search: str = "model",
+    spread: float = 0.02,
 ) -> PiecewiseBound:
     """Smallest level (to a relative ``tolerance``) at which the piecewise RDE exists for M.
+
+    The answer is always a bracket: ``upper`` a level at which the RDE exists, ``lower`` one at
+    which it escapes (or a proven floor), ``upper - lower <= tolerance * upper``.
 
     Parameters
     ----------
@@ -86,7 +93,8 @@ def piecewise_bound(
         levels up to ``GAMMA_RANGE`` times it are searched (1 if it is 0 and no
         ``reference`` is given).
     hint : float, optional
-        A first guess of the upper end.
+        The first level tried: best a little above the bound (then no stability check is
+        needed and every level tried from above sharpens the model of ``search="model"``).
     tolerance : float
         Relative accuracy in (0, 0.5].
     balance : bool
@@ -94,14 +102,36 @@ def piecewise_bound(
         :func:`lfexplorer.riccati.solve_rde`).
     reference : float, optional
         The problem's gain scale: levels up to ``GAMMA_RANGE * reference`` are searched.
+    search : {"model", "bisection"}
+        How the bracket is narrowed. ``"bisection"``: geometric midpoints. ``"model"``
+        (default): the next level comes from the pole that the trace of ``P(0)`` has at the
+        bound, fitted to the levels where the RDE exists (see :func:`_pole` and
+        :func:`_model_level`): with a hint within a few percent, 4 or 5 solves instead of 12
+        to 15 at ``tolerance = 1e-4`` on the paper's formation. Either way every level is
+        decided by a Riccati solve, so the answer is the same kind of bracket; the model only
+        chooses where to look (at most ``MODEL_STEPS`` of its levels, then bisection).
+    spread : float
+        The hint's expected relative accuracy (model search): levels sampled above the hint
+        are ``spread / 4`` apart, and after an escape at the hint the level
+        ``hint * (1 + spread)`` is tried before the stability check.
     """
+    if search not in SEARCHES:
+        raise ValueError(f"search must be one of {', '.join(map(repr, SEARCHES))}; got {search!r}")
     solves = 0
+    modeled = search == "model"
+    samples: list = []  # (level, trace of P(0)) where the RDE exists
 
     def exists(level):
         nonlocal solves
         solves += 1
         solution = solve_piecewise(extended, M, level, balance=balance)
-        return solution is not None and solution.exists
+        if solution is None or not solution.exists:
+            return False
+        if modeled:
+            trace = float(np.trace(solution.P0))
+            if math.isfinite(trace):
+                samples.append((level, trace))
+        return True
 
     r_floor = extended.gamma_floor(M)
     if math.isnan(r_floor):
@@ -110,26 +140,118 @@ def piecewise_bound(
     scale = max(lo, reference or 0.0) or 1.0  # the gain scale of the search's range
     hi = hint if hint is not None and hint > lo * (1 + tolerance) else 2.0 * scale
     if not exists(hi):
-        solves += 1
-        stable = solve_piecewise(extended, M, math.inf, disturbance=False, balance=balance)
-        if stable is None or not stable.exists:
-            return PiecewiseBound(math.inf, math.inf, solves, "unstable")
-        growth = 1.25
-        while True:
-            lo = hi
-            if hi >= GAMMA_RANGE * scale:
-                return PiecewiseBound(math.inf, lo, solves, "unstable")
-            hi = min(GAMMA_RANGE * scale, growth * hi)
-            growth = min(growth**2, 16.0)
-            if exists(hi):
-                break
+        # A hint just below the bound: one level a little higher before the stability check.
+        near = modeled and hi * (1 + spread) < GAMMA_RANGE * scale
+        if near:
+            lo, hi = hi, hi * (1 + spread)
+        if not (near and exists(hi)):
+            solves += 1
+            stable = solve_piecewise(extended, M, math.inf, disturbance=False, balance=balance)
+            if stable is None or not stable.exists:
+                return PiecewiseBound(math.inf, math.inf, solves, "unstable")
+            growth = 1.25
+            while True:
+                lo = hi
+                if hi >= GAMMA_RANGE * scale:
+                    return PiecewiseBound(math.inf, lo, solves, "unstable")
+                hi = min(GAMMA_RANGE * scale, growth * hi)
+                growth = min(growth**2, 16.0)
+                if exists(hi):
+                    break
+    model_steps = 0
     while hi - lo > tolerance * hi:
-        trial = math.sqrt(lo * hi) if lo > 0 else 0.5 * hi
+        trial = None
+        if modeled and model_steps < MODEL_STEPS:
+            model_steps += 1
+            trial = _model_level(lo, hi, samples, tolerance, None if hint is None else spread)
+        if trial is None:
+            trial = math.sqrt(lo * hi) if lo > 0 else 0.5 * hi
         if exists(trial):
-            hi = trial
-        else:
-            lo = trial
+            hi = min(hi, trial)  # levels above hi sample the model only
+        elif trial < hi:
+            lo = max(lo, trial)
+        else:  # an escape above a level where the RDE exists (round-off): bisect from here
+            model_steps = MODEL_STEPS
     return PiecewiseBound(hi, lo, solves, "ok")
+
+
+#: Searches of :func:`piecewise_bound`.
+SEARCHES = ("model", "bisection")
+#: Levels chosen by the model in one search before bisection takes over (a safeguard: it
+#: bounds the cost of a model that does not fit).
+MODEL_STEPS = 12
+#: The level tried after a fit lies this fraction of the tolerance above the fitted bound.
+AIM = 0.25
+#: A closing level sits this fraction of the tolerance inside the bracket.
+CLOSING = 0.95
+
+
+def _pole(samples, tolerance: float) -> float | None:
+    """The bound c estimated from the lowest levels at which the RDE exists (None if the
+    samples do not determine it).
+
+    As the level falls to the bound, P(0) blows up like ``a v v^T / (level - c)`` plus a part
+    that varies slowly: its trace t is fitted by ``a / (level - c) + b`` through the three
+    lowest samples, or by ``a / (level - c)`` through the two lowest when both lie within
+    ``sqrt(tolerance / 20)`` of the c they give (the error of that fit grows like the
+    square of the distance; measured on the paper's formation: at most 4e-5, relative, from
+    samples 0.1 % and 0.2 % above the bound; the three-sample fit from samples 1-2 % above
+    the bound within 4e-5 of it, and within 1e-6 from samples within 0.5 %). The trace, not
+    the largest eigenvalue: far from the bound the largest eigenvalue belongs to another
+    direction than the one that blows up, which spoils the fit.
+    """
+    lowest = sorted(samples)[:3]
+    if len(lowest) < 2:
+        return None
+    with np.errstate(all="ignore"):
+        if len(lowest) == 3:
+            # t (level - c) = a + b (level - c)  <=>  t level = (a - b c) + b level + c t.
+            rows = np.array([[1.0, level, trace] for level, trace in lowest])
+            values = np.array([trace * level for level, trace in lowest])
+            try:
+                k, b, c = np.linalg.solve(rows, values)
+            except np.linalg.LinAlgError:
+                return None
+            valid = math.isfinite(c) and c < lowest[0][0] and k + b * c > 0
+            return float(c) if valid else None
+        (g1, t1), (g2, t2) = lowest
+        if not t1 > t2 > 0:
+            return None
+        c = (t1 * g1 - t2 * g2) / (t1 - t2)
+    near = math.isfinite(c) and 0 < c < g1 and g2 - c <= math.sqrt(tolerance / 20.0) * c
+    return c if near else None
+
+
+def _model_level(lo: float, hi: float, samples, tolerance: float, spread: float):
+    """The next level of the model search in the bracket ``(lo, hi)`` (None: bisect).
+
+    ``hi`` is the lowest level at which the RDE exists. Until the samples give a fit (see
+    :func:`_pole`), the next one is taken *above* the highest, ``spread / 4`` higher (it
+    exists for sure: the RDE exists at every level above one where it does), or, without a
+    hint (``spread`` None), by bisection; then the level ``AIM * tolerance`` above
+    the fitted bound, and a closing level ``CLOSING * tolerance`` inside the bracket: below
+    ``hi`` after an existence (an escape there narrows the bracket to the tolerance), above
+    ``lo`` after an escape (existence there does).
+    """
+    closing_high = hi * (1.0 - CLOSING * tolerance)
+    closing_low = lo / (1.0 - CLOSING * tolerance)
+    if closing_low >= closing_high:
+        return None  # a bracket within twice the tolerance: its midpoint closes it
+    c = _pole(samples, tolerance)
+    if c is None:
+        if len(samples) >= 3 or spread is None:
+            return None  # no pole fits (or no hint to sample near): bisect
+        return max(level for level, _ in samples) * (1.0 + max(0.25 * spread, tolerance))
+    target = c * (1.0 + AIM * tolerance)
+    if target >= closing_high:
+        return closing_high
+    if target <= lo:
+        # An escape at or above the aim. Right after the aim itself escaped, the bound lies
+        # just above it if the fit is nearly right; otherwise the fit's samples were too far
+        # above for it: bisect (a level that exists is a nearer sample).
+        just_missed = lo < c * (1.0 + (AIM + 0.5 * CLOSING) * tolerance)
+        return closing_low if just_missed else None
+    return max(target, closing_low)
 
 
 def piecewise_nominal_gain(system: PiecewiseSystem, measure: str) -> float:

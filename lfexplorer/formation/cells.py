@@ -19,12 +19,12 @@ where their bound is within ``tolerance`` of the largest fixed-delay bound.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
-from joblib import Parallel, delayed
 from threadpoolctl import threadpool_limits
 
 from ..engine.piecewise import (
@@ -34,6 +34,7 @@ from ..engine.piecewise import (
 )
 from ..engine.piecewise_gain import piecewise_bound
 from ..extended import ExtendedSystem
+from ..gramian import finite_gramian
 
 #: Default relative cost of the cells: split until every cell's bound is within this of the
 #: largest fixed-delay bound.
@@ -42,6 +43,18 @@ CELL_TOLERANCE = 0.005
 MAX_POINTS = 64
 #: Delays at which the exact nominal gain is drawn beside the cells.
 NOMINAL_POINTS = 26
+#: Relative accuracy assumed of a fixed delay's first guess from one other delay's ratio.
+FIRST_SPREAD = 0.02
+#: ... from the ratios of hints (a similar case's delays), at most (less when the cases'
+#: ratios at delay 0 are close).
+HINT_SPREAD = 0.005
+#: Smallest relative accuracy assumed of a guess interpolated between delays.
+MIN_SPREAD = 1e-3
+#: ... of the longest delay's bound with the polished multipliers (guess: the level the polish
+#: reached, where the Riccati equation exists with them).
+POLISHED_SPREAD = 2e-3
+#: ... of a delay's bound after a second polish (guess: its bound before).
+REPOLISHED_SPREAD = 3e-3
 
 
 @dataclass(frozen=True)
@@ -149,21 +162,41 @@ def cell_bound(low: float, high: float, bound_low: float, bound_high: float, cur
     return max(bound_low, bound_high) + (high - low) ** 2 / 8.0 * curvature
 
 
-def evaluate_delay(shifted, delay: float, M: np.ndarray, *, ratio: float, tolerance: float):
+def evaluate_delay(
+    shifted,
+    delay: float,
+    M: np.ndarray,
+    *,
+    ratio: float,
+    tolerance: float,
+    guess: float | None = None,
+    spread: float = FIRST_SPREAD,
+    search: str = "model",
+    extended: PiecewiseExtended | None = None,
+):
     """The fixed-delay bound at ``delay`` for the multiplier M (a :class:`DelayPoint`).
 
-    ``ratio`` (the bound / nominal ratio seen elsewhere) places the first guess; the exact
-    nominal gain is the floor of the search.
+    The search starts at ``guess * (1 + spread)``: ``guess`` is the expected bound [m]
+    (default: ``ratio`` times the exact nominal gain, ``ratio`` the bound / nominal ratio seen
+    elsewhere) and ``spread`` its relative accuracy. The exact nominal gain is the floor of
+    the search; ``search`` is that of :func:`lfexplorer.engine.piecewise_bound`.
+    ``extended``: the piecewise extended system at this delay if already built.
     """
     system = shifted.piecewise_at(delay)
+    if extended is None:
+        extended = PiecewiseExtended.build(system.without_trivial_blocks(), "terminal")
     with threadpool_limits(limits=1, user_api="blas"):
         nominal = nominal_terminal_gain(system)[0]
+        if guess is None:
+            guess = nominal * ratio
         found = piecewise_bound(
-            PiecewiseExtended.build(system.without_trivial_blocks(), "terminal"),
+            extended,
             M,
             floor=nominal,
-            hint=nominal * ratio * (1 + 2 * tolerance),
+            hint=max(guess, nominal) * (1 + spread),
             tolerance=tolerance,
+            spread=spread,
+            search=search,
         )
     lower = found.lower if math.isfinite(found.upper) else math.nan
     return DelayPoint(delay, found.upper, nominal, found.solves, lower)
@@ -178,12 +211,19 @@ def cover_delays(
     first: DelayPoint,
     cell_tolerance: float = CELL_TOLERANCE,
     tolerance: float = 1e-3,
-    n_jobs: int = -1,
+    n_jobs: int = 1,
     max_points: int = MAX_POINTS,
     polish: bool = True,
     progress=None,
+    hints=None,
+    search: str = "model",
 ) -> DelayCover:
     """Cells covering ``[0, max_delay]`` of the observed link, refined where they matter.
+
+    The fixed delays are evaluated one after the other, each search started from what the
+    delays evaluated so far (or ``hints``) predict for it: the bound / nominal ratio is smooth
+    in the delay, so interpolating it places the first level within a few tenths of a
+    percent of the bound (about 5 Riccati solves per delay).
 
     Parameters
     ----------
@@ -201,16 +241,27 @@ def cover_delays(
     tolerance : float
         Relative accuracy of each fixed-delay bound.
     n_jobs : int
-        Threads for the fixed delays of one refinement round (-1: all CPUs).
+        Kept for compatibility; not used. The fixed delays are evaluated in this process, one
+        after the other: each one's search starts from the bounds found before it, threads
+        only contend for the interpreter lock here (measured: 13.7 s with two threads against
+        10.4 s in one, first release), and the few solves left per delay do not pay for
+        processes.
     max_points : int
         Budget of fixed delays; when it runs out the cover is returned as it is (still valid).
     polish : bool
-        After the first round, rescale the multiplier matrices one at a time
-        (:func:`polish_multipliers`) at the worst fixed delay, and use the result from then
-        on: the multipliers come from the undelayed formation, whose optimum they are not at
-        the longest delays.
+        Rescale the multiplier matrices one at a time (:func:`polish_multipliers`) at the
+        longest delay (and again at the worst delay of the first grid if that is another one),
+        and use the result from then on: the multipliers come from the undelayed formation,
+        whose optimum they are not at the longest delays.
     progress : callable, optional
         ``progress(points_done, cells)`` after every round.
+    hints : DelayCover or sequence of DelayPoint, optional
+        The fixed-delay bounds of a similar case (e.g. the previous scenario of a dashboard):
+        where no delay evaluated here is on both sides, their bound / nominal ratios
+        (rescaled by the ratio at delay 0) place the searches. Only the number of Riccati
+        solves depends on them, never a bound (each is a bracket of the search).
+    search : {"model", "bisection"}
+        The search of each fixed delay (see :func:`lfexplorer.engine.piecewise_bound`).
     """
     begin = time.perf_counter()
     extended = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal")
@@ -224,43 +275,86 @@ def cover_delays(
     count = max(1, min(max_points // 2, math.ceil(max_delay / width)))
     points = {0.0: first}
     multipliers = [np.asarray(X, dtype=float) for X in multipliers]
-    polished, polish_solves, rescaled = False, 0, None
-    todo = [max_delay * i / count for i in range(1, count + 1)]
-    pool = Parallel(n_jobs=n_jobs, prefer="threads")
-    while todo and len(points) < max_points:
-        todo = todo[: max_points - len(points)]
-        found = pool(
-            delayed(evaluate_delay)(shifted, tau, M, ratio=ratio, tolerance=tolerance)
-            for tau in todo
+    solves, rescaled = 0, None
+    guide = _Hints(hints, ratio)
+    built = _ExtendedAtDelay(shifted)
+
+    def evaluate(tau, *, guess=None, spread=None):
+        nonlocal solves
+        expected = ratio
+        if guess is None:
+            expected, spread = _guess(points, tau, guide)
+        point = evaluate_delay(
+            shifted,
+            tau,
+            M,
+            ratio=expected,
+            tolerance=tolerance,
+            guess=guess,
+            spread=spread,
+            search=search,
+            extended=built(tau),
         )
-        for point in found:
-            points[point.delay] = point
+        solves += point.solves
+        points[tau] = point
+        return point
+
+    def polished_at(point):
+        """Polish at ``point``: the level reached if the multipliers changed, else None."""
+        nonlocal solves, multipliers, M, rescaled
+        found, spent, kept, level = polish_multipliers(
+            shifted, point, multipliers, tolerance=tolerance, extended=built(point.delay)
+        )
+        solves += spent
+        if not kept:
+            return None
+        multipliers = found
+        M = extended.iqc.multiplier(multipliers)
+        rescaled = multipliers
+        return level
+
+    grid = [max_delay * i / count for i in range(1, count + 1)]
+    # The longest delay first: the bound is largest there, and the polish is done there before
+    # the other delays are evaluated (with the polished multipliers, once).
+    last = evaluate(grid[-1])
+    if polish and math.isfinite(last.bound):
+        level = polished_at(last)
+        if level is not None:
+            # The Riccati equation exists at that level with the new multipliers: start there.
+            evaluate(grid[-1], guess=level / (1 + POLISHED_SPREAD), spread=POLISHED_SPREAD)
+    todo = grid[:-1] if math.isfinite(last.bound) else []
+    first_round = True
+    while True:
+        for tau in todo[: max(0, max_points - len(points))]:
+            evaluate(tau)
         cells = _cells(points, curvature)
         if progress is not None:
             progress(len(points), cells)
         best = max(p.bound for p in points.values())
         if not math.isfinite(best):
             break
-        if polish and not polished:
-            polished = True
-            worst = max(points.values(), key=lambda p: p.bound)
-            if worst.delay > 0 and math.isfinite(worst.bound):
-                multipliers, spent, kept = polish_multipliers(
-                    shifted, worst, multipliers, tolerance=tolerance
-                )
-                polish_solves += spent
-                if kept:
-                    # Every fixed delay but 0 is evaluated (again) with the rescaled matrices.
-                    M = extended.iqc.multiplier(multipliers)
-                    rescaled = multipliers
-                    todo = sorted(tau for tau in points if tau > 0)
-                    continue
+        worst = max(points.values(), key=lambda p: p.bound)
+        if first_round and polish and worst.delay not in (0.0, grid[-1]):
+            # The first grid's worst delay is not the longest: polish there too, and evaluate
+            # every delay but 0 again with the rescaled matrices.
+            if polished_at(worst) is not None:
+                before = {tau: p for tau, p in points.items() if tau > 0}
+                for tau in sorted(before):
+                    evaluate(tau, guess=before[tau].bound, spread=REPOLISHED_SPREAD)
+                cells = _cells(points, curvature)
+                best = max(p.bound for p in points.values())
+                if not math.isfinite(best):
+                    break
+        first_round = False
         target = (1.0 + cell_tolerance) * best
         todo = [0.5 * (c.low + c.high) for c in cells if c.bound > target]
+        if not todo or len(points) >= max_points:
+            break
     cells = _cells(points, curvature)
     ordered = tuple(points[tau] for tau in sorted(points))
     grid = np.linspace(0.0, max_delay, NOMINAL_POINTS)
-    nominal = np.array(pool(delayed(_nominal_gain)(shifted, tau) for tau in grid))
+    with threadpool_limits(limits=1, user_api="blas"):
+        nominal = nominal_curve(shifted, max_delay, NOMINAL_POINTS)
     best = max(p.bound for p in ordered)
     bound = max(c.bound for c in cells)
     return DelayCover(
@@ -270,16 +364,136 @@ def cover_delays(
         bound=bound,
         split_cost=bound / best - 1.0 if math.isfinite(bound) else math.inf,
         elapsed=time.perf_counter() - begin,
-        solves=sum(p.solves for p in ordered) + polish_solves,
+        solves=solves,
         nominal_curve=(grid, nominal),
         multipliers=None if rescaled is None else tuple(rescaled),
     )
 
 
-def _nominal_gain(shifted, delay: float) -> float:
-    system = shifted.piecewise_at(delay)
-    with threadpool_limits(limits=1, user_api="blas"):
-        return nominal_terminal_gain(system)[0]
+class _Hints:
+    """The bound / nominal ratio of a similar case's fixed delays, rescaled to this case's
+    ratio at delay 0 (None where there are no hints)."""
+
+    def __init__(self, hints, ratio: float):
+        if hints is None:
+            self.delays = None
+            return
+        points = hints.points if isinstance(hints, DelayCover) else tuple(hints)
+        usable = sorted(
+            (p.delay, p.bound / p.nominal)
+            for p in points
+            if p.nominal > 0 and math.isfinite(p.bound)
+        )
+        if not usable:
+            self.delays = None
+            return
+        self.delays = np.array([d for d, _ in usable])
+        ratios = np.array([r for _, r in usable])
+        at_zero = ratios[0] if self.delays[0] == 0.0 else ratio
+        self.ratios = ratios * (ratio / at_zero)
+        # How far the cases differ (at delay 0) sets how far the hints are trusted.
+        self.spread = min(HINT_SPREAD, MIN_SPREAD + 2.0 * abs(ratio / at_zero - 1.0))
+
+    def ratio(self, tau: float) -> float | None:
+        if self.delays is None or not self.delays[0] <= tau <= self.delays[-1]:
+            return None
+        return float(np.interp(tau, self.delays, self.ratios))
+
+
+def _guess(points: dict, tau: float, hints: _Hints) -> tuple[float, float]:
+    """The expected bound / nominal ratio at ``tau`` and its relative accuracy: from the
+    ratios of the delays evaluated so far (quadratic through the three nearest, accuracy twice
+    its distance from the linear one through the two nearest), or from the hints where the
+    delays evaluated do not enclose tau (measured: interpolation between evaluated delays is
+    as good as the hints for the search)."""
+    known = sorted(
+        (d, p.bound / p.nominal)
+        for d, p in points.items()
+        if p.nominal > 0 and math.isfinite(p.bound) and d != tau
+    )
+    enclosed = any(d < tau for d, _ in known) and any(d > tau for d, _ in known)
+    hinted = hints.ratio(tau)
+    if not enclosed and hinted is not None:
+        return hinted, hints.spread
+    nearest = sorted(known, key=lambda item: abs(item[0] - tau))[:3]
+    if len(nearest) == 1:
+        return nearest[0][1], FIRST_SPREAD
+    linear = _lagrange(nearest[:2], tau)
+    if len(nearest) == 2:
+        spread = abs(linear - nearest[0][1]) / linear
+        return linear, max(MIN_SPREAD, spread)
+    quadratic = _lagrange(nearest, tau)
+    spread = 2.0 * abs(quadratic - linear) / quadratic
+    return quadratic, min(FIRST_SPREAD, max(MIN_SPREAD, spread))
+
+
+def _lagrange(nodes, x: float) -> float:
+    total = 0.0
+    for i, (xi, yi) in enumerate(nodes):
+        weight = 1.0
+        for j, (xj, _) in enumerate(nodes):
+            if j != i:
+                weight *= (x - xj) / (xi - xj)
+        total += weight * yi
+    return total
+
+
+class _ExtendedAtDelay:
+    """``PiecewiseExtended`` of ``shifted.piecewise_at(tau)`` for any tau, built once per kind.
+
+    Every delay in ``(0, T)`` has the same two segments (the formation, then the formation with
+    the observed follower frozen) and only their durations differ, so their extended systems
+    are built once and reused with each delay's durations.
+    """
+
+    def __init__(self, shifted):
+        self.shifted = shifted
+        self.kinds: dict = {}
+
+    def __call__(self, tau: float) -> PiecewiseExtended:
+        system = self.shifted.piecewise_at(tau).without_trivial_blocks()
+        kind = (len(system.segments), system.active)
+        if kind not in self.kinds:
+            self.kinds[kind] = PiecewiseExtended.build(system, "terminal")
+            return self.kinds[kind]
+        return dataclasses.replace(self.kinds[kind], durations=system.durations)
+
+
+def nominal_curve(shifted, max_delay: float, count: int) -> np.ndarray:
+    """The exact nominal gain [m] at ``count`` delays evenly spaced on ``[0, max_delay]``.
+
+    What :func:`~lfexplorer.engine.piecewise.nominal_terminal_gain` gives at each delay,
+    from four Gramians instead of two per delay: with ``delta`` the grid step, the formation's
+    ``W(T - tau)`` is stepped down the grid by ``W(t + delta) = E W(t) E^T + W(delta)`` and the
+    frozen formation's ``W(tau)``, ``e^{A tau}`` up it the same way.
+    """
+    T = shifted.horizon
+    system, frozen = shifted.system, shifted.frozen()
+    C = frozen.C_e
+    if count == 1 or max_delay == 0:
+        return np.full(count, nominal_terminal_gain(shifted.piecewise_at(0.0))[0])
+    step = max_delay / (count - 1)
+    W1_step, E1_step = finite_gramian(system.A, system.B_d, step)
+    W2_step, E2_step = finite_gramian(frozen.A, frozen.B_d, step)
+    if max_delay < T:
+        W1, _ = finite_gramian(system.A, system.B_d, T - max_delay)
+    else:
+        W1 = np.zeros_like(W1_step)
+    # W1[k] = W(T - k step) of the formation, k = count - 1 ... 0.
+    first = [None] * count
+    first[-1] = W1
+    for k in range(count - 2, -1, -1):
+        W1 = E1_step @ W1 @ E1_step.T + W1_step
+        first[k] = W1
+    gains = np.empty(count)
+    W2, E2 = np.zeros_like(W2_step), np.eye(W2_step.shape[0])
+    for k in range(count):
+        W = E2 @ first[k] @ E2.T + W2
+        top = np.linalg.eigvalsh(C @ (0.5 * (W + W.T)) @ C.T)[-1]
+        gains[k] = math.sqrt(max(float(top), 0.0))
+        W2 = E2_step @ W2 @ E2_step.T + W2_step
+        E2 = E2_step @ E2
+    return gains
 
 
 def polish_multipliers(
@@ -290,15 +504,18 @@ def polish_multipliers(
     tolerance: float,
     factors=(2.0, 0.5, 1.3, 1 / 1.3),
     sweeps: int = 2,
+    extended: PiecewiseExtended | None = None,
 ):
     """Greedy rescaling of one multiplier matrix at a time at ``point``'s delay.
 
     A move is kept when the piecewise Riccati equation exists at ``1 - tolerance`` times the
-    level reached so far (one solve per trial). Returns ``(multipliers, solves)``: the
-    rescaled matrices and the solves spent (0 solves kept means no move was kept).
+    level reached so far (one solve per trial). Returns ``(multipliers, solves, kept,
+    level)``: the rescaled matrices, the solves spent, whether any move was kept, and the
+    level at which the Riccati equation exists with the rescaled matrices.
     """
-    system = shifted.piecewise_at(point.delay)
-    extended = PiecewiseExtended.build(system.without_trivial_blocks(), "terminal")
+    if extended is None:
+        system = shifted.piecewise_at(point.delay)
+        extended = PiecewiseExtended.build(system.without_trivial_blocks(), "terminal")
     level, solves, kept = point.bound, 0, False
     current = list(multipliers)
     with threadpool_limits(limits=1, user_api="blas"):
@@ -316,7 +533,7 @@ def polish_multipliers(
                         break
             if not moved:
                 break
-    return current, solves, kept
+    return current, solves, kept, level
 
 
 def _cells(points: dict, curvature: float) -> list[DelayCell]:

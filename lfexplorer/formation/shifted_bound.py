@@ -4,7 +4,12 @@ r"""The formation's guaranteed bound with exact link delays (the ``"shift"`` del
    multiplier optimizer: the bound at delay 0 and the multipliers used at every delay.
 2. At the same time, in a second process, the curvature bound kappa: the undelayed formation
    with the observed follower's acceleration part of ``delta_E`` as output (any valid bound
-   serves; a looser one only makes the cells a little wider apart).
+   serves; a looser one only makes the cells a little wider apart: kappa enters the bound as
+   ``h^2 / 8 kappa``, 0.3 % of it on the paper's scenario, so 1 % on kappa is 3e-5 on the
+   bound). Where the two cannot run side by side (one CPU, ``n_jobs=1``, a daemonic process
+   such as the dashboard's jobs), the curvature runs after the undelayed analysis and starts
+   from its multipliers (half the optimizer evaluations on the paper's scenario); a warm start
+   of the undelayed analysis (``initial_multipliers``) is the curvature's warm start too.
 3. The observed link's delay range ``[0, tau_max]`` is covered by cells
    (:mod:`lfexplorer.formation.cells`); the bound is the largest cell bound.
 
@@ -16,6 +21,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import multiprocessing
+import os
 import time
 from dataclasses import dataclass
 
@@ -67,6 +74,7 @@ def shifted_bound(
     *,
     cell_tolerance: float = CELL_TOLERANCE,
     n_jobs: int | None = None,
+    cover_hints=None,
 ) -> ShiftedBound:
     """Guaranteed bound over link delays in ``[0, max_delay]`` by time shifts and cells.
 
@@ -82,7 +90,10 @@ def shifted_bound(
     cell_tolerance : float
         See :func:`lfexplorer.formation.cells.cover_delays`.
     n_jobs : int, optional
-        Processes (and threads for the cells); None: one per CPU.
+        Processes for the undelayed and the curvature analysis; None: one per CPU.
+    cover_hints : DelayCover, optional
+        A similar case's cells (e.g. the previous scenario's ``cover``): see ``hints`` of
+        :func:`lfexplorer.formation.cells.cover_delays` (fewer Riccati solves, same bound).
     """
     begin = time.perf_counter()
     horizon = shifted.horizon
@@ -100,13 +111,24 @@ def shifted_bound(
         # certification phase.
         optimality=CURVATURE_OPTIMALITY,
     )
-    undelayed, curvature = worst_case_gains(
-        [
-            (shifted.system, horizon, options),
-            (shifted.derivative_system(2), horizon, curvature_options),
-        ],
-        n_jobs=n_jobs,
-    )
+    derivative = shifted.derivative_system(2)  # same blocks, so the same multiplier labels
+    if _one_process(n_jobs):
+        # One after the other anyway: the curvature starts from the undelayed analysis's
+        # multipliers (measured on the paper's formation: half the evaluations of a cold
+        # start, kappa within 1e-4 of it).
+        (undelayed,) = worst_case_gains([(shifted.system, horizon, options)], n_jobs=1)
+        if undelayed.bounded:
+            curvature_options["initial_multipliers"] = undelayed.multipliers
+        (curvature,) = worst_case_gains([(derivative, horizon, curvature_options)], n_jobs=1)
+    else:
+        # Side by side; a warm start of the undelayed analysis (a similar case's multipliers)
+        # is a warm start of the curvature's too.
+        if options.get("initial_multipliers") is not None:
+            curvature_options["initial_multipliers"] = options["initial_multipliers"]
+        undelayed, curvature = worst_case_gains(
+            [(shifted.system, horizon, options), (derivative, horizon, curvature_options)],
+            n_jobs=n_jobs,
+        )
     if not undelayed.bounded:
         return ShiftedBound(
             _with_message(undelayed, f"{undelayed.message} (the undelayed formation)"),
@@ -138,7 +160,7 @@ def shifted_bound(
         # The cells compare fixed-delay bounds with each other: ten times finer than the
         # optimizer's tolerance, so that bisection noise does not decide a comparison.
         tolerance=0.1 * float(options.get("tolerance", 1e-3)),
-        n_jobs=-1 if n_jobs is None else n_jobs,
+        hints=cover_hints,
     )
     return ShiftedBound(
         _combined(shifted, undelayed, curvature, cover, time.perf_counter() - begin),
@@ -146,6 +168,14 @@ def shifted_bound(
         curvature,
         cover,
     )
+
+
+def _one_process(n_jobs) -> bool:
+    """Whether :func:`~lfexplorer.analysis.worst_case_gains` would run two problems one after
+    the other in this process (one job, one CPU, or a daemonic process: no children)."""
+    if n_jobs == 1 or (os.cpu_count() or 1) == 1:
+        return True
+    return bool(multiprocessing.current_process().daemon)
 
 
 def _with_message(result: WorstCaseGainResult, message: str) -> WorstCaseGainResult:
