@@ -15,23 +15,48 @@ member of the set with a gust of unit energy. Every follower's terminal deviatio
 ``disturbance="worst-case"`` (beyond the paper) drives each sampled member with its own
 worst-case gust for the linearized loop (:mod:`lfexplorer.uav.linear_worst`), and the first
 tenth of the runs with the IQC analysis's worst-case disturbance; this pulls the lower bound
-towards the upper bound.
+towards the upper bound. Those IQC runs are simulated last, so that without a given
+``analysis`` the others start at once while the analysis is computed in a thread.
+
+**Chunks.** Each worker's first chunk is small (:data:`FIRST_CHUNK` runs, so that the first
+results come quickly) and the later ones larger (cheaper per run: a chunk's cost is numpy's
+per-call overhead plus the arithmetic). The result never depends on the chunks nor on
+the number of jobs: every run is fixed by the seed and its index. On the paper's scenario
+(1000 worst-case runs, seed 0, T = 20 s) the lower bound is 0.450044 m (run 540) at the
+default RK4 step of 0.025 s and at 0.0125 s (the step of earlier versions) alike, to 4e-8;
+the IQC runs' own bound moves by 4e-5 relative, since their disturbance is a zero-order hold
+on the step grid (0.446194 m vs 0.446211 m).
+
+**Faults.** A worker process that dies (SIGKILL, out of memory) costs only its chunk: the
+unfinished chunks are run again with the same seeds, so the result is the undisturbed one;
+after :data:`ATTEMPTS` attempts the result holds every finished chunk, with status
+"incomplete" and a message saying how many runs are missing and why.
+
+**Threads.** In this process (``n_jobs=1`` or the threading backend) BLAS is limited to one
+thread while the chunks run: its threads only compete with the chunks for the cores (loky
+workers get one thread each from joblib). That ``n_jobs=2`` once ran no faster than
+``n_jobs=1`` came from the chunks: two jobs got chunks half as large, whose per-run cost was
+then almost twice as high (numpy's overhead); the simulator's cost now depends much less on
+the chunk size, and the chunk schedule gives each worker large chunks after its first.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
 import threading
 import time
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 
 import numpy as np
 from joblib import Parallel, delayed, parallel_config
+from threadpoolctl import threadpool_limits
 
 from ._validation import choice, integer_in_range
-from .sampling import DeltaSamples, run_generator, sample_delta, sample_gust
+from .sampling import DeltaSamples, draw_delta, realize_deltas, run_generator, sample_gust
 from .scenario import Scenario, analyze
 from .uav.batch import MAX_STEP, grid_step, simulate_batch
 from .uav.linear_worst import member_worst_gusts
@@ -46,6 +71,19 @@ GUST_KINDS = ("step", "member worst case", "IQC worst case")
 #: Largest default chunk: bigger arrays amortize numpy's per-call overhead (a 2000-run chunk
 #: runs ~10 % faster per run than a 1000-run one) at ~70 MB of forces and states.
 MAX_CHUNK = 2000
+#: Largest first chunk of each worker: the first results come back after one small chunk's
+#: time (a chunk's cost is mostly numpy's per-call overhead below a few hundred runs); the
+#: later chunks are larger (cheaper per run).
+FIRST_CHUNK = 100
+#: Attempts at the chunks of a study when worker processes die (killed, out of memory):
+#: the unfinished chunks are run again, halved if large; after this many attempts the result
+#: holds the finished chunks and says how many runs are missing.
+ATTEMPTS = 3
+#: What a dying worker process raises: joblib's loky backend raises TerminatedWorkerError,
+#: a subclass of the standard library's BrokenProcessPool.
+WORKER_DEATHS = (BrokenProcessPool,)
+#: Status of a result.
+STATUSES = ("complete", "cancelled", "incomplete")
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,9 +159,11 @@ class MonteCarloResult:
     chunk_elapsed : tuple of float
         Wall time of each chunk in its worker [s].
     partial : bool
-        True if cancelled before all runs finished.
+        True if some runs did not finish (cancelled, or lost with worker processes).
     status, message : str
-        ``"complete"`` or ``"cancelled"`` and a readable summary.
+        ``"complete"``, ``"cancelled"`` or ``"incomplete"`` (worker processes died in every
+        attempt at some chunks: the message says how many runs are missing and why) and a
+        readable summary.
     """
 
     scenario: object = field(repr=False)
@@ -195,8 +235,10 @@ def monte_carlo(
     n_jobs : int
         joblib workers (-1: all cores).
     chunk_size : int, optional
-        Runs simulated together in one array (default: about two chunks per worker, between
-        50 and :data:`MAX_CHUNK` runs).
+        Largest number of runs simulated together in one array (default: after the first
+        chunks, about two chunks per worker, between 50 and :data:`MAX_CHUNK` runs). Each
+        worker's first chunk holds at most :data:`FIRST_CHUNK` runs, so that the first results
+        come quickly.
     backend : {None, "loky", "threading", "dask"}
         joblib backend (None: loky processes). "dask" runs the chunks on a dask.distributed
         cluster: ``scheduler`` is its address (e.g. "tcp://10.0.0.5:8786") or a
@@ -205,7 +247,7 @@ def monte_carlo(
         ``progress(done_runs, total_runs)``, called as chunks finish.
     cancel : threading.Event, optional
         Set it to stop between chunks; the result then holds the runs finished so far, with
-        ``partial=True``.
+        ``partial=True`` and status "cancelled".
     on_partial : callable, optional
         ``on_partial(result)`` after each chunk with a :class:`MonteCarloResult` of every run
         finished so far (e.g. to draw a growing scatter).
@@ -234,35 +276,110 @@ def monte_carlo(
     steps = round(scenario.horizon / step)
     stride = max(1, steps // (history_points - 1))
 
-    iqc_signal = None
-    if disturbance == "worst-case":
-        if analysis is None:
-            analysis = analyze(scenario)
-        iqc_signal = _iqc_forces(analysis, scenario.horizon, step)
-        if iqc_signal is not None and _mirrored(scenario, analysis):
-            iqc_signal = iqc_signal * np.array([1.0, -1.0])
-
     workers = _worker_count(n_jobs, backend)
-    if chunk_size is None:
-        chunk_size = int(np.clip(math.ceil(runs / (2 * workers)), 50, MAX_CHUNK))
-    bounds = [(a, min(a + chunk_size, runs)) for a in range(0, runs, chunk_size)]
-    task = delayed(_simulate_chunk)
-    tasks = [
-        task(scenario, seed, a, b, runs, disturbance, iqc_signal, step, stride) for a, b in bounds
-    ]
-    start = time.perf_counter()
+    chunk = functools.partial(
+        _simulate_chunk,
+        scenario,
+        seed,
+        total=runs,
+        disturbance=disturbance,
+        iqc_signal=None,
+        step=step,
+        stride=stride,
+    )
+    iqc_runs = math.ceil(IQC_SHARE * runs) if disturbance == "worst-case" else 0
+    if iqc_runs == 0:
+        phases = [(chunk_bounds(runs, workers, chunk_size), lambda: chunk)]
+    else:
+        # The runs driven by the IQC analysis's worst case come last, so that the others start
+        # at once while the analysis (if not given) is computed in a thread meanwhile.
+        pending = _Pending(analyze, scenario) if analysis is None else None
 
-    def assemble(parts):
+        def iqc_chunk():
+            found = analysis if pending is None else pending.result(cancel)
+            if found is None:
+                return None  # cancelled while the analysis ran
+            signal = _iqc_forces(found, scenario.horizon, step)
+            if signal is not None and _mirrored(scenario, found):
+                signal = signal * np.array([1.0, -1.0])
+            return functools.partial(chunk, iqc_signal=signal)
+
+        others = chunk_bounds(runs - iqc_runs, workers, chunk_size)
+        others = [(a + iqc_runs, b + iqc_runs) for a, b in others]
+        largest = max((b - a for a, b in others), default=FIRST_CHUNK)
+        phases = [
+            (others, lambda: chunk),
+            (chunk_bounds(iqc_runs, workers, largest, first=largest), iqc_chunk),
+        ]
+    start = time.perf_counter()
+    largest = max(b - a for bounds, _ in phases for a, b in bounds)
+
+    def assemble(parts, failure=None, rerun=0):
         elapsed = time.perf_counter() - start
-        options = (chunk_size, n_jobs, backend or "loky")
+        options = (largest, n_jobs, backend or "loky", failure, rerun)
         return _assemble(scenario, seed, runs, disturbance, parts, elapsed, *options)
 
     def report(parts):
         if on_partial is not None:
             on_partial(assemble(parts))
 
-    parts = _execute(tasks, n_jobs, backend, scheduler, progress, cancel, runs, report)
-    return assemble(parts)
+    parts, failure, rerun = _execute(
+        phases, n_jobs, backend, scheduler, progress, cancel, runs, report
+    )
+    return assemble(parts, failure, rerun)
+
+
+class _Pending:
+    """``function(*args)`` computed in a thread; :meth:`result` waits for it (or raises its
+    error)."""
+
+    def __init__(self, function, *args):
+        self._outcome = None
+        self._thread = threading.Thread(target=self._run, args=(function, args), daemon=True)
+        self._thread.start()
+
+    def _run(self, function, args):
+        try:
+            self._outcome = (True, function(*args))
+        except Exception as error:  # noqa: BLE001 (re-raised by result())
+            self._outcome = (False, error)
+
+    def result(self, cancel: threading.Event | None = None):
+        """The value (None if ``cancel`` is set first)."""
+        while self._thread.is_alive():
+            if cancel is not None and cancel.is_set():
+                return None
+            self._thread.join(timeout=0.05)
+        ok, value = self._outcome
+        if not ok:
+            raise value
+        return value
+
+
+def chunk_bounds(
+    runs: int, workers: int, chunk_size: int | None = None, *, first: int = FIRST_CHUNK
+) -> list:
+    """``[(start, stop), ...]``: the chunks of ``runs`` runs on ``workers`` workers.
+
+    Each worker's first chunk holds at most ``first`` runs (the first results come quickly);
+    the others at most ``chunk_size`` (default: the rest split into about two chunks per
+    worker, between 50 and :data:`MAX_CHUNK` runs). Which runs a chunk holds does not change
+    the result: each run draws from its own stream.
+    """
+    first = [first if chunk_size is None else min(chunk_size, first)] * workers
+    bounds, at = [], 0
+    for size in first:
+        if at >= runs:
+            break
+        bounds.append((at, min(at + size, runs)))
+        at = bounds[-1][1]
+    rest = runs - at
+    if chunk_size is None:
+        chunk_size = int(np.clip(math.ceil(rest / (2 * workers)), 50, MAX_CHUNK))
+    count = math.ceil(rest / chunk_size)
+    for i in range(count):  # equal chunks, none larger than chunk_size
+        bounds.append((at + rest * i // count, at + rest * (i + 1) // count))
+    return bounds
 
 
 def _check_jobs(n_jobs) -> int:
@@ -303,27 +420,86 @@ def _iqc_forces(analysis, horizon: float, step: float):
     return forces / math.sqrt(energy) if energy > 0 else None
 
 
-def _execute(tasks, n_jobs, backend, scheduler, progress, cancel, total, report):
-    parts = []
-    done = 0
+def _execute(phases, n_jobs, backend, scheduler, progress, cancel, total, report):
+    """Run every chunk of each phase ``(bounds, make_chunk)``, the phases one after the other
+    (``make_chunk()`` gives the phase's chunk function ``chunk(start, stop)`` when it starts,
+    None if cancelled meanwhile); ``(parts, failure, rerun)``.
+
+    Worker processes that die (killed, out of memory: :data:`WORKER_DEATHS`) cost only their
+    chunks: those not finished are run again (chunks over 2 * :data:`FIRST_CHUNK` runs
+    halved), up to :data:`ATTEMPTS` attempts in all; then ``failure`` says how many runs are
+    missing and why, and the parts hold every chunk that finished (``rerun``: how many chunks
+    were run again). Other errors propagate.
+    """
+    parts, done, failure, rerun = [], 0, None, 0
     with contextlib.ExitStack() as stack:
         if backend == "dask":
             client, owned = _dask_client(scheduler)
             if owned:
                 stack.callback(client.close)
             stack.enter_context(client.as_current())
+        elif backend == "threading" or n_jobs == 1:
+            # In this process: BLAS threads would only compete with the chunks (loky workers
+            # get one thread each from joblib).
+            stack.enter_context(threadpool_limits(limits=1, user_api="blas"))
         stack.enter_context(parallel_config(backend=backend or "loky"))
-        generator = Parallel(n_jobs=n_jobs, return_as="generator_unordered")(tasks)
-        stack.callback(generator.close)
-        for part in generator:
-            parts.append(part)
-            done += part["run_index"].size
-            if progress is not None:
-                progress(done, total)
-            report(parts)
+        for bounds, make_chunk in phases:
+            pending = list(bounds)
             if cancel is not None and cancel.is_set():
-                break
-    return parts
+                return parts, None, rerun
+            chunk = make_chunk() if pending else None
+            if pending and chunk is None:
+                return parts, None, rerun
+            for attempt in range(1, ATTEMPTS + 1):
+                if not pending:
+                    break
+                finished = set()
+                generator = Parallel(n_jobs=n_jobs, return_as="generator_unordered")(
+                    delayed(_run_chunk)(chunk, a, b) for a, b in pending
+                )
+                try:
+                    for part in generator:
+                        parts.append(part)
+                        finished.add(part["bounds"])
+                        done += part["run_index"].size
+                        if progress is not None:
+                            progress(done, total)
+                        report(parts)
+                        if cancel is not None and cancel.is_set():
+                            return parts, None, rerun
+                    pending = []
+                except WORKER_DEATHS as error:
+                    failure = f"{type(error).__name__}: {error}".split("\n")[0]
+                    pending = _split([c for c in pending if c not in finished])
+                    rerun += len(pending) if attempt < ATTEMPTS else 0
+                finally:
+                    generator.close()
+    if done == total:
+        return parts, None, rerun
+    return (
+        parts,
+        f"{total - done} of {total} runs are missing: worker processes died in each of "
+        f"{ATTEMPTS} attempts at their chunks (last: {failure})",
+        rerun,
+    )
+
+
+def _run_chunk(chunk, start, stop):
+    part = chunk(start, stop)
+    part["bounds"] = (start, stop)
+    return part
+
+
+def _split(bounds) -> list:
+    """The chunks to run again: those over 2 * FIRST_CHUNK runs halved (less memory)."""
+    out = []
+    for a, b in bounds:
+        if b - a > 2 * FIRST_CHUNK:
+            middle = (a + b) // 2
+            out += [(a, middle), (middle, b)]
+        else:
+            out.append((a, b))
+    return out
 
 
 def _dask_client(scheduler):
@@ -378,14 +554,14 @@ def draw_runs(scenario, seed: int, start: int, stop: int, *, step: float | None 
     for run in range(start, stop):
         rng = run_generator(seed, run)
         link = [rng.uniform(0.0, scenario.max_delay)]
-        deltas[0].append(sample_delta(rng, scenario.bound))
-        deltas[1].append(sample_delta(rng, scenario.bound))
+        deltas[0].append(draw_delta(rng, scenario.bound))
+        deltas[1].append(draw_delta(rng, scenario.bound))
         gusts.append(sample_gust(rng, scenario.horizon, step))
         for k in range(2, N):
             link.append(rng.uniform(0.0, scenario.max_delay))
-            deltas[k].append(sample_delta(rng, scenario.bound))
+            deltas[k].append(draw_delta(rng, scenario.bound))
         delays.append(link)
-    samples = tuple(DeltaSamples.from_draws(draws) for draws in deltas)
+    samples = tuple(realize_deltas(draws) for draws in deltas)
     delays = np.array(delays, dtype=float).reshape(-1, N - 1)
     return delays, samples, np.array(gusts).reshape(-1, 3)
 
@@ -404,7 +580,7 @@ def step_forces(gusts: np.ndarray, horizon: float, step: float) -> np.ndarray:
     return forces
 
 
-def _simulate_chunk(scenario, seed, start, stop, total, disturbance, iqc_signal, step, stride):
+def _simulate_chunk(scenario, seed, start, stop, *, total, disturbance, iqc_signal, step, stride):
     began = time.perf_counter()
     delays, deltas, gusts = draw_runs(scenario, seed, start, stop, step=step)
     count = stop - start
@@ -414,7 +590,7 @@ def _simulate_chunk(scenario, seed, start, stop, total, disturbance, iqc_signal,
         forces = step_forces(gusts, scenario.horizon, step)
     else:
         forces, prediction = member_worst_gusts(
-            scenario.linearize(),
+            _linearized(scenario),
             deltas,
             delays,
             formation=scenario.formation,
@@ -447,7 +623,25 @@ def _simulate_chunk(scenario, seed, start, stop, total, disturbance, iqc_signal,
     }
 
 
-def _assemble(scenario, seed, runs, disturbance, parts, elapsed, chunk_size, n_jobs, backend):
+@functools.lru_cache(maxsize=8)
+def _linearized(scenario):
+    """The scenario's linear model, once per process (every chunk of a study needs it)."""
+    return scenario.linearize()
+
+
+def _assemble(
+    scenario,
+    seed,
+    runs,
+    disturbance,
+    parts,
+    elapsed,
+    chunk_size,
+    n_jobs,
+    backend,
+    failure=None,
+    rerun=0,
+):
     parts = sorted(parts, key=lambda p: int(p["run_index"][0]))
     N, observed = scenario.vehicles, scenario.observed_follower
     if parts:
@@ -489,16 +683,22 @@ def _assemble(scenario, seed, runs, disturbance, parts, elapsed, chunk_size, n_j
         if np.any(samples.gust_kind == k)
     }
     partial = index.size < runs
-    status = "cancelled" if partial else "complete"
+    status = "complete" if not partial else "incomplete" if failure else "cancelled"
     if norms.size:
         message = (
             f"{index.size} of {runs} runs in {elapsed:.1f} s; largest ||delta_E(T)|| = "
             f"{lower:.4f} m (run {worst_run})"
         )
     else:
-        message = f"cancelled before any of the {runs} runs finished"
-    if partial and norms.size:
+        message = f"none of the {runs} runs finished"
+    if failure:
+        message = f"incomplete: {failure}; {message}"
+    elif partial and norms.size:
         message = "cancelled: " + message
+    elif partial:
+        message = f"cancelled before any of the {runs} runs finished"
+    if rerun:
+        message += f"; {rerun} chunks run again after worker processes died"
     return MonteCarloResult(
         scenario=scenario,
         seed=seed,

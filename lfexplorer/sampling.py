@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import ortho_group
 
 #: Size of each vehicle's uncertainty (its four rotor commands).
 CHANNELS = 4
@@ -154,17 +153,59 @@ def draw_delta_parameters(
     rng: np.random.Generator, bound: float, order: int | None = None
 ) -> DeltaParameters:
     """One 4 x 4 uncertainty with ``||Delta||_inf = bound`` (its defining parameters)."""
+    draws = draw_delta(rng, bound, order)
+    U, V = _haar_orthogonal(np.stack(draws[:2]))
+    return DeltaParameters(U, V, *draws[2:])
+
+
+def draw_delta(rng: np.random.Generator, bound: float, order: int | None = None) -> tuple:
+    """What defines one uncertainty with ``||Delta||_inf = bound``, drawn from ``rng`` in a
+    fixed order: the Gaussian matrices of U and V (:func:`_haar_orthogonal`), the gains
+    ``Delta_0``, ``Delta_inf`` and static, the poles. :func:`realize_deltas` turns many draws
+    into :class:`DeltaSamples` at once."""
     if order is None:
         order = int(rng.integers(1, MAX_ORDER + 1))
-    U = ortho_group.rvs(CHANNELS, random_state=rng)
-    V = ortho_group.rvs(CHANNELS, random_state=rng)
+    gaussians = [rng.normal(size=(CHANNELS, CHANNELS)) for _ in range(2)]
     at_bound = rng.choice([-1.0, 1.0], size=CHANNELS)
     inside = rng.uniform(-1.0, 1.0, size=CHANNELS)
     which = rng.integers(0, 2, size=CHANNELS)  # which of the two gains sits at the bound
     gain_zero = bound * np.where(which == 0, at_bound, inside)
     gain_inf = bound * np.where(which == 0, inside, at_bound)
     poles = np.exp(rng.uniform(*np.log(POLE_RANGE), size=order))
-    return DeltaParameters(U, V, gain_zero, gain_inf, bound * at_bound, poles)
+    return (*gaussians, gain_zero, gain_inf, bound * at_bound, poles)
+
+
+def _haar_orthogonal(gaussian: np.ndarray) -> np.ndarray:
+    """Haar-distributed orthogonal matrices (..., n, n) from standard Gaussian ones: the Q of
+    their QR factorization with the columns' signs fixed by R's diagonal (Mezzadri 2007; the
+    matrices of ``scipy.stats.ortho_group`` for the same Gaussian draws)."""
+    q, r = np.linalg.qr(gaussian)
+    d = np.diagonal(r, axis1=-2, axis2=-1)
+    return q * (d / np.abs(d))[..., None, :]
+
+
+def realize_deltas(draws) -> DeltaSamples:
+    """The padded realizations (those of :meth:`DeltaParameters.realization`, to the bit) of
+    many :func:`draw_delta` draws, computed together."""
+    runs = len(draws)
+    if runs == 0:
+        return DeltaSamples.from_draws([])
+    U, V = _haar_orthogonal(np.array([d[:2] for d in draws])).transpose(1, 0, 2, 3)
+    gain_zero, gain_inf, static = (np.array([d[i] for d in draws]) for i in (2, 3, 4))
+    order = np.array([d[5].size for d in draws])
+    used = np.arange(MAX_ORDER) < order[:, None]  # (runs, 3): the dynamic channels
+    poles = np.full((runs, MAX_ORDER), np.nan)
+    poles[used] = np.concatenate([d[5] for d in draws])
+    diagonal = np.arange(MAX_ORDER)
+    A = np.zeros((runs, MAX_ORDER, MAX_ORDER))
+    A[:, diagonal, diagonal] = np.where(used, -poles, -1.0)
+    B = np.where(used, poles, 0.0)[:, :, None] * V[:, :, :MAX_ORDER].transpose(0, 2, 1)
+    step = np.where(used, (gain_zero - gain_inf)[:, :MAX_ORDER], 0.0)
+    C = U[:, :, :MAX_ORDER] * step[:, None, :]
+    static = static.copy()
+    static[:, :MAX_ORDER] = np.where(used, gain_inf[:, :MAX_ORDER], static[:, :MAX_ORDER])
+    D = (U * static[:, None, :]) @ V.transpose(0, 2, 1)
+    return DeltaSamples(A, B, C, D, order, poles)
 
 
 def sample_delta(rng: np.random.Generator, bound: float, order: int | None = None):
@@ -175,7 +216,7 @@ def sample_delta(rng: np.random.Generator, bound: float, order: int | None = Non
 
 def sample_deltas(rngs, bound: float) -> DeltaSamples:
     """One uncertainty per generator in ``rngs``."""
-    return DeltaSamples.from_draws([sample_delta(rng, bound) for rng in rngs])
+    return realize_deltas([draw_delta(rng, bound) for rng in rngs])
 
 
 def sample_gust(rng: np.random.Generator, horizon: float, step: float):

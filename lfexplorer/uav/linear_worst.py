@@ -10,7 +10,10 @@ of m, and ``c_p``, ``c_m`` are their cumulative delays (a pair: ``c_p = 0``, ``c
 from the leader to m enter ``A``. Among gusts held constant over intervals of ``hold`` seconds
 with ``||d||_2 = 1``, the largest ``||delta_E(T)||`` is ``sqrt(lambda_max(sum_k K_k K_k^T
 dt))`` and is reached by ``d_k = K_k^T u / gain``, ``u`` the top eigenvector (``K_k`` the kernel
-at the interval's midpoint, ``dt`` its length). All runs of a batch are handled together.
+at the interval's midpoint, ``dt`` its length). All runs of a batch are handled together: a
+delayed part's kernel at ``T - c - s`` is ``(C e^{A offset}) E^i B_d`` with ``E = e^{A dt}``
+(the matrices commute), so both parts apply their rows to the same powers ``E^i B_d``, which
+are computed by doubling and then 32 at a time (a few large matrix products per batch).
 """
 
 from __future__ import annotations
@@ -87,35 +90,70 @@ def member_worst_gusts(model, deltas, delays, *, formation, observed, horizon, s
     intervals = -(-steps // hold)
     dt = hold * step
     lengths = np.minimum(hold, steps - np.arange(intervals) * hold) * step
-    E = sla.expm(closed * dt)  # (runs, size, size)
-    kernel = np.zeros((runs, intervals, 2, 2))
-    every = np.arange(runs)
+    # Each part's kernel at T - s = midpoint_j - c (zero while negative) is
+    # part e^{A (offset + i dt)} B_d for i = j - first >= 0, offset in [0, dt) (undelayed: dt / 2
+    # for every run): (part e^{A offset}) applied to the powers E^i B_d of E = e^{A dt}.
+    half = sla.expm(closed * (0.5 * dt))  # (runs, size, size)
+    E = half @ half
+    outputs, firsts = [], []
     for part, lag in parts:
-        if not np.any(lag):
-            # Undelayed part at T - s = midpoints[j]: C e^{A m_j} B_d, stepped by E.
-            state = sla.expm(closed * (0.5 * dt)) @ B_d
-            for j in range(intervals):
-                kernel[:, j] += part @ state
-                state = E @ state
-            continue
-        # Delayed part at T - c - s = midpoints[j] - c (zero while negative).
         first = np.ceil((lag - 0.5 * dt) / dt).astype(int).clip(0)
-        offset = first * dt + 0.5 * dt - lag  # in [0, dt)
-        state = sla.expm(closed * offset[:, None, None]) @ B_d
-        for j in range(intervals):
-            active = first <= j
-            kernel[every[active], j] += part @ state[active]
-            state[active] = E[active] @ state[active]
+        offset = first * dt + 0.5 * dt - lag
+        if np.all(offset == 0.5 * dt):
+            outputs.append(part @ half)
+        else:
+            outputs.append(part @ sla.expm(closed * offset[:, None, None]))
+        firsts.append(first)
+    # (runs, intervals, 2 parts x 2 outputs, 2): part e^{A offset} E^i B_d
+    applied = _powers_applied(np.concatenate(outputs, axis=1), E, B_d, intervals)
+    kernel = np.zeros((runs, intervals, 2, 2))
+    every = np.arange(intervals)
+    for at, first in enumerate(firsts):
+        values = applied[:, :, 2 * at : 2 * at + 2]  # placed at j = first + i
+        if not np.any(first):
+            kernel += values
+            continue
+        shift = every[None, :] - first[:, None]
+        shifted = np.take_along_axis(values, shift.clip(0)[:, :, None, None], axis=1)
+        kernel += np.where((shift >= 0)[:, :, None, None], shifted, 0.0)
     # Interval j counts back from T: it covers forward steps ending at T - j * dt.
-    gram = np.einsum("rjab,rjcb,j->rac", kernel, kernel, lengths)
+    weighted = (kernel * np.sqrt(lengths)[:, None, None]).transpose(0, 2, 1, 3)
+    weighted = weighted.reshape(runs, 2, -1)
+    gram = weighted @ weighted.transpose(0, 2, 1)  # sum_j K_j K_j^T dt_j, (runs, 2, 2)
     values, vectors = np.linalg.eigh(gram)
     gains = np.sqrt(np.maximum(values[:, -1], 0.0))
     top = vectors[:, :, -1]  # (runs, 2)
-    d = np.einsum("rjab,ra->rjb", kernel, top)  # (runs, intervals, 2), reversed time
-    forces = np.zeros((runs, steps, 2))
-    for j in range(intervals):
-        end = steps - j * hold
-        forces[:, max(0, end - hold) : end] = d[:, j, None, :]
+    d = (top[:, None, None, :] @ kernel)[:, :, 0]  # K_j^T u, (runs, intervals, 2), reversed
+    # Interval j covers the steps ending at T - j dt: repeat, cut to the horizon, reverse.
+    forces = np.ascontiguousarray(np.repeat(d, hold, axis=1)[:, steps - 1 :: -1])
     energy = np.sum(forces**2, axis=(1, 2)) * step
     forces /= np.sqrt(np.where(energy > 0, energy, 1.0))[:, None, None]
     return forces, gains
+
+
+#: Powers of E computed by doubling before they are applied a block at a time.
+_BLOCK = 32
+
+
+def _powers_applied(outputs, E, start, count: int) -> np.ndarray:
+    """``outputs_r E_r^i start`` for i = 0 .. count - 1, shape (runs, count, rows, columns),
+    from outputs (runs, rows, size), E (runs, size, size) and start (size, columns): the first
+    :data:`_BLOCK` powers by doubling, then that block advanced by ``E^_BLOCK`` (large matrix
+    products, few numpy calls)."""
+    runs, rows, size = outputs.shape
+    columns = start.shape[1]
+    target = min(_BLOCK, count)
+    block, power, have = np.broadcast_to(start, (runs, size, columns)), E, 1
+    while have < target:
+        block = np.concatenate([block, power @ block], axis=2)
+        power = power @ power
+        have *= 2
+    # block: E^i start for i < have (columns i * columns ...); power: E^have.
+    out = np.empty((runs, count, rows, columns))
+    for at in range(0, count, have):
+        if at:
+            block = power @ block
+        n = min(have, count - at)
+        applied = (outputs @ block[:, :, : n * columns]).reshape(runs, rows, n, columns)
+        out[:, at : at + n] = applied.transpose(0, 2, 1, 3)
+    return out

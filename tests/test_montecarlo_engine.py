@@ -1,0 +1,141 @@
+"""The fast Monte-Carlo engine computes what the reference functions compute: the batched
+right-hand side against lfexplorer.uav.dynamics, the batched sampling against the per-run one
+(to the bit), the worst-gust kernel's matrix powers against repeated products, and the chunk
+schedule (small first chunks, every run once, results independent of the chunking)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import ortho_group
+
+import lfexplorer as lf
+from lfexplorer.montecarlo import FIRST_CHUNK, chunk_bounds, draw_runs
+from lfexplorer.sampling import (
+    DeltaSamples,
+    _haar_orthogonal,
+    draw_delta,
+    realize_deltas,
+    run_generator,
+    sample_delta,
+)
+from lfexplorer.uav.batch import STATES, WIDTH, _Formation
+from lfexplorer.uav.dynamics import rotor_commands, vehicle_rhs
+from lfexplorer.uav.formation import formation_reference, transmitted
+from lfexplorer.uav.linear_worst import _powers_applied
+
+
+def _reference_rhs(scenario, deltas, z, push):
+    """The batch derivative (WIDTH, N, runs) from the per-vehicle reference functions."""
+    form, trim = scenario.formation, scenario.trim()
+    out = np.empty_like(z)
+    for i in range(scenario.vehicles):
+        x, xi = z[:STATES, i].T, z[STATES:, i].T  # (runs, 18), (runs, 3)
+        if i == 0:
+            reference = np.broadcast_to(scenario.leader_reference(), (x.shape[0], 4))
+            force = push.T
+        else:
+            separation, bearing = form.geometry(i)
+            reference = formation_reference(
+                transmitted(z[:STATES, form.parent(i)].T),
+                x,
+                separation=separation,
+                bearing=bearing,
+                k_v=scenario.k_v,
+                k_omega=scenario.k_omega,
+            )
+            force = np.zeros((x.shape[0], 2))
+        commands = rotor_commands(x, reference, scenario.vehicle, scenario.controller)
+        v = commands - trim.commands
+        delta = deltas[i]
+        w = np.einsum("rij,rj->ri", delta.C, xi) + np.einsum("rij,rj->ri", delta.D, v)
+        xdot, _ = vehicle_rhs(
+            x,
+            reference,
+            w,
+            force * scenario.vehicle.mass,
+            scenario.vehicle,
+            scenario.controller,
+            scenario.speed,
+            commands=commands,
+        )
+        out[:STATES, i] = xdot.T
+        out[STATES:, i] = (
+            np.einsum("rij,rj->ri", delta.A, xi) + np.einsum("rij,rj->ri", delta.B, v)
+        ).T
+    return out
+
+
+@pytest.mark.parametrize(
+    "scenario",
+    [lf.paper_scenario(), lf.Scenario(vehicles=3), lf.Scenario(vehicles=4, topology="star")],
+    ids=["pair", "chain of 3", "star of 4"],
+)
+def test_batched_right_hand_side_is_the_reference_dynamics(scenario):
+    runs = 7
+    rng = np.random.default_rng(1)
+    _, deltas, _ = draw_runs(scenario, 2, 0, runs)
+    rhs = _Formation(scenario, deltas, runs)
+    z = rhs.states[0][:WIDTH]
+    z[:STATES] = scenario.trim().vehicles.T[:, :, None]
+    # Well away from trim: angles of ~0.3 rad, velocities of ~1 m/s, thrusts of ~0.5 N.
+    z += rng.normal(size=z.shape) * np.r_[[1.0] * 6, [0.3] * 6, [0.5] * 6, [0.1] * 3][:, None, None]
+    push = rng.normal(size=(2, runs))
+    rhs(0, push, 0)
+    expected = _reference_rhs(scenario, deltas, z, push)
+    scale = np.abs(expected).max(axis=(1, 2), keepdims=True) + 1.0
+    np.testing.assert_allclose(rhs.slopes[0] / scale, expected / scale, rtol=0, atol=1e-13)
+
+
+def test_batched_sampling_is_the_per_run_sampling_to_the_bit():
+    rngs = [run_generator(6, r) for r in range(120)]
+    one_by_one = DeltaSamples.from_draws([sample_delta(rng, 0.2) for rng in rngs])
+    together = realize_deltas([draw_delta(run_generator(6, r), 0.2) for r in range(120)])
+    for field in ("A", "B", "C", "D", "order", "poles"):
+        np.testing.assert_array_equal(getattr(together, field), getattr(one_by_one, field))
+    # The orthogonal factors are scipy's ortho_group for the same draws.
+    a, b = np.random.default_rng(9), np.random.default_rng(9)
+    np.testing.assert_array_equal(
+        _haar_orthogonal(a.normal(size=(4, 4))), ortho_group.rvs(4, random_state=b)
+    )
+
+
+@pytest.mark.parametrize("count", [1, 5, 32, 33, 100])
+def test_worst_gust_kernel_powers_are_repeated_products(count):
+    rng = np.random.default_rng(count)
+    runs, size = 3, 6
+    E = rng.normal(size=(runs, size, size)) / 3.0
+    start = rng.normal(size=(size, 2))
+    outputs = rng.normal(size=(runs, 4, size))
+    got = _powers_applied(outputs, E, start, count)
+    state = np.broadcast_to(start, (runs, size, 2))
+    for i in range(count):
+        np.testing.assert_allclose(got[:, i], outputs @ state, rtol=1e-12, atol=1e-12)
+        state = E @ state
+
+
+@pytest.mark.parametrize(
+    ("runs", "workers", "chunk_size"),
+    [(1000, 2, None), (1000, 2, 125), (30, 1, 10), (7, 4, None), (150, 2, None), (8000, 2, None)],
+)
+def test_chunks_start_small_and_cover_every_run_once(runs, workers, chunk_size):
+    bounds = chunk_bounds(runs, workers, chunk_size)
+    starts, stops = zip(*bounds, strict=True)
+    assert starts[0] == 0 and stops[-1] == runs
+    assert all(b == a for a, b in zip(stops[:-1], starts[1:], strict=True))
+    sizes = [b - a for a, b in bounds]
+    assert all(size >= 1 for size in sizes)
+    assert all(size <= FIRST_CHUNK for size in sizes[:workers])
+    if chunk_size is not None:
+        assert max(sizes) <= chunk_size
+    if (runs, workers, chunk_size) == (1000, 2, None):
+        assert sizes == [100, 100, 200, 200, 200, 200]
+
+
+def test_the_first_chunks_do_not_change_the_runs():
+    scenario = lf.Scenario(horizon=1.0)
+    small = lf.monte_carlo(scenario, runs=30, seed=2, n_jobs=1, chunk_size=7)
+    whole = lf.monte_carlo(scenario, runs=30, seed=2, n_jobs=1, chunk_size=30)
+    assert len(small.chunk_elapsed) == 5 and len(whole.chunk_elapsed) == 1
+    np.testing.assert_array_equal(small.samples.delay, whole.samples.delay)
+    np.testing.assert_allclose(small.deviation, whole.deviation, rtol=0, atol=1e-13)
