@@ -386,7 +386,9 @@ class DashboardState(param.Parameterized):
                 mc_message=f"Monte-Carlo failed: {error}",
             )
             return
-        state = "finished" if result.status == "complete" else "cancelled"
+        # "incomplete": worker processes died and some runs are missing (the message says
+        # how many): a failure of this study, not a cancellation.
+        state = {"complete": "finished", "cancelled": "cancelled"}.get(result.status, "failed")
         # Superseded: never shown (and not stored, since it was cancelled).
         if not self._publish(
             generation,
