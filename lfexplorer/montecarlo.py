@@ -434,10 +434,7 @@ def _execute(phases, n_jobs, backend, scheduler, progress, cancel, total, report
     parts, done, failure, rerun = [], 0, None, 0
     with contextlib.ExitStack() as stack:
         if backend == "dask":
-            client, owned = _dask_client(scheduler)
-            if owned:
-                stack.callback(client.close)
-            stack.enter_context(client.as_current())
+            enter_dask_client(stack, scheduler)
         elif backend == "threading" or n_jobs == 1:
             # In this process: BLAS threads would only compete with the chunks (loky workers
             # get one thread each from joblib).
@@ -500,6 +497,14 @@ def _split(bounds) -> list:
         else:
             out.append((a, b))
     return out
+
+
+def enter_dask_client(stack: contextlib.ExitStack, scheduler) -> None:
+    """Make the Client for ``scheduler`` current within ``stack`` (closed with it if owned)."""
+    client, owned = _dask_client(scheduler)
+    if owned:
+        stack.callback(client.close)
+    stack.enter_context(client.as_current())
 
 
 def _dask_client(scheduler):

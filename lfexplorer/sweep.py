@@ -159,12 +159,9 @@ def sweep(
         inner = None if len(todo) == 1 else 1
         with contextlib.ExitStack() as stack:
             if backend == "dask":
-                from .montecarlo import _dask_client  # noqa: PLC0415
+                from .montecarlo import enter_dask_client  # noqa: PLC0415
 
-                client, owned = _dask_client(scheduler)
-                if owned:
-                    stack.callback(client.close)
-                stack.enter_context(client.as_current())
+                enter_dask_client(stack, scheduler)
             stack.enter_context(parallel_config(backend=backend))
             jobs = 1 if len(todo) == 1 else n_jobs if n_jobs is not None else -1
             outputs = Parallel(n_jobs=jobs, return_as="generator")(
