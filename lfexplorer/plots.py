@@ -2,9 +2,9 @@
 
 * :func:`deviation_scatter` — the paper's Fig. 7: ``delta~_E(T)`` of every run, the circle of
   the guaranteed upper bound and the circle of the Monte-Carlo lower bound, equal aspect.
-* :func:`deviation_histories` — the paper's Fig. 8: ``||delta~_E(t)||`` of every run drawn as
-  one NaN-separated line (one glyph for thousands of runs), the worst run in its own colour
-  and the bound as a marker at t = T (where it holds).
+* :func:`deviation_histories` — the paper's Fig. 8: ``||delta~_E(t)||`` of the runs drawn as
+  one NaN-separated line (at most ``HISTORY_LINES`` of them) over the band of all runs, the
+  worst run in its own colour and the bound as a marker at t = T (where it holds).
 * :func:`formation_plan` — the formation at trim: vehicles, links, the observed follower, in a
   frame sized to the formation.
 * :func:`delay_bounds` — the guaranteed bound against the observed link's delay: the cells
@@ -26,6 +26,11 @@ RUN_COLOR = "#7f8c8d"
 WORST_COLOR = "#e67e22"
 #: At most this many points per history are drawn (the time grid is subsampled).
 HISTORY_POINTS = 101
+#: At most this many histories are drawn as lines (evenly spread over the runs, the worst
+#: always among them); the band of all runs is drawn beneath. A browser's canvas redraws a
+#: line of 1000 runs x 101 points continuously: measured, an idle headless Chromium then
+#: burns a core, and the page answers tens of seconds late.
+HISTORY_LINES = 200
 TIME, NORM = "t [s]", "||δE(t)|| [m]"
 #: Bokeh options of a plot sized by its frame (``frame_width`` and ``frame_height``, as for an
 #: equal aspect). HoloViews leaves such a figure's outer width and height unset (Bokeh sizes it
@@ -80,6 +85,15 @@ def deviation_scatter(study=None, upper: float = math.nan, *, size: int = 380):
     )
 
 
+def _drawn_rows(runs: int, worst: int) -> np.ndarray:
+    """The rows drawn as lines: all of them, or ``HISTORY_LINES`` spread evenly plus ``worst``."""
+    if runs <= HISTORY_LINES:
+        return np.arange(runs)
+    rows = np.linspace(0, runs - 1, HISTORY_LINES).round().astype(int)
+    rows[np.argmin(np.abs(rows - worst))] = worst
+    return np.sort(rows)
+
+
 def _worst_row(study) -> int:
     """The row of ``study.history`` with the largest final deviation ``||delta_E(T)||``."""
     return int(np.argmax(np.linalg.norm(np.asarray(study.deviation), axis=1)))
@@ -88,7 +102,10 @@ def _worst_row(study) -> int:
 def deviation_histories(
     study=None, upper: float = math.nan, *, horizon: float | None = None, height: int = 420
 ):
-    """``||delta~_E(t)||`` of all runs as one line, the worst run and the bound at T (Fig. 8).
+    """``||delta~_E(t)||`` of the runs, the worst run and the bound at T (Fig. 8).
+
+    At most ``HISTORY_LINES`` runs are drawn as lines (one NaN-separated glyph), over the band
+    between the smallest and the largest value of all runs at each time.
 
     The guaranteed bound holds for ``||delta_E(T)||`` at the end of the horizon only, so it is
     drawn as a marker at t = T ("guaranteed bound at T"), not as a line over all t. The run
@@ -114,21 +131,32 @@ def deviation_histories(
         step = max(1, math.ceil(times.size / HISTORY_POINTS))
         keep = np.unique(np.append(np.arange(0, times.size, step), times.size - 1))
         t = times[keep].astype(np.float32)
-        histories = np.asarray(study.history, dtype=np.float32)[:, keep]
-        runs = histories.shape[0]
-        xs = np.concatenate([np.tile(t, (runs, 1)), np.full((runs, 1), np.nan, np.float32)], 1)
-        ys = np.concatenate([histories, np.full((runs, 1), np.nan, np.float32)], axis=1)
+        every = np.asarray(study.history, dtype=np.float32)[:, keep]
+        runs = every.shape[0]
+        worst = _worst_row(study)
+        layers.append(  # the band every run stays in, so that no run drawn or not goes unseen
+            hv.Area(
+                (t, every.min(axis=0), every.max(axis=0)),
+                TIME,
+                [NORM, "upper"],
+                label=f"range of all {runs} runs",
+            ).opts(color=RUN_COLOR, alpha=0.15, line_alpha=0)
+        )
+        drawn = _drawn_rows(runs, worst)
+        histories = every[drawn]
+        xs = np.concatenate([np.tile(t, (drawn.size, 1)), np.full((drawn.size, 1), np.nan)], 1)
+        ys = np.concatenate([histories, np.full((drawn.size, 1), np.nan, np.float32)], axis=1)
+        label = f"runs ({runs})" if drawn.size == runs else f"runs ({drawn.size} of {runs})"
         layers.append(  # one line broken at the NaNs: one glyph, and a legend entry
-            hv.Curve((xs.ravel(), ys.ravel()), TIME, NORM, label=f"runs ({runs})").opts(
+            hv.Curve((xs.ravel().astype(np.float32), ys.ravel()), TIME, NORM, label=label).opts(
                 color=RUN_COLOR, alpha=0.25, line_width=1
             )
         )
-        worst = _worst_row(study)
         final = float(np.linalg.norm(np.asarray(study.deviation)[worst]))
         number = getattr(study, "worst_run", worst)
         layers.append(
             hv.Curve(
-                (t, histories[worst]), TIME, NORM, label=f"worst run ({number}): {final:.3f} m at T"
+                (t, every[worst]), TIME, NORM, label=f"worst run ({number}): {final:.3f} m at T"
             ).opts(color=WORST_COLOR, line_width=2.5)
         )
         top = float(np.nanmax(study.history, initial=0.0))

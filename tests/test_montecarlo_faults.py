@@ -48,7 +48,8 @@ def test_a_killed_worker_costs_only_its_chunk(calm):
     )
     assert killed
     assert result.status == "complete" and not result.partial
-    assert "run again after worker processes died" in result.message
+    # The victim may have been between chunks (then nothing is lost and nothing is re-run):
+    # the re-run and its message are pinned down deterministically by the next test.
     np.testing.assert_array_equal(result.run_index, np.arange(RUNS))
     np.testing.assert_array_equal(result.samples.delay, calm.samples.delay)
     np.testing.assert_allclose(result.deviation, calm.deviation, rtol=0, atol=1e-12)
@@ -102,6 +103,7 @@ def test_a_chunk_that_kills_its_worker_once_is_run_again(calm, tmp_path):
     result, rerun = _run(chunk)
     assert (tmp_path / "killed").exists() and rerun >= 1
     assert result.status == "complete"
+    assert f"{rerun} chunks run again after worker processes died" in result.message
     np.testing.assert_allclose(result.deviation, calm.deviation, rtol=0, atol=1e-12)
 
 

@@ -138,6 +138,23 @@ def test_histories_highlight_the_worst_run(bokeh_log):
     assert np.isnan(xs).sum() == 30  # one line for all runs, broken between them
 
 
+def test_histories_of_many_runs_draw_some_lines_over_the_band_of_all(bokeh_log):
+    study = fake_study(runs=1000, worst=555)
+    figure = render(plots.deviation_histories(study, UPPER), bokeh_log)
+    items = legend_items(figure)
+    (runs,) = items[f"runs ({plots.HISTORY_LINES} of 1000)"]
+    assert np.isnan(np.asarray(runs.data_source.data["t [s]"])).sum() == plots.HISTORY_LINES
+    (band,) = items["range of all 1000 runs"]
+    kept = study.history[:, :: math.ceil(401 / plots.HISTORY_POINTS)]
+    data = band.data_source.data
+    # A Bokeh area is a polygon: the upper edge forward, the lower edge back.
+    edge = np.asarray(data["||δE(t)|| [m]"] if "||δE(t)|| [m]" in data else data["y"])
+    assert edge.max() == pytest.approx(kept.max(), rel=1e-6)
+    assert edge.min() == pytest.approx(kept.min(), rel=1e-6)
+    (label,) = [k for k in items if k.startswith("worst run")]
+    assert label == "worst run (655): 0.250 m at T"
+
+
 def test_histories_take_the_horizon_without_a_study(bokeh_log):
     figure = render(plots.deviation_histories(None, UPPER, horizon=12.0), bokeh_log)
     (marker,) = legend_items(figure)["guaranteed bound at T"]

@@ -261,10 +261,23 @@ class Dashboard(pn.viewable.Viewer):
             main=[self.main()],
             sidebar_width=340,
             accent="#c0392b",
-            font_url="",  # the default fetches a web font: this page works offline
+            design=OfflineFast,
+            font_url="",
             # The summary says what runs; a spinner animating for minutes only costs CPU.
             busy_indicator=None,
         )
+
+
+class OfflineFast(pn.theme.Fast):
+    """Panel's Fast design without its web font: the page loads nothing from the internet.
+
+    Panel finds a design's bundled files by the lower-cased class name, hence ``__name__``.
+    """
+
+    _resources = {key: value for key, value in pn.theme.Fast._resources.items() if key != "font"}
+
+
+OfflineFast.__name__ = "Fast"
 
 
 TITLE = "lfexplorer: how far can the follower drift?"
