@@ -47,9 +47,11 @@ def _multiprocessing_context():
         return _context
 
 
-def _child(connection, function, args, kwargs):
+def _child(connection, function, args, kwargs, niceness):
     if hasattr(os, "setsid"):
         os.setsid()  # its own process group: cancel() also stops the workers it starts
+    if niceness and hasattr(os, "nice"):
+        os.nice(niceness)  # inherited by the worker processes it starts
     try:
         outcome = ("ok", function(*args, **kwargs))
     except BaseException as error:  # noqa: BLE001 (sent to the parent, which reports it)
@@ -71,12 +73,19 @@ class JobCancelled(RuntimeError):
 class Job:
     """A function running in a child process (see :func:`start`)."""
 
-    def __init__(self, function, args=(), kwargs=None, *, name: str = "lfexplorer job"):
+    def __init__(
+        self, function, args=(), kwargs=None, *, name: str = "lfexplorer job", niceness: int = 0
+    ):
         context = _multiprocessing_context()
         self._receiver, sender = context.Pipe(duplex=False)
         self._process = context.Process(
-            target=_child, args=(sender, function, tuple(args), dict(kwargs or {})), name=name
+            target=_child,
+            args=(sender, function, tuple(args), dict(kwargs or {}), niceness),
+            name=name,
         )
+        # Daemonic: a job starts no process pool of its own, so an analysis runs its two
+        # problems one after the other. Measured on 2 busy cores (a test run beside): T = 4 s,
+        # 8.4 s so against 26.9 s with a pool of two.
         self._process.daemon = True
         self._cancelled = threading.Event()
         self._outcome = None
@@ -143,6 +152,12 @@ class Job:
             self._process.join(1.0)
 
 
-def start(function, *args, name: str = "lfexplorer job", **kwargs) -> Job:
-    """Run ``function(*args, **kwargs)`` in a child process (picklable function and values)."""
-    return Job(function, args, kwargs, name=name)
+def start(function, *args, name: str = "lfexplorer job", niceness: int = 0, **kwargs) -> Job:
+    """Run ``function(*args, **kwargs)`` in a child process (picklable function and values).
+
+    ``niceness`` (0 to 19, POSIX) lowers the priority of the child and of the worker processes
+    it starts, so that an interactive parent (a web server) keeps its share of the CPU.
+    """
+    if isinstance(niceness, bool) or not isinstance(niceness, int) or not 0 <= niceness <= 19:
+        raise ValueError(f"niceness must be an integer in [0, 19]; got {niceness!r}")
+    return Job(function, args, kwargs, name=name, niceness=niceness)

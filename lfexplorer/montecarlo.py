@@ -222,6 +222,7 @@ def monte_carlo(
     analysis=None,
     max_step: float = MAX_STEP,
     history_points: int = 201,
+    worker_niceness: int = 0,
 ) -> MonteCarloResult:
     """Simulate ``runs`` sampled members of the scenario's uncertainty set.
 
@@ -253,9 +254,14 @@ def monte_carlo(
         finished so far (e.g. to draw a growing scatter).
     disturbance : {"random", "worst-case"}
         Step gusts, or worst-case gusts (see the module docstring).
-    analysis : FormationAnalysis, optional
+    analysis : FormationAnalysis or callable, optional
         Worst-case mode: the IQC analysis whose worst-case disturbance drives a tenth of the
-        runs (computed with :func:`lfexplorer.analyze` if not given).
+        runs (computed with :func:`lfexplorer.analyze` in a thread if not given). A callable
+        ``analysis()`` is called when those runs start and returns the analysis (e.g. waiting
+        for one computed elsewhere), or None to stop the study there (status "cancelled").
+    worker_niceness : int
+        Added to the scheduling niceness of the worker processes (loky only, POSIX; 0 to 19):
+        an interactive caller keeps its share of the CPU while a study runs.
     max_step : float
         Largest RK4 step [s]; the step used is ``horizon / ceil(horizon / max_step)``.
     history_points : int
@@ -272,6 +278,7 @@ def monte_carlo(
         choice("backend", backend, BACKENDS)
     choice("disturbance", disturbance, DISTURBANCES)
     history_points = integer_in_range("history_points", history_points, low=2)
+    worker_niceness = integer_in_range("worker_niceness", worker_niceness, low=0, high=19)
     step = grid_step(scenario.horizon, max_step)
     steps = round(scenario.horizon / step)
     stride = max(1, steps // (history_points - 1))
@@ -296,7 +303,10 @@ def monte_carlo(
         pending = _Pending(analyze, scenario) if analysis is None else None
 
         def iqc_chunk():
-            found = analysis if pending is None else pending.result(cancel)
+            if pending is not None:
+                found = pending.result(cancel)
+            else:
+                found = analysis() if callable(analysis) else analysis
             if found is None:
                 return None  # cancelled while the analysis ran
             signal = _iqc_forces(found, scenario.horizon, step)
@@ -323,10 +333,31 @@ def monte_carlo(
         if on_partial is not None:
             on_partial(assemble(parts))
 
+    if worker_niceness and backend in (None, "loky") and n_jobs != 1:
+        phases = [(bounds, _niced(make_chunk, worker_niceness)) for bounds, make_chunk in phases]
     parts, failure, rerun = _execute(
         phases, n_jobs, backend, scheduler, progress, cancel, runs, report
     )
     return assemble(parts, failure, rerun)
+
+
+def _niced(make_chunk, niceness: int):
+    """``make_chunk`` whose chunk functions first lower their worker process's priority."""
+
+    def make():
+        chunk = make_chunk()
+        return None if chunk is None else functools.partial(_nice_chunk, niceness, chunk)
+
+    return make
+
+
+def _nice_chunk(niceness: int, chunk, start, stop):
+    """``chunk(start, stop)`` in a worker whose niceness is raised to ``niceness`` first."""
+    if hasattr(os, "getpriority"):
+        current = os.getpriority(os.PRIO_PROCESS, 0)
+        if current < niceness:
+            os.setpriority(os.PRIO_PROCESS, 0, niceness)
+    return chunk(start, stop)
 
 
 class _Pending:

@@ -58,8 +58,13 @@ def free_port() -> int:
 
 
 def start_server(cache_dir, *, timeout: float = 240.0):
-    """``panel serve app.py --warm`` with its own cache folder; returns (process, url)."""
+    """``panel serve app.py --warm`` with its own cache folder; returns (process, url).
+
+    The server logs to ``cache_dir/server.log`` (:func:`log_text`).
+    """
     port = free_port()
+    # The server's log goes to a file: a pipe nobody reads would stop the server once full.
+    log = open(Path(cache_dir) / "server.log", "w")  # noqa: SIM115 (the server holds it)
     process = subprocess.Popen(
         [
             sys.executable,
@@ -76,9 +81,8 @@ def start_server(cache_dir, *, timeout: float = 240.0):
             f"127.0.0.1:{port}",
         ],
         cwd=ROOT,
-        stdout=subprocess.PIPE,
+        stdout=log,
         stderr=subprocess.STDOUT,
-        text=True,
         env={**os.environ, "LFEXPLORER_CACHE": str(cache_dir)},
     )
     deadline = time.monotonic() + timeout
@@ -89,7 +93,13 @@ def start_server(cache_dir, *, timeout: float = 240.0):
         except OSError:
             time.sleep(0.2)
     process.kill()
-    raise RuntimeError("panel serve did not start: " + (process.stdout.read() or ""))
+    log.close()
+    raise RuntimeError("panel serve did not start: " + log_text(cache_dir))
+
+
+def log_text(cache_dir) -> str:
+    """What the server started by :func:`start_server` has logged so far."""
+    return (Path(cache_dir) / "server.log").read_text(errors="replace")
 
 
 def summary_text(page) -> str:

@@ -15,6 +15,10 @@ import joblib
 from .. import background
 from ..cache import ResultCache, canonical, shared_cache
 
+#: Niceness of the server's computing processes (analyses, Monte-Carlo workers): the server
+#: and the browser on the same machine keep the CPU they need to answer at once.
+NICENESS = 10
+
 
 def _analyse_into(cache: ResultCache, scenario, n_jobs):
     return cache.analysis(scenario, n_jobs=n_jobs)
@@ -46,7 +50,12 @@ class JobBoard:
                 self._jobs[key] = (held[0], held[1] + 1)
                 return held[0]
             job = background.start(
-                _analyse_into, self.cache, scenario, n_jobs, name="lfexplorer analysis"
+                _analyse_into,
+                self.cache,
+                scenario,
+                n_jobs,
+                name="lfexplorer analysis",
+                niceness=NICENESS,
             )
             self._jobs[key] = (job, 1)
             return job
@@ -122,6 +131,13 @@ def warm_up(cache: ResultCache | None = None, *, runs: int = 1000, seed: int = 0
                 pass
             finally:
                 board.release(scenario, job)
-        cache.study(scenario, runs=runs, seed=seed, n_jobs=n_jobs)
+        cache.study(
+            scenario,
+            runs=runs,
+            seed=seed,
+            n_jobs=n_jobs,
+            analysis=cache.cached_analysis(scenario),  # None: computed here after all
+            worker_niceness=NICENESS,
+        )
 
     threading.Thread(target=work, name="lfexplorer-warm-up", daemon=True).start()

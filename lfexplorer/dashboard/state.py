@@ -20,6 +20,8 @@ result never overwrites a newer one.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import logging
 import math
 import re
 import threading
@@ -31,7 +33,7 @@ from ..background import JobCancelled, JobFailed
 from ..cache import ResultCache, canonical, shared_cache
 from ..fields import FIELDS, FORMATION_CHOICES, FORMATION_FIELDS
 from ..scenario import Scenario, paper_scenario
-from .jobs import shared_board
+from .jobs import NICENESS, shared_board
 
 #: Scenario fields the dashboard exposes: ((low, high), unit, label) by name.
 SCENARIO_RANGES = {
@@ -42,6 +44,12 @@ TREND_STEPS = 10
 #: What the status fields can say.
 ANALYSIS_STATES = ("idle", "running", "finished", "failed")
 MC_STATES = ("idle", "running", "finished", "cancelled", "failed")
+
+
+LOG = logging.getLogger("lfexplorer.dashboard")
+
+#: The shortest time between two partial studies shown while a study runs [s].
+PARTIAL_STUDY_SECONDS = 4.0
 
 
 def _defaults() -> Scenario:
@@ -188,6 +196,8 @@ class DashboardState(param.Parameterized):
             ]
             if changed:
                 self.moved = changed[0]
+            changes = _changes(self._key, key)
+            LOG.info("values changed: %s (generation %d)", changes, self.generation + 1)
         self._key = key
         with self._lock:
             self._cancel.set()
@@ -333,6 +343,19 @@ class DashboardState(param.Parameterized):
         self._refresh_trend()
         self._maybe_idle(generation)
 
+    def _analysis_of(self, generation: int, cancel: threading.Event):
+        """The exact analysis of ``generation`` once finished (None if superseded or failed)."""
+        while not cancel.is_set():
+            with self._lock:
+                if not self._current(generation):
+                    return None
+                if self.analysis_state == "finished":
+                    return self.analysis
+                if self.analysis_state == "failed":
+                    return None
+            cancel.wait(0.1)
+        return None
+
     # The Monte-Carlo study -------------------------------------------------------------------
     def _run_study(self, scenario: Scenario, generation: int, cancel: threading.Event):
         if not self._current(generation):
@@ -346,15 +369,19 @@ class DashboardState(param.Parameterized):
                 mc_message=f"running: {done} of {total} runs",
             )
 
+        shown = [-math.inf]  # when a partial study was last published
+
         def partial(result):
-            self._publish(
-                generation,
-                study=result,
-                mc_message=(
-                    f"running: {result.runs} of {self.runs} runs, largest deviation so far "
-                    f"{result.lower_bound:.4g} m"
-                ),
+            message = (
+                f"running: {result.runs} of {self.runs} runs, largest deviation so far "
+                f"{result.lower_bound:.4g} m"
             )
+            # Every published study redraws the plots in each browser: at most one partial
+            # study per PARTIAL_STUDY_SECONDS (the message says how far it is meanwhile).
+            if time.perf_counter() - shown[0] < PARTIAL_STUDY_SECONDS:
+                self._publish(generation, mc_message=message)
+            elif self._publish(generation, study=result, mc_message=message):
+                shown[0] = time.perf_counter()
 
         if self.cache.study_in_progress(scenario, runs=self.runs, seed=self.seed):
             self._publish(
@@ -377,6 +404,10 @@ class DashboardState(param.Parameterized):
                     cancel=cancel,
                     chunk_size=max(50, min(250, math.ceil(self.runs / 8))),
                     on_partial=partial,
+                    # The worst-case runs take the analysis this state is computing anyway
+                    # (in a child process), not a second one in this server's process.
+                    analysis=functools.partial(self._analysis_of, generation, cancel),
+                    worker_niceness=NICENESS,
                 )
         except Exception as error:  # noqa: BLE001
             self._publish(
@@ -389,6 +420,10 @@ class DashboardState(param.Parameterized):
         # "incomplete": worker processes died and some runs are missing (the message says
         # how many): a failure of this study, not a cancellation.
         state = {"complete": "finished", "cancelled": "cancelled"}.get(result.status, "failed")
+        message = result.message
+        if state == "cancelled" and not cancel.is_set():  # stopped by a failed analysis
+            state = "failed"
+            message = f"the worst-case runs need the IQC analysis, which failed; {message}"
         # Superseded: never shown (and not stored, since it was cancelled).
         if not self._publish(
             generation,
@@ -396,7 +431,7 @@ class DashboardState(param.Parameterized):
             mc_done=result.runs,
             mc_state=state,
             mc_running=False,
-            mc_message=f"{state}: {result.message}",
+            mc_message=f"{state}: {message}",
         ):
             return
         self._maybe_idle(generation)
@@ -560,6 +595,13 @@ class DashboardState(param.Parameterized):
             "mc_state": self.mc_state,
             "consistent": not (both and lower > upper),
         }
+
+
+def _changes(old: tuple, new: tuple) -> str:
+    """``name old -> new`` for each entry of a restart key that changed."""
+    names = (*SCENARIO_RANGES, "vehicles", "topology", "runs", "seed")
+    moved = [f"{n} {a} -> {b}" for n, a, b in zip(names, old, new, strict=True) if a != b]
+    return ", ".join(moved) or "none"
 
 
 def values_text(scenario) -> str:

@@ -169,10 +169,13 @@ class Plots(pn.viewable.Viewer):
         self._formation = pn.pane.HoloViews(min_height=200)
         self._delays = pn.pane.HoloViews(sizing_mode="stretch_width", min_height=300)
         self._trend = pn.pane.HoloViews(sizing_mode="stretch_width", min_height=280)
+        self._plan = None
         state.param.watch(self._refresh, ["analysis", "provisional", "study"])
+        state.param.watch(self._refresh_delays, ["analysis"])
         state.param.watch(self._refresh_trend, ["trend"])
         state.param.watch(self._refresh_formation, ["generation", "error"])
         self._refresh()
+        self._refresh_delays()
         self._refresh_formation()
         self._refresh_trend()
 
@@ -180,8 +183,9 @@ class Plots(pn.viewable.Viewer):
         upper = _upper(self.state)
         self._scatter.object = plots.deviation_scatter(self.state.study, upper)
         self._histories.object = plots.deviation_histories(self.state.study, upper)
-        analysis = self.state.analysis
-        self._delays.object = plots.delay_bounds(getattr(analysis, "cover", None))
+
+    def _refresh_delays(self, *_):
+        self._delays.object = plots.delay_bounds(getattr(self.state.analysis, "cover", None))
 
     def _refresh_trend(self, *_):
         self._trend.object = bound_trend(self.state.trend)
@@ -191,7 +195,12 @@ class Plots(pn.viewable.Viewer):
             scenario = self.state.scenario()
         except (TypeError, ValueError):
             return  # the error is shown by the summary; keep the last valid plan
-        self._formation.object = plots.formation_plan(scenario)
+        # Redrawn only when the plan changes (most slider moves leave it as it is).
+        plan = (scenario.trim().vehicles[:, :2].round(9).tobytes(), scenario.observed_follower)
+        plan += (scenario.topology, scenario.vehicles)
+        if plan != self._plan:
+            self._plan = plan
+            self._formation.object = plots.formation_plan(scenario)
 
     def __panel__(self):
         return pn.Column(
