@@ -136,6 +136,18 @@ def test_a_background_job_returns_fails_and_is_cancelled_with_its_workers():
     assert os.getpid() != job.pid
 
 
+def _niceness():
+    return os.getpriority(os.PRIO_PROCESS, 0)
+
+
+def test_a_background_job_runs_at_the_niceness_asked_for():
+    here = _niceness()
+    assert background.start(_niceness, niceness=5).result(timeout=60) == min(19, here + 5)
+    assert _niceness() == here
+    with pytest.raises(ValueError, match="niceness"):
+        background.start(_niceness, niceness=20)
+
+
 def test_nested_bound_of_an_unbounded_source_is_not_a_bound(larger):
     unbounded = dataclasses.replace(larger, gamma=math.inf)
     assert not nested_bound(unbounded, dataclasses.replace(BASE, bound=0.2)).bounded

@@ -22,6 +22,7 @@ from _browser import (
     bound_for,
     finished,
     launch,
+    log_text,
     open_offline,
     start_server,
     watch_until,
@@ -42,6 +43,11 @@ def server(tmp_path_factory):
     yield url, ResultCache(cache_dir)
     process.terminate()
     process.wait(timeout=60)
+    # What the sessions did and when (restarts, bounds and studies shown), for the record.
+    events = [line for line in log_text(cache_dir).splitlines() if "lfexplorer." in line]
+    ARTIFACTS.mkdir(exist_ok=True)
+    (ARTIFACTS / "dashboard-server-events.txt").write_text("\n".join(events) + "\n")
+    print("\n".join(events))
 
 
 def _never_cancelled(text: str):

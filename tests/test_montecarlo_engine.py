@@ -6,6 +6,7 @@ schedule (small first chunks, every run once, results independent of the chunkin
 from __future__ import annotations
 
 import numpy as np
+import psutil
 import pytest
 from scipy.stats import ortho_group
 
@@ -139,3 +140,42 @@ def test_the_first_chunks_do_not_change_the_runs():
     assert len(small.chunk_elapsed) == 5 and len(whole.chunk_elapsed) == 1
     np.testing.assert_array_equal(small.samples.delay, whole.samples.delay)
     np.testing.assert_allclose(small.deviation, whole.deviation, rtol=0, atol=1e-13)
+
+
+def test_worst_case_runs_take_an_analysis_given_as_a_function():
+    scenario = lf.Scenario(horizon=1.0)
+    analysis = lf.analyze(scenario)
+    asked = []
+
+    def later():
+        asked.append(True)
+        return analysis
+
+    given = lf.monte_carlo(
+        scenario, runs=20, seed=1, n_jobs=1, disturbance="worst-case", analysis=analysis
+    )
+    called = lf.monte_carlo(
+        scenario, runs=20, seed=1, n_jobs=1, disturbance="worst-case", analysis=later
+    )
+    assert asked == [True]
+    np.testing.assert_allclose(called.deviation, given.deviation, rtol=0, atol=0)
+    stopped = lf.monte_carlo(
+        scenario, runs=20, seed=1, n_jobs=1, disturbance="worst-case", analysis=lambda: None
+    )
+    assert stopped.status == "cancelled" and 0 < stopped.runs < 20
+
+
+def test_worker_niceness_lowers_the_workers_priority_only():
+    scenario = lf.Scenario(horizon=1.0)
+    result = lf.monte_carlo(scenario, runs=20, seed=1, n_jobs=2, worker_niceness=7)
+    assert result.status == "complete"
+    workers = [
+        child
+        for child in psutil.Process().children(recursive=True)
+        if any("popen_loky" in part for part in child.cmdline())
+    ]
+    # The worker that ran the one chunk (loky keeps its workers for the next call).
+    assert any(worker.nice() >= 7 for worker in workers)
+    assert psutil.Process().nice() < 7
+    with pytest.raises(ValueError, match="worker_niceness"):
+        lf.monte_carlo(scenario, runs=20, seed=1, worker_niceness=20)

@@ -340,6 +340,13 @@ class DashboardState(param.Parameterized):
             analysis_message=dashboard_message(f"{result.message} {note}".strip()),
         ):
             return
+        LOG.info(
+            "generation %d: bound %.6g m shown after %.2f s %s",
+            generation,
+            result.gamma,
+            self._elapsed(),
+            note,
+        )
         self._refresh_trend()
         self._maybe_idle(generation)
 
@@ -425,6 +432,7 @@ class DashboardState(param.Parameterized):
             state = "failed"
             message = f"the worst-case runs need the IQC analysis, which failed; {message}"
         # Superseded: never shown (and not stored, since it was cancelled).
+        LOG.info("generation %d: study %s after %.2f s", generation, state, self._elapsed())
         if not self._publish(
             generation,
             study=result,
