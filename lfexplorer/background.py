@@ -20,6 +20,8 @@ import time
 import traceback
 import weakref
 
+from ._validation import integer_in_range
+
 #: Modules the fork server imports once for every child.
 PRELOAD = ["lfexplorer.scenario", "lfexplorer.cache", "lfexplorer.montecarlo"]
 
@@ -158,6 +160,5 @@ def start(function, *args, name: str = "lfexplorer job", niceness: int = 0, **kw
     ``niceness`` (0 to 19, POSIX) lowers the priority of the child and of the worker processes
     it starts, so that an interactive parent (a web server) keeps its share of the CPU.
     """
-    if isinstance(niceness, bool) or not isinstance(niceness, int) or not 0 <= niceness <= 19:
-        raise ValueError(f"niceness must be an integer in [0, 19]; got {niceness!r}")
+    niceness = integer_in_range("niceness", niceness, low=0, high=19)
     return Job(function, args, kwargs, name=name, niceness=niceness)

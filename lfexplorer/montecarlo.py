@@ -260,7 +260,8 @@ def monte_carlo(
         ``analysis()`` is called when those runs start and returns the analysis (e.g. waiting
         for one computed elsewhere), or None to stop the study there (status "cancelled").
     worker_niceness : int
-        Added to the scheduling niceness of the worker processes (loky only, POSIX; 0 to 19):
+        The worker processes' scheduling niceness is raised to at least this (loky only,
+        POSIX; 0 to 19):
         an interactive caller keeps its share of the CPU while a study runs.
     max_step : float
         Largest RK4 step [s]; the step used is ``horizon / ceil(horizon / max_step)``.

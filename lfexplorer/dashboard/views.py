@@ -271,7 +271,6 @@ class Dashboard(pn.viewable.Viewer):
             sidebar_width=340,
             accent="#c0392b",
             design=OfflineFast,
-            font_url="",
             # The summary says what runs; a spinner animating for minutes only costs CPU.
             busy_indicator=None,
         )
