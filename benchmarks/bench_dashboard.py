@@ -7,7 +7,8 @@ and measures, on the summary the page shows:
 * one step of b (0.20 -> 0.21) and of tau_max (0.50 -> 0.55 s) once the idle server has
   stored those neighbours: seconds until a bound valid for the new values is shown
   (target 2 s), then until its study has its first 200 runs (target 2 s) and all (8 s);
-* one step of the speed gain K_v (0.50 -> 0.55): seconds until the exact bound (target 10 s).
+* one step of the speed gain K_v (0.50 -> 0.55): seconds until a bound valid for the new
+  values (a warm start, then the exact one; target 10 s).
 
 Run: ``python benchmarks/bench_dashboard.py`` (about 3-5 minutes on 2 cores).
 """

@@ -10,7 +10,7 @@ from .cache import ResultCache  # noqa: I001 (after .scenario, which it uses)
 from .engine import PiecewiseSystem
 from .formations import StringStabilityReport, string_stability
 from .iqc import IQC, block_iqc, delay_cover
-from .montecarlo import MonteCarloResult, RunSamples, monte_carlo
+from .montecarlo import BoundCheck, MonteCarloResult, RunSamples, monte_carlo
 from .riccati import RiccatiData, RiccatiSolution, solve_rde
 from .scenario import FormationAnalysis, Scenario, analyze, paper_scenario
 from .sweep import SweepResult, sweep
@@ -24,6 +24,7 @@ __version__ = "0.1.0"
 __all__ = [
     "IQC",
     "MemberSearch",
+    "BoundCheck",
     "MonteCarloResult",
     "PiecewiseSystem",
     "ResultCache",

@@ -210,6 +210,7 @@ def monte_carlo_record(study) -> dict:
         "lower_bound_m": finite(study.lower_bound),
         "worst_run": study.worst_run,
         "lower_bound_by_kind_m": {k: finite(v) for k, v in study.lower_bound_by_kind.items()},
+        "linear_lower_bound_m": finite(study.linear_lower_bound),
         "elapsed_s": study.elapsed,
         "runs_per_second": finite(study.runs_per_second),
         "n_jobs": study.n_jobs,
@@ -218,6 +219,11 @@ def monte_carlo_record(study) -> dict:
         "status": study.status,
         "message": study.message,
     }
+
+
+def check_record(check) -> dict:
+    """A :class:`~lfexplorer.BoundCheck` as a JSON-ready dict."""
+    return {"status": check.status, "excess": finite(check.excess), "message": check.message}
 
 
 def gap(upper: float, lower: float) -> float:

@@ -91,6 +91,9 @@ class Job:
         self._process.daemon = True
         self._cancelled = threading.Event()
         self._outcome = None
+        # Several threads may wait on one job (sessions sharing it): one of them receives the
+        # outcome; without the lock another saw the closed pipe and took it for a dead process.
+        self._receiving = threading.Lock()
         self.started = time.perf_counter()
         self._process.start()
         sender.close()
@@ -107,19 +110,29 @@ class Job:
     def _poll(self, timeout: float) -> bool:
         if self._outcome is not None:
             return True
+        if not self._receiving.acquire(timeout=timeout):
+            return self._outcome is not None
+        try:
+            if self._outcome is None:
+                self._outcome = self._receive(timeout)
+            return self._outcome is not None
+        finally:
+            self._receiving.release()
+
+    def _receive(self, timeout: float):
+        """The child's outcome if it arrives within ``timeout``, or None (under the lock)."""
+        died = ("error", "its process died (exit code {})", "")
         try:
             if self._receiver.poll(timeout):
-                self._outcome = self._receiver.recv()
+                outcome = self._receiver.recv()
                 self._process.join()
-                return True
+                return outcome
         except (EOFError, OSError):
             self._process.join(1.0)
-            self._outcome = ("error", f"its process died (exit code {self._process.exitcode})", "")
-            return True
+            return (died[0], died[1].format(self._process.exitcode), "")
         if not self._process.is_alive() and not self._receiver.poll(0.0):
-            self._outcome = ("error", f"its process died (exit code {self._process.exitcode})", "")
-            return True
-        return False
+            return (died[0], died[1].format(self._process.exitcode), "")
+        return None
 
     def result(self, timeout: float | None = None):
         """The function's return value; raises JobFailed, JobCancelled or TimeoutError."""

@@ -37,6 +37,7 @@ from pathlib import Path
 from . import __version__
 from ._records import (
     analysis_record,
+    check_record,
     finite,
     gap,
     monte_carlo_record,
@@ -641,8 +642,13 @@ def _print_study(study, upper: float) -> None:
     if len(study.lower_bound_by_kind) > 1:
         kinds = ", ".join(f"{k} {v:.4f} m" for k, v in study.lower_bound_by_kind.items())
         print(f"by gust kind  {kinds}")
+    if math.isfinite(study.linear_lower_bound):
+        print(f"linearized    {study.linear_lower_bound:.4f} m (the same members' worst case)")
     if math.isfinite(gap(upper, study.lower_bound)):
         print(f"gap           {100 * gap(upper, study.lower_bound):.1f} % of the upper bound")
+    check = study.against(upper)
+    if check.status not in ("consistent", "unknown"):
+        print(f"NOTE          {check.message}")
     print(
         f"MC runtime    {study.elapsed:.1f} s ({study.runs_per_second:.0f} runs/s, "
         f"{_workers(study.n_jobs)}, {study.backend}, seed {study.seed})"
@@ -812,6 +818,7 @@ def run_montecarlo(args) -> int:
                 "monte_carlo": monte_carlo_record(study),
                 "analysis": None if analysis is None else _analysis_record(analysis),
                 "gap": finite(gap(upper, study.lower_bound)),
+                "check": check_record(study.against(upper)),
             }
         )
     else:

@@ -86,6 +86,72 @@ WORKER_DEATHS = (BrokenProcessPool,)
 STATUSES = ("complete", "cancelled", "incomplete")
 
 
+#: Outcomes of :meth:`BoundCheck.of`.
+CHECKS = ("consistent", "nonlinear excess", "unexplained excess", "contradiction", "unknown")
+
+
+@dataclass(frozen=True)
+class BoundCheck:
+    """A study's lower bounds against the guaranteed upper bound.
+
+    The bound is proven for the linearized loop; the study's largest deviation comes from the
+    nonlinear simulator. The nonlinear runs may exceed the bound by what the linearization
+    leaves out (a limitation of the model, said as such); the linearized loop may not (that
+    would be a bug).
+
+    Attributes
+    ----------
+    status : str
+        One of :data:`CHECKS`: ``"consistent"`` (the largest deviation is at most the bound),
+        ``"nonlinear excess"`` (a nonlinear run above the bound, the linearized loop within
+        it), ``"unexplained excess"`` (a nonlinear run above the bound and no linearized
+        figure, random gusts), ``"contradiction"`` (the linearized loop above its own bound: a
+        bug), ``"unknown"`` (a number is missing).
+    excess : float
+        ``(lower - upper) / upper`` of the nonlinear lower bound (nan if unknown).
+    message : str
+    """
+
+    status: str
+    excess: float
+    message: str
+
+    @classmethod
+    def of(cls, upper: float, lower: float, linear: float, run: int = -1) -> BoundCheck:
+        """Compare ``upper`` with the nonlinear ``lower`` and the ``linear`` lower bound [m]
+        (``linear`` nan if the study has none, e.g. random gusts)."""
+        if not (math.isfinite(upper) and math.isfinite(lower)):
+            return cls("unknown", math.nan, "no bound or no finished run to compare")
+        excess = (lower - upper) / upper
+        if math.isfinite(linear) and linear > upper:
+            return cls(
+                "contradiction",
+                excess,
+                f"the linearized loop reaches {linear:.4f} m, above its guaranteed bound "
+                f"{upper:.4f} m: this is a bug, please report it",
+            )
+        if lower <= upper:
+            return cls("consistent", excess, f"every run is within the bound {upper:.4f} m")
+        above = (
+            f"the nonlinear simulator reaches {lower:.4f} m (run {run}), {100 * excess:.2f} % "
+            f"above the bound {upper:.4f} m proven for the linearized loop"
+        )
+        if not math.isfinite(linear):
+            return cls(
+                "unexplained excess",
+                excess,
+                f"{above}; this study has no linearized figure to tell a nonlinear effect "
+                "from a bug (run it with worst-case gusts)",
+            )
+        return cls(
+            "nonlinear excess",
+            excess,
+            f"{above}; on the linearized loop, which the bound covers, the same members reach "
+            f"at most {linear:.4f} m: an effect of the nonlinear dynamics, which the guarantee "
+            "does not cover",
+        )
+
+
 @dataclass(frozen=True, eq=False)
 class RunSamples:
     """What each run drew (arrays over runs, ordered like the result's ``run_index``).
@@ -152,8 +218,9 @@ class MonteCarloResult:
     lower_bound_by_kind : dict of str to float
         The same maximum per gust kind (worst-case mode).
     linear_prediction : (runs,) ndarray
-        Worst-case mode: the linearized loop's ``||delta_E(T)||`` for each run's gust
-        (nan for step gusts).
+        Worst-case mode: each run's member's own worst-case ``||delta_E(T)||`` [m] on the
+        linearized loop (what the member's worst gust gives there; the "member worst case"
+        runs are driven by that gust). nan in random mode.
     elapsed : float
         Wall time [s].
     chunk_elapsed : tuple of float
@@ -193,6 +260,17 @@ class MonteCarloResult:
     def runs(self) -> int:
         """Number of completed runs."""
         return int(self.run_index.size)
+
+    @property
+    def linear_lower_bound(self) -> float:
+        """``max linear_prediction`` [m]: a lower bound on the linearized loop's worst case,
+        the system the IQC bound is proven for (nan in random mode or without runs)."""
+        finite = self.linear_prediction[np.isfinite(self.linear_prediction)]
+        return float(finite.max()) if finite.size else math.nan
+
+    def against(self, upper: float) -> BoundCheck:
+        """How this study's lower bounds compare with the guaranteed ``upper`` bound [m]."""
+        return BoundCheck.of(upper, self.lower_bound, self.linear_lower_bound, self.worst_run)
 
     @property
     def runs_per_second(self) -> float:
@@ -640,7 +718,6 @@ def _simulate_chunk(scenario, seed, start, stop, *, total, disturbance, iqc_sign
             iqc_runs = np.arange(start, stop) < math.ceil(IQC_SHARE * total)
             forces[iqc_runs] = iqc_signal
             kind[iqc_runs] = 2
-            prediction[iqc_runs] = np.nan
         gusts = np.full_like(gusts, np.nan)
     simulated = simulate_batch(
         scenario, forces, delays=delays, deltas=deltas, step=step, history_stride=stride

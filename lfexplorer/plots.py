@@ -9,6 +9,14 @@
   frame sized to the formation.
 * :func:`delay_bounds` — the guaranteed bound against the observed link's delay: the cells
   as steps, the fixed-delay bounds as points, the exact nominal gain as a line.
+* :func:`bound_trend` — the stored bounds along the field moved last (the dashboard's).
+* :class:`LiveFigure` — one of those figures updated in place (a DynamicMap fed by a Pipe).
+
+The scatter, the histories and the delay plot always have the same layers, some of them
+empty, each with a fixed key; a hook writes the legend texts (with their numbers) and hides
+the entries of empty layers. A live figure thus only sends new data to the browser, which
+redraws the glyphs of the figure it has; a new figure object would make it build the whole
+figure again (and, in HoloViews, a new label is a new layer, with a new renderer).
 """
 
 from __future__ import annotations
@@ -17,6 +25,8 @@ import math
 
 import holoviews as hv
 import numpy as np
+
+from .fields import FIELDS
 
 hv.extension("bokeh", logo=False)
 
@@ -43,43 +53,75 @@ TIME, NORM = "t [s]", "||δE(t)|| [m]"
 FRAME_SIZED = {"plot.sizing_mode": None, "plot.width_policy": "min", "plot.height_policy": "min"}
 
 
-def _circle(radius: float, color: str, label: str):
+def _legend(texts: dict):
+    """A hook that shows the legend entry of the layer with key ``k`` as ``texts[k]``, and
+    hides it if that is None (the layer is empty). The key is kept in the entry's tags."""
+
+    def relabel(plot, element):
+        shown = False
+        for legend in plot.state.legend:
+            for item in legend.items:
+                if not item.tags:
+                    label = item.label
+                    item.tags = [str(getattr(label, "value", label))]
+                text = texts.get(item.tags[0], item.tags[0])
+                item.visible = text is not None
+                if text is not None:
+                    item.label = {"value": text}
+                    shown = True
+            legend.visible = shown
+
+    return relabel
+
+
+def _framed(layers: list, **limits) -> hv.Overlay:
+    """The overlay of ``layers``, each with the axis ``limits`` of this frame (a live figure
+    takes its ranges from its layers' own options: on the overlay they would be the first
+    frame's for good)."""
+    return hv.Overlay([layer.opts(framewise=True, **limits) for layer in layers])
+
+
+def _circle(radius: float, color: str, key: str):
+    """The circle of ``radius`` [m] (an empty curve if it is not finite)."""
     t = np.linspace(0.0, 2.0 * math.pi, 241)
-    return hv.Curve(
-        (radius * np.cos(t), radius * np.sin(t)), "e_x [m]", "e_y [m]", label=label
-    ).opts(color=color, line_width=2)
+    if not math.isfinite(radius):
+        t = t[:0]
+    return hv.Curve((radius * np.cos(t), radius * np.sin(t)), "e_x [m]", "e_y [m]", label=key).opts(
+        color=color, line_width=2
+    )
 
 
 def deviation_scatter(study=None, upper: float = math.nan, *, size: int = 380):
     """Scatter of the runs' terminal deviations with the bound circles (Fig. 7).
 
-    Equal aspect, a square frame of ``size`` px; the legend sits outside, right of the frame,
-    where it hides neither a circle nor a run.
+    Equal aspect, a square frame of ``size`` px; the legend sits outside, below the frame,
+    where it hides neither a circle nor a run (and leaves the width to Fig. 8 beside it).
     """
     points = np.zeros((0, 2)) if study is None else np.asarray(study.deviation, dtype=np.float32)
+    lower = study.lower_bound if study is not None and study.runs else math.nan
     layers = [
         hv.Scatter(points, "e_x [m]", "e_y [m]", label="runs").opts(
             color=RUN_COLOR, size=3, alpha=0.5
-        )
+        ),
+        _circle(upper, UPPER_COLOR, "upper bound"),
+        _circle(lower, LOWER_COLOR, "lower bound"),
     ]
-    if math.isfinite(upper):
-        layers.append(_circle(upper, UPPER_COLOR, f"upper bound {upper:.3f} m"))
-    if study is not None and study.runs and math.isfinite(study.lower_bound):
-        layers.append(
-            _circle(study.lower_bound, LOWER_COLOR, f"lower bound {study.lower_bound:.3f} m")
-        )
+    texts = {
+        "runs": "runs",
+        "upper bound": f"upper bound {upper:.3f} m" if math.isfinite(upper) else None,
+        "lower bound": f"lower bound {lower:.3f} m" if math.isfinite(lower) else None,
+    }
     radii = [1e-3, float(np.abs(points).max(initial=0.0))]
-    radii += [r for r in (upper, getattr(study, "lower_bound", math.nan)) if math.isfinite(r)]
+    radii += [r for r in (upper, lower) if math.isfinite(r)]
     extent = 1.1 * max(radii)
-    return hv.Overlay(layers).opts(
+    return _framed(layers, xlim=(-extent, extent), ylim=(-extent, extent)).opts(
+        hooks=[_legend(texts)],
         title="Deviation from the formation point at T",
         data_aspect=1,
-        xlim=(-extent, extent),
-        ylim=(-extent, extent),
         frame_width=size,
         frame_height=size,
         backend_opts=FRAME_SIZED,
-        legend_position="right",
+        legend_position="bottom",
         shared_axes=False,
         show_grid=True,
     )
@@ -122,11 +164,11 @@ def deviation_histories(
     height : int
         Plot height [px].
     """
-    layers = []
+    empty = np.zeros(0, dtype=np.float32)
+    t, low, high, xs, ys, worst_line = (empty,) * 6
+    texts = dict.fromkeys(("range", "runs", "worst run", "bound at T"))
     top = 0.0
-    if study is None or not study.runs:
-        layers.append(hv.Curve([], TIME, NORM))
-    else:
+    if study is not None and study.runs:
         times = np.asarray(study.times)
         step = max(1, math.ceil(times.size / HISTORY_POINTS))
         keep = np.unique(np.append(np.arange(0, times.size, step), times.size - 1))
@@ -134,43 +176,45 @@ def deviation_histories(
         every = np.asarray(study.history, dtype=np.float32)[:, keep]
         runs = every.shape[0]
         worst = _worst_row(study)
-        layers.append(  # the band every run stays in, so that no run drawn or not goes unseen
-            hv.Area(
-                (t, every.min(axis=0), every.max(axis=0)),
-                TIME,
-                [NORM, "upper"],
-                label=f"range of all {runs} runs",
-            ).opts(color=RUN_COLOR, alpha=0.15, line_alpha=0)
-        )
+        low, high = every.min(axis=0), every.max(axis=0)
         drawn = _drawn_rows(runs, worst)
-        histories = every[drawn]
         xs = np.concatenate([np.tile(t, (drawn.size, 1)), np.full((drawn.size, 1), np.nan)], 1)
-        ys = np.concatenate([histories, np.full((drawn.size, 1), np.nan, np.float32)], axis=1)
-        label = f"runs ({runs})" if drawn.size == runs else f"runs ({drawn.size} of {runs})"
-        layers.append(  # one line broken at the NaNs: one glyph, and a legend entry
-            hv.Curve((xs.ravel().astype(np.float32), ys.ravel()), TIME, NORM, label=label).opts(
-                color=RUN_COLOR, alpha=0.25, line_width=1
-            )
-        )
+        ys = np.concatenate([every[drawn], np.full((drawn.size, 1), np.nan, np.float32)], 1)
+        xs, ys = xs.ravel().astype(np.float32), ys.ravel()
+        worst_line = every[worst]
         final = float(np.linalg.norm(np.asarray(study.deviation)[worst]))
         number = getattr(study, "worst_run", worst)
-        layers.append(
-            hv.Curve(
-                (t, every[worst]), TIME, NORM, label=f"worst run ({number}): {final:.3f} m at T"
-            ).opts(color=WORST_COLOR, line_width=2.5)
-        )
+        texts["range"] = f"range of all {runs} runs"
+        texts["runs"] = f"runs ({runs})" if drawn.size == runs else f"runs ({drawn.size} of {runs})"
+        texts["worst run"] = f"worst run ({number}): {final:.3f} m at T"
         top = float(np.nanmax(study.history, initial=0.0))
         if horizon is None:
             horizon = float(times[-1])
-    if math.isfinite(upper) and horizon is not None:
-        layers.append(
-            hv.Scatter(([horizon], [upper]), TIME, NORM, label="guaranteed bound at T").opts(
-                color=UPPER_COLOR, marker="dash", size=40, line_width=6
-            )
-        )
+    marked = math.isfinite(upper) and horizon is not None
+    if marked:
+        texts["bound at T"] = "guaranteed bound at T"
         top = max(top, upper)
-    overlay = hv.Overlay(layers).opts(
-        ylim=(0.0, 1.2 * top if top > 0 else 1.0),
+    layers = [
+        # the band every run stays in, so that no run drawn or not goes unseen
+        hv.Area((t, low, high), TIME, [NORM, "upper"], label="range").opts(
+            color=RUN_COLOR, alpha=0.15, line_alpha=0
+        ),
+        # the runs as one line broken at the NaNs: one glyph, and a legend entry
+        hv.Curve((xs, ys), TIME, NORM, label="runs").opts(
+            color=RUN_COLOR, alpha=0.25, line_width=1
+        ),
+        hv.Curve((t, worst_line), TIME, NORM, label="worst run").opts(
+            color=WORST_COLOR, line_width=2.5
+        ),
+        hv.Scatter(
+            ([horizon], [upper]) if marked else (empty, empty), TIME, NORM, label="bound at T"
+        ).opts(color=UPPER_COLOR, marker="dash", size=40, line_width=6),
+    ]
+    limits = {"ylim": (0.0, 1.2 * top if top > 0 else 1.0)}
+    if horizon is not None:
+        limits["xlim"] = (0.0, 1.05 * horizon)  # room for the marker at T
+    return _framed(layers, **limits).opts(
+        hooks=[_legend(texts)],
         title="||δE(t)|| of every run; the bound holds at t = T",
         height=height,
         responsive=True,
@@ -181,9 +225,6 @@ def deviation_histories(
         shared_axes=False,
         show_grid=True,
     )
-    if horizon is not None:
-        overlay = overlay.opts(xlim=(0.0, 1.05 * horizon))  # room for the marker at T
-    return overlay
 
 
 def formation_plan(scenario, *, size: int = 260, margin: float = 0.6):
@@ -255,42 +296,112 @@ def delay_bounds(cover=None, *, height: int = 300):
         Plot height [px].
     """
     kdim, vdim = "delay τ [s]", "bound on ||δE(T)|| [m]"
-    if cover is None or not cover.cells:
-        return hv.Curve([], kdim, vdim).opts(
-            title="No delay cells (delay cover IQC, or no delay)",
-            height=height,
-            responsive=True,
-            shared_axes=False,
-        )
-    steps = [(c.low, c.bound, c.high, c.bound) for c in cover.cells if math.isfinite(c.bound)]
-    worst = cover.worst_cell
-    delays = [p.delay for p in cover.points if math.isfinite(p.bound)]
-    bounds = [p.bound for p in cover.points if math.isfinite(p.bound)]
+    cells = cover is not None and bool(cover.cells)
+    steps = (
+        [(c.low, c.bound, c.high, c.bound) for c in cover.cells if math.isfinite(c.bound)]
+        if cells
+        else []
+    )
+    points = [p for p in cover.points if math.isfinite(p.bound)] if cells else []
+    delays, bounds = [p.delay for p in points], [p.bound for p in points]
+    grid, nominal = cover.nominal_curve if cells and len(cover.nominal_curve) == 2 else ([], [])
+    texts = {
+        "cells": "bound over each cell" if steps else None,
+        "fixed delays": "bound at a fixed delay" if points else None,
+        "nominal": "nominal loop (exact)" if len(grid) else None,
+    }
     layers = [
-        hv.Segments(steps, [kdim, vdim, "τ1", "b1"], label="bound over each cell").opts(
+        hv.Segments(steps or np.zeros((0, 4)), [kdim, vdim, "τ1", "b1"], label="cells").opts(
             color=UPPER_COLOR, line_width=3
         ),
-        hv.Scatter((delays, bounds), kdim, vdim, label="bound at a fixed delay").opts(
+        hv.Scatter((delays, bounds), kdim, vdim, label="fixed delays").opts(
             color=UPPER_COLOR, size=7, marker="circle"
         ),
+        hv.Curve((grid, nominal), kdim, vdim, label="nominal").opts(
+            color=LOWER_COLOR, line_width=2, line_dash="dashed"
+        ),
     ]
-    if len(cover.nominal_curve) == 2:
-        grid, nominal = cover.nominal_curve
-        layers.append(
-            hv.Curve((grid, nominal), kdim, vdim, label="nominal loop (exact)").opts(
-                color=LOWER_COLOR, line_width=2, line_dash="dashed"
-            )
-        )
-    low = min([*bounds, *(cover.nominal_curve[1] if cover.nominal_curve else [])])
-    return hv.Overlay(layers).opts(
-        title=(
+    if cells:
+        worst = cover.worst_cell
+        title = (
             f"Bound against the link delay: worst cell [{worst.low:.3g}, {worst.high:.3g}] s, "
             f"{worst.bound:.4f} m"
-        ),
-        ylim=(0.97 * low, 1.02 * cover.bound),
+        )
+        low = min([*bounds, *nominal])
+        limits = {"xlim": (0.0, max(c.high for c in cover.cells))}
+        limits["ylim"] = (0.97 * low, 1.02 * cover.bound)
+    else:
+        title = "No delay cells (delay cover IQC, or no delay)"
+        limits = {"xlim": (0.0, 1.0), "ylim": (0.0, 1.0)}
+    return _framed(layers, **limits).opts(
+        hooks=[_legend(texts)],
+        title=title,
         height=height,
         responsive=True,
         legend_position="bottom_right",
         shared_axes=False,
         show_grid=True,
     )
+
+
+def bound_trend(trend=None, *, height: int = 260):
+    """The stored bounds along one scenario field, the current value marked.
+
+    Parameters
+    ----------
+    trend : tuple or None
+        ``(field name, values, bounds [m], current value)``, e.g. the dashboard state's
+        ``trend``; None draws an empty frame along b.
+    height : int
+        Minimum plot height [px].
+    """
+    name, values, bounds, current = trend if trend is not None else ("bound", (), (), math.nan)
+    field = FIELDS[name]
+    finite = [(v, g) for v, g in zip(values, bounds, strict=True) if math.isfinite(g)]
+    here = [(v, g) for v, g in finite if abs(v - current) < 1e-9]
+    kdim, vdim = hv.Dimension("value", label=field.label), "guaranteed bound [m]"
+    rows = finite or np.zeros((0, 2))
+    layers = [
+        hv.Curve(rows, kdim, vdim, label="stored bounds").opts(color=UPPER_COLOR),
+        hv.Scatter(rows, kdim, vdim, label="stored points").opts(color=UPPER_COLOR, size=5),
+        hv.Scatter(here or np.zeros((0, 2)), kdim, vdim, label="current values").opts(
+            color="black", size=10, marker="diamond"
+        ),
+    ]
+    texts = {
+        "stored bounds": "stored bounds" if finite else None,
+        "stored points": None,
+        "current values": "current values" if here else None,
+    }
+    return _framed(layers).opts(
+        hooks=[_legend(texts)],
+        title=f"bound vs {field.text} (stored results; neighbours fill in while idle)",
+        responsive=True,
+        min_height=height,
+        legend_position="top_left",
+        show_grid=True,
+    )
+
+
+class LiveFigure:
+    """A figure drawn by ``function(*args)`` and updated in place by :meth:`show`.
+
+    A HoloViews DynamicMap fed by a Pipe: each :meth:`show` sends new arguments, and since
+    the figures above keep their layers, the browser only receives new data.
+
+    Parameters
+    ----------
+    function : callable
+        :func:`deviation_scatter`, :func:`deviation_histories`, :func:`delay_bounds` or
+        :func:`bound_trend`.
+    *args
+        Its first arguments.
+    """
+
+    def __init__(self, function, *args):
+        self._pipe = hv.streams.Pipe(data=args)
+        self.figure = hv.DynamicMap(lambda data: function(*data), streams=[self._pipe])
+
+    def show(self, *args):
+        """Draw the figure of ``function(*args)``."""
+        self._pipe.send(args)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import threading
 import time
 
 import pytest
@@ -134,6 +135,27 @@ def test_a_background_job_returns_fails_and_is_cancelled_with_its_workers():
     assert not alive, "the job's own workers must stop with it"
     assert not psutil.pid_exists(job.pid) or psutil.Process(job.pid).status() == "zombie"
     assert os.getpid() != job.pid
+
+
+def test_every_thread_waiting_on_a_job_gets_its_result():
+    # Sessions share a job: one thread receives the outcome while the others see the pipe
+    # closed; none of them may take that for a dead process.
+    for value in range(6):
+        job = background.start(_sleep_then, value, 0.3)
+        outcomes = []
+
+        def wait(job=job, outcomes=outcomes):
+            try:
+                outcomes.append(job.result(timeout=60))
+            except background.JobFailed as error:
+                outcomes.append(str(error))
+
+        threads = [threading.Thread(target=wait) for _ in range(4)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        assert outcomes == [value] * 4
 
 
 def _niceness():

@@ -118,7 +118,8 @@ def test_dashboard_in_a_real_browser(server):
             "a bound for K_v = 0.55",
             check=record,
         )
-        timings.append(f"K_v 0.50 -> 0.55: exact bound after {time.perf_counter() - moved:.1f} s")
+        waited = time.perf_counter() - moved
+        timings.append(f"K_v 0.50 -> 0.55: a bound valid for K_v = 0.55 after {waited:.1f} s")
         watch_until(page, finished, 300, "the gain step's study", check=_never_cancelled)
         page.screenshot(
             path=str(ARTIFACTS / "dashboard-after-slider.png"), full_page=True, timeout=120_000

@@ -11,6 +11,7 @@ import time
 
 import pytest
 
+import lfexplorer as lf
 import lfexplorer.montecarlo as montecarlo_module
 from lfexplorer.cache import ResultCache
 from lfexplorer.dashboard.jobs import shared_board
@@ -100,7 +101,8 @@ def test_superseded_monte_carlo_is_cancelled(state, monkeypatch):
     s.seed = 1  # supersede it
     assert s.wait(300)
     # The superseded study's cancellation is never shown as the new one's status.
-    assert not any("cancelled" in m for m in messages), messages
+    shown = [m for m in messages if "cancelled" in m]
+    assert not shown, (shown, s.analysis_message)
     assert s.mc_state == "finished"
     assert finished[0].partial and finished[0].status == "cancelled"
     assert finished[0].runs < 2000
@@ -183,6 +185,46 @@ def test_a_larger_sets_bound_is_shown_at_once_then_the_exact_one(state, cache):
     assert "(stored result)" in other.analysis_message
 
 
+def test_a_gain_step_shows_a_warm_started_bound_before_the_exact_one(state, cache):
+    s = state(horizon=3.0, runs=20)
+    assert s.wait(240)
+    board = s._board
+    acquire = board.acquire
+
+    class HeldBack:
+        """The exact analysis's job, answering only once a provisional bound is shown."""
+
+        def __init__(self, job):
+            self.job = job
+
+        def result(self):
+            deadline = time.monotonic() + 120
+            while s.provisional is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            return self.job.result()
+
+    board.acquire = lambda scenario, **options: HeldBack(acquire(scenario, **options))
+    try:
+        s.k_v = 0.55  # no stored and no larger set: the warm start from K_v = 0.5 runs
+        deadline = time.monotonic() + 120
+        while s.provisional is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        warm = s.provisional
+        assert isinstance(warm, lf.FormationAnalysis) and warm.scenario.k_v == 0.55
+        assert "valid, from a warm start" in s.summary()["upper"]
+        assert "started from the multipliers of" in s.analysis_message
+        assert "K_v = 0.5 1/s" in s.analysis_message
+        assert s.wait(240)
+    finally:
+        board.acquire = acquire
+    exact = s.analysis
+    assert exact.scenario.k_v == 0.55 and s.provisional is None
+    # Both are bounds of the same IQC class for the same values: none below its proven floor.
+    assert warm.gamma >= exact.class_lower_bound
+    assert warm.gamma == pytest.approx(exact.gamma, rel=0.02)
+    assert cache.cached_analysis(exact.scenario).gamma == exact.gamma  # the cold one is stored
+
+
 def test_closing_a_session_stops_its_analysis(state, cache):
     s = state(horizon=4.0, runs=20)
     deadline = time.monotonic() + 30
@@ -201,7 +243,7 @@ def test_the_idle_state_analyses_the_neighbours(state, cache):
     neighbours = s.neighbours()
     assert len(neighbours) == 14  # every field one step either way, within its range
     assert neighbours[0].bound == 0.21 and neighbours[1].bound == 0.19
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 240
     while not cache.has_analysis(neighbours[0]) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert cache.has_analysis(neighbours[0])

@@ -159,6 +159,12 @@ def test_worst_case_runs_take_an_analysis_given_as_a_function():
     )
     assert asked == [True]
     np.testing.assert_allclose(called.deviation, given.deviation, rtol=0, atol=0)
+    # Every member (those driven by the IQC gust too) has its own linearized worst case, a
+    # lower bound on the loop the IQC bound is proven for.
+    kinds = given.samples.gust_kind
+    assert set(kinds) == {1, 2} and np.all(np.isfinite(given.linear_prediction))
+    assert 0 < given.linear_lower_bound <= analysis.gamma
+    assert given.against(analysis.gamma).status in ("consistent", "nonlinear excess")
     stopped = lf.monte_carlo(
         scenario, runs=20, seed=1, n_jobs=1, disturbance="worst-case", analysis=lambda: None
     )
@@ -179,3 +185,25 @@ def test_worker_niceness_lowers_the_workers_priority_only():
     assert psutil.Process().nice() < 7
     with pytest.raises(ValueError, match="worker_niceness"):
         lf.monte_carlo(scenario, runs=20, seed=1, worker_niceness=20)
+
+
+@pytest.mark.parametrize(
+    ("upper", "lower", "linear", "status"),
+    [
+        (0.45, 0.44, 0.43, "consistent"),
+        (0.45, 0.45, 0.45, "consistent"),
+        (0.45, 0.452, 0.44, "nonlinear excess"),
+        (0.45, 0.452, float("nan"), "unexplained excess"),
+        (0.45, 0.44, 0.4501, "contradiction"),
+        (float("nan"), 0.44, 0.43, "unknown"),
+        (0.45, float("nan"), float("nan"), "unknown"),
+    ],
+)
+def test_a_bound_check_tells_a_nonlinear_excess_from_a_bug(upper, lower, linear, status):
+    check = lf.BoundCheck.of(upper, lower, linear, run=7)
+    assert check.status == status
+    if status == "nonlinear excess":
+        assert "(run 7), 0.44 % above the bound 0.4500 m" in check.message
+        assert "at most 0.4400 m" in check.message
+    if status == "contradiction":
+        assert "bug" in check.message and "0.4501 m" in check.message

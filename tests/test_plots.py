@@ -87,11 +87,12 @@ def render(element, bokeh_log):
 
 
 def legend_items(figure) -> dict:
-    """Legend label -> its renderers, over every legend of the figure."""
+    """Legend label -> its renderers, over every visible entry of the figure's legends."""
     items = {}
     for legend in figure.select(type=Legend):
         for item in legend.items:
-            items[item.label.value] = item.renderers
+            if item.visible and legend.visible:
+                items[item.label.value] = item.renderers
     return items
 
 
@@ -169,7 +170,7 @@ def test_scatter_legend_is_outside_the_circles(bokeh_log):
     figure = render(plots.deviation_scatter(study, UPPER), bokeh_log)
     assert set(legend_items(figure)) == {"runs", "upper bound 0.450 m", "lower bound 0.250 m"}
     (legend,) = outside_legends(figure)  # beside the frame, not on it
-    assert legend in figure.right
+    assert legend in figure.below
     assert not [m for m in figure.center if isinstance(m, Legend)]
     assert figure.frame_width == figure.frame_height  # round circles
     # sized by its frame: a stretching row neither stretches nor squeezes it
@@ -210,3 +211,66 @@ def test_formation_plan_fits_its_content(bokeh_log, scenario):
 # Delay bounds -------------------------------------------------------------------------------
 def test_delay_bounds_without_cells_renders_cleanly(bokeh_log):
     render(plots.delay_bounds(None), bokeh_log)
+
+
+# Live figures -------------------------------------------------------------------------------
+def _cover():
+    """A delay cover stand-in with two cells, their fixed delays and the nominal curve."""
+    cell = types.SimpleNamespace
+    cells = [cell(low=0.0, high=0.25, bound=0.44), cell(low=0.25, high=0.5, bound=0.45)]
+    points = [cell(delay=d, bound=b) for d, b in ((0.0, 0.43), (0.25, 0.44), (0.5, 0.449))]
+    grid = np.linspace(0.0, 0.5, 11)
+    return types.SimpleNamespace(
+        cells=cells,
+        points=points,
+        worst_cell=cells[1],
+        bound=0.45,
+        nominal_curve=(grid, 0.42 + 0.05 * grid),
+    )
+
+
+@pytest.mark.parametrize(
+    ("function", "frames"),
+    [
+        (plots.deviation_scatter, [(None, math.nan), (fake_study(), UPPER), (None, 0.5)]),
+        (
+            plots.deviation_histories,
+            [(None, math.nan), (fake_study(runs=300, worst=9), UPPER), (fake_study(), 0.5)],
+        ),
+        (plots.delay_bounds, [(None,), (_cover(),), (None,)]),
+    ],
+    ids=["scatter", "histories", "delays"],
+)
+def test_a_live_figure_updates_in_place(function, frames, bokeh_log):
+    live = plots.LiveFigure(function, *frames[0])
+    plot = hv.renderer("bokeh").get_plot(live.figure)
+    figure = plot.state
+    models = {model.id for model in figure.references()}
+    for args in frames[1:]:
+        live.show(*args)
+        assert plot.state is figure
+        # new data and legend texts, no new glyphs: the browser keeps the figure it drew
+        assert {model.id for model in figure.references()} == models
+        static = render(function(*args), bokeh_log)
+        assert legend_items(figure).keys() == legend_items(static).keys()
+        assert figure.title.text == static.title.text
+    if function is plots.deviation_scatter:
+        (circle,) = legend_items(figure)["upper bound 0.500 m"]
+        assert max(circle.data_source.data["e_x [m]"]) == pytest.approx(0.5)
+        assert figure.x_range.end == pytest.approx(0.55, rel=1e-6)  # the new frame's extent
+    if function is plots.deviation_histories:
+        assert figure.y_range.end == pytest.approx(1.2 * 0.5, rel=1e-6)  # the last bound's room
+
+
+def test_the_trend_follows_the_field_moved_in_place(bokeh_log):
+    live = plots.LiveFigure(plots.bound_trend, None)
+    plot = hv.renderer("bokeh").get_plot(live.figure)
+    figure = plot.state
+    models = {model.id for model in figure.references()}
+    live.show(("k_v", (0.45, 0.5, 0.55), (0.452, 0.451, float("nan")), 0.5))
+    assert {model.id for model in figure.references()} == models
+    assert figure.xaxis[0].axis_label == lf.fields.FIELDS["k_v"].label
+    assert set(legend_items(figure)) == {"stored bounds", "current values"}
+    (current,) = legend_items(figure)["current values"]
+    assert list(current.data_source.data["value"]) == [0.5]
+    render(plots.bound_trend(None), bokeh_log)  # an empty frame is valid too

@@ -8,20 +8,55 @@ Results land in the :class:`~lfexplorer.cache.ResultCache`, which every session 
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 
 import joblib
 
 from .. import background
 from ..cache import ResultCache, canonical, shared_cache
+from ..fields import FIELDS
 
-#: Niceness of the server's computing processes (analyses, Monte-Carlo workers): the server
-#: and the browser on the same machine keep the CPU they need to answer at once.
+#: Niceness of the server's analyses: the server and the browser on the same machine keep
+#: the CPU they need to answer at once.
 NICENESS = 10
+#: Niceness of the Monte-Carlo workers, above the analyses': while both run (a gain moved,
+#: nothing stored), the guaranteed bound takes about three quarters of the core it shares
+#: with a worker (Linux weights nice 10 against 15 about 3:1), the study the rest.
+STUDY_NICENESS = 15
 
 
 def _analyse_into(cache: ResultCache, scenario, n_jobs):
     return cache.analysis(scenario, n_jobs=n_jobs)
+
+
+def _warm_analysis(scenario, multipliers):
+    from ..scenario import analyze  # noqa: PLC0415 (the fork server has it imported)
+
+    return analyze(scenario, initial_multipliers=multipliers)
+
+
+def warm_source(previous, scenario):
+    """The multipliers of ``previous`` (a FormationAnalysis) to start ``scenario``'s analysis
+    from, or None if they do not fit: only the interface numbers may differ, and the previous
+    analysis must have an undelayed part (the time-shift analysis)."""
+    undelayed = getattr(previous, "undelayed", None)
+    if undelayed is None or not getattr(undelayed, "bounded", False):
+        return None
+    numbers = {name: getattr(scenario, name) for name in FIELDS}
+    if canonical(dataclasses.replace(previous.scenario, **numbers)) != canonical(scenario):
+        return None
+    if (previous.scenario.bound > 0) != (scenario.bound > 0):  # no uncertainty: other IQCs
+        return None
+    return undelayed.multipliers
+
+
+def start_warm(scenario, multipliers) -> background.Job:
+    """A job analysing ``scenario`` from ``multipliers`` (a warm start; not stored: the stored
+    bound of a scenario is its cold analysis, the number the CLI prints)."""
+    return background.start(
+        _warm_analysis, scenario, multipliers, name="lfexplorer warm analysis", niceness=NICENESS
+    )
 
 
 class JobBoard:
@@ -137,7 +172,7 @@ def warm_up(cache: ResultCache | None = None, *, runs: int = 1000, seed: int = 0
             seed=seed,
             n_jobs=n_jobs,
             analysis=cache.cached_analysis(scenario),  # None: computed here after all
-            worker_niceness=NICENESS,
+            worker_niceness=STUDY_NICENESS,
         )
 
     threading.Thread(target=work, name="lfexplorer-warm-up", daemon=True).start()

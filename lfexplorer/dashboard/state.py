@@ -32,8 +32,10 @@ import param
 from ..background import JobCancelled, JobFailed
 from ..cache import ResultCache, canonical, shared_cache
 from ..fields import FIELDS, FORMATION_CHOICES, FORMATION_FIELDS
-from ..scenario import Scenario, paper_scenario
-from .jobs import NICENESS, shared_board
+from ..formation.nested import NestedBound
+from ..montecarlo import BoundCheck
+from ..scenario import FormationAnalysis, Scenario, paper_scenario
+from .jobs import STUDY_NICENESS, shared_board, start_warm, warm_source
 
 #: Scenario fields the dashboard exposes: ((low, high), unit, label) by name.
 SCENARIO_RANGES = {
@@ -78,8 +80,9 @@ class DashboardState(param.Parameterized):
     ``seed`` set the Monte-Carlo study.
 
     Results: ``analysis`` (the FormationAnalysis of the values shown, or None),
-    ``provisional`` (a NestedBound valid for the values shown while ``analysis`` is computed,
-    or None), ``study`` (MonteCarloResult, partial while it runs, or None),
+    ``provisional`` (valid for the values shown while ``analysis`` is computed: a NestedBound
+    of a larger set, or an analysis of these values started from the previous values'
+    multipliers; or None), ``study`` (MonteCarloResult, partial while it runs, or None),
     ``mc_done``/``mc_total`` for the progress bar, ``analysis_state``/``mc_state`` (what is
     happening, truthfully), ``waited_seconds`` (from the change to the exact bound) and
     ``trend`` (stored bounds along the parameter moved last).
@@ -103,7 +106,9 @@ class DashboardState(param.Parameterized):
     seed = param.Integer(0, bounds=(0, 2**31 - 1))
 
     analysis = param.Parameter(None, doc="FormationAnalysis of the current values")
-    provisional = param.Parameter(None, doc="NestedBound valid for the current values")
+    provisional = param.Parameter(
+        None, doc="NestedBound or warm-started FormationAnalysis valid for the current values"
+    )
     study = param.Parameter(None, doc="MonteCarloResult (partial while running)")
     mc_done = param.Integer(0)
     mc_total = param.Integer(1)
@@ -142,6 +147,8 @@ class DashboardState(param.Parameterized):
         self._study_lock = threading.Lock()
         self._cancel = threading.Event()
         self._held: list = []  # (scenario, job) this state holds on the board
+        self._warm_jobs: list = []  # warm-start analyses of the current generation
+        self._last_exact = None  # the last exact analysis shown (a warm start's source)
         self._stale: list = []  # held by superseded generations, released once superseded
         self._key = None
         self._started = time.perf_counter()
@@ -206,7 +213,10 @@ class DashboardState(param.Parameterized):
             generation = self.generation
             self._stale.extend(self._held)
             self._held = []
+            warm, self._warm_jobs = self._warm_jobs, []
             self._reset_display()
+        for job in warm:
+            job.cancel()
         try:
             scenario = self.scenario()
         except (TypeError, ValueError) as error:
@@ -298,6 +308,20 @@ class DashboardState(param.Parameterized):
                         f"{nested.message}; the exact bound of these values is being computed"
                     ),
                 )
+            elif not self._board.running(scenario):
+                self.analysis_message = "running: the exact bound of these values"
+                warm = self._start_warm(scenario, generation)
+                if warm is not None:
+                    self._release_stale()  # none of them analyses these values
+                    # The warm start first, alone with the study: a valid bound soonest.
+                    self.analysis_message = (
+                        "running: a bound of these values from the previous values' "
+                        "multipliers, then the exact one"
+                    )
+                    while not warm.done() and self._current(generation):
+                        time.sleep(0.05)
+                    if not self._current(generation):
+                        return
             else:
                 self.analysis_message = "running: the exact bound of these values"
             job = self._board.acquire(scenario)
@@ -325,9 +349,62 @@ class DashboardState(param.Parameterized):
             return
         self._finish_analysis(result, generation)
 
+    def _start_warm(self, scenario: Scenario, generation: int):
+        """Analyse ``scenario`` from the last exact analysis's multipliers if they fit: a valid
+        bound for these values, sooner than the exact (cold) one. Returns the job or None."""
+        multipliers = warm_source(self._last_exact, scenario)
+        if multipliers is None:
+            return None
+        source = self._last_exact.scenario
+        with self._lock:
+            if not self._current(generation):
+                return None
+            job = start_warm(scenario, multipliers)
+            self._warm_jobs.append(job)
+        self._background(self._run_warm, job, source, generation)
+        return job
+
+    def _run_warm(self, job, source: Scenario, generation: int):
+        try:
+            result = job.result()
+        except (JobCancelled, JobFailed):
+            return  # superseded, or the multipliers did not fit: the exact analysis decides
+        if not math.isfinite(result.gamma):  # no verified bound from there
+            return
+        with self._lock:
+            if not self._current(generation) or self.analysis_state != "running":
+                return
+            if self.provisional is not None and self.provisional.gamma <= result.gamma:
+                return
+            first = self.first_bound_seconds
+            self.param.update(
+                provisional=result,
+                first_bound_seconds=self._elapsed() if math.isnan(first) else first,
+                analysis_message=(
+                    f"valid for these values (started from the multipliers of "
+                    f"{values_text(source)}): {dashboard_message(result.message)}; the exact "
+                    "bound of these values is being computed"
+                ),
+            )
+        LOG.info(
+            "generation %d: warm-start bound %.6g m shown after %.2f s",
+            generation,
+            result.gamma,
+            self._elapsed(),
+        )
+
     def _finish_analysis(self, result, generation: int, *, note: str = ""):
         waited = self._elapsed()
         first = self.first_bound_seconds
+        warm = self.provisional
+        if (
+            isinstance(warm, FormationAnalysis)
+            and warm.scenario == result.scenario
+            and warm.gamma < result.gamma
+        ):
+            note = (
+                f"{note} (the warm start certified {warm.gamma:.6g} m for these values, also valid)"
+            ).strip()
         if not self._publish(
             generation,
             analysis=result,
@@ -340,6 +417,7 @@ class DashboardState(param.Parameterized):
             analysis_message=dashboard_message(f"{result.message} {note}".strip()),
         ):
             return
+        self._last_exact = result
         LOG.info(
             "generation %d: bound %.6g m shown after %.2f s %s",
             generation,
@@ -414,7 +492,7 @@ class DashboardState(param.Parameterized):
                     # The worst-case runs take the analysis this state is computing anyway
                     # (in a child process), not a second one in this server's process.
                     analysis=functools.partial(self._analysis_of, generation, cancel),
-                    worker_niceness=NICENESS,
+                    worker_niceness=STUDY_NICENESS,
                 )
         except Exception as error:  # noqa: BLE001
             self._publish(
@@ -553,6 +631,9 @@ class DashboardState(param.Parameterized):
         with self._lock:
             self._stale.extend(self._held)
             self._held = []
+            warm, self._warm_jobs = self._warm_jobs, []
+        for job in warm:
+            job.cancel()
         self._release_stale()
 
     # Summary ----------------------------------------------------------------------------------
@@ -565,8 +646,10 @@ class DashboardState(param.Parameterized):
         gap = (upper - lower) / upper if both else math.nan
         if analysis is not None:
             shown = _metres(upper)
-        elif provisional is not None:
+        elif isinstance(provisional, NestedBound):
             shown = f"{_metres(provisional.gamma)} (valid, from a larger set; refining ...)"
+        elif provisional is not None:
+            shown = f"{_metres(provisional.gamma)} (valid, from a warm start; refining ...)"
         elif self.analysis_state == "running":
             shown = "computing ..."
         else:
@@ -580,6 +663,11 @@ class DashboardState(param.Parameterized):
         waited = self.waited_seconds
         first = self.first_bound_seconds
         holder = analysis if analysis is not None else provisional
+        check = (
+            study.against(upper)
+            if study is not None and study.runs and math.isfinite(upper)
+            else BoundCheck.of(upper, lower, math.nan)
+        )
         return {
             "valid_for": "-" if holder is None else values_text(holder.scenario),
             "class_lower": proven,
@@ -602,6 +690,8 @@ class DashboardState(param.Parameterized):
             "analysis_state": self.analysis_state,
             "mc_state": self.mc_state,
             "consistent": not (both and lower > upper),
+            "check": check.status,
+            "check_message": check.message,
         }
 
 

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import io
 import math
+import threading
+import weakref
 
-import holoviews as hv
 import panel as pn
+from panel.io.document import hold
+from panel.io.state import set_curdoc
 
 from .. import plots, report
 from ..fields import FIELDS
@@ -16,6 +19,62 @@ pn.extension(notifications=False)
 
 #: Slider steps of the scenario parameters.
 STEPS = {name: field.step for name, field in FIELDS.items()}
+
+
+#: The views draw what changed at most this long [ms] after the first change, all at once.
+#: A new generation resets the display and a stored bound lands about 0.1 s later: one
+#: drawing for both instead of two (measured: 0.5 s less for a b step).
+REDRAW_DELAY_MS = 200
+
+
+class _Redraws:
+    """The views' refreshes asked for (from any thread) within ``REDRAW_DELAY_MS``, run
+    together on the session's event loop: one message to the browser and one recomputation of
+    the document's model graph for all of them (Bokeh walks every model of the page after
+    each change otherwise: measured, half the time of an update). A state change in a
+    background thread only asks."""
+
+    def __init__(self, doc):
+        self._doc = doc
+        self._lock = threading.Lock()
+        self._due: dict = {}  # refresh functions, in the order asked, each once
+
+    def ask(self, refresh):
+        with self._lock:
+            first = not self._due
+            self._due[refresh] = None
+        if first:
+            try:
+                # The only call that is safe from any thread (it wakes the event loop); the
+                # delay is set on the loop's own thread (from another thread, a timeout
+                # callback waited for the loop's next event: seconds, measured).
+                self._doc.add_next_tick_callback(self._delay)
+            except (RuntimeError, ValueError):  # the session has ended: nothing to draw
+                with self._lock:
+                    self._due.clear()
+
+    def _delay(self):
+        self._doc.add_timeout_callback(self._run, REDRAW_DELAY_MS)
+
+    def _run(self):
+        with self._lock:
+            due, self._due = list(self._due), {}
+        with set_curdoc(self._doc), hold(self._doc, freeze=True):
+            for refresh in due:
+                refresh()
+
+
+_REDRAWS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _watcher(refresh):
+    """``refresh`` as a param watcher: batched on the event loop of the session being built,
+    at once outside a server session (a notebook, a test)."""
+    doc = pn.state.curdoc
+    if doc is None or doc.session_context is None:
+        return lambda *_: refresh()
+    redraws = _REDRAWS.setdefault(doc, _Redraws(doc))
+    return lambda *_: redraws.ask(refresh)
 
 
 def _label(name: str) -> str:
@@ -77,7 +136,7 @@ class Summary(pn.viewable.Viewer):
             value=0, max=1, bar_color="primary", sizing_mode="stretch_width"
         )
         state.param.watch(
-            self._refresh,
+            _watcher(self._refresh),
             [
                 "analysis",
                 "study",
@@ -98,11 +157,12 @@ class Summary(pn.viewable.Viewer):
     def _refresh(self, *_):
         state = self.state
         numbers = state.summary()
-        warning = (
-            "\n\n**Lower bound above upper bound: this is a bug, please report it.**"
-            if not numbers["consistent"]
-            else ""
-        )
+        warning = {
+            "contradiction": f"\n\n**Lower bound above upper bound: {numbers['check_message']}.**",
+            "nonlinear excess": f"\n\n*Note: {numbers['check_message']}.*",
+            "unexplained excess": f"\n\n**Lower bound above upper bound: "
+            f"{numbers['check_message']}.**",
+        }.get(numbers["check"], "")
         background = f"\n\n*{state.prefetching}*" if state.prefetching else ""
         self._text.object = (
             f"| result | value |\n|---|---|\n"
@@ -135,28 +195,6 @@ def _upper(state: DashboardState) -> float:
     return math.nan
 
 
-def bound_trend(trend) -> hv.Overlay:
-    """The stored bounds along the parameter moved last, the current value marked."""
-    name, values, bounds, current = trend if trend is not None else ("bound", (), (), math.nan)
-    field = FIELDS[name]
-    finite = [(v, g) for v, g in zip(values, bounds, strict=True) if math.isfinite(g)]
-    curve = hv.Curve(finite, field.label, "guaranteed bound [m]", label="stored bounds")
-    points = hv.Scatter(finite, field.label, "guaranteed bound [m]")
-    here = [(v, g) for v, g in finite if abs(v - current) < 1e-9]
-    marker = hv.Scatter(here, field.label, "guaranteed bound [m]", label="current values")
-    return (
-        curve.opts(color="#c0392b")
-        * points.opts(color="#c0392b", size=5)
-        * marker.opts(color="black", size=10, marker="diamond")
-    ).opts(
-        title=f"bound vs {field.text} (stored results; neighbours fill in while idle)",
-        responsive=True,
-        min_height=260,
-        legend_position="top_left",
-        show_grid=True,
-    )
-
-
 class Plots(pn.viewable.Viewer):
     """Fig. 7 (scatter with bound circles) and Fig. 8 (histories) of the current study, the
     formation's plan and the bound against the link delay."""
@@ -164,31 +202,44 @@ class Plots(pn.viewable.Viewer):
     def __init__(self, state: DashboardState, **params):
         super().__init__(**params)
         self.state = state
-        self._scatter = pn.pane.HoloViews(min_height=420)
-        self._histories = pn.pane.HoloViews(sizing_mode="stretch_width", min_height=420)
+        # Updated in place: each change sends the browser new data, not a new figure.
+        upper = _upper(state)
+        self._live_scatter = plots.LiveFigure(plots.deviation_scatter, state.study, upper)
+        self._live_histories = plots.LiveFigure(plots.deviation_histories, state.study, upper)
+        self._live_delays = plots.LiveFigure(plots.delay_bounds, self._cover())
+        self._scatter = pn.pane.HoloViews(self._live_scatter.figure, min_height=420)
+        self._histories = pn.pane.HoloViews(
+            self._live_histories.figure, sizing_mode="stretch_width", min_height=420
+        )
         self._formation = pn.pane.HoloViews(min_height=200)
-        self._delays = pn.pane.HoloViews(sizing_mode="stretch_width", min_height=300)
-        self._trend = pn.pane.HoloViews(sizing_mode="stretch_width", min_height=280)
+        self._delays = pn.pane.HoloViews(
+            self._live_delays.figure, sizing_mode="stretch_width", min_height=300
+        )
+        self._live_trend = plots.LiveFigure(plots.bound_trend, state.trend)
+        self._trend = pn.pane.HoloViews(
+            self._live_trend.figure, sizing_mode="stretch_width", min_height=280
+        )
         self._plan = None
-        state.param.watch(self._refresh, ["analysis", "provisional", "study"])
-        state.param.watch(self._refresh_delays, ["analysis"])
-        state.param.watch(self._refresh_trend, ["trend"])
-        state.param.watch(self._refresh_formation, ["generation", "error"])
-        self._refresh()
-        self._refresh_delays()
+        state.param.watch(_watcher(self._refresh), ["analysis", "provisional", "study"])
+        state.param.watch(_watcher(self._refresh_delays), ["analysis"])
+        state.param.watch(_watcher(self._refresh_trend), ["trend"])
+        state.param.watch(_watcher(self._refresh_formation), ["generation", "error"])
         self._refresh_formation()
         self._refresh_trend()
 
+    def _cover(self):
+        return getattr(self.state.analysis, "cover", None)
+
     def _refresh(self, *_):
         upper = _upper(self.state)
-        self._scatter.object = plots.deviation_scatter(self.state.study, upper)
-        self._histories.object = plots.deviation_histories(self.state.study, upper)
+        self._live_scatter.show(self.state.study, upper)
+        self._live_histories.show(self.state.study, upper)
 
     def _refresh_delays(self, *_):
-        self._delays.object = plots.delay_bounds(getattr(self.state.analysis, "cover", None))
+        self._live_delays.show(self._cover())
 
     def _refresh_trend(self, *_):
-        self._trend.object = bound_trend(self.state.trend)
+        self._live_trend.show(self.state.trend)
 
     def _refresh_formation(self, *_):
         try:
