@@ -334,9 +334,12 @@ def monte_carlo(
         Step gusts, or worst-case gusts (see the module docstring).
     analysis : FormationAnalysis or callable, optional
         Worst-case mode: the IQC analysis whose worst-case disturbance drives a tenth of the
-        runs (computed with :func:`lfexplorer.analyze` in a thread if not given). A callable
-        ``analysis()`` is called when those runs start and returns the analysis (e.g. waiting
-        for one computed elsewhere), or None to stop the study there (status "cancelled").
+        runs (computed with :func:`lfexplorer.analyze` in a thread if not given). Given, those
+        runs are spread over the chunks (the first ones among them); not given, or given as a
+        callable, they run last: ``analysis()`` is called when they start and returns the
+        analysis (e.g. waiting for one computed elsewhere), or None to stop the study there
+        (status "cancelled"). The runs are the same either way (to rounding: a chunk's
+        matrix products may sum in another order).
     worker_niceness : int
         The worker processes' scheduling niceness is raised to at least this (loky only,
         POSIX; 0 to 19):
@@ -377,8 +380,8 @@ def monte_carlo(
     if iqc_runs == 0:
         phases = [(chunk_bounds(runs, workers, chunk_size), lambda: chunk)]
     else:
-        # The runs driven by the IQC analysis's worst case come last, so that the others start
-        # at once while the analysis (if not given) is computed in a thread meanwhile.
+        # Without the analysis at hand, the runs driven by its worst case come last, so that the
+        # others start at once while it is computed (in a thread, or by ``analysis()``).
         pending = _Pending(analyze, scenario) if analysis is None else None
 
         def iqc_chunk():
@@ -393,13 +396,21 @@ def monte_carlo(
                 signal = signal * np.array([1.0, -1.0])
             return functools.partial(chunk, iqc_signal=signal)
 
-        others = chunk_bounds(runs - iqc_runs, workers, chunk_size)
-        others = [(a + iqc_runs, b + iqc_runs) for a, b in others]
-        largest = max((b - a for a, b in others), default=FIRST_CHUNK)
-        phases = [
-            (others, lambda: chunk),
-            (chunk_bounds(iqc_runs, workers, largest, first=largest), iqc_chunk),
-        ]
+        if analysis is not None and not callable(analysis):
+            # Known already: every chunk drives its share of the runs with it (the IQC runs
+            # are the first ones), in one schedule. Two phases would leave a worker idle
+            # while the last chunk of the first runs (a chunk costs about 1.5 s whatever its
+            # size: measured, 1000 runs in 9.8 s on 2 cores in two phases).
+            driven = iqc_chunk()
+            phases = [(chunk_bounds(runs, workers, chunk_size), lambda: driven)]
+        else:
+            others = chunk_bounds(runs - iqc_runs, workers, chunk_size)
+            others = [(a + iqc_runs, b + iqc_runs) for a, b in others]
+            largest = max((b - a for a, b in others), default=FIRST_CHUNK)
+            phases = [
+                (others, lambda: chunk),
+                (chunk_bounds(iqc_runs, workers, largest, first=largest), iqc_chunk),
+            ]
     start = time.perf_counter()
     largest = max(b - a for bounds, _ in phases for a, b in bounds)
 

@@ -158,7 +158,10 @@ def test_worst_case_runs_take_an_analysis_given_as_a_function():
         scenario, runs=20, seed=1, n_jobs=1, disturbance="worst-case", analysis=later
     )
     assert asked == [True]
-    np.testing.assert_allclose(called.deviation, given.deviation, rtol=0, atol=0)
+    # The same runs, in other chunks (given, the analysis drives runs in every chunk).
+    assert len(given.chunk_elapsed) < len(called.chunk_elapsed)
+    np.testing.assert_allclose(called.deviation, given.deviation, rtol=0, atol=1e-13)
+    np.testing.assert_array_equal(called.samples.gust_kind, given.samples.gust_kind)
     # Every member (those driven by the IQC gust too) has its own linearized worst case, a
     # lower bound on the loop the IQC bound is proven for.
     kinds = given.samples.gust_kind

@@ -6,8 +6,10 @@ A change of any scenario parameter (or of the run settings) starts a new *genera
    :class:`~lfexplorer.cache.ResultCache`) is shown at once. Otherwise the smallest stored
    bound of a *containing* set (larger b or tau_max, :mod:`lfexplorer.formation.nested`) is
    shown at once as ``provisional`` — a guarantee for the values shown, labelled with the set
-   it comes from — while the exact analysis runs in a child process
-   (:mod:`lfexplorer.dashboard.jobs`), which is stopped as soon as the values move on.
+   it comes from. Otherwise these values are first analysed from the multipliers of the last
+   exact analysis shown (a warm start, a verified bound of these values, shown as
+   ``provisional`` too). Then the exact analysis runs in a child process
+   (:mod:`lfexplorer.dashboard.jobs`); every job is stopped as soon as the values move on.
 2. The Monte-Carlo study runs in worker processes and shows its runs as chunks arrive; a
    superseded study is cancelled between chunks and never shown.
 3. When both are done, the neighbours of the slider positions (one step either way) are
@@ -487,11 +489,16 @@ class DashboardState(param.Parameterized):
                     n_jobs=self.n_jobs,
                     progress=progress,
                     cancel=cancel,
-                    chunk_size=max(50, min(250, math.ceil(self.runs / 8))),
+                    # A chunk costs about 1.5 s whatever its size (the time loop) plus 5 ms a
+                    # run: 4-5 chunks after the two first ones, none above 400 runs (a
+                    # superseded study stops between chunks: within about 3.5 s).
+                    chunk_size=min(400, max(100, math.ceil(self.runs / 5))),
                     on_partial=partial,
-                    # The worst-case runs take the analysis this state is computing anyway
-                    # (in a child process), not a second one in this server's process.
-                    analysis=functools.partial(self._analysis_of, generation, cancel),
+                    # The worst-case runs take the stored analysis, or the one this state is
+                    # computing anyway (in a child process), never a second one in this
+                    # server's process.
+                    analysis=self.cache.cached_analysis(scenario)
+                    or functools.partial(self._analysis_of, generation, cancel),
                     worker_niceness=STUDY_NICENESS,
                 )
         except Exception as error:  # noqa: BLE001

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import logging
 import math
 import threading
 import weakref
@@ -16,6 +17,8 @@ from ..fields import FIELDS
 from .state import FORMATION_FIELDS, SCENARIO_RANGES, DashboardState
 
 pn.extension(notifications=False)
+
+LOG = logging.getLogger("lfexplorer.dashboard")
 
 #: Slider steps of the scenario parameters.
 STEPS = {name: field.step for name, field in FIELDS.items()}
@@ -61,7 +64,10 @@ class _Redraws:
             due, self._due = list(self._due), {}
         with set_curdoc(self._doc), hold(self._doc, freeze=True):
             for refresh in due:
-                refresh()
+                try:
+                    refresh()
+                except Exception:  # noqa: BLE001 (one view failing must not stop the others)
+                    LOG.exception("drawing %s failed", getattr(refresh, "__qualname__", refresh))
 
 
 _REDRAWS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
