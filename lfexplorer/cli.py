@@ -647,7 +647,7 @@ def _print_study(study, upper: float) -> None:
     if math.isfinite(gap(upper, study.lower_bound)):
         print(f"gap           {100 * gap(upper, study.lower_bound):.1f} % of the upper bound")
     check = study.against(upper)
-    if check.status not in ("consistent", "unknown"):
+    if check.exceeded:
         print(f"NOTE          {check.message}")
     print(
         f"MC runtime    {study.elapsed:.1f} s ({study.runs_per_second:.0f} runs/s, "

@@ -116,6 +116,11 @@ class BoundCheck:
     excess: float
     message: str
 
+    @property
+    def exceeded(self) -> bool:
+        """Whether a lower bound is above the upper bound (any cause)."""
+        return self.status not in ("consistent", "unknown")
+
     @classmethod
     def of(cls, upper: float, lower: float, linear: float, run: int = -1) -> BoundCheck:
         """Compare ``upper`` with the nonlinear ``lower`` and the ``linear`` lower bound [m]

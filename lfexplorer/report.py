@@ -241,8 +241,8 @@ def report_markdown(
     for s in studies:
         if scenario is not None and s.scenario != scenario:
             warnings.append(f"The {s.disturbance} Monte-Carlo study belongs to another scenario.")
-        check = s.against(upper) if s.runs else None
-        if check is not None and check.status not in ("consistent", "unknown"):
+        check = s.against(upper)
+        if check.exceeded:
             warnings.append(f"The {s.disturbance} study: {check.message}.")
     best = max((s.lower_bound for s in studies if s.runs), default=math.nan)
     seeds = ", ".join(str(s.seed) for s in studies) or "-"

@@ -649,8 +649,7 @@ class DashboardState(param.Parameterized):
         analysis, study, provisional = self.analysis, self.study, self.provisional
         upper = analysis.gamma if analysis is not None else math.nan
         lower = study.lower_bound if study is not None and study.runs else math.nan
-        both = math.isfinite(upper) and math.isfinite(lower)
-        gap = (upper - lower) / upper if both else math.nan
+        gap = (upper - lower) / upper if math.isfinite(upper) and math.isfinite(lower) else math.nan
         if analysis is not None:
             shown = _metres(upper)
         elif isinstance(provisional, NestedBound):
@@ -670,11 +669,7 @@ class DashboardState(param.Parameterized):
         waited = self.waited_seconds
         first = self.first_bound_seconds
         holder = analysis if analysis is not None else provisional
-        check = (
-            study.against(upper)
-            if study is not None and study.runs and math.isfinite(upper)
-            else BoundCheck.of(upper, lower, math.nan)
-        )
+        check = study.against(upper) if study is not None else BoundCheck.of(upper, lower, math.nan)
         return {
             "valid_for": "-" if holder is None else values_text(holder.scenario),
             "class_lower": proven,
@@ -696,7 +691,7 @@ class DashboardState(param.Parameterized):
             "status": analysis.status.value if analysis is not None else "",
             "analysis_state": self.analysis_state,
             "mc_state": self.mc_state,
-            "consistent": not (both and lower > upper),
+            "consistent": not check.exceeded,
             "check": check.status,
             "check_message": check.message,
         }

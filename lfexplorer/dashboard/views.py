@@ -163,12 +163,11 @@ class Summary(pn.viewable.Viewer):
     def _refresh(self, *_):
         state = self.state
         numbers = state.summary()
-        warning = {
-            "contradiction": f"\n\n**Lower bound above upper bound: {numbers['check_message']}.**",
-            "nonlinear excess": f"\n\n*Note: {numbers['check_message']}.*",
-            "unexplained excess": f"\n\n**Lower bound above upper bound: "
-            f"{numbers['check_message']}.**",
-        }.get(numbers["check"], "")
+        warning = ""
+        if numbers["check"] == "nonlinear excess":  # a limit of the model, not a bug
+            warning = f"\n\n*Note: {numbers['check_message']}.*"
+        elif not numbers["consistent"]:
+            warning = f"\n\n**Lower bound above upper bound: {numbers['check_message']}.**"
         background = f"\n\n*{state.prefetching}*" if state.prefetching else ""
         self._text.object = (
             f"| result | value |\n|---|---|\n"
