@@ -1,7 +1,8 @@
 """The dashboard's response times in a real browser (headless Chromium), as a user sees them.
 
 Starts ``panel serve app.py --warm`` with an empty cache (or ``--cache DIR``), opens the page
-and measures, on the summary the page shows:
+and measures what the page shows (the summary's text, and the runs the plots draw, read from
+the legend of Fig. 8):
 
 * page opened -> first bound, -> first 200 runs, -> all runs;
 * one step of b (0.20 -> 0.21) and of tau_max (0.50 -> 0.55 s) once the idle server has
@@ -26,7 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from _browser import RUNS, bound_for, launch, start_server, watch_until  # noqa: E402
+from _browser import RUNS, bound_for, drawn_runs, launch, start_server, watch_until  # noqa: E402
 from playwright.sync_api import sync_playwright  # noqa: E402
 
 from lfexplorer.cache import ResultCache  # noqa: E402
@@ -35,16 +36,25 @@ from lfexplorer.scenario import paper_scenario  # noqa: E402
 HANDLES = {"bound": 0, "max_delay": 1, "k_v": 3}
 
 
-def _runs_at_least(count: int):
+def _runs_at_least(count: int, page=None):
+    """Whether the summary counts ``count`` runs and (given the page) the plots draw them."""
+
     def done(text):
         found = RUNS.search(text)
-        return found is not None and int(found.group(1)) >= count
+        counted = found is not None and int(found.group(1)) >= count
+        return counted and (page is None or drawn_runs(page) >= count)
 
     return done
 
 
-def _all_runs(text: str) -> bool:
-    return re.search(r"runs\s*(\d+) of \1\b", text) is not None
+def _all_drawn(page):
+    """Whether the summary counts all the study's runs and the plots draw them all."""
+
+    def done(text):
+        found = re.search(r"runs\s*(\d+) of \1\b", text)
+        return found is not None and drawn_runs(page) >= int(found.group(1))
+
+    return done
 
 
 def _step(page, cache, name: str, value: float, needle: str, *, wait_stored: bool):
@@ -60,9 +70,11 @@ def _step(page, cache, name: str, value: float, needle: str, *, wait_stored: boo
     answered = time.perf_counter() - moved
     first = None
     try:
-        watch_until(page, lambda t: needle in t and _runs_at_least(200)(t), 600, "200 runs")
+        drawn = _runs_at_least(200, page)
+        watch_until(page, lambda t: needle in t and drawn(t), 600, "200 runs drawn")
         first = time.perf_counter() - moved
-        watch_until(page, lambda t: needle in t and _all_runs(t), 600, "all runs")
+        every = _all_drawn(page)
+        watch_until(page, lambda t: needle in t and every(t), 600, "all runs drawn")
     finally:
         total = time.perf_counter() - moved
     handle.press("ArrowLeft")  # back to the paper's values (stored: answered at once)
@@ -88,9 +100,9 @@ def main():
             page.goto(url, timeout=120_000)
             first = watch_until(page, lambda t: bound_for(t, "b = 0.2,"), 600, "first bound")
             print(f"first page: bound {first:.4f} m after {time.perf_counter() - opened:.1f} s")
-            watch_until(page, _runs_at_least(200), 600, "200 runs")
+            watch_until(page, _runs_at_least(200, page), 600, "200 runs drawn")
             print(f"first page: 200 runs after {time.perf_counter() - opened:.1f} s")
-            watch_until(page, _all_runs, 600, "all runs")
+            watch_until(page, _all_drawn(page), 600, "all runs drawn")
             print(f"first page: all runs after {time.perf_counter() - opened:.1f} s")
             rows = []
             for name, value, needle, stored in (

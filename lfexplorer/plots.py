@@ -50,7 +50,17 @@ TIME, NORM = "t [s]", "||δE(t)|| [m]"
 #: stretched by a stretching row (the dashboard's) nor squeezed. (Giving ``width``/``height``
 #: does not work: with an aspect HoloViews sets them as the frame's size *and* the outer size,
 #: and Bokeh then shrinks the frame to make room for the axes and the legend: no equal aspect.)
-FRAME_SIZED = {"plot.sizing_mode": None, "plot.width_policy": "min", "plot.height_policy": "min"}
+#: Bokeh's 2D canvas, not HoloViews' default WebGL: the figures hold at most a few thousand
+#: points, and a browser without a GPU (a VM, a remote desktop, headless Chromium) emulates
+#: WebGL in software and copies each WebGL layer onto the canvas on every repaint (measured in
+#: headless Chromium: 3 s of drawImage in the 8 s after one b step, 0.8 s per redraw).
+CANVAS = {"plot.output_backend": "canvas"}
+FRAME_SIZED = {
+    **CANVAS,
+    "plot.sizing_mode": None,
+    "plot.width_policy": "min",
+    "plot.height_policy": "min",
+}
 
 
 def _legend(texts: dict):
@@ -215,6 +225,7 @@ def deviation_histories(
         limits["xlim"] = (0.0, 1.05 * horizon)  # room for the marker at T
     return _framed(layers, **limits).opts(
         hooks=[_legend(texts)],
+        backend_opts=CANVAS,
         title="||δE(t)|| of every run; the bound holds at t = T",
         height=height,
         responsive=True,
@@ -335,6 +346,7 @@ def delay_bounds(cover=None, *, height: int = 300):
         limits = {"xlim": (0.0, 1.0), "ylim": (0.0, 1.0)}
     return _framed(layers, **limits).opts(
         hooks=[_legend(texts)],
+        backend_opts=CANVAS,
         title=title,
         height=height,
         responsive=True,
@@ -375,6 +387,7 @@ def bound_trend(trend=None, *, height: int = 260):
     }
     return _framed(layers).opts(
         hooks=[_legend(texts)],
+        backend_opts=CANVAS,
         title=f"bound vs {field.text} (stored results; neighbours fill in while idle)",
         responsive=True,
         min_height=height,

@@ -141,3 +141,30 @@ def finished(text: str) -> bool:
     """Both the bound and the study of the values shown are finished."""
     iqc, mc = IQC_STATE.search(text), MC_STATE.search(text)
     return bool(iqc and mc and iqc.group(1) == "finished" and mc.group(1) == "finished")
+
+
+#: The legend entry of Fig. 8's band: how many runs the plots draw.
+DRAWN = re.compile(r"range of all (\d+) runs")
+
+
+def legend_texts(page) -> list[str]:
+    """The texts of the visible legend entries of every figure on the page (read from the
+    Bokeh documents: the legends are drawn on canvases). The call waits while the browser is
+    busy applying and painting an update."""
+    return page.evaluate(
+        """() => {
+            const texts = [];
+            for (const doc of Bokeh.documents)
+                for (const model of doc.all_models)
+                    if (model.type === "LegendItem" && model.visible && model.label
+                        && model.label.value !== undefined)
+                        texts.push(model.label.value);
+            return texts;
+        }"""
+    )
+
+
+def drawn_runs(page) -> int:
+    """How many runs the plots draw (0 before a study has any)."""
+    counts = [int(found.group(1)) for text in legend_texts(page) if (found := DRAWN.search(text))]
+    return max(counts, default=0)

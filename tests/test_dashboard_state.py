@@ -14,6 +14,7 @@ import pytest
 import lfexplorer as lf
 import lfexplorer.montecarlo as montecarlo_module
 from lfexplorer.cache import ResultCache
+from lfexplorer.dashboard import state as state_module
 from lfexplorer.dashboard.jobs import shared_board
 from lfexplorer.dashboard.state import DashboardState, dashboard_message
 from lfexplorer.scenario import paper_scenario
@@ -108,6 +109,24 @@ def test_superseded_monte_carlo_is_cancelled(state, monkeypatch):
     assert finished[0].runs < 2000
     assert not finished[-1].partial and s.study is finished[-1]
     assert s.study.seed == 1
+
+
+def test_the_first_cloud_shown_holds_the_first_chunks_of_both_workers(state):
+    # Each published study redraws every plot: the two first chunks (100 runs each) that come
+    # in together are shown once, as 200 runs, not as 100 and then 200.
+    s = state(runs=600, autostart=False)
+    shown = []
+    s.param.watch(
+        lambda event: shown.append((time.perf_counter(), event.new)) if event.new else None,
+        ["study"],
+    )
+    began = time.perf_counter()
+    s.start()
+    assert s.wait(240)
+    first_time, first = next((when, study) for when, study in shown if study.partial)
+    quick = first_time - began < state_module.PARTIAL_STUDY_SECONDS
+    assert first.runs >= state_module.FIRST_CLOUD or not quick
+    assert shown[-1][1].runs == 600 and not shown[-1][1].partial
 
 
 def test_a_value_sent_back_rounded_starts_nothing(state):

@@ -274,3 +274,16 @@ def test_the_trend_follows_the_field_moved_in_place(bokeh_log):
     (current,) = legend_items(figure)["current values"]
     assert list(current.data_source.data["value"]) == [0.5]
     render(plots.bound_trend(None), bokeh_log)  # an empty frame is valid too
+
+
+def test_every_figure_draws_on_the_2d_canvas(bokeh_log):
+    # HoloViews' default is WebGL, which a browser without a GPU emulates in software.
+    figures = {
+        "scatter": plots.deviation_scatter(fake_study(), 0.5),
+        "histories": plots.deviation_histories(fake_study(), 0.5, horizon=20.0),
+        "plan": plots.formation_plan(lf.paper_scenario()),
+        "delays": plots.delay_bounds(),
+        "trend": plots.bound_trend(),
+    }
+    backends = {name: render(figure, bokeh_log).output_backend for name, figure in figures.items()}
+    assert backends == dict.fromkeys(figures, "canvas")

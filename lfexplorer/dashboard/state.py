@@ -54,6 +54,10 @@ LOG = logging.getLogger("lfexplorer.dashboard")
 
 #: The shortest time between two partial studies shown while a study runs [s].
 PARTIAL_STUDY_SECONDS = 4.0
+#: Runs of the first partial study shown (each worker's first chunk, on two workers): the
+#: chunks that come in together are drawn once, not a cloud of 100 then one of 200 runs
+#: (each published study redraws every plot in each browser).
+FIRST_CLOUD = 200
 
 
 def _defaults() -> Scenario:
@@ -456,6 +460,7 @@ class DashboardState(param.Parameterized):
                 mc_message=f"running: {done} of {total} runs",
             )
 
+        began = time.perf_counter()
         shown = [-math.inf]  # when a partial study was last published
 
         def partial(result):
@@ -463,12 +468,19 @@ class DashboardState(param.Parameterized):
                 f"running: {result.runs} of {self.runs} runs, largest deviation so far "
                 f"{result.lower_bound:.4g} m"
             )
-            # Every published study redraws the plots in each browser: at most one partial
-            # study per PARTIAL_STUDY_SECONDS (the message says how far it is meanwhile).
-            if time.perf_counter() - shown[0] < PARTIAL_STUDY_SECONDS:
+            # Every published study redraws the plots in each browser: the first once it has
+            # FIRST_CLOUD runs (or after PARTIAL_STUDY_SECONDS), then at most one per
+            # PARTIAL_STUDY_SECONDS (the message says how far it is meanwhile).
+            now = time.perf_counter()
+            if math.isinf(shown[0]):
+                due = result.runs >= min(FIRST_CLOUD, self.runs)
+                due = due or now - began >= PARTIAL_STUDY_SECONDS
+            else:
+                due = now - shown[0] >= PARTIAL_STUDY_SECONDS
+            if not due:
                 self._publish(generation, mc_message=message)
             elif self._publish(generation, study=result, mc_message=message):
-                shown[0] = time.perf_counter()
+                shown[0] = now
 
         if self.cache.study_in_progress(scenario, runs=self.runs, seed=self.seed):
             self._publish(
@@ -517,7 +529,14 @@ class DashboardState(param.Parameterized):
             state = "failed"
             message = f"the worst-case runs need the IQC analysis, which failed; {message}"
         # Superseded: never shown (and not stored, since it was cancelled).
-        LOG.info("generation %d: study %s after %.2f s", generation, state, self._elapsed())
+        LOG.info(
+            "generation %d: study %s after %.2f s (chunks of %s runs took %s s in the workers)",
+            generation,
+            state,
+            self._elapsed(),
+            result.chunk_size,
+            " ".join(f"{seconds:.2f}" for seconds in result.chunk_elapsed),
+        )
         if not self._publish(
             generation,
             study=result,

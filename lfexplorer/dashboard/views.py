@@ -6,6 +6,7 @@ import io
 import logging
 import math
 import threading
+import time
 import weakref
 
 import panel as pn
@@ -25,9 +26,9 @@ STEPS = {name: field.step for name, field in FIELDS.items()}
 
 
 #: The views draw what changed at most this long [ms] after the first change, all at once.
-#: A new generation resets the display and a stored bound lands about 0.1 s later: one
-#: drawing for both instead of two (measured: 0.5 s less for a b step).
-REDRAW_DELAY_MS = 200
+#: A new generation resets the display and a stored bound lands within about 20 ms (measured
+#: on the paper's scenario): one drawing for both instead of two.
+REDRAW_DELAY_MS = 100
 
 
 class _Redraws:
@@ -62,12 +63,24 @@ class _Redraws:
     def _run(self):
         with self._lock:
             due, self._due = list(self._due), {}
+        began = time.perf_counter()
+        spent = []
         with set_curdoc(self._doc), hold(self._doc, freeze=True):
             for refresh in due:
+                start = time.perf_counter()
                 try:
                     refresh()
                 except Exception:  # noqa: BLE001 (one view failing must not stop the others)
                     LOG.exception("drawing %s failed", getattr(refresh, "__qualname__", refresh))
+                spent.append((getattr(refresh, "__qualname__", "?"), time.perf_counter() - start))
+            drawn = time.perf_counter()
+        if LOG.isEnabledFor(logging.DEBUG):
+            LOG.debug(
+                "redrawn in %.3f s, sent in %.3f s: %s",
+                drawn - began,
+                time.perf_counter() - drawn,
+                ", ".join(f"{name} {seconds:.3f} s" for name, seconds in spent),
+            )
 
 
 _REDRAWS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
