@@ -5,15 +5,19 @@ computed (or read from the cache) before the first page opens.
 """
 
 import logging
+import os
 
 from lfexplorer.dashboard import serve_page, warm_up
 
-# What each session does and when (values changed, bound and study shown) in the server's log.
-if not logging.getLogger("lfexplorer").handlers:
+# What each session does and when (values changed, bound and study shown) in the server's log;
+# LFEXPLORER_LOG_LEVEL=DEBUG adds each redraw's time.
+log = logging.getLogger("lfexplorer")
+if not log.handlers:
     handler = logging.StreamHandler()
     handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(message)s"))
-    logging.getLogger("lfexplorer").addHandler(handler)
-    logging.getLogger("lfexplorer").setLevel(logging.INFO)
+    log.addHandler(handler)
+    log.setLevel(os.environ.get("LFEXPLORER_LOG_LEVEL", "INFO").upper())
+    log.propagate = False  # the server's root handler would print every line a second time
 
 warm_up()
 serve_page().servable(title="lfexplorer")

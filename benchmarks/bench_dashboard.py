@@ -8,10 +8,12 @@ the legend of Fig. 8):
 * one step of b (0.20 -> 0.21) and of tau_max (0.50 -> 0.55 s) once the idle server has
   stored those neighbours: seconds until a bound valid for the new values is shown
   (target 2 s), then until its study has its first 200 runs (target 2 s) and all (8 s);
-* one step of the speed gain K_v (0.50 -> 0.55): seconds until a bound valid for the new
-  values (a warm start, then the exact one; target 10 s).
+* one step of the speed gain K_v (0.50 -> 0.55), of the separation d_ref (2 -> 2.1 m) and of
+  the horizon T (20 -> 21 s): seconds until a bound valid for the new values (a warm start,
+  then the exact one; target 10 s), then to 200 runs drawn and to all (targets 2 and 8 s,
+  counted from the step; the runs are looked for once the bound is shown).
 
-Run: ``python benchmarks/bench_dashboard.py`` (about 3-5 minutes on 2 cores).
+Run: ``python benchmarks/bench_dashboard.py`` (about 4-6 minutes on 2 cores).
 """
 
 from __future__ import annotations
@@ -27,13 +29,22 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from _browser import RUNS, bound_for, drawn_runs, launch, start_server, watch_until  # noqa: E402
+from _browser import (  # noqa: E402
+    HOLDS,
+    RUNS,
+    bound_for,
+    drawn_runs,
+    launch,
+    start_server,
+    watch_until,
+)
 from playwright.sync_api import sync_playwright  # noqa: E402
 
 from lfexplorer.cache import ResultCache  # noqa: E402
+from lfexplorer.dashboard.state import values_text  # noqa: E402
 from lfexplorer.scenario import paper_scenario  # noqa: E402
 
-HANDLES = {"bound": 0, "max_delay": 1, "k_v": 3}
+HANDLES = {"bound": 0, "max_delay": 1, "horizon": 2, "k_v": 3, "separation": 5}
 
 
 def _runs_at_least(count: int, page=None):
@@ -78,7 +89,8 @@ def _step(page, cache, name: str, value: float, needle: str, *, wait_stored: boo
     finally:
         total = time.perf_counter() - moved
     handle.press("ArrowLeft")  # back to the paper's values (stored: answered at once)
-    watch_until(page, lambda t: bound_for(t, "b = 0.2,") and "K_v = 0.5 " in t, 600, "back")
+    paper = values_text(paper_scenario())
+    watch_until(page, lambda t: (found := HOLDS.search(t)) and found.group(1) == paper, 600, "back")
     return bound, answered, first, total
 
 
@@ -109,6 +121,8 @@ def main():
                 ("bound", 0.21, "b = 0.21,", True),
                 ("max_delay", 0.55, "tau_max = 0.55 s", True),
                 ("k_v", 0.55, "K_v = 0.55 1/s", False),
+                ("separation", 2.1, "d_ref = 2.1 m", False),
+                ("horizon", 21.0, "T = 21 s", False),
             ):
                 bound, answered, runs200, total = _step(
                     page, cache, name, value, needle, wait_stored=stored
@@ -120,7 +134,7 @@ def main():
         process.wait(timeout=30)
     print()
     print(f"{'step':<18}{'bound [m]':>10}{'bound after':>13}{'200 runs':>10}{'all runs':>10}")
-    targets = {"bound": 2.0, "max_delay": 2.0, "k_v": 10.0}
+    targets = {"bound": 2.0, "max_delay": 2.0, "k_v": 10.0, "separation": 10.0, "horizon": 10.0}
     for name, value, bound, answered, runs200, total in rows:
         ratio = answered / targets[name]
         print(

@@ -404,8 +404,8 @@ def monte_carlo(
         if analysis is not None and not callable(analysis):
             # Known already: every chunk drives its share of the runs with it (the IQC runs
             # are the first ones), in one schedule. Two phases would leave a worker idle
-            # while the last chunk of the first runs (a chunk costs about 1.5 s whatever its
-            # size: measured, 1000 runs in 9.8 s on 2 cores in two phases).
+            # while the last chunk of the first runs (a chunk costs about 0.6 s whatever its
+            # size: measured in the dashboard, 1000 runs in 9.8 s on 2 cores in two phases).
             driven = iqc_chunk()
             phases = [(chunk_bounds(runs, workers, chunk_size), lambda: driven)]
         else:

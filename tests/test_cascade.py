@@ -113,6 +113,7 @@ def test_start_multipliers_are_validated_and_exclusive(paper_analysis):
         lf.worst_case_gain(system, 20.0, start_multipliers={"block[0].X": np.eye(2)})
 
 
+@pytest.mark.xdist_group("cover-analysis")  # one worker computes paper_cover_analysis
 def test_a_cold_start_from_the_certificate_keeps_its_bound(paper_cover_analysis):
     """Started (cold, no optimizer budget) from the paper analysis' certificate, the bound is
     that certificate's to the search tolerance: the start is used, and rescaled only if that

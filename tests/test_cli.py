@@ -23,6 +23,7 @@ import pytest
 import lfexplorer as lf
 from lfexplorer import cli
 from lfexplorer.__main__ import main
+from lfexplorer.engine.certificate import load_certificate
 
 
 def run(capsys, *argv):
@@ -235,6 +236,7 @@ def test_every_plain_scenario_field_is_an_option_with_its_unit(capsys):
     assert "exit codes: 0 ok" in help_text
 
 
+@pytest.mark.xdist_group("cover-analysis")  # one worker computes paper_cover_analysis
 def test_certificates_from_analyze(capsys, tmp_path, monkeypatch, paper_cover_analysis):
     target = tmp_path / "cover.json"
     monkeypatch.setattr(cli, "analyze", lambda scenario, *, starts: paper_cover_analysis)
@@ -242,8 +244,13 @@ def test_certificates_from_analyze(capsys, tmp_path, monkeypatch, paper_cover_an
     assert code == cli.EXIT_OK, err
     assert f"certificate   written to {target}" in out
     assert "optimality    no multiplier of this IQC class certifies less than" in out
-    code, out, _ = run(capsys, "verify", str(target))
-    assert code == cli.EXIT_OK and "verdict       holds" in out
+    # What was written is the analysis's certificate, complete (structure and hashes are
+    # checked on loading). The ODE re-check of this 72-state Riccati equation takes minutes
+    # (measured: 196 s on 2 cores); `verify` itself is tested on a small loop in
+    # test_certificate.py, and on the paper bound by benchmarks/bench_optimality.py --verify.
+    record = json.loads(target.read_text())
+    assert record["gamma"] == paper_cover_analysis.gamma
+    assert load_certificate(target).claims
     code, _, err = run(capsys, "analyze", "--certificate", str(tmp_path / "no" / "x.json"))
     assert code == cli.EXIT_FAILED and "does not exist" in err
 

@@ -21,6 +21,10 @@ import lfexplorer as lf
 from lfexplorer.examples import actuator_delay_loop, random_uncertain_system
 from lfexplorer.gramian import terminal_gain
 
+# One worker for the whole module: its module-scoped analyses (minutes) are computed once,
+# not on both test workers.
+pytestmark = pytest.mark.xdist_group("soundness")
+
 TOLERANCE = 1e-3  # the default relative tolerance of worst_case_gain's gamma search
 SLACK = 1e-9  # relative slack of the soundness comparison (round-off only)
 PADE_ORDER = 10
@@ -141,10 +145,12 @@ def first_order(d0: float, dinf: float, a: float):
 def hinf_norm(A, B, C, D) -> float:
     """H-inf norm of a stable SISO system: python-control's Hamiltonian bisection, never below
     the peak over a dense frequency grid."""
-    sys = control.ss(A, B, C, D)
     omega = np.logspace(-4, 4, 4000)
-    grid = float(np.max(np.abs(sys(1j * omega))))
-    return max(float(control.norm(sys, "inf", tol=1e-10)), grid)
+    # C (j w I - A)^-1 B + D at every grid frequency in one batched solve
+    resolvent = 1j * omega[:, None, None] * np.eye(A.shape[0]) - A
+    inputs = np.broadcast_to(B, (omega.size, *B.shape))
+    grid = float(np.max(np.abs(C @ np.linalg.solve(resolvent, inputs) + D)))
+    return max(float(control.norm(control.ss(A, B, C, D), "inf", tol=1e-10)), grid)
 
 
 def random_dynamic(rng, bound: float):
@@ -279,13 +285,19 @@ def soundness_runs():
     return runs
 
 
-def _small_variants(system):
+def _small_variants(system, *, tiny_delays: bool = True):
+    """The variants of ``system`` with tiny or zero uncertainty. A delay margin of 1e-3 s makes
+    the analysis stiff (about 30 s each, measured; 1e-2 s is too large to equal the nominal
+    gain within the tolerance): ``tiny_delays=False`` leaves those variants out."""
     has_dyn = any(isinstance(b, lf.DynamicUncertainty) for b in system.blocks)
     has_delay = any(isinstance(b, lf.DelayUncertainty) for b in system.blocks)
-    variants = {"both small": dict(bound=1e-4, max_delay=1e-3)}
+    variants = {}
+    if tiny_delays or not has_delay:
+        variants["both small"] = dict(bound=1e-4, max_delay=1e-3)
     if has_dyn and has_delay:
         variants["bound small, no delay"] = dict(bound=1e-4, max_delay=0.0)
-        variants["delay small, no bound"] = dict(bound=0.0, max_delay=1e-3)
+        if tiny_delays:
+            variants["delay small, no bound"] = dict(bound=0.0, max_delay=1e-3)
     variants["zero"] = dict(bound=0.0, max_delay=0.0)
     return variants
 
@@ -294,12 +306,14 @@ SMALL_SYSTEMS = dict(LOOPS) | {
     f"random n={n} seed={seed}": ((lambda n=n, seed=seed: random_uncertain_system(n, seed)), 5.0)
     for n, seed in [(4, 11), (6, 12), (8, 13)]
 }
+#: The systems whose tiny-delay variants are analysed too (one loop, one random system).
+TINY_DELAYS = ("actuator_delay", "random n=4 seed=11")
 
 
 def _small_cases():
     cases = []
     for name, (factory, _) in SMALL_SYSTEMS.items():
-        for variant in _small_variants(factory()):
+        for variant in _small_variants(factory(), tiny_delays=name in TINY_DELAYS):
             cases.append(pytest.param(name, variant, id=f"{name}/{variant}"))
     return cases
 
@@ -313,7 +327,7 @@ def small_runs():
     runs = {}
     for name, (factory, horizon) in SMALL_SYSTEMS.items():
         base = factory()
-        for variant, sizes in _small_variants(base).items():
+        for variant, sizes in _small_variants(base, tiny_delays=name in TINY_DELAYS).items():
             system = scaled(base, **sizes)
             runs[name, variant] = (
                 system,
@@ -484,8 +498,8 @@ def test_zero_delta_member_is_nominal(soundness_runs, name):
 def test_small_uncertainty_equals_nominal(small_runs, name, variant):
     """bound 1e-4 and/or max_delay 1e-3 (both, and each alone with the other block set to 0), and
     exactly zero uncertainty (blocks dropped): on the three loops and three random systems
-    (4, 6, 8 states) the analysis is BOUNDED and equals nominal_gain within twice the search
-    tolerance (relative 2e-3)."""
+    (4, 6, 8 states; the stiff tiny delays on TINY_DELAYS only) the analysis is BOUNDED and
+    equals nominal_gain within twice the search tolerance (relative 2e-3)."""
     system, horizon, result = small_runs[name, variant]
     nominal = lf.nominal_gain(system, horizon)
     assert result.nominal_gamma == pytest.approx(nominal, rel=1e-12)
@@ -586,7 +600,7 @@ def test_bound_at_least_nominal_everywhere(
         for value, result in monotone_runs[parameter]:
             results.append((*make(value), result))
     results.append((nominal_disturbance_run[0], 10.0, nominal_disturbance_run[1]))
-    assert len(results) == 3 + 22 + 16 + 1
+    assert len(results) == 3 + len(SMALL_CASES) + 16 + 1
     for system, horizon, result in results:
         assert result.gamma >= result.nominal_gamma, result.message  # inf when not bounded
         assert result.nominal_gamma == pytest.approx(lf.nominal_gain(system, horizon), rel=1e-12)

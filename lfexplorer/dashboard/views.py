@@ -86,12 +86,26 @@ class _Redraws:
 _REDRAWS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
+#: Held while a notebook renders a dashboard: outside a server session the state's threads
+#: redraw at once, and a redraw that replaced a model being rendered failed the cell ("A Bokeh
+#: Model must be part of a Document", seen once in CI).
+_RENDERING = threading.RLock()
+
+
+def _at_once(refresh):
+    def run(*_):
+        with _RENDERING:
+            refresh()
+
+    return run
+
+
 def _watcher(refresh):
     """``refresh`` as a param watcher: batched on the event loop of the session being built,
-    at once outside a server session (a notebook, a test)."""
+    at once outside a server session (a notebook, a test), never while one renders."""
     doc = pn.state.curdoc
     if doc is None or doc.session_context is None:
-        return lambda *_: refresh()
+        return _at_once(refresh)
     redraws = _REDRAWS.setdefault(doc, _Redraws(doc))
     return lambda *_: redraws.ask(refresh)
 
@@ -323,6 +337,10 @@ class Dashboard(pn.viewable.Viewer):
 
     def main(self) -> pn.Column:
         return pn.Column(self.summary, self.plots, sizing_mode="stretch_width")
+
+    def _repr_mimebundle_(self, include=None, exclude=None):
+        with _RENDERING:  # the state's threads wait (see _RENDERING)
+            return super()._repr_mimebundle_(include, exclude)
 
     def __panel__(self):
         return pn.Row(
