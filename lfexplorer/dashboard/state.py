@@ -530,13 +530,15 @@ class DashboardState(param.Parameterized):
             state = "failed"
             message = f"the worst-case runs need the IQC analysis, which failed; {message}"
         # Superseded: never shown (and not stored, since it was cancelled).
+        chunks = " ".join(f"{seconds:.2f}" for seconds in result.chunk_elapsed)
         LOG.info(
-            "generation %d: study %s after %.2f s (chunks of %s runs took %s s in the workers)",
+            "generation %d: study %s after %.2f s (%s)",
             generation,
             state,
             self._elapsed(),
-            result.chunk_size,
-            " ".join(f"{seconds:.2f}" for seconds in result.chunk_elapsed),
+            f"chunks of {result.chunk_size} runs took {chunks} s in the workers"
+            if chunks
+            else "no chunk ran",
         )
         if not self._publish(
             generation,
