@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import re
 import sys
 import tempfile
 import time
@@ -47,23 +46,16 @@ from lfexplorer.scenario import paper_scenario  # noqa: E402
 HANDLES = {"bound": 0, "max_delay": 1, "horizon": 2, "k_v": 3, "separation": 5}
 
 
-def _runs_at_least(count: int, page=None):
-    """Whether the summary counts ``count`` runs and (given the page) the plots draw them."""
+def _drawn(page, count: int | None = None):
+    """Whether the summary counts ``count`` runs (None: all the study's) and the plots draw
+    them."""
 
     def done(text):
         found = RUNS.search(text)
-        counted = found is not None and int(found.group(1)) >= count
-        return counted and (page is None or drawn_runs(page) >= count)
-
-    return done
-
-
-def _all_drawn(page):
-    """Whether the summary counts all the study's runs and the plots draw them all."""
-
-    def done(text):
-        found = re.search(r"runs\s*(\d+) of \1\b", text)
-        return found is not None and drawn_runs(page) >= int(found.group(1))
+        if found is None:
+            return False
+        wanted = int(found.group(2)) if count is None else count
+        return int(found.group(1)) >= wanted and drawn_runs(page) >= wanted
 
     return done
 
@@ -81,10 +73,10 @@ def _step(page, cache, name: str, value: float, needle: str, *, wait_stored: boo
     answered = time.perf_counter() - moved
     first = None
     try:
-        drawn = _runs_at_least(200, page)
+        drawn = _drawn(page, 200)
         watch_until(page, lambda t: needle in t and drawn(t), 600, "200 runs drawn")
         first = time.perf_counter() - moved
-        every = _all_drawn(page)
+        every = _drawn(page)
         watch_until(page, lambda t: needle in t and every(t), 600, "all runs drawn")
     finally:
         total = time.perf_counter() - moved
@@ -112,9 +104,9 @@ def main():
             page.goto(url, timeout=120_000)
             first = watch_until(page, lambda t: bound_for(t, "b = 0.2,"), 600, "first bound")
             print(f"first page: bound {first:.4f} m after {time.perf_counter() - opened:.1f} s")
-            watch_until(page, _runs_at_least(200, page), 600, "200 runs drawn")
+            watch_until(page, _drawn(page, 200), 600, "200 runs drawn")
             print(f"first page: 200 runs after {time.perf_counter() - opened:.1f} s")
-            watch_until(page, _all_drawn(page), 600, "all runs drawn")
+            watch_until(page, _drawn(page), 600, "all runs drawn")
             print(f"first page: all runs after {time.perf_counter() - opened:.1f} s")
             rows = []
             for name, value, needle, stored in (

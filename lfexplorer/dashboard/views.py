@@ -26,8 +26,8 @@ STEPS = {name: field.step for name, field in FIELDS.items()}
 
 
 #: The views draw what changed at most this long [ms] after the first change, all at once.
-#: A new generation resets the display and a stored bound lands within about 20 ms (measured
-#: on the paper's scenario): one drawing for both instead of two.
+#: A new generation resets the display and a stored bound lands 10-40 ms later (measured on
+#: the paper's scenario): one drawing for both instead of two.
 REDRAW_DELAY_MS = 100
 
 
@@ -67,12 +67,12 @@ class _Redraws:
         spent = []
         with set_curdoc(self._doc), hold(self._doc, freeze=True):
             for refresh in due:
-                start = time.perf_counter()
+                name, start = getattr(refresh, "__qualname__", repr(refresh)), time.perf_counter()
                 try:
                     refresh()
                 except Exception:  # noqa: BLE001 (one view failing must not stop the others)
-                    LOG.exception("drawing %s failed", getattr(refresh, "__qualname__", refresh))
-                spent.append((getattr(refresh, "__qualname__", "?"), time.perf_counter() - start))
+                    LOG.exception("drawing %s failed", name)
+                spent.append((name, time.perf_counter() - start))
             drawn = time.perf_counter()
         if LOG.isEnabledFor(logging.DEBUG):
             LOG.debug(
