@@ -16,8 +16,16 @@ if not log.handlers:
     handler = logging.StreamHandler()
     handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(message)s"))
     log.addHandler(handler)
-    log.setLevel(os.environ.get("LFEXPLORER_LOG_LEVEL", "INFO").upper())
+    levels = ("DEBUG", "INFO", "WARNING", "ERROR")
+    wanted = os.environ.get("LFEXPLORER_LOG_LEVEL", "INFO").upper()
+    log.setLevel(wanted if wanted in levels else "INFO")
     log.propagate = False  # the server's root handler would print every line a second time
+    if wanted not in levels:
+        log.warning(
+            "LFEXPLORER_LOG_LEVEL=%r is not one of %s: logging at INFO",
+            os.environ["LFEXPLORER_LOG_LEVEL"],
+            ", ".join(levels),
+        )
 
 warm_up()
 serve_page().servable(title="lfexplorer")
