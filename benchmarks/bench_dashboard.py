@@ -10,8 +10,9 @@ the legend of Fig. 8):
   (target 2 s), then until its study has its first 200 runs (target 2 s) and all (8 s);
 * one step of the speed gain K_v (0.50 -> 0.55), of the separation d_ref (2 -> 2.1 m) and of
   the horizon T (20 -> 21 s): seconds until a bound valid for the new values (a warm start,
-  then the exact one; target 10 s), then to 200 runs drawn and to all (targets 2 and 8 s,
-  counted from the step; the runs are looked for once the bound is shown).
+  then the exact one; target 10 s), and to 200 runs drawn and to all (targets 2 and 8 s).
+
+Every time counts from the step, each from when the page first shows it.
 
 Run: ``python benchmarks/bench_dashboard.py`` (about 4-6 minutes on 2 cores).
 """
@@ -69,21 +70,32 @@ def _step(page, cache, name: str, value: float, needle: str, *, wait_stored: boo
     handle = page.locator(".noUi-handle").nth(HANDLES[name])
     moved = time.perf_counter()
     handle.press("ArrowRight", timeout=120_000)
-    bound = watch_until(page, lambda t: bound_for(t, needle), 600, f"a bound for {needle}")
-    answered = time.perf_counter() - moved
-    first = None
-    try:
-        drawn = _drawn(page, 200)
-        watch_until(page, lambda t: needle in t and drawn(t), 600, "200 runs drawn")
-        first = time.perf_counter() - moved
-        every = _drawn(page)
-        watch_until(page, lambda t: needle in t and every(t), 600, "all runs drawn")
-    finally:
-        total = time.perf_counter() - moved
+    # One polling loop for the three moments, so that runs drawn before the bound is shown
+    # count from when they are drawn. Runs count once the cloud was seen reset (fewer than
+    # 200 runs) or the new values' bound shown, never the previous cloud (a stored study can
+    # replace it faster than the page is polled).
+    seen: dict[str, float] = {}
+    first_200, every = _drawn(page, 200), _drawn(page)
+
+    def done(text):
+        now = time.perf_counter() - moved
+        if "bound" not in seen and (found := bound_for(text, needle)) is not None:
+            seen["bound"], seen["value"] = now, found
+        # The summary names the values of the bound only, so the runs of the new values are
+        # those counted after the count was seen reset (or once their bound is shown).
+        if "reset" not in seen and not first_200(text):
+            seen["reset"] = now
+        if ("reset" in seen or "bound" in seen) and "200" not in seen and first_200(text):
+            seen["200"] = now
+        if "200" in seen and "all" not in seen and every(text):
+            seen["all"] = now
+        return "bound" in seen and "all" in seen
+
+    watch_until(page, done, 600, f"a bound and all runs for {needle}")
     handle.press("ArrowLeft")  # back to the paper's values (stored: answered at once)
     paper = values_text(paper_scenario())
     watch_until(page, lambda t: (found := HOLDS.search(t)) and found.group(1) == paper, 600, "back")
-    return bound, answered, first, total
+    return seen["value"], seen["bound"], seen["200"], seen["all"]
 
 
 def main():

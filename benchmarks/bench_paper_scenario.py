@@ -11,17 +11,13 @@ import argparse
 import math
 import os
 import platform
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 from joblib import Parallel, delayed
 
 import lfexplorer as lf
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_paper_scenario import member  # noqa: E402  (the same sampled members as the test)
+from lfexplorer.uav.reference_members import late_gust_member  # the test's members
 
 
 def main():
@@ -53,7 +49,9 @@ def main():
         f"{1e3 * elapsed / result.riccati_solves:.0f} ms wall per solve (all overheads included)"
     )
     start = time.perf_counter()
-    deviations = np.array(Parallel(n_jobs=2)(delayed(member)(s) for s in range(args.runs)))
+    deviations = np.array(
+        Parallel(n_jobs=2)(delayed(late_gust_member)(scenario, s) for s in range(args.runs))
+    )
     mc = time.perf_counter() - start
     worst = float(deviations.max())
     print(

@@ -16,8 +16,6 @@ bound on the optimum of the whole IQC class.
 from __future__ import annotations
 
 import math
-import os
-import sys
 from dataclasses import dataclass
 
 import highspy
@@ -365,27 +363,12 @@ def _pair_cuts(raw: RawCoordinates) -> list[np.ndarray]:
 
 
 def _quiet_highs():
-    """A ``highspy.Highs`` with its output off (the first one in a process prints a banner on
-    the C stdout, which would corrupt machine-readable output: it is sent to /dev/null)."""
-    global _BANNER_SHOWN
-    if _BANNER_SHOWN:
-        highs = highspy.Highs()
-    else:
-        sys.stdout.flush()
-        saved = os.dup(1)
-        try:
-            with open(os.devnull, "wb") as null:
-                os.dup2(null.fileno(), 1)
-                highs = highspy.Highs()
-        finally:
-            os.dup2(saved, 1)
-            os.close(saved)
-        _BANNER_SHOWN = True
+    """A ``highspy.Highs`` with its output off before it is given anything: HiGHS prints its
+    banner on the C stdout when the first model is passed with ``output_flag`` on, which
+    would corrupt machine-readable output (``lfexplorer ... --json``)."""
+    highs = highspy.Highs()
     highs.setOptionValue("output_flag", False)
     return highs
-
-
-_BANNER_SHOWN = False
 
 
 class _IncrementalLP:

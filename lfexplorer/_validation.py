@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from numbers import Integral, Real
 
 import numpy as np
@@ -69,6 +70,23 @@ def integer_in_range(name: str, value, *, low: int, high: int | None = None) -> 
         upper = "inf" if high is None else str(high)
         raise ValueError(f"{name} must be an integer in [{low}, {upper}]; got {number}")
     return number
+
+
+def worker_count(n_jobs, *, name: str = "n_jobs", cores: int | None = None) -> int:
+    """The number of worker processes ``n_jobs`` asks for, as joblib counts them.
+
+    ``None`` or ``-1``: one per core; ``k >= 1``: ``k``; ``k <= -2``: all cores but
+    ``-k - 1`` (at least one). 0 and non-integers are refused with ``name`` in the message.
+    """
+    cores = (os.cpu_count() or 1) if cores is None else cores
+    if n_jobs is None:
+        return cores
+    if isinstance(n_jobs, bool) or not isinstance(n_jobs, Integral) or n_jobs == 0:
+        raise ValueError(
+            f"{name} must be a positive number of processes or negative (-1: all cores, -2: all "
+            f"but one, ...) or None; got {n_jobs!r}"
+        )
+    return int(n_jobs) if n_jobs > 0 else max(1, cores + 1 + int(n_jobs))
 
 
 def choice(name: str, value, allowed: tuple[str, ...]) -> str:

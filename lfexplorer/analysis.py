@@ -23,7 +23,7 @@ import dataclasses
 import inspect
 import math
 import multiprocessing
-import os
+import sys
 import threading
 import time
 from collections.abc import Mapping
@@ -39,7 +39,7 @@ from threadpoolctl import threadpool_limits
 
 from ._cutting_plane import Cut, RawCoordinates, TrustRegionCuttingPlane, feasibility_point
 from ._parameters import Coordinates
-from ._validation import choice, finite_matrix, integer_in_range, real_in_range
+from ._validation import choice, finite_matrix, integer_in_range, real_in_range, worker_count
 from .engine.piecewise import PiecewiseSystem, check_horizon
 from .engine.piecewise_gain import check_measure as check_piecewise_measure
 from .engine.piecewise_gain import piecewise_nominal_gain, piecewise_worst_case_gain
@@ -186,11 +186,18 @@ def _check_horizon(horizon) -> float:
 
 
 def _check_system(system) -> UncertainSystem:
-    if not isinstance(system, UncertainSystem):
-        raise TypeError(
-            f"system must be an lfexplorer.UncertainSystem; got {type(system).__name__}"
-        )
-    return system
+    """``system``, or a python-control ``StateSpace`` as a system without uncertainty (its
+    inputs d, its outputs e)."""
+    if isinstance(system, UncertainSystem):
+        return system
+    control = sys.modules.get("control")  # a StateSpace means python-control is imported
+    if control is not None and isinstance(system, control.StateSpace):
+        return UncertainSystem.from_statespace(system)
+    raise TypeError(
+        "system must be an lfexplorer.UncertainSystem or a python-control StateSpace (inputs "
+        "d, outputs e; UncertainSystem.from_statespace(G, blocks=...) adds uncertainty); got "
+        f"{type(system).__name__}"
+    )
 
 
 def _check_measure(system: UncertainSystem, measure) -> str:
@@ -486,7 +493,6 @@ def worst_case_gain(
             "initial_multipliers (a warm start) and start_multipliers (a cold start) cannot be "
             "combined; pass one of them"
         )
-    workers = _workers(starts, n_jobs)
     options = dict(
         measure=measure,
         tolerance=tolerance,
@@ -499,6 +505,8 @@ def worst_case_gain(
         balance=balance,
         optimality=real_in_range("optimality", optimality, low=0.0, high=1.0, low_open=True),
     )
+    system, horizon = _checked(system, horizon, **options)[:2]
+    workers = _workers(starts, n_jobs)
     begin = time.perf_counter()
     if workers == 1:
         results = [_one_start(system, horizon, options, k) for k in range(starts)]
@@ -559,7 +567,8 @@ def worst_case_gains(problems, *, n_jobs: int | None = None) -> list[WorstCaseGa
             raise TypeError(f"problems[{index}] has unknown options {sorted(unknown)}")
         if isinstance(system, PiecewiseSystem):
             raise TypeError(f"problems[{index}] must be time invariant (an UncertainSystem)")
-        jobs.append((_check_system(system), _check_horizon(horizon), {**defaults, **options}))
+        options = {**defaults, **options}
+        jobs.append((*_checked(system, horizon, **options)[:2], options))
     workers = _workers(len(jobs), n_jobs)
     begin = time.perf_counter()
     if workers == 1:
@@ -608,16 +617,13 @@ def _renew_pool(workers: int):
     return _POOL["executor"]
 
 
-def _workers(starts: int, n_jobs) -> int:
-    if n_jobs is not None:
-        n_jobs = integer_in_range("n_jobs", n_jobs, low=-1)
-        if n_jobs == 0:
-            raise ValueError("n_jobs must be a positive number of processes, -1 or None; got 0")
-    cpus = os.cpu_count() or 1
-    limit = cpus if n_jobs in (None, -1) else n_jobs
+def _workers(tasks: int, n_jobs) -> int:
+    """Processes for ``tasks`` independent problems: ``n_jobs`` as joblib counts it
+    (:func:`~lfexplorer._validation.worker_count`), at most one per task."""
+    limit = worker_count(n_jobs)
     if multiprocessing.current_process().daemon:
         return 1  # a daemonic worker (e.g. of a multiprocessing pool) cannot have children
-    return max(1, min(starts, limit))
+    return max(1, min(tasks, limit))
 
 
 def _one_start(system, horizon, options, index: int) -> WorstCaseGainResult:
@@ -683,6 +689,19 @@ def _best_start(
     return combined
 
 
+def _checked(system, horizon, measure, tolerance, optimizer, max_evaluations, riccati, **_):
+    """The arguments of :func:`_worst_case_gain` checked (before any process starts):
+    ``(system, horizon, measure, tolerance, max_evaluations)``."""
+    system = _check_system(system)
+    horizon = _check_horizon(horizon)
+    measure = _check_measure(system, measure)
+    tolerance = real_in_range("tolerance", tolerance, low=0.0, high=0.5, low_open=True)
+    choice("optimizer", optimizer, OPTIMIZERS)
+    max_evaluations = integer_in_range("max_evaluations", max_evaluations, low=0)
+    choice("riccati", riccati, ("hamiltonian", "ode"))
+    return system, horizon, measure, tolerance, max_evaluations
+
+
 def _worst_case_gain(
     system,
     horizon,
@@ -700,13 +719,9 @@ def _worst_case_gain(
     optimality=OPTIMALITY,
 ) -> WorstCaseGainResult:
     start = time.perf_counter()
-    system = _check_system(system)
-    horizon = _check_horizon(horizon)
-    measure = _check_measure(system, measure)
-    tolerance = real_in_range("tolerance", tolerance, low=0.0, high=0.5, low_open=True)
-    choice("optimizer", optimizer, OPTIMIZERS)
-    max_evaluations = integer_in_range("max_evaluations", max_evaluations, low=0)
-    choice("riccati", riccati, ("hamiltonian", "ode"))
+    system, horizon, measure, tolerance, max_evaluations = _checked(
+        system, horizon, measure, tolerance, optimizer, max_evaluations, riccati
+    )
 
     reduced = system.without_trivial_blocks()
     extended = ExtendedSystem.build(reduced, measure)

@@ -44,7 +44,7 @@ from ._records import (
     multiplier_summaries,
     scenario_fields,
 )
-from ._validation import integer_in_range
+from ._validation import integer_in_range, worker_count
 from .analysis import MAX_STARTS, OPTIMIZERS, worst_case_gain
 from .fields import FIELDS, FORMATION_CHOICES, out_of_range
 from .montecarlo import DISTURBANCES, monte_carlo
@@ -300,7 +300,9 @@ def _add_monte_carlo_options(parser, *, runs: int, disturbances: tuple[str, ...]
         help="seed of the study, >= 0; it fixes every draw (default 0)",
     )
     group.add_argument(
+        "--n-jobs",
         "--jobs",
+        dest="jobs",
         type=int,
         default=-1,
         help="worker processes, >= 1, or negative: all cores (-1, default), all but one (-2) ...",
@@ -409,10 +411,9 @@ def _study_options(args: argparse.Namespace) -> dict:
     try:
         runs = integer_in_range("--runs", args.runs, low=1)
         seed = integer_in_range("--seed", args.seed, low=0)
+        worker_count(args.jobs, name="--n-jobs")
     except ValueError as error:
         raise BadInput(f"argument {error}") from error
-    if args.jobs == 0:
-        raise BadInput("argument --jobs must be >= 1 or negative (-1: all cores); got 0")
     options = {"runs": runs, "seed": seed, "n_jobs": args.jobs}
     if args.scheduler:
         options.update(backend="dask", scheduler=args.scheduler)
@@ -940,7 +941,13 @@ def _add_sweep(command) -> None:
         "values: 'start:stop:count' (both ends included, e.g. 0.1:0.3:11) or a comma list",
     )
     sweep.add_argument(
-        "--n-jobs", type=int, default=None, help="scenarios at a time (default: one per CPU)"
+        "--n-jobs",
+        "--jobs",
+        dest="n_jobs",
+        type=int,
+        default=None,
+        help="scenarios at a time, >= 1, or negative: all cores (-1), all but one (-2) ... "
+        "(default: one per CPU)",
     )
     sweep.add_argument(
         "--backend", choices=("loky", "dask"), default="loky", help="where the analyses run"
@@ -973,8 +980,10 @@ def run_sweep(args) -> int:
             if args.strict:
                 raise BadInput(f"argument --param: {message} (--strict)")
             print(f"lfexplorer sweep: warning: argument --param: {message}", file=sys.stderr)
-    if args.n_jobs is not None and (args.n_jobs == 0 or args.n_jobs < -1):
-        raise BadInput(f"argument --n-jobs: must be a positive integer or -1; got {args.n_jobs}")
+    try:
+        worker_count(args.n_jobs, name="--n-jobs")
+    except ValueError as error:
+        raise BadInput(f"argument {error}") from error
     cache = ResultCache(args.cache) if args.cache is not None else None
 
     def progress(done, total):

@@ -55,7 +55,7 @@ import numpy as np
 from joblib import Parallel, delayed, parallel_config
 from threadpoolctl import threadpool_limits
 
-from ._validation import choice, integer_in_range
+from ._validation import choice, integer_in_range, worker_count
 from .sampling import DeltaSamples, draw_delta, realize_deltas, run_generator, sample_gust
 from .scenario import Scenario, analyze
 from .uav.batch import MAX_STEP, grid_step, simulate_batch
@@ -358,7 +358,7 @@ def monte_carlo(
         raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
     runs = integer_in_range("runs", runs, low=1)
     seed = integer_in_range("seed", seed, low=0)
-    n_jobs = _check_jobs(n_jobs)
+    worker_count(n_jobs)  # checked before anything starts
     if chunk_size is not None:
         chunk_size = integer_in_range("chunk_size", chunk_size, low=1)
     if backend is not None:
@@ -508,18 +508,10 @@ def chunk_bounds(
     return bounds
 
 
-def _check_jobs(n_jobs) -> int:
-    n_jobs = integer_in_range("n_jobs", n_jobs, low=-(2**31))
-    if n_jobs == 0:
-        raise ValueError("n_jobs must be >= 1 or negative (-1: all cores); got 0")
-    return n_jobs
-
-
 def _worker_count(n_jobs: int, backend) -> int:
     if backend == "dask":
         return 8
-    cores = os.cpu_count() or 1
-    return max(1, cores + 1 + n_jobs if n_jobs < 0 else n_jobs)
+    return worker_count(n_jobs)
 
 
 def _mirrored(scenario, analysis) -> bool:

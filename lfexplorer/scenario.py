@@ -34,9 +34,9 @@ from .formation.cells import DelayCell, DelayCover
 from .formation.shift import ShiftNotExact, shifted_formation
 from .formation.shifted_bound import shifted_bound
 from .system import UncertainSystem
-from .uav.dynamics import STATES, trim_state, vehicle_rhs
+from .uav.dynamics import STATE_NAMES, STATES, trim_state, vehicle_rhs
 from .uav.formation import (
-    LINK_SIGNALS,
+    LINK_NAMES,
     formation_deviation,
     formation_point,
     formation_reference,
@@ -44,7 +44,10 @@ from .uav.formation import (
 )
 from .uav.params import ControllerGains, QuadcopterParameters
 from .uav.topology import (
+    DISTURBANCES,
+    LINK,
     MAX_VEHICLES,
+    ROTORS,
     TOPOLOGIES,
     Channels,
     Formation,
@@ -54,9 +57,6 @@ from .uav.topology import (
 )
 from .uncertainty import DELAY_COVERS, DelayUncertainty, DynamicUncertainty
 
-ROTORS = 4
-LINK = len(LINK_SIGNALS)
-DISTURBANCES = 2
 #: How the link delays are analysed: exact time shifts with delay cells, or the cover IQC.
 DELAY_MODELS = ("shift", "cover")
 
@@ -384,6 +384,31 @@ class LinearFormation:
     D: np.ndarray
     trim: Trim
     channels: Channels
+
+    def to_statespace(self):
+        """The model as a python-control ``StateSpace`` with named signals.
+
+        Inputs ``w{i}[f1]`` .. ``w{i}[f4]`` (vehicle i's rotor channels [N]),
+        ``wtau{k}[X]``, ``[Y]``, ``[heading]``, ``[speed]``, ``[altitude]`` (link k's delay
+        deviations) and ``d[x]``, ``d[y]`` (wind force [N]); outputs ``v...`` and ``vtau...``
+        likewise, and ``e[x]``, ``e[y]`` (the observed follower's deviation [m]); states
+        ``x{i}[name]`` with the names of :data:`lfexplorer.uav.dynamics.STATE_NAMES`.
+        """
+        import control  # only here: the core never needs python-control
+
+        vehicles = self.channels.vehicles
+        rotors = [f"{i}[f{j + 1}]" for i in range(vehicles) for j in range(ROTORS)]
+        links = [f"tau{k}[{s}]" for k in range(1, vehicles) for s in LINK_NAMES]
+        return control.ss(
+            self.A,
+            self.B,
+            self.C,
+            self.D,
+            inputs=[f"w{n}" for n in rotors + links] + ["d[x]", "d[y]"],
+            outputs=[f"v{n}" for n in rotors + links] + ["e[x]", "e[y]"],
+            states=[f"x{i}[{name}]" for i in range(vehicles) for name in STATE_NAMES],
+            name="formation",
+        )
 
 
 def _jacobian(function, point: np.ndarray) -> np.ndarray:

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from joblib import Parallel, delayed, parallel_config
 
+from ._validation import worker_count
 from .cache import ResultCache, shared_cache
 from .fields import FIELDS
 from .scenario import Scenario
@@ -143,8 +144,7 @@ def sweep(
             )
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
-    if n_jobs is not None and (not isinstance(n_jobs, int) or n_jobs == 0 or n_jobs < -1):
-        raise ValueError(f"n_jobs must be a positive integer, -1 or None; got {n_jobs!r}")
+    worker_count(n_jobs)  # checked before anything starts
     cache = shared_cache() if cache is None else cache
     cached = tuple(cache.has_analysis(s) for s in scenarios)
     todo = [i for i, hit in enumerate(cached) if not hit]

@@ -186,7 +186,7 @@ def test_montecarlo_on_a_dask_scheduler(capsys):
         (["analyze", "--delay-cover", "third"], "argument --delay-cover: invalid choice"),
         (["montecarlo", "--runs", "0"], "argument --runs must be an integer in [1, inf]; got 0"),
         (["montecarlo", "--seed", "-1"], "argument --seed must be an integer in [0, inf]"),
-        (["montecarlo", "--jobs", "0"], "argument --jobs must be >= 1 or negative"),
+        (["montecarlo", "--jobs", "0"], "argument --n-jobs must be a positive number of processes"),
         (["montecarlo", "--disturbance", "both"], "argument --disturbance: invalid choice"),
         (["report", "--disturbance", "gale"], "argument --disturbance: invalid choice"),
         (["simulate"], "invalid choice: 'simulate'"),

@@ -9,7 +9,8 @@ from scipy.integrate import solve_ivp
 import lfexplorer as lf
 from lfexplorer.uav.dynamics import STATES
 from lfexplorer.uav.formation import transmitted
-from lfexplorer.uav.simulate import Gust, LTIUncertainty, simulate
+from lfexplorer.uav.reference_members import random_delta
+from lfexplorer.uav.simulate import Gust, simulate
 
 SCENARIO = lf.paper_scenario()
 
@@ -84,20 +85,6 @@ def test_delayed_simulation_returns_to_formation(tau):
     peak = np.abs(run.deviation).max()
     assert peak > 0.05
     assert np.linalg.norm(run.deviation[-1]) < 0.05 * peak
-
-
-def random_delta(rng, bound, order=2, size=4):
-    """A random stable 4 x 4 LTI Delta scaled to ||Delta||_inf = bound (grid + refine)."""
-    A = -np.diag(rng.uniform(0.5, 5.0, order))
-    B = rng.standard_normal((order, size))
-    C = rng.standard_normal((size, order))
-    D = rng.standard_normal((size, size)) * 0.3
-    omega = np.logspace(-3, 3, 2000)
-    peak = max(
-        np.linalg.norm(C @ np.linalg.solve(1j * w * np.eye(order) - A, B) + D, 2) for w in omega
-    )
-    factor = bound / (peak * 1.001)
-    return LTIUncertainty(A, B * factor, C, D * factor)
 
 
 def linear_response(scenario, gust, delay, leader_delta, follower_delta, t_eval):

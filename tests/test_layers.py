@@ -14,3 +14,15 @@ def test_core_imports_no_panel_or_plotting():
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     ).stdout.strip()
     assert output == ""
+
+
+def test_the_lp_solver_writes_nothing_on_the_c_stdout():
+    """HiGHS prints a banner on file descriptor 1 unless told not to before it gets a model
+    (``--json`` output would be corrupted); no file descriptor is redirected for it."""
+    code = (
+        "from lfexplorer._cutting_plane import _IncrementalLP\n"
+        "lp = _IncrementalLP(3)\n"
+        "lp.highs.run()\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert run.stdout == ""

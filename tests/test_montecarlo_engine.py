@@ -1,17 +1,20 @@
-"""The fast Monte-Carlo engine computes what the reference functions compute: the batched
+"""The fast Monte-Carlo engine computes what the reference functions compute: the compiled
 right-hand side against lfexplorer.uav.dynamics, the batched sampling against the per-run one
 (to the bit), the worst-gust kernel's matrix powers against repeated products, and the chunk
-schedule (small first chunks, every run once, results independent of the chunking)."""
+schedule and time grid (properties over random sizes: small first chunks, every run once,
+whole steps; results independent of the chunking)."""
 
 from __future__ import annotations
 
 import numpy as np
 import psutil
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.stats import ortho_group
 
 import lfexplorer as lf
-from lfexplorer.montecarlo import FIRST_CHUNK, chunk_bounds, draw_runs
+from lfexplorer.montecarlo import FIRST_CHUNK, MAX_CHUNK, chunk_bounds, draw_runs
 from lfexplorer.sampling import (
     DeltaSamples,
     _haar_orthogonal,
@@ -20,9 +23,10 @@ from lfexplorer.sampling import (
     run_generator,
     sample_delta,
 )
-from lfexplorer.uav.batch import STATES, WIDTH, _Formation
+from lfexplorer.uav.batch import STATES, WIDTH, _model, _systems, grid_step
 from lfexplorer.uav.dynamics import rotor_commands, vehicle_rhs
 from lfexplorer.uav.formation import formation_reference, transmitted
+from lfexplorer.uav.kernel import derivative
 from lfexplorer.uav.linear_worst import _powers_applied
 
 
@@ -76,16 +80,23 @@ def test_batched_right_hand_side_is_the_reference_dynamics(scenario):
     runs = 7
     rng = np.random.default_rng(1)
     _, deltas, _ = draw_runs(scenario, 2, 0, runs)
-    rhs = _Formation(scenario, deltas, runs)
-    z = rhs.states[0][:WIDTH]
+    N = scenario.vehicles
+    z = np.zeros((WIDTH, N, runs))
     z[:STATES] = scenario.trim().vehicles.T[:, :, None]
     # Well away from trim: angles of ~0.3 rad, velocities of ~1 m/s, thrusts of ~0.5 N.
     z += rng.normal(size=z.shape) * np.r_[[1.0] * 6, [0.3] * 6, [0.5] * 6, [0.1] * 3][:, None, None]
     push = rng.normal(size=(2, runs))
-    rhs(0, push, 0)
+    model, systems = _model(scenario), _systems(deltas)
+    scratch = (np.empty((N, 4)), np.empty((N, 6)), np.empty(7))
+    got = np.empty_like(z)
+    for run in range(runs):  # the compiled right-hand side takes one run: (N, WIDTH)
+        state = np.ascontiguousarray(z[:, :, run].T)
+        out = np.empty_like(state)
+        derivative(state, push[0, run], push[1, run], systems[run], model, scratch, out)
+        got[:, :, run] = out.T
     expected = _reference_rhs(scenario, deltas, z, push)
     scale = np.abs(expected).max(axis=(1, 2), keepdims=True) + 1.0
-    np.testing.assert_allclose(rhs.slopes[0] / scale, expected / scale, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(got / scale, expected / scale, rtol=0, atol=1e-13)
 
 
 def test_batched_sampling_is_the_per_run_sampling_to_the_bit():
@@ -115,9 +126,11 @@ def test_worst_gust_kernel_powers_are_repeated_products(count):
         state = E @ state
 
 
-@pytest.mark.parametrize(
-    ("runs", "workers", "chunk_size"),
-    [(1000, 2, None), (1000, 2, 125), (30, 1, 10), (7, 4, None), (150, 2, None), (8000, 2, None)],
+@settings(max_examples=300, deadline=None)
+@given(
+    runs=st.integers(1, 20_000),
+    workers=st.integers(1, 16),
+    chunk_size=st.none() | st.integers(1, 5_000),
 )
 def test_chunks_start_small_and_cover_every_run_once(runs, workers, chunk_size):
     bounds = chunk_bounds(runs, workers, chunk_size)
@@ -127,10 +140,26 @@ def test_chunks_start_small_and_cover_every_run_once(runs, workers, chunk_size):
     sizes = [b - a for a, b in bounds]
     assert all(size >= 1 for size in sizes)
     assert all(size <= FIRST_CHUNK for size in sizes[:workers])
-    if chunk_size is not None:
-        assert max(sizes) <= chunk_size
-    if (runs, workers, chunk_size) == (1000, 2, None):
-        assert sizes == [100, 100, 200, 200, 200, 200]
+    assert max(sizes) <= (MAX_CHUNK if chunk_size is None else chunk_size)
+
+
+def test_the_default_chunks_of_the_dashboards_study():
+    assert [b - a for a, b in chunk_bounds(1000, 2)] == [100, 100, 200, 200, 200, 200]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    horizon=st.floats(0.05, 2_000.0),
+    max_step=st.floats(1e-3, 1.0),
+)
+def test_the_grid_step_divides_the_horizon_into_whole_steps(horizon, max_step):
+    step = grid_step(horizon, max_step)
+    steps = round(horizon / step)
+    assert steps >= 1
+    assert abs(steps * step - horizon) <= 1e-9 * horizon
+    assert step <= max_step * (1 + 1e-9)
+    if steps > 1:  # the largest such step: one step fewer would be too long
+        assert horizon / (steps - 1) > max_step * (1 - 1e-9)
 
 
 def test_the_first_chunks_do_not_change_the_runs():

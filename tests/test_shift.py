@@ -300,12 +300,13 @@ def test_cover_counts_every_solve_and_warm_hints_save_solves(paper_analysis, mon
     assert not cells.solve_piecewise(extended, M, point.lower).exists
 
 
-def test_one_process_analysis_matches_side_by_side():
-    """Without worker processes (n_jobs=1, as in a daemonic job) the curvature starts from the
-    undelayed analysis's multipliers: the same bound to the tolerance."""
+def test_the_bound_does_not_depend_on_n_jobs():
+    """Without worker processes (n_jobs=1, as in a daemonic job) the undelayed and the
+    curvature analysis run one after the other from the same starts as side by side: the same
+    bound to the bit (the cache and the dashboard store one bound per scenario)."""
     scenario = lf.Scenario(max_delay=0.2, horizon=6.0)
-    side_by_side = lf.analyze(scenario)
+    side_by_side = lf.analyze(scenario, n_jobs=2)
     one = lf.analyze(scenario, n_jobs=1)
     assert one.status == side_by_side.status == lf.Status.BOUNDED
-    assert one.curvature.gamma == pytest.approx(side_by_side.curvature.gamma, rel=0.02)
-    assert one.gamma == pytest.approx(side_by_side.gamma, rel=1e-3)
+    assert one.curvature.gamma == side_by_side.curvature.gamma
+    assert one.gamma == side_by_side.gamma

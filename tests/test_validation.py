@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import lfexplorer as lf
+from lfexplorer._validation import worker_count
 
 
 def good():
@@ -148,8 +149,60 @@ def test_bad_options(option, value, match):
 
 
 def test_not_a_system():
-    with pytest.raises(TypeError, match="system must be an lfexplorer.UncertainSystem; got list"):
+    with pytest.raises(
+        TypeError,
+        match="system must be an lfexplorer.UncertainSystem or a python-control .* got list",
+    ):
         lf.worst_case_gain([[1.0]], 1.0)
+
+
+def test_a_statespace_is_a_system_without_uncertainty():
+    G = control.ss([[-1.0, 0.5], [0.0, -2.0]], [[0.0], [1.0]], [[1.0, 0.0]], [[0.0]])
+    as_system = lf.UncertainSystem(G.A, G.B, G.C, G.D)
+    assert lf.nominal_gain(G, 2.0) == lf.nominal_gain(as_system, 2.0)
+    assert lf.worst_case_gain(G, 2.0).gamma == pytest.approx(lf.nominal_gain(G, 2.0), rel=1e-3)
+
+
+def test_the_formation_model_as_a_statespace_with_named_signals():
+    scenario = lf.paper_scenario()
+    model = scenario.linearize()
+    G = model.to_statespace()
+    assert (G.ninputs, G.noutputs, G.nstates) == (15, 15, 36)
+    assert G.input_labels[:4] == ["w0[f1]", "w0[f2]", "w0[f3]", "w0[f4]"]
+    assert G.input_labels[8:13] == [
+        f"wtau1[{s}]" for s in ("X", "Y", "heading", "speed", "altitude")
+    ]
+    assert G.output_labels[-2:] == ["e[x]", "e[y]"] and G.state_labels[18] == "x1[X]"
+    np.testing.assert_array_equal(G.A, model.A)
+    # Named channels pick the same columns and rows as the model's slices: the undelayed,
+    # uncertainty-free gain from the wind d to the deviation e.
+    d, e = model.channels.d, model.channels.e
+    wind = G[["e[x]", "e[y]"], ["d[x]", "d[y]"]]
+    by_slices = lf.UncertainSystem(model.A, model.B[:, d], model.C[e], model.D[e, d])
+    assert lf.nominal_gain(wind, scenario.horizon) == pytest.approx(
+        lf.nominal_gain(by_slices, scenario.horizon), rel=1e-12
+    )
+
+
+@pytest.mark.parametrize(
+    ("n_jobs", "expected"), [(None, 8), (-1, 8), (-2, 7), (-8, 1), (-20, 1), (1, 1), (3, 3)]
+)
+def test_n_jobs_counts_workers_as_joblib_does(n_jobs, expected):
+    assert worker_count(n_jobs, cores=8) == expected
+
+
+@pytest.mark.parametrize("n_jobs", [0, 1.5, "2", True])
+def test_n_jobs_refused_with_its_name(n_jobs):
+    with pytest.raises(ValueError, match=r"n_jobs must be a positive number .* got"):
+        worker_count(n_jobs)
+    # The same rule, and the same refusal before any work, in the analysis, the study and
+    # the sweep.
+    with pytest.raises(ValueError, match="n_jobs must be a positive number"):
+        lf.worst_case_gain(lf.UncertainSystem(**good()), 1.0, n_jobs=n_jobs)
+    with pytest.raises(ValueError, match="n_jobs must be a positive number"):
+        lf.monte_carlo(lf.paper_scenario(), runs=2, n_jobs=n_jobs)
+    with pytest.raises(ValueError, match="n_jobs must be a positive number"):
+        lf.sweep([lf.paper_scenario()], n_jobs=n_jobs)
 
 
 def test_from_statespace():

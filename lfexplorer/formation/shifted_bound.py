@@ -7,9 +7,11 @@ r"""The formation's guaranteed bound with exact link delays (the ``"shift"`` del
    serves; a looser one only makes the cells a little wider apart: kappa enters the bound as
    ``h^2 / 8 kappa``, 0.3 % of it on the paper's scenario, so 1 % on kappa is 3e-5 on the
    bound). Where the two cannot run side by side (one CPU, ``n_jobs=1``, a daemonic process
-   such as the dashboard's jobs), the curvature runs after the undelayed analysis and starts
-   from its multipliers (half the optimizer evaluations on the paper's scenario); a warm start
-   of the undelayed analysis (``initial_multipliers``) is the curvature's warm start too.
+   such as the dashboard's jobs), the curvature runs after the undelayed analysis, from the
+   same start: a warm start of the undelayed analysis (``initial_multipliers``) is the
+   curvature's too, and the bound does not depend on ``n_jobs`` (starting the curvature from
+   the undelayed multipliers would save 0.6 s of 2.7 s on the paper's scenario, and moved its
+   bound in the sixth digit).
 3. The observed link's delay range ``[0, tau_max]`` is covered by cells
    (:mod:`lfexplorer.formation.cells`); the bound is the largest cell bound.
 
@@ -90,7 +92,8 @@ def shifted_bound(
     cell_tolerance : float
         See :func:`lfexplorer.formation.cells.cover_delays`.
     n_jobs : int, optional
-        Processes for the undelayed and the curvature analysis; None: one per CPU.
+        Processes for the undelayed and the curvature analysis; None: one per CPU. The
+        result does not depend on it.
     cover_hints : DelayCover, optional
         A similar case's cells (e.g. the previous scenario's ``cover``): see ``hints`` of
         :func:`lfexplorer.formation.cells.cover_delays` (fewer Riccati solves, same bound).
@@ -112,19 +115,14 @@ def shifted_bound(
         optimality=CURVATURE_OPTIMALITY,
     )
     derivative = shifted.derivative_system(2)  # same blocks, so the same multiplier labels
+    # A warm start of the undelayed analysis (a similar case's multipliers) is a warm start
+    # of the curvature's too, whether they run side by side or one after the other.
+    if options.get("initial_multipliers") is not None:
+        curvature_options["initial_multipliers"] = options["initial_multipliers"]
     if _one_process(n_jobs):
-        # One after the other anyway: the curvature starts from the undelayed analysis's
-        # multipliers (measured on the paper's formation: half the evaluations of a cold
-        # start, kappa within 1e-4 of it).
         (undelayed,) = worst_case_gains([(shifted.system, horizon, options)], n_jobs=1)
-        if undelayed.bounded:
-            curvature_options["initial_multipliers"] = undelayed.multipliers
         (curvature,) = worst_case_gains([(derivative, horizon, curvature_options)], n_jobs=1)
     else:
-        # Side by side; a warm start of the undelayed analysis (a similar case's multipliers)
-        # is a warm start of the curvature's too.
-        if options.get("initial_multipliers") is not None:
-            curvature_options["initial_multipliers"] = options["initial_multipliers"]
         undelayed, curvature = worst_case_gains(
             [(shifted.system, horizon, options), (derivative, horizon, curvature_options)],
             n_jobs=n_jobs,

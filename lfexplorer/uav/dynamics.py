@@ -25,6 +25,11 @@ import numpy as np
 from .params import ControllerGains, QuadcopterParameters
 
 STATES = 18
+#: Short names of the 18 states, in order (see the module docstring).
+STATE_NAMES = (
+    *("X", "Y", "h", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r"),
+    *("f1", "f2", "f3", "f4", "int_x", "int_y"),
+)
 POSITION, VELOCITY, ANGLES, RATES, ROTORS, INTEGRALS = (
     slice(0, 3),
     slice(3, 6),

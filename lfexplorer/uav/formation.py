@@ -24,6 +24,8 @@ from __future__ import annotations
 import numpy as np
 
 LINK_SIGNALS = ("X [m]", "Y [m]", "heading [rad]", "forward speed [m/s]", "altitude [m]")
+#: Short names of the link signals, in the same order.
+LINK_NAMES = ("X", "Y", "heading", "speed", "altitude")
 
 
 def transmitted(x_leader: np.ndarray) -> np.ndarray:

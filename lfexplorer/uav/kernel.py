@@ -1,0 +1,263 @@
+r"""The batched simulator's compiled core: RK4 over the horizon, one run at a time.
+
+:func:`integrate` advances every run of a chunk from trim over the whole horizon and reads
+each vehicle's plan-frame position and heading at its delayed times (see
+:mod:`lfexplorer.uav.batch` for why the delays are time shifts of the undelayed formation).
+Its right-hand side, :func:`derivative`, computes for one run what
+:func:`lfexplorer.uav.dynamics.rotor_commands`, :func:`~lfexplorer.uav.dynamics.vehicle_rhs`
+and :func:`lfexplorer.uav.formation.formation_reference` compute, every vehicle fed by its
+undelayed parent, with each vehicle's uncertainty ``[xi'; w] = [[A, B], [C, D]] [xi; v]``.
+
+The functions are compiled by numba (cached on disk, so a process compiles them once per
+installed version). Runs are independent and computed by the same scalar code, so a run's
+numbers do not depend on the chunk that holds it, to the bit. Compiled, a run of the paper's
+pair costs about 1 ms; the numpy version it replaces paid about 0.6 s of per-call overhead
+per chunk whatever its size (about ninety calls per RK4 stage).
+
+Layouts (float64, C order): a run's state is ``(N, WIDTH)``, each vehicle's 18 states
+(:mod:`lfexplorer.uav.dynamics`) then its uncertainty's ``MAX_ORDER`` states.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from ..sampling import MAX_ORDER
+from .dynamics import STATES
+
+#: Rows of one vehicle and its uncertainty in a run's state.
+WIDTH = STATES + MAX_ORDER
+#: Entries of the ``constants`` vector of :func:`derivative`.
+(
+    K_V,
+    K_OMEGA,
+    MASS,
+    DRAG,
+    WEIGHT,
+    FRICTION,
+    GRAVITY,
+    INVERSE_LAG,
+    J_X,
+    J_Y,
+    J_Z,
+    PLAN_SPEED,
+    ATTITUDE_SQUARED,
+    ATTITUDE_DAMPING,
+    YAW_RATE,
+    VELOCITY,
+    VELOCITY_INTEGRAL,
+    ALTITUDE,
+    CLIMB,
+) = range(19)
+CONSTANTS = 19
+#: Per-follower geometry columns of ``geometry``: the offset's components along and across
+#: the parent's heading [m], tan(bearing), 1 / (d_ref cos(bearing)) [1/m].
+OFFSET_X, OFFSET_Y, TAN_BEARING, TURN_GAIN = range(4)
+#: The states read at delayed times: plan-frame X, Y and the heading.
+READ = np.array([0, 1, 8])
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def derivative(z, push_x, push_y, systems, model, scratch, out):
+    """Write the derivative of one run's state ``z`` (N, WIDTH) into ``out`` (N, WIDTH).
+
+    ``push_*`` is the wind force on the leader over its mass [m/s^2]; ``systems`` (N, 7, 7)
+    each vehicle's ``[[A, B], [C, D]]``; ``model`` the tuple of
+    ``lfexplorer.uav.batch._model``: ``parent`` (N,) int each vehicle's parent (entry 0
+    unused), ``geometry`` (N, 4) the followers' columns (OFFSET_X .. TURN_GAIN), ``leader``
+    (4,) the leader's speed, yaw-rate, altitude and pitch feed-forward references,
+    ``mixer`` (4, 4) rotor thrusts to ``[thrust, tau_x, tau_y, tau_z]`` and
+    ``inverse_mixer``, ``trim_commands`` (4,) [N] and ``constants`` (CONSTANTS,);
+    ``scratch`` the arrays ``(references (N, 4), trig (N, 6), u (7,))``.
+    """
+    parent, geometry, leader, mixer, inverse_mixer, trim_commands, constants = model
+    references, trig, u = scratch
+    N = z.shape[0]
+    for n in range(N):
+        for i in range(3):  # sines and cosines of roll, pitch, yaw
+            trig[n, i] = math.sin(z[n, 6 + i])
+            trig[n, 3 + i] = math.cos(z[n, 6 + i])
+    references[0] = leader
+    for n in range(1, N):
+        # Formation point F = p_parent - R(psi_parent) offset, error R(psi)^T (F - p).
+        P = parent[n]
+        spp, cpp = trig[P, 2], trig[P, 5]
+        s, c = trig[n, 2], trig[n, 5]
+        bx, by = geometry[n, OFFSET_X], geometry[n, OFFSET_Y]
+        dx = z[P, 0] - z[n, 0] - (cpp * bx - spp * by)
+        dy = z[P, 1] - z[n, 1] - (spp * bx + cpp * by)
+        e_forward = c * dx + s * dy
+        e_lateral = c * dy - s * dx
+        cos_beta = cpp * c + spp * s  # beta = psi_parent - psi
+        sin_beta = spp * c - cpp * s
+        v_parent = cpp * z[P, 3] + spp * z[P, 4]  # the parent's forward speed
+        speed = v_parent * (cos_beta + sin_beta * geometry[n, TAN_BEARING])
+        speed += constants[K_V] * e_forward
+        turn = v_parent * sin_beta * geometry[n, TURN_GAIN] + constants[K_OMEGA] * e_lateral
+        references[n, 0] = speed
+        references[n, 1] = turn
+        references[n, 2] = z[P, 2]
+        references[n, 3] = math.atan2(constants[DRAG] * speed * abs(speed), constants[WEIGHT])
+
+    wn2, damping = constants[ATTITUDE_SQUARED], constants[ATTITUDE_DAMPING]
+    k, k_i = constants[VELOCITY], constants[VELOCITY_INTEGRAL]
+    for n in range(N):
+        x, o = z[n], out[n]
+        sf, st, sp = trig[n, 0], trig[n, 1], trig[n, 2]
+        cf, ct, cp = trig[n, 3], trig[n, 4], trig[n, 5]
+        vx, vy, vz = x[3], x[4], x[5]
+        p, q, r = x[9], x[10], x[11]
+        forward = cp * vx + sp * vy
+        lateral = cp * vy - sp * vx
+        speed_ref, omega_ref, h_ref, pitch_ff = references[n]
+        # The cascade (lfexplorer.uav.dynamics.rotor_commands).
+        roll_cmd = k * lateral - k_i * x[17]
+        pitch_cmd = pitch_ff + k * (speed_ref - forward) + k_i * x[16]
+        tau_x = constants[J_X] * (wn2 * (roll_cmd - x[6]) - damping * p)
+        tau_y = constants[J_Y] * (wn2 * (pitch_cmd - x[7]) - damping * q)
+        tau_z = constants[J_Z] * constants[YAW_RATE] * (omega_ref - r)
+        climb = constants[ALTITUDE] * (h_ref - x[2]) - constants[CLIMB] * vz
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        tilt = ct * cf
+        # Drag along z is compensated too: the vertical loop sees a double integrator.
+        thrust = constants[MASS] * (constants[GRAVITY] + climb) + constants[DRAG] * speed * vz
+        thrust /= tilt
+        for i in range(MAX_ORDER):
+            u[i] = x[STATES + i]
+        for j in range(4):  # the rotor command deviations v
+            u[MAX_ORDER + j] = (
+                inverse_mixer[j, 0] * thrust
+                + inverse_mixer[j, 1] * tau_x
+                + inverse_mixer[j, 2] * tau_y
+                + inverse_mixer[j, 3] * tau_z
+                - trim_commands[j]
+            )
+        # The uncertainty: [xi'; w] = [[A, B], [C, D]] [xi; v]; rotor lags behind v + w + trim.
+        system = systems[n]
+        for i in range(MAX_ORDER):
+            y = 0.0
+            for j in range(7):
+                y += system[i, j] * u[j]
+            o[STATES + i] = y
+        for j in range(4):
+            w = 0.0
+            for i in range(7):
+                w += system[MAX_ORDER + j, i] * u[i]
+            command = u[MAX_ORDER + j] + w + trim_commands[j]
+            o[12 + j] = (command - x[12 + j]) * constants[INVERSE_LAG]
+        # Kinematics; thrust along the body z axis, drag and the wind.
+        lift = (x[12] + x[13] + x[14] + x[15]) / constants[MASS]
+        drag = constants[FRICTION] * speed
+        o[0] = vx - constants[PLAN_SPEED]
+        o[1] = vy
+        o[2] = vz
+        o[3] = lift * (cp * st * cf + sp * sf) - drag * vx
+        o[4] = lift * (sp * st * cf - cp * sf) - drag * vy
+        o[5] = lift * tilt - drag * vz - constants[GRAVITY]
+        if n == 0:
+            o[3] += push_x
+            o[4] += push_y
+        # Euler angle rates of the body rates.
+        turning = q * sf + r * cf
+        o[6] = p + st / ct * turning
+        o[7] = q * cf - r * sf
+        o[8] = turning / ct
+        # Body rates: J w' = tau - w x J w.
+        Jx, Jy, Jz = constants[J_X], constants[J_Y], constants[J_Z]
+        for i in range(3):
+            torque = (
+                mixer[1 + i, 0] * x[12]
+                + mixer[1 + i, 1] * x[13]
+                + mixer[1 + i, 2] * x[14]
+                + mixer[1 + i, 3] * x[15]
+            )
+            o[9 + i] = torque
+        o[9] = (o[9] - (Jz - Jy) * q * r) / Jx
+        o[10] = (o[10] - (Jx - Jz) * p * r) / Jy
+        o[11] = (o[11] - (Jy - Jx) * p * q) / Jz
+        # Velocity-error integrals.
+        o[16] = speed_ref - forward
+        o[17] = -lateral
+
+
+@_jit
+def integrate(start, pushes, step, systems, model, lags, times, recorded, rest, values):
+    """RK4 of every run from ``start`` (N, WIDTH) over ``pushes.shape[1]`` steps of ``step``
+    [s], and the delayed reads.
+
+    ``pushes`` (runs, S, 2) is the wind force on the leader over its mass during each step;
+    ``systems`` (runs, N, 7, 7); ``lags`` (runs, N) each vehicle's cumulative delay [s]
+    (the leader's 0); ``times`` (M,) [s] and ``recorded`` (M,) int the history times and
+    their steps; ``rest`` (N, 3) the read states at trim; ``model`` that of
+    :func:`derivative`. ``values`` (runs, N, M, 3) gets
+    X, Y and heading of vehicle n at ``times - lags[:, n]``: the leader's at the recorded
+    steps, a follower's by cubic Hermite interpolation on the step holding the instant (from
+    the states and derivatives at its ends), its trim before ``t = 0``.
+    """
+    runs, steps = pushes.shape[0], pushes.shape[1]
+    N = start.shape[0]
+    z = np.empty_like(start)
+    stage = np.empty_like(start)
+    f = np.empty_like(start)
+    k2 = np.empty_like(start)
+    k3 = np.empty_like(start)
+    k4 = np.empty_like(start)
+    scratch = (np.empty((N, 4)), np.empty((N, 6)), np.empty(MAX_ORDER + 4))
+    read_x = np.empty((steps + 1, N, 3))
+    read_f = np.empty((steps + 1, N, 3))
+    half, sixth = 0.5 * step, step / 6.0
+    rows = (0, 1, 8)
+    for run in range(runs):
+        z[:] = start
+        system = systems[run]
+        push = pushes[run]
+        derivative(z, push[0, 0], push[0, 1], system, model, scratch, f)
+        for k in range(steps + 1):
+            for n in range(N):
+                for c in range(3):
+                    read_x[k, n, c] = z[n, rows[c]]
+                    read_f[k, n, c] = f[n, rows[c]]
+            if k == steps:
+                break
+            px, py = push[k, 0], push[k, 1]
+            for n in range(N):
+                for i in range(WIDTH):
+                    stage[n, i] = z[n, i] + half * f[n, i]
+            derivative(stage, px, py, system, model, scratch, k2)
+            for n in range(N):
+                for i in range(WIDTH):
+                    stage[n, i] = z[n, i] + half * k2[n, i]
+            derivative(stage, px, py, system, model, scratch, k3)
+            for n in range(N):
+                for i in range(WIDTH):
+                    stage[n, i] = z[n, i] + step * k3[n, i]
+            derivative(stage, px, py, system, model, scratch, k4)
+            for n in range(N):
+                for i in range(WIDTH):
+                    z[n, i] += sixth * (f[n, i] + 2.0 * (k2[n, i] + k3[n, i]) + k4[n, i])
+            if k + 1 < steps:
+                px, py = push[k + 1, 0], push[k + 1, 1]
+            derivative(z, px, py, system, model, scratch, f)
+        for j in range(times.shape[0]):
+            values[run, 0, j] = read_x[recorded[j], 0]
+        for n in range(1, N):
+            for j in range(times.shape[0]):
+                moment = (times[j] - lags[run, n]) / step
+                if moment <= 0.0:
+                    values[run, n, j] = rest[n]
+                    continue
+                interval = min(int(math.floor(moment)), steps - 1)
+                theta = moment - interval
+                t2, t3 = theta * theta, theta * theta * theta
+                for c in range(3):
+                    values[run, n, j, c] = (
+                        (2 * t3 - 3 * t2 + 1) * read_x[interval, n, c]
+                        + (t3 - 2 * t2 + theta) * step * read_f[interval, n, c]
+                        + (-2 * t3 + 3 * t2) * read_x[interval + 1, n, c]
+                        + (t3 - t2) * step * read_f[interval + 1, n, c]
+                    )
