@@ -241,7 +241,7 @@ def test_dask_local_cluster_gives_the_local_result():
         ({"runs": 2.5}, TypeError, "runs must be an integer"),
         ({"chunk_size": 0}, ValueError, r"chunk_size must be an integer in \[1, inf\]; got 0"),
         ({"backend": "spark"}, ValueError, "backend must be one of 'loky', 'threading', 'dask'"),
-        ({"n_jobs": 0}, ValueError, "n_jobs must be >= 1 or negative"),
+        ({"n_jobs": 0}, ValueError, "n_jobs must be a positive number of processes or negative"),
         ({"seed": -1}, ValueError, "seed must be an integer in"),
         ({"disturbance": "gusty"}, ValueError, "disturbance must be one of"),
         ({"max_step": 0.0}, ValueError, "max_step must be a positive number of seconds"),

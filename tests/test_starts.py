@@ -37,8 +37,8 @@ def test_best_start_is_reported_with_totals(loop):
     [
         ("starts", 0, r"starts must be an integer in \[1, 4\]; got 0"),
         ("starts", 5, r"starts must be an integer in \[1, 4\]; got 5"),
-        ("n_jobs", 0, "n_jobs must be a positive number of processes, -1 or None; got 0"),
-        ("n_jobs", -2, "n_jobs"),
+        ("n_jobs", 0, "n_jobs must be a positive number of processes or negative .* got 0"),
+        ("n_jobs", 1.5, "n_jobs must be a positive number of processes or negative .* got 1.5"),
     ],
 )
 def test_bad_options(loop, option, value, text):
