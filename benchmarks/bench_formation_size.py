@@ -7,7 +7,7 @@ For each formation it prints the bound, the analysis time, the analysed sub-form
 (a star is analysed as a pair, see :meth:`lfexplorer.Scenario.reduced`), the extended states,
 multiplier parameters, Riccati solves and time per solve, and the Monte-Carlo time of
 ``--runs`` random-gust runs of the whole formation (one process), then the growth exponent
-``p`` of ``time ~ N^p`` (least squares in log-log). Target (issue 7): N = 5 analysed in
+``p`` of ``time ~ N^p`` (least squares in log-log). Target: N = 5 analysed in
 <= 60 s on this 2-core machine.
 """
 

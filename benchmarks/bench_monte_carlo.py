@@ -1,15 +1,15 @@
-"""Benchmark: the dashboard's Monte-Carlo study on the paper scenario (issues 4 and 15).
+"""Benchmark: the dashboard's Monte-Carlo study on the paper scenario.
 
 Run: ``python benchmarks/bench_monte_carlo.py [--runs 1000] [--before COMMIT]``.
 
-Issue 15 targets, on this 2-core machine with an IQC analysis running at the same time:
+The dashboard's targets, on this 2-core machine with an IQC analysis running at the same time:
 ``lf.monte_carlo(lf.paper_scenario(), runs=1000, seed=0, n_jobs=2)`` (worst-case
 disturbance, the analysis given) shows its first 200 runs within 2 s and all 1000 within 8 s.
 Prints, for the working tree and (``--before``) for an earlier commit measured the same way
 in the same run: the first study of a fresh process (worker start-up included), then with the
 workers up the time to the first 200 runs, to all runs, runs/s and the lower bound, alone and
 with ``lf.analyze(lf.paper_scenario())`` computed over and over in another process meanwhile.
-``--throughput`` adds the issue 4 numbers (8000 random runs, speed-up from 1 to 2 jobs, the
+``--throughput`` adds the throughput figures (8000 random runs, speed-up from 1 to 2 jobs, the
 gap to the upper bound). The machine may be shared: compare numbers of one run only.
 """
 
@@ -136,7 +136,7 @@ def _print(label: str, numbers: dict, runs: int) -> None:
 
 
 def throughput(runs: int, single_runs: int) -> None:
-    """The issue 4 numbers: random gusts, 1 and 2 jobs, the gap to the upper bound."""
+    """Throughput: random gusts, 1 and 2 jobs, the gap to the upper bound."""
     import lfexplorer as lf  # noqa: PLC0415
 
     scenario = lf.paper_scenario()
@@ -174,7 +174,9 @@ def main():
     parser.add_argument("--before", help="an earlier commit to measure the same way")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--out", help=argparse.SUPPRESS)
-    parser.add_argument("--throughput", action="store_true", help="also the issue 4 numbers")
+    parser.add_argument(
+        "--throughput", action="store_true", help="also the throughput figures (8000 random runs)"
+    )
     parser.add_argument("--throughput-runs", type=int, default=8000)
     args = parser.parse_args()
     if args.child:

@@ -30,7 +30,7 @@ import numpy as np
 
 import lfexplorer as lf
 from lfexplorer.engine.certificate import verify_certificate
-from lfexplorer.examples import FAST_PLANT_PUBLISHED_BOUND, fast_plant_benchmark
+from lfexplorer.engine.examples import FAST_PLANT_PUBLISHED_BOUND, fast_plant_benchmark
 
 
 def timed(function, *args, **options):

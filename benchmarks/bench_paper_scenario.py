@@ -2,7 +2,7 @@
 simulator for comparison.
 
 Run: ``python benchmarks/bench_paper_scenario.py [--runs 200]``.
-Target (issue 3): the analysis in <= 10 s on a 2-core machine (the paper: 1338 s in MATLAB).
+Target: the analysis in <= 10 s on a 2-core machine (the paper: 1338 s in MATLAB).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 from joblib import Parallel, delayed
 
 import lfexplorer as lf
-from lfexplorer.uav.reference_members import late_gust_member  # the test's members
+from lfexplorer.formation.uav.reference_members import late_gust_member  # the test's members
 
 
 def main():

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 import lfexplorer as lf
-from lfexplorer.uav.member_search import search_members
+from lfexplorer.montecarlo.member_search import search_members
 
 
 def timed(scenario, **options):

@@ -2,7 +2,7 @@
 delay block, T = 20 s, against the ODE-path (scipy solve_ivp) bisection on the same problem.
 
 Run: ``python benchmarks/bench_worst_case_gain.py [--seeds 0 1 2] [--skip-ode]``.
-Target (issue 2): worst_case_gain <= 3 s on a 2-core machine; Hamiltonian/ODE ratio >= 20x.
+Target: worst_case_gain <= 3 s on a 2-core machine; Hamiltonian/ODE ratio >= 20x.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 import lfexplorer as lf
-from lfexplorer.analysis import _GammaSearch
-from lfexplorer.examples import random_uncertain_system
-from lfexplorer.extended import ExtendedSystem
+from lfexplorer.engine.analysis import _GammaSearch
+from lfexplorer.engine.examples import random_uncertain_system
+from lfexplorer.engine.extended import ExtendedSystem
 
 HORIZON = 20.0
 

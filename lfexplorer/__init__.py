@@ -1,25 +1,32 @@
 """lfexplorer: guaranteed worst-case bounds for uncertain leader-follower formations.
 
-The core (this package minus ``lfexplorer.dashboard`` and the plotting/report modules)
-imports numpy, scipy and joblib (dask.distributed only when asked for); no Panel and no
-plotting.
+Layers, each importing only those before it (``tests/test_layers.py`` checks it):
+
+1. :mod:`lfexplorer.engine` -- systems, IQCs, Riccati equations, worst-case gains;
+2. :mod:`lfexplorer.formation` -- the vehicles, the scenario, its analysis, the simulators;
+3. :mod:`lfexplorer.montecarlo` -- the sampled lower bound and the member search;
+4. services: :mod:`.cache` (results on disk), :mod:`.sweep`, :mod:`.string_stability`,
+   :mod:`.background` (killable child-process jobs);
+5. interfaces: :mod:`.cli`, :mod:`.report`, :mod:`.plots`, :mod:`._records` and
+   :mod:`.dashboard` -- the only modules that import Panel, HoloViews or Bokeh.
+
+This package's namespace re-exports the public names of all of them but the interfaces.
 """
 
-from .analysis import Status, WorstCaseGainResult, nominal_gain, worst_case_gain
+from ._version import __version__
 from .cache import ResultCache  # noqa: I001 (after .scenario, which it uses)
 from .engine import PiecewiseSystem
-from .formations import StringStabilityReport, string_stability
-from .iqc import IQC, block_iqc, delay_cover
-from .montecarlo import BoundCheck, MonteCarloResult, RunSamples, monte_carlo
-from .riccati import RiccatiData, RiccatiSolution, solve_rde
-from .scenario import FormationAnalysis, Scenario, analyze, paper_scenario
+from .engine.analysis import Status, WorstCaseGainResult, nominal_gain, worst_case_gain
+from .engine.iqc import IQC, block_iqc, delay_cover
+from .engine.riccati import RiccatiData, RiccatiSolution, solve_rde
+from .engine.system import UncertainSystem
+from .engine.uncertainty import DelayUncertainty, DynamicUncertainty
+from .engine.worstcase import WorstCaseDisturbance
+from .formation.scenario import FormationAnalysis, Scenario, analyze, paper_scenario
+from .montecarlo.member_search import MemberSearch, search_members
+from .montecarlo.study import BoundCheck, MonteCarloResult, RunSamples, monte_carlo
+from .string_stability import StringStabilityReport, string_stability
 from .sweep import SweepResult, sweep
-from .system import UncertainSystem
-from .uav.member_search import MemberSearch, search_members
-from .uncertainty import DelayUncertainty, DynamicUncertainty
-from .worstcase import WorstCaseDisturbance
-
-__version__ = "0.1.0"
 
 __all__ = [
     "IQC",

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scenario import DELAY_MODELS, Scenario
-from .uncertainty import DELAY_COVERS
+from .engine.uncertainty import DELAY_COVERS
+from .formation.scenario import DELAY_MODELS, Scenario
 
 
 @dataclass(frozen=True)

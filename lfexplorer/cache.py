@@ -26,8 +26,8 @@ from pathlib import Path
 
 import joblib
 
-from .fields import FIELDS
-from .scenario import FormationAnalysis, Scenario, analyze
+from .formation.fields import FIELDS
+from .formation.scenario import FormationAnalysis, Scenario, analyze
 
 #: Environment variable naming the cache folder.
 CACHE_ENV = "LFEXPLORER_CACHE"
@@ -46,7 +46,7 @@ def default_location() -> Path:
 @functools.cache
 def code_version() -> str:
     """``"<version>+<12 hex digits>"``: the version and a SHA-256 over the core's sources."""
-    from . import __version__  # noqa: PLC0415 (the package imports this module)
+    from ._version import __version__  # noqa: PLC0415 (the package imports this module)
 
     root = Path(__file__).resolve().parent
     digest = hashlib.sha256()
@@ -82,7 +82,7 @@ def _analysis(scenario: Scenario, version: str, n_jobs=None) -> FormationAnalysi
 def _study(
     scenario, runs, seed, disturbance, version, n_jobs=None, progress=None, cancel=None, extra=None
 ):
-    from .montecarlo import monte_carlo  # noqa: PLC0415 (keeps this module light)
+    from .montecarlo.study import monte_carlo  # noqa: PLC0415 (keeps this module light)
 
     result = monte_carlo(
         scenario,
@@ -152,7 +152,8 @@ class ResultCache:
         """The smallest stored bound for ``scenario`` from a containing set (or None).
 
         Candidates are the scenario with b and tau_max raised by 0 .. ``steps`` slider steps
-        (:mod:`lfexplorer.fields`; the exact scenario included), each within its range. See
+        (:mod:`lfexplorer.formation.fields`; the exact scenario included), each within its range.
+        See
         :mod:`lfexplorer.formation.nested`. Never computes.
         """
         from .formation.nested import NESTED_FIELDS, best_nested  # noqa: PLC0415

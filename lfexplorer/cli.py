@@ -3,9 +3,9 @@
 Every scenario parameter is an option (built from :func:`lfexplorer._records.scenario_fields`,
 so a new :class:`~lfexplorer.Scenario` field becomes an option by itself); options that are
 not given keep the paper's values. Values outside the ranges the interfaces offer
-(:mod:`lfexplorer.fields`) are analysed with a warning on stderr, or refused with ``--strict``.
-Exit codes: :data:`EXIT_OK`, :data:`EXIT_FAILED` (e.g. an unreachable Dask scheduler, an
-unwritable output file), :data:`EXIT_BAD_INPUT` (argparse errors, values the scenario rejects,
+(:mod:`lfexplorer.formation.fields`) are analysed with a warning on stderr, or refused with
+``--strict``. Exit codes: :data:`EXIT_OK`, :data:`EXIT_FAILED` (e.g. an unreachable Dask scheduler,
+an unwritable output file), :data:`EXIT_BAD_INPUT` (argparse errors, values the scenario rejects,
 out-of-range values with ``--strict``) and :data:`EXIT_UNBOUNDED` (the IQC analysis found no
 bound).
 
@@ -34,7 +34,6 @@ import threading
 import time
 from pathlib import Path
 
-from . import __version__
 from ._records import (
     analysis_record,
     check_record,
@@ -45,10 +44,11 @@ from ._records import (
     scenario_fields,
 )
 from ._validation import integer_in_range, worker_count
-from .analysis import MAX_STARTS, OPTIMIZERS, worst_case_gain
-from .fields import FIELDS, FORMATION_CHOICES, out_of_range
-from .montecarlo import DISTURBANCES, monte_carlo
-from .scenario import Scenario, analyze, paper_scenario
+from ._version import __version__
+from .engine.analysis import MAX_STARTS, OPTIMIZERS, worst_case_gain
+from .formation.fields import FIELDS, FORMATION_CHOICES, out_of_range
+from .formation.scenario import Scenario, analyze, paper_scenario
+from .montecarlo.study import DISTURBANCES, monte_carlo
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_UNBOUNDED = 0, 1, 2, 3
 PREFIX = "scenario_"
@@ -374,7 +374,7 @@ def scenario_from(args: argparse.Namespace) -> Scenario:
 
 def checked_scenario(args: argparse.Namespace) -> Scenario:
     """:func:`scenario_from`, with a warning on stderr for each value outside the ranges the
-    interfaces offer (:func:`lfexplorer.fields.out_of_range`); with ``--strict`` the first
+    interfaces offer (:func:`lfexplorer.formation.fields.out_of_range`); with ``--strict`` the first
     such value is refused (:class:`BadInput`)."""
     scenario = scenario_from(args)
     for message in range_warnings(args):
@@ -881,8 +881,8 @@ def run_report(args) -> int:
 
 
 def run_example(args) -> int:
-    from .analysis import worst_case_gain  # noqa: PLC0415
-    from .examples import actuator_delay_loop  # noqa: PLC0415
+    from .engine.analysis import worst_case_gain  # noqa: PLC0415
+    from .engine.examples import actuator_delay_loop  # noqa: PLC0415
 
     start = time.perf_counter()
     try:

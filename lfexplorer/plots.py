@@ -26,7 +26,7 @@ import math
 import holoviews as hv
 import numpy as np
 
-from .fields import FIELDS
+from .formation.fields import FIELDS
 
 hv.extension("bokeh", logo=False)
 

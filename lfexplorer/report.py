@@ -31,7 +31,7 @@ from panel.io.resources import set_resource_mode
 
 from . import plots
 from ._records import SCENARIO_FIELDS, accuracy, gap, label, multiplier_summaries
-from .scenario import Scenario
+from .formation.scenario import Scenario
 
 #: Packages whose versions the report lists.
 PACKAGES = ("lfexplorer", "numpy", "scipy", "control", "panel", "holoviews", "bokeh")

@@ -20,8 +20,8 @@ from joblib import Parallel, delayed, parallel_config
 
 from ._validation import worker_count
 from .cache import ResultCache, shared_cache
-from .fields import FIELDS
-from .scenario import Scenario
+from .formation.fields import FIELDS
+from .formation.scenario import Scenario
 
 BACKENDS = ("loky", "threading", "dask")
 
@@ -159,7 +159,7 @@ def sweep(
         inner = None if len(todo) == 1 else 1
         with contextlib.ExitStack() as stack:
             if backend == "dask":
-                from .montecarlo import enter_dask_client  # noqa: PLC0415
+                from .montecarlo.study import enter_dask_client  # noqa: PLC0415
 
                 enter_dask_client(stack, scheduler)
             stack.enter_context(parallel_config(backend=backend))

@@ -10,10 +10,16 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import lfexplorer as lf
-from lfexplorer.analysis import robustly_stable
-from lfexplorer.cascade import RATIOS, _label_parts, _roles, cascade_start, chain_multipliers
-from lfexplorer.extended import ExtendedSystem
-from lfexplorer.riccati import solve_rde
+from lfexplorer.engine.analysis import robustly_stable
+from lfexplorer.engine.extended import ExtendedSystem
+from lfexplorer.engine.riccati import solve_rde
+from lfexplorer.formation.cascade import (
+    RATIOS,
+    _label_parts,
+    _roles,
+    cascade_start,
+    chain_multipliers,
+)
 
 CHAIN = lf.Scenario(vehicles=4, horizon=20.0)
 

@@ -16,7 +16,7 @@ from lfexplorer.engine.certificate import (
     save_record,
     verify_certificate,
 )
-from lfexplorer.examples import actuator_delay_loop
+from lfexplorer.engine.examples import actuator_delay_loop
 
 
 @pytest.fixture(scope="module")

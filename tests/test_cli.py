@@ -353,7 +353,8 @@ def test_analysis_options_reach_the_analysis(capsys, cached_analysis):
 # advice ---------------------------------------------------------------------------------------
 def _status_messages() -> list[str]:
     """The literal text of the analysis's status messages (the advice), from the source."""
-    from lfexplorer import analysis, scenario  # noqa: PLC0415
+    from lfexplorer.engine import analysis  # noqa: PLC0415
+    from lfexplorer.formation import scenario  # noqa: PLC0415
 
     shifted_bound = importlib.import_module("lfexplorer.formation.shifted_bound")
 

@@ -30,7 +30,7 @@ from _browser import (
 from playwright.sync_api import sync_playwright
 
 from lfexplorer.cache import ResultCache
-from lfexplorer.scenario import paper_scenario
+from lfexplorer.formation.scenario import paper_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "artifacts"

@@ -12,12 +12,12 @@ import time
 import pytest
 
 import lfexplorer as lf
-import lfexplorer.montecarlo as montecarlo_module
+import lfexplorer.montecarlo.study as montecarlo_module
 from lfexplorer.cache import ResultCache
 from lfexplorer.dashboard import state as state_module
 from lfexplorer.dashboard.jobs import shared_board
 from lfexplorer.dashboard.state import DashboardState, dashboard_message
-from lfexplorer.scenario import paper_scenario
+from lfexplorer.formation.scenario import paper_scenario
 
 FAST = {"horizon": 10.0, "runs": 100}
 

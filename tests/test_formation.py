@@ -7,10 +7,10 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import lfexplorer as lf
-from lfexplorer.uav.dynamics import STATES
-from lfexplorer.uav.formation import transmitted
-from lfexplorer.uav.reference_members import random_delta
-from lfexplorer.uav.simulate import Gust, simulate
+from lfexplorer.formation.uav.dynamics import STATES
+from lfexplorer.formation.uav.formation import transmitted
+from lfexplorer.formation.uav.reference_members import random_delta
+from lfexplorer.formation.uav.simulate import Gust, simulate
 
 SCENARIO = lf.paper_scenario()
 

@@ -11,13 +11,13 @@ import pytest
 import scipy.linalg as sla
 
 import lfexplorer as lf
-from lfexplorer.montecarlo import draw_runs, step_forces
-from lfexplorer.uav.batch import grid_step, simulate_batch
-from lfexplorer.uav.dynamics import STATES, mixer
-from lfexplorer.uav.formation import transmitted
-from lfexplorer.uav.linear_worst import member_worst_gusts
-from lfexplorer.uav.simulate import Gust, LTIUncertainty, simulate, simulate_formation
-from lfexplorer.uav.topology import formation
+from lfexplorer.formation.uav.batch import grid_step, simulate_batch
+from lfexplorer.formation.uav.dynamics import STATES, mixer
+from lfexplorer.formation.uav.formation import transmitted
+from lfexplorer.formation.uav.simulate import Gust, LTIUncertainty, simulate, simulate_formation
+from lfexplorer.formation.uav.topology import formation
+from lfexplorer.montecarlo.linear_worst import member_worst_gusts
+from lfexplorer.montecarlo.study import draw_runs, step_forces
 
 PAIR = lf.paper_scenario()
 RUNS = 200

@@ -1,4 +1,4 @@
-"""Every IQC that lfexplorer ships is valid (DESIGN.md §2, "IQC library").
+"""Every IQC that lfexplorer ships is valid (the library of lfexplorer.engine.iqc).
 
 Three layers of proof:
 
@@ -26,8 +26,8 @@ import scipy.linalg as sla
 from scipy.optimize import minimize_scalar
 
 import lfexplorer as lf
-from lfexplorer._statespace import Realization, append, static
-from lfexplorer.iqc import FIRST_ORDER_COVER_GAIN, IQC, block_iqc, combine, delay_cover
+from lfexplorer.engine._statespace import Realization, append, static
+from lfexplorer.engine.iqc import FIRST_ORDER_COVER_GAIN, IQC, block_iqc, combine, delay_cover
 
 # ---------------------------------------------------------------------------------------------
 # helpers
@@ -614,7 +614,8 @@ def test_delay_iqc_time_domain(case, seed):
 
 
 def test_nonexpansive_iqc_time_domain_value():
-    """The non-expansiveness part gives exactly lambda * int_{T-tau}^T v^2 (DESIGN.md §2 (ii))."""
+    """The non-expansiveness part gives exactly lambda * int_{T-tau}^T v^2 (the delay IQC's
+    second part)."""
     block = lf.DelayUncertainty(0.4, 1, cover="first", basis_order=0, nonexpansive=True)
     iqc = block_iqc(block)
     rng = np.random.default_rng(5)

@@ -1,12 +1,105 @@
-"""The core imports no presentation library."""
+"""The layers: each imports only the layers before it, and the core no presentation library."""
 
+import ast
 import subprocess
 import sys
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "lfexplorer"
+#: Module-name prefixes (below ``lfexplorer.``) of each layer, lowest first.
+LAYERS = (
+    ("utilities", ("_validation", "_version")),
+    ("engine", ("engine",)),
+    ("formation", ("formation",)),
+    ("montecarlo", ("montecarlo",)),
+    ("services", ("cache", "sweep", "string_stability", "background")),
+    ("interfaces", ("cli", "report", "plots", "_records", "dashboard", "__main__")),
+)
+
+
+def _layer(module: str) -> int | None:
+    """The layer of ``lfexplorer.<module>`` (None for the package itself, the facade)."""
+    for rank, (_, prefixes) in enumerate(LAYERS):
+        if any(module == p or module.startswith(p + ".") for p in prefixes):
+            return rank
+    return None
+
+
+def _imports(path: Path, root: Path = PACKAGE):
+    """``(line, module)`` of every lfexplorer module the file imports (below ``lfexplorer.``),
+    relative imports resolved; ``from . import name`` counts as importing ``package.name`` if
+    that is a module, else the package."""
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    package = parts[:-1]  # a package's __init__ lives in the package itself
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.startswith("lfexplorer."):
+                    yield node.lineno, alias.name.removeprefix("lfexplorer.")
+            continue
+        if not isinstance(node, ast.ImportFrom):
+            continue
+        if node.level:
+            base = package[: len(package) - node.level + 1]
+            base += node.module.split(".") if node.module else []
+        elif node.module == "lfexplorer" or (node.module or "").startswith("lfexplorer."):
+            base = node.module.removeprefix("lfexplorer").removeprefix(".").split(".")
+            base = [part for part in base if part]
+        else:
+            continue
+        for alias in node.names:
+            candidate = root.joinpath(*base, alias.name)
+            is_module = candidate.with_suffix(".py").exists() or candidate.is_dir()
+            yield node.lineno, ".".join([*base, alias.name] if is_module else base)
+
+
+def _violations(root: Path = PACKAGE) -> list[str]:
+    wrong = []
+    for path in sorted(root.rglob("*.py")):
+        module = ".".join(path.relative_to(root).with_suffix("").parts)
+        rank = _layer(module)
+        if rank is None:  # the package's namespace re-exports every layer
+            continue
+        for line, imported in _imports(path, root):
+            target = _layer(imported)
+            if target is None or target > rank:
+                name = "the package namespace" if target is None else LAYERS[target][0]
+                wrong.append(f"lfexplorer.{module}:{line} ({LAYERS[rank][0]}) imports {name}")
+    return wrong
+
+
+def test_every_module_has_a_layer():
+    for path in PACKAGE.rglob("*.py"):
+        module = ".".join(path.relative_to(PACKAGE).with_suffix("").parts)
+        if module != "__init__":
+            assert _layer(module) is not None, f"lfexplorer.{module} is in no layer of LAYERS"
+
+
+def test_layers_import_only_the_layers_before_them():
+    assert not _violations(), "\n".join(_violations())
+
+
+def test_the_layer_check_sees_wrong_imports(tmp_path):
+    """The check is not vacuous: an engine module importing the formation (relatively, or the
+    package's namespace by its name) is found; the formation importing the engine is not."""
+    root = tmp_path / "lfexplorer"
+    for folder in ("engine", "formation"):
+        (root / folder).mkdir(parents=True)
+        (root / folder / "__init__.py").write_text("")
+    (root / "formation" / "scenario.py").write_text("from ..engine import analysis\n")
+    (root / "engine" / "analysis.py").write_text("")
+    (root / "engine" / "bad.py").write_text(
+        "from ..formation import scenario\nfrom lfexplorer import Scenario\n"
+    )
+    assert _violations(root) == [
+        "lfexplorer.engine.bad:1 (engine) imports formation",
+        "lfexplorer.engine.bad:2 (engine) imports the package namespace",
+    ]
 
 
 def test_core_imports_no_panel_or_plotting():
     code = (
-        "import sys, lfexplorer, lfexplorer.analysis, lfexplorer.examples\n"
+        "import sys, lfexplorer, lfexplorer.engine.analysis, lfexplorer.engine.examples\n"
         "bad = [m for m in ('panel', 'bokeh', 'holoviews', 'matplotlib') if m in sys.modules]\n"
         "print(','.join(bad))\n"
     )
@@ -20,7 +113,7 @@ def test_the_lp_solver_writes_nothing_on_the_c_stdout():
     """HiGHS prints a banner on file descriptor 1 unless told not to before it gets a model
     (``--json`` output would be corrupted); no file descriptor is redirected for it."""
     code = (
-        "from lfexplorer._cutting_plane import _IncrementalLP\n"
+        "from lfexplorer.engine._cutting_plane import _IncrementalLP\n"
         "lp = _IncrementalLP(3)\n"
         "lp.highs.run()\n"
     )

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import lfexplorer as lf
-from lfexplorer.uav.member_search import search_members
+from lfexplorer.montecarlo.member_search import search_members
 
 SMALL = dict(candidates=24, generations=2, children=12, elite=2, keep=3)
 

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 import lfexplorer as lf
-from lfexplorer.montecarlo import draw_runs, step_forces
-from lfexplorer.sampling import POLE_RANGE, run_generator, sample_deltas
-from lfexplorer.uav.batch import grid_step, simulate_batch
-from lfexplorer.uav.linear_worst import member_worst_gusts
-from lfexplorer.uav.simulate import Gust, LTIUncertainty, simulate
+from lfexplorer.formation.uav.batch import grid_step, simulate_batch
+from lfexplorer.formation.uav.simulate import Gust, LTIUncertainty, simulate
+from lfexplorer.montecarlo.linear_worst import member_worst_gusts
+from lfexplorer.montecarlo.sampling import POLE_RANGE, run_generator, sample_deltas
+from lfexplorer.montecarlo.study import draw_runs, step_forces
 
 SCENARIO = lf.paper_scenario()
 STEP = grid_step(SCENARIO.horizon)
@@ -84,7 +84,7 @@ def _simulate_steps(gusts, delays, deltas):
 def test_batched_simulator_matches_reference_with_delays():
     """Step gusts (the hardest input, on and off within 0.2 s) against solve_ivp with exact
     delays: within 5e-6 of the deviation's peak at the default step of 0.025 s (measured: up to
-    1.7e-6, and 1e-7 at 0.0125 s; see the module docstring of lfexplorer.uav.batch)."""
+    1.7e-6, and 1e-7 at 0.0125 s; see the module docstring of lfexplorer.formation.uav.batch)."""
     delays, (leader, follower), gusts = draw_runs(SCENARIO, 1, 0, 5)
     delays[0] = 0.0  # include the undelayed case and the largest delay
     delays[1] = SCENARIO.max_delay

@@ -1,6 +1,6 @@
 """The fast Monte-Carlo engine computes what the reference functions compute: the compiled
-right-hand side against lfexplorer.uav.dynamics, the batched sampling against the per-run one
-(to the bit), the worst-gust kernel's matrix powers against repeated products, and the chunk
+right-hand side against lfexplorer.formation.uav.dynamics, the batched sampling against the per-run
+one (to the bit), the worst-gust kernel's matrix powers against repeated products, and the chunk
 schedule and time grid (properties over random sizes: small first chunks, every run once,
 whole steps; results independent of the chunking)."""
 
@@ -14,8 +14,12 @@ from hypothesis import strategies as st
 from scipy.stats import ortho_group
 
 import lfexplorer as lf
-from lfexplorer.montecarlo import FIRST_CHUNK, MAX_CHUNK, chunk_bounds, draw_runs
-from lfexplorer.sampling import (
+from lfexplorer.formation.uav.batch import STATES, WIDTH, _model, _systems, grid_step
+from lfexplorer.formation.uav.dynamics import rotor_commands, vehicle_rhs
+from lfexplorer.formation.uav.formation import formation_reference, transmitted
+from lfexplorer.formation.uav.kernel import derivative
+from lfexplorer.montecarlo.linear_worst import _powers_applied
+from lfexplorer.montecarlo.sampling import (
     DeltaSamples,
     _haar_orthogonal,
     draw_delta,
@@ -23,11 +27,7 @@ from lfexplorer.sampling import (
     run_generator,
     sample_delta,
 )
-from lfexplorer.uav.batch import STATES, WIDTH, _model, _systems, grid_step
-from lfexplorer.uav.dynamics import rotor_commands, vehicle_rhs
-from lfexplorer.uav.formation import formation_reference, transmitted
-from lfexplorer.uav.kernel import derivative
-from lfexplorer.uav.linear_worst import _powers_applied
+from lfexplorer.montecarlo.study import FIRST_CHUNK, MAX_CHUNK, chunk_bounds, draw_runs
 
 
 def _reference_rhs(scenario, deltas, z, push):

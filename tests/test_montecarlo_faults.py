@@ -13,8 +13,8 @@ import psutil
 import pytest
 
 import lfexplorer as lf
-from lfexplorer import montecarlo
-from lfexplorer.uav.batch import grid_step
+from lfexplorer.formation.uav.batch import grid_step
+from lfexplorer.montecarlo import study as montecarlo
 
 SCENARIO = lf.Scenario(horizon=2.0)
 RUNS, CHUNK = 60, 10

@@ -6,7 +6,7 @@ import scipy.linalg as sla
 from scipy.optimize import brentq
 
 import lfexplorer as lf
-from lfexplorer.gramian import finite_gramian
+from lfexplorer.engine.gramian import finite_gramian
 
 
 def eigen_gramian(A, B, T):

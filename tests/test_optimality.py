@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import lfexplorer as lf
-from lfexplorer.examples import actuator_delay_loop
+from lfexplorer.engine.examples import actuator_delay_loop
 
 HORIZON = 5.0
 
@@ -112,7 +112,7 @@ def test_nested_uncertainty_sets_give_monotone_bounds_on_the_paper_scenario(pape
 
 def test_the_default_basis_reaches_the_published_bound_of_the_fast_plant():
     """LTVTools' LTI-uncertainty demo: published 1.2168 (pole -10); pole -1 alone gives 1.66."""
-    from lfexplorer.examples import FAST_PLANT_PUBLISHED_BOUND, fast_plant_benchmark
+    from lfexplorer.engine.examples import FAST_PLANT_PUBLISHED_BOUND, fast_plant_benchmark
 
     result = lf.worst_case_gain(fast_plant_benchmark(), 20.0, measure="energy")
     assert result.status is lf.Status.BOUNDED, result.message

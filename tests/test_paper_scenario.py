@@ -8,7 +8,7 @@ import pytest
 from joblib import Parallel, delayed
 
 import lfexplorer as lf
-from lfexplorer.uav.reference_members import late_gust_member
+from lfexplorer.formation.uav.reference_members import late_gust_member
 
 #: Reference runs (about 3 s each). The tight comparison with the bound is the worst-case
 #: Monte-Carlo's (test_montecarlo), on the batched simulator checked against this one.

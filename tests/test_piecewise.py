@@ -10,8 +10,8 @@ from scipy.integrate import solve_ivp
 
 import lfexplorer as lf
 from lfexplorer.engine import PiecewiseExtended, PiecewiseSystem, piecewise_bound, solve_piecewise
+from lfexplorer.engine.extended import ExtendedSystem
 from lfexplorer.engine.piecewise import nominal_gramian, nominal_worst_disturbance
-from lfexplorer.extended import ExtendedSystem
 
 
 def random_segment(rng, n=3, bound=0.3, stable=True):

@@ -269,7 +269,7 @@ def test_the_trend_follows_the_field_moved_in_place(bokeh_log):
     models = {model.id for model in figure.references()}
     live.show(("k_v", (0.45, 0.5, 0.55), (0.452, 0.451, float("nan")), 0.5))
     assert {model.id for model in figure.references()} == models
-    assert figure.xaxis[0].axis_label == lf.fields.FIELDS["k_v"].label
+    assert figure.xaxis[0].axis_label == lf.formation.fields.FIELDS["k_v"].label
     assert set(legend_items(figure)) == {"stored bounds", "current values"}
     (current,) = legend_items(figure)["current values"]
     assert list(current.data_source.data["value"]) == [0.5]

@@ -2,9 +2,9 @@
 
 Proved here: the Hamiltonian stepping matches the scalar closed form (values and escape times),
 agrees with the independent ODE path on random data, satisfies the ODE along its recorded
-trajectory, never claims existence for the tiny-gamma dissipation data of DESIGN.md §2 (the
-hidden-escape trap), switches from escape to existence at the exact nominal gain, and is
-monotone in gamma.
+trajectory, never claims existence for the tiny-gamma dissipation data of
+lfexplorer.engine.extended (the hidden-escape trap), switches from escape to existence at the
+exact nominal gain, and is monotone in gamma.
 """
 
 import math
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from lfexplorer.gramian import terminal_gain
-from lfexplorer.riccati import RiccatiData, hamiltonian, solve_rde
+from lfexplorer.engine.gramian import terminal_gain
+from lfexplorer.engine.riccati import RiccatiData, hamiltonian, solve_rde
 
 # ---------------------------------------------------------------------------------------------
 # 1. scalar closed form

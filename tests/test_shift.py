@@ -11,8 +11,9 @@ import scipy.linalg as sla
 
 import lfexplorer as lf
 from lfexplorer.engine import PiecewiseSystem
+from lfexplorer.engine.extended import ExtendedSystem
+from lfexplorer.engine.gramian import finite_gramian
 from lfexplorer.engine.piecewise import nominal_terminal_gain
-from lfexplorer.extended import ExtendedSystem
 from lfexplorer.formation import (
     ShiftNotExact,
     cover_delays,
@@ -20,9 +21,8 @@ from lfexplorer.formation import (
     shifted_formation,
 )
 from lfexplorer.formation.cells import DelayPoint, cell_bound, evaluate_delay, nominal_curve
-from lfexplorer.gramian import finite_gramian
-from lfexplorer.sampling import run_generator, sample_deltas
-from lfexplorer.uav.linear_worst import member_worst_gusts
+from lfexplorer.montecarlo.linear_worst import member_worst_gusts
+from lfexplorer.montecarlo.sampling import run_generator, sample_deltas
 
 
 @pytest.fixture(scope="module")
@@ -181,7 +181,7 @@ def test_preconditions_name_what_fails(nominal_pair):
 
 
 def test_not_exact_falls_back_to_the_cover_with_a_note(monkeypatch):
-    from lfexplorer import scenario as module
+    from lfexplorer.formation import scenario as module
 
     def refuse(_scenario):
         raise ShiftNotExact("the link delays are not exact time shifts here: test")

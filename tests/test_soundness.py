@@ -18,8 +18,8 @@ import pytest
 import scipy.linalg as sla
 
 import lfexplorer as lf
-from lfexplorer.examples import actuator_delay_loop, random_uncertain_system
-from lfexplorer.gramian import terminal_gain
+from lfexplorer.engine.examples import actuator_delay_loop, random_uncertain_system
+from lfexplorer.engine.gramian import terminal_gain
 
 # One worker for the whole module: its module-scoped analyses (minutes) are computed once,
 # not on both test workers.

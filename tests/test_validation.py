@@ -258,7 +258,7 @@ def test_feedthrough_too_large_for_the_bound():
 
 
 def test_optimizer_budget_exhausted_is_stopped_early_with_a_valid_bound():
-    from lfexplorer.examples import actuator_delay_loop
+    from lfexplorer.engine.examples import actuator_delay_loop
 
     system = actuator_delay_loop()
     early = lf.worst_case_gain(system, 10.0, max_evaluations=1)

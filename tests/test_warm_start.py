@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import lfexplorer as lf
-from lfexplorer.examples import actuator_delay_loop
+from lfexplorer.engine.examples import actuator_delay_loop
 
 HORIZON = 10.0
 

@@ -15,7 +15,7 @@ import joblib
 
 from .. import background
 from ..cache import ResultCache, canonical, shared_cache
-from ..fields import FIELDS
+from ..formation.fields import FIELDS
 
 #: Niceness of the server's analyses: the server and the browser on the same machine keep
 #: the CPU they need to answer at once.
@@ -31,7 +31,7 @@ def _analyse_into(cache: ResultCache, scenario, n_jobs):
 
 
 def _warm_analysis(scenario, multipliers):
-    from ..scenario import analyze  # noqa: PLC0415 (the fork server has it imported)
+    from ..formation.scenario import analyze  # noqa: PLC0415 (the fork server has it imported)
 
     return analyze(scenario, initial_multipliers=multipliers)
 
@@ -147,7 +147,7 @@ def warm_up(cache: ResultCache | None = None, *, runs: int = 1000, seed: int = 0
     stored or in progress. Returns at once; the work runs in the background and is shared
     with the sessions that ask for the same results meanwhile.
     """
-    from ..scenario import paper_scenario  # noqa: PLC0415
+    from ..formation.scenario import paper_scenario  # noqa: PLC0415
 
     cache = cache if cache is not None else shared_cache()
     with _boards_lock:

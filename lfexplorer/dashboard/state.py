@@ -33,10 +33,10 @@ import param
 
 from ..background import JobCancelled, JobFailed
 from ..cache import ResultCache, canonical, shared_cache
-from ..fields import FIELDS, FORMATION_CHOICES, FORMATION_FIELDS
+from ..formation.fields import FIELDS, FORMATION_CHOICES, FORMATION_FIELDS
 from ..formation.nested import NestedBound
-from ..montecarlo import BoundCheck
-from ..scenario import FormationAnalysis, Scenario, paper_scenario
+from ..formation.scenario import FormationAnalysis, Scenario, paper_scenario
+from ..montecarlo.study import BoundCheck
 from .jobs import STUDY_NICENESS, shared_board, start_warm, warm_source
 
 #: Scenario fields the dashboard exposes: ((low, high), unit, label) by name.

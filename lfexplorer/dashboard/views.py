@@ -14,7 +14,7 @@ from panel.io.document import hold
 from panel.io.state import set_curdoc
 
 from .. import plots, report
-from ..fields import FIELDS
+from ..formation.fields import FIELDS
 from .state import FORMATION_FIELDS, SCENARIO_RANGES, DashboardState
 
 pn.extension(notifications=False)

@@ -1,8 +1,13 @@
 """The analysis engine: uncertain (and piecewise-constant) systems, IQCs, Riccati solvers and
-worst-case gains. numpy and scipy only; it knows nothing about vehicles.
+worst-case gains, with numpy, scipy and HiGHS only; it knows nothing about vehicles.
 
-The time-invariant engine modules (``lfexplorer.analysis``, ``riccati``, ``iqc``,
-``extended``, ``gramian``, ``worstcase``) are still at the package's top level.
+:mod:`.system` and :mod:`.uncertainty` (the LFT and its blocks), :mod:`.iqc` (filters and
+multipliers), :mod:`.extended` (the extended system and its Riccati data), :mod:`.riccati`
+(Hamiltonian and ODE solvers), :mod:`.gramian` (exact nominal gains), :mod:`.worstcase`
+(worst-case disturbances), :mod:`.analysis` (``worst_case_gain``: the multiplier optimizer and
+the gamma search, with :mod:`._cutting_plane`), :mod:`.piecewise` and :mod:`.piecewise_gain`
+(piecewise-constant systems), :mod:`.certificate` (certificates written and re-checked) and
+:mod:`.examples` (built-in systems).
 """
 
 from .piecewise import PiecewiseExtended, PiecewiseSolution, PiecewiseSystem, solve_piecewise

@@ -32,11 +32,11 @@ from pathlib import Path
 import numpy as np
 import scipy
 
-from ..extended import ExtendedSystem
-from ..riccati import feasibility_margin, solve_rde
-from ..system import UncertainSystem
-from ..uncertainty import DelayUncertainty, DynamicUncertainty
+from .extended import ExtendedSystem
 from .piecewise import PiecewiseExtended, PiecewiseSystem, solve_piecewise
+from .riccati import feasibility_margin, solve_rde
+from .system import UncertainSystem
+from .uncertainty import DelayUncertainty, DynamicUncertainty
 
 FORMAT = "lfexplorer-certificate/1"
 #: Relative tolerance of the ODE re-check.
@@ -428,7 +428,7 @@ def _extended(system, measure: str):
 
 
 def _envelope(kind: str, claim: str, body: dict, **extra) -> dict:
-    from .. import __version__
+    from .._version import __version__
 
     return {
         "format": FORMAT,

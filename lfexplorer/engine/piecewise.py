@@ -12,7 +12,7 @@ held, and its output must affect nothing there (zero columns of ``B_w``, ``D_vw`
 Its ``w`` is then dropped from that segment's dissipation inequality, which stays exact.
 
 The Riccati equation is solved segment by segment backward from T with the exact
-Hamiltonian flow of :mod:`lfexplorer.riccati` on each (its hidden-escape checks per step);
+Hamiltonian flow of :mod:`lfexplorer.engine.riccati` on each (its hidden-escape checks per step);
 ``P`` is continuous at the switches.
 """
 
@@ -27,12 +27,12 @@ import numpy as np
 import scipy.linalg as sla
 
 from .._validation import real_in_range
-from ..extended import ExtendedSystem
-from ..gramian import finite_gramian
-from ..iqc import block_iqc
-from ..riccati import RiccatiData, solve_rde
-from ..system import UncertainSystem
-from ..worstcase import WorstCaseDisturbance, unit_energy
+from .extended import ExtendedSystem
+from .gramian import finite_gramian
+from .iqc import block_iqc
+from .riccati import RiccatiData, solve_rde
+from .system import UncertainSystem
+from .worstcase import WorstCaseDisturbance, unit_energy
 
 #: Relative mismatch accepted between ``sum(durations)`` and a horizon passed with them.
 HORIZON_RTOL = 1e-9
@@ -301,7 +301,7 @@ def solve_piecewise(
 
     ``P(T)`` is the last segment's terminal cost; each earlier segment starts from the ``P``
     at the beginning of the one after it. Each segment is stepped as
-    :func:`lfexplorer.riccati.solve_rde` steps it (rotation and growth limits per step), with
+    :func:`lfexplorer.engine.riccati.solve_rde` steps it (rotation and growth limits per step), with
     at least its share of ``MIN_STEPS`` steps over the horizon.
     """
     P = None

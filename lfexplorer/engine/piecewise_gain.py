@@ -22,8 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validation import real_in_range
-from ..extended import check_measure as check_extended_measure
-from ..uncertainty import DEFAULT_BASIS_POLE
+from .extended import check_measure as check_extended_measure
 from .piecewise import (
     PiecewiseExtended,
     PiecewiseSystem,
@@ -32,6 +31,7 @@ from .piecewise import (
     nominal_worst_disturbance,
     solve_piecewise,
 )
+from .uncertainty import DEFAULT_BASIS_POLE
 
 #: Largest bound / nominal gain ratio searched before declaring "not robustly stable".
 GAMMA_RANGE = 1e6
@@ -99,7 +99,7 @@ def piecewise_bound(
         Relative accuracy in (0, 0.5].
     balance : bool
         Balanced Hamiltonians for Riccati equations too stiff as given (see
-        :func:`lfexplorer.riccati.solve_rde`).
+        :func:`lfexplorer.engine.riccati.solve_rde`).
     reference : float, optional
         The problem's gain scale: levels up to ``GAMMA_RANGE * reference`` are searched.
     search : {"model", "bisection"}
@@ -281,7 +281,7 @@ def piecewise_worst_case_gain(
     The multipliers come from ``initial_multipliers`` verbatim if given (no optimization),
     otherwise from the surrogate's optimization (see the module docstring).
     """
-    from ..analysis import (  # the time-invariant engine (imported here: it imports this)
+    from .analysis import (  # the time-invariant engine (imported here: it imports this)
         Status,
         WorstCaseGainResult,
         _initial_matrices,

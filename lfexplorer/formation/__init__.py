@@ -1,8 +1,9 @@
-"""The formation's analysis policy built on the engine: link delays as exact time shifts
-(:mod:`.shift`), delay cells (:mod:`.cells`) and the bound they give (:mod:`.shifted_bound`).
-
-The vehicle model, the scenario and the simulators are still in ``lfexplorer.uav`` and
-``lfexplorer.scenario``.
+"""The leader-follower formation on the engine: the vehicles and simulators (:mod:`.uav`), the
+scenario and its analysis policy (:mod:`.scenario`, with :mod:`.cascade` for warm starts), the
+scenario fields interfaces expose (:mod:`.fields`), link delays as exact time shifts
+(:mod:`.shift`), delay cells (:mod:`.cells`) and the bound they give (:mod:`.shifted_bound`),
+bounds of containing sets (:mod:`.nested`) and the formation's certificates
+(:mod:`.certificate`).
 """
 
 from .cells import DelayCell, DelayCover, DelayPoint, cover_delays

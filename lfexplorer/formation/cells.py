@@ -27,14 +27,14 @@ from dataclasses import dataclass
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from ..engine.extended import ExtendedSystem
+from ..engine.gramian import finite_gramian
 from ..engine.piecewise import (
     PiecewiseExtended,
     nominal_terminal_gain,
     solve_piecewise,
 )
 from ..engine.piecewise_gain import piecewise_bound
-from ..extended import ExtendedSystem
-from ..gramian import finite_gramian
 
 #: Default relative cost of the cells: split until every cell's bound is within this of the
 #: largest fixed-delay bound.

@@ -14,8 +14,8 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from ..analysis import Status
-from ..fields import FIELDS
+from ..engine.analysis import Status
+from .fields import FIELDS
 
 #: The fields whose larger values contain the smaller ones' uncertainty sets.
 NESTED_FIELDS = tuple(name for name, field in FIELDS.items() if field.nested)

@@ -31,9 +31,9 @@ import numpy as np
 
 from .._validation import real_in_range
 from ..engine.piecewise import PiecewiseSystem
-from ..system import UncertainSystem
-from ..uav.dynamics import STATES
-from ..uncertainty import DynamicUncertainty
+from ..engine.system import UncertainSystem
+from ..engine.uncertainty import DynamicUncertainty
+from .uav.dynamics import STATES
 
 ROTORS = 4
 

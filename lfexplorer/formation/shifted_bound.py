@@ -30,9 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..analysis import Status, WorstCaseGainResult, worst_case_gains
+from ..engine.analysis import Status, WorstCaseGainResult, worst_case_gains
+from ..engine.extended import ExtendedSystem
 from ..engine.piecewise import nominal_worst_disturbance
-from ..extended import ExtendedSystem
 from .cells import CELL_TOLERANCE, DelayCover, DelayPoint, cover_delays
 from .shift import ShiftedFormation
 
@@ -169,7 +169,7 @@ def shifted_bound(
 
 
 def _one_process(n_jobs) -> bool:
-    """Whether :func:`~lfexplorer.analysis.worst_case_gains` would run two problems one after
+    """Whether :func:`~lfexplorer.engine.analysis.worst_case_gains` would run two problems one after
     the other in this process (one job, one CPU, or a daemonic process: no children)."""
     if n_jobs == 1 or (os.cpu_count() or 1) == 1:
         return True

@@ -1,19 +1,19 @@
 r"""Monte-Carlo lower bound: many nonlinear runs of sampled members of the uncertainty set.
 
-Each run ``r`` draws, from its own random stream (:func:`lfexplorer.sampling.run_generator`),
-a delay ``tau_k ~ U[0, tau_max]`` per link, one uncertainty per vehicle with
-``||Delta_i||_inf = b`` (:mod:`lfexplorer.sampling`) and, with ``disturbance="random"``, a
-unit-energy step gust of random start, duration and direction. The draws come in the order
-``tau_1, Delta_0, Delta_1, gust`` and then ``tau_k, Delta_k`` for k = 2 .. N-1, so the first
-two vehicles of any formation see the same members as the pair with the same seed. Runs are
-simulated in chunks by the batched RK4 simulator (:mod:`lfexplorer.uav.batch`), the chunks in
-parallel with joblib — local processes, or a Dask cluster through joblib's dask backend. The
-largest ``||delta_E(T)||`` over the runs is a lower bound on the worst case: each run *is* a
-member of the set with a gust of unit energy. Every follower's terminal deviation is kept
-(for :func:`lfexplorer.string_stability`).
+Each run ``r`` draws, from its own random stream
+(:func:`lfexplorer.montecarlo.sampling.run_generator`), a delay ``tau_k ~ U[0, tau_max]`` per link,
+one uncertainty per vehicle with ``||Delta_i||_inf = b`` (:mod:`lfexplorer.montecarlo.sampling`)
+and, with ``disturbance="random"``, a unit-energy step gust of random start, duration and
+direction. The draws come in the order ``tau_1, Delta_0, Delta_1, gust`` and then ``tau_k,
+Delta_k`` for k = 2 .. N-1, so the first two vehicles of any formation see the same members as the
+pair with the same seed. Runs are simulated in chunks by the batched RK4 simulator
+(:mod:`lfexplorer.formation.uav.batch`), the chunks in parallel with joblib — local processes, or a
+Dask cluster through joblib's dask backend. The largest ``||delta_E(T)||`` over the runs is a lower
+bound on the worst case: each run *is* a member of the set with a gust of unit energy. Every
+follower's terminal deviation is kept (for :func:`lfexplorer.string_stability`).
 
 ``disturbance="worst-case"`` (beyond the paper) drives each sampled member with its own
-worst-case gust for the linearized loop (:mod:`lfexplorer.uav.linear_worst`), and the first
+worst-case gust for the linearized loop (:mod:`lfexplorer.montecarlo.linear_worst`), and the first
 tenth of the runs with the IQC analysis's worst-case disturbance; this pulls the lower bound
 towards the upper bound. Those IQC runs are simulated last, so that without a given
 ``analysis`` the others start at once while the analysis is computed in a thread.
@@ -55,11 +55,11 @@ import numpy as np
 from joblib import Parallel, delayed, parallel_config
 from threadpoolctl import threadpool_limits
 
-from ._validation import choice, integer_in_range, worker_count
+from .._validation import choice, integer_in_range, worker_count
+from ..formation.scenario import Scenario, analyze
+from ..formation.uav.batch import MAX_STEP, grid_step, simulate_batch
+from .linear_worst import member_worst_gusts
 from .sampling import DeltaSamples, draw_delta, realize_deltas, run_generator, sample_gust
-from .scenario import Scenario, analyze
-from .uav.batch import MAX_STEP, grid_step, simulate_batch
-from .uav.linear_worst import member_worst_gusts
 
 DISTURBANCES = ("random", "worst-case")
 BACKENDS = ("loky", "threading", "dask")

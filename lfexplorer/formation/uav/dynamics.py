@@ -25,6 +25,9 @@ import numpy as np
 from .params import ControllerGains, QuadcopterParameters
 
 STATES = 18
+#: Largest number of states of a vehicle's sampled uncertainty: the simulators carry that
+#: many after the vehicle's (smaller realizations are padded to it).
+MAX_ORDER = 3
 #: Short names of the 18 states, in order (see the module docstring).
 STATE_NAMES = (
     *("X", "Y", "h", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r"),

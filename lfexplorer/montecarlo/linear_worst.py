@@ -6,8 +6,8 @@ gust d to the observed follower m's ``delta_E(T) = int_0^T K(s) d(s) ds`` with t
 exponent's time is positive): ``A`` is the undelayed formation closed with its sampled
 uncertainties, ``C_p`` and ``C_m`` pick the parts of delta_E on the states of m's parent p and
 of m, and ``c_p``, ``c_m`` are their cumulative delays (a pair: ``c_p = 0``, ``c_m = tau``; see
-:mod:`lfexplorer.uav.batch` for why the delays are time shifts). Only the vehicles on the path
-from the leader to m enter ``A``. Among gusts held constant over intervals of ``hold`` seconds
+:mod:`lfexplorer.formation.uav.batch` for why the delays are time shifts). Only the vehicles on the
+path from the leader to m enter ``A``. Among gusts held constant over intervals of ``hold`` seconds
 with ``||d||_2 = 1``, the largest ``||delta_E(T)||`` is ``sqrt(lambda_max(sum_k K_k K_k^T
 dt))`` and is reached by ``d_k = K_k^T u / gain``, ``u`` the top eigenvector (``K_k`` the kernel
 at the interval's midpoint, ``dt`` its length). All runs of a batch are handled together: a
@@ -21,8 +21,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg as sla
 
-from ..sampling import MAX_ORDER
-from .dynamics import STATES
+from ..formation.uav.dynamics import STATES
+from .sampling import MAX_ORDER
 
 #: Default length [s] of the intervals over which a worst-case gust is held constant.
 HOLD = 0.05

@@ -2,7 +2,7 @@
 
 A block maps its input ``v_k`` (from the nominal system) to its output ``w_k`` (back into it).
 The IQC options (basis order and pole, delay cover) live on the block so that a system fully
-describes its own analysis; see :mod:`lfexplorer.iqc` for the multipliers themselves.
+describes its own analysis; see :mod:`lfexplorer.engine.iqc` for the multipliers themselves.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validation import choice, integer_in_range, real_in_range
+from .._validation import choice, integer_in_range, real_in_range
 
 #: Covers ``phi`` of the delay deviation ``e^{-s tau} - 1`` that the IQC library ships.
 DELAY_COVERS = ("first", "second")

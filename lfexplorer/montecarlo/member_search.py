@@ -2,12 +2,13 @@ r"""A search for the worst members of the uncertainty set (the lower bound, from
 
 Random sampling finds the members near the worst case slowly. Here the members
 ``(Delta_0 .. Delta_{N-1}, tau_1 .. tau_{N-1})`` are *searched*: each is scored by the exact
-worst-gust gain of the linearized loop (:func:`lfexplorer.uav.linear_worst.member_worst_gusts`,
-batched over members), a random population is drawn, and then an evolution strategy mutates
-the best members — rotations of ``U``, ``V``, the channel gains (kept on the boundary
-``||Delta_i||_inf = b``, where worst cases sit), the poles and the delays — with a shrinking
-step. The best members are finally run on the nonlinear simulator with their own worst gusts:
-each result is a real member driven by a unit-energy gust, so every number is a lower bound.
+worst-gust gain of the linearized loop
+(:func:`lfexplorer.montecarlo.linear_worst.member_worst_gusts`, batched over members), a random
+population is drawn, and then an evolution strategy mutates the best members — rotations of ``U``,
+``V``, the channel gains (kept on the boundary ``||Delta_i||_inf = b``, where worst cases sit), the
+poles and the delays — with a shrinking step. The best members are finally run on the nonlinear
+simulator with their own worst gusts: each result is a real member driven by a unit-energy gust, so
+every number is a lower bound.
 """
 
 from __future__ import annotations
@@ -21,9 +22,9 @@ import numpy as np
 import scipy.linalg as sla
 
 from .._validation import integer_in_range
-from ..sampling import POLE_RANGE, DeltaSamples, draw_delta_parameters, run_generator
-from .batch import grid_step, simulate_batch
+from ..formation.uav.batch import grid_step, simulate_batch
 from .linear_worst import HOLD, member_worst_gusts
+from .sampling import POLE_RANGE, DeltaSamples, draw_delta_parameters, run_generator
 
 #: Members scored per call of the batched scorer (bounds the memory of one batch).
 BATCH = 250
@@ -56,7 +57,7 @@ class MemberSearch:
     gains : (k,) ndarray
         Their linearized loop's ``||delta_E(T)||`` [m] for their own worst gust, held constant
         over each simulator step (a lower bound of each member's worst case; the search itself
-        scores with gusts held over :data:`~lfexplorer.uav.linear_worst.HOLD`).
+        scores with gusts held over :data:`~lfexplorer.montecarlo.linear_worst.HOLD`).
     nonlinear : (k,) ndarray
         ``||delta~_E(T)||`` [m] of the nonlinear simulator for the same members and gusts
         (nan if not simulated).

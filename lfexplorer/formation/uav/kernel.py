@@ -2,10 +2,11 @@ r"""The batched simulator's compiled core: RK4 over the horizon, one run at a ti
 
 :func:`integrate` advances every run of a chunk from trim over the whole horizon and reads
 each vehicle's plan-frame position and heading at its delayed times (see
-:mod:`lfexplorer.uav.batch` for why the delays are time shifts of the undelayed formation).
-Its right-hand side, :func:`derivative`, computes for one run what
-:func:`lfexplorer.uav.dynamics.rotor_commands`, :func:`~lfexplorer.uav.dynamics.vehicle_rhs`
-and :func:`lfexplorer.uav.formation.formation_reference` compute, every vehicle fed by its
+:mod:`lfexplorer.formation.uav.batch` for why the delays are time shifts of the undelayed
+formation). Its right-hand side, :func:`derivative`, computes for one run what
+:func:`lfexplorer.formation.uav.dynamics.rotor_commands`,
+:func:`~lfexplorer.formation.uav.dynamics.vehicle_rhs` and
+:func:`lfexplorer.formation.uav.formation.formation_reference` compute, every vehicle fed by its
 undelayed parent, with each vehicle's uncertainty ``[xi'; w] = [[A, B], [C, D]] [xi; v]``.
 
 The functions are compiled by numba (cached on disk, so a process compiles them once per
@@ -15,7 +16,7 @@ pair costs about 1 ms; the numpy version it replaces paid about 0.6 s of per-cal
 per chunk whatever its size (about ninety calls per RK4 stage).
 
 Layouts (float64, C order): a run's state is ``(N, WIDTH)``, each vehicle's 18 states
-(:mod:`lfexplorer.uav.dynamics`) then its uncertainty's ``MAX_ORDER`` states.
+(:mod:`lfexplorer.formation.uav.dynamics`) then its uncertainty's ``MAX_ORDER`` states.
 """
 
 from __future__ import annotations
@@ -25,8 +26,7 @@ import math
 import numba
 import numpy as np
 
-from ..sampling import MAX_ORDER
-from .dynamics import STATES
+from .dynamics import MAX_ORDER, STATES
 
 #: Rows of one vehicle and its uncertainty in a run's state.
 WIDTH = STATES + MAX_ORDER
@@ -68,7 +68,7 @@ def derivative(z, push_x, push_y, systems, model, scratch, out):
 
     ``push_*`` is the wind force on the leader over its mass [m/s^2]; ``systems`` (N, 7, 7)
     each vehicle's ``[[A, B], [C, D]]``; ``model`` the tuple of
-    ``lfexplorer.uav.batch._model``: ``parent`` (N,) int each vehicle's parent (entry 0
+    ``lfexplorer.formation.uav.batch._model``: ``parent`` (N,) int each vehicle's parent (entry 0
     unused), ``geometry`` (N, 4) the followers' columns (OFFSET_X .. TURN_GAIN), ``leader``
     (4,) the leader's speed, yaw-rate, altitude and pitch feed-forward references,
     ``mixer`` (4, 4) rotor thrusts to ``[thrust, tau_x, tau_y, tau_z]`` and
@@ -115,7 +115,7 @@ def derivative(z, push_x, push_y, systems, model, scratch, out):
         forward = cp * vx + sp * vy
         lateral = cp * vy - sp * vx
         speed_ref, omega_ref, h_ref, pitch_ff = references[n]
-        # The cascade (lfexplorer.uav.dynamics.rotor_commands).
+        # The cascade (lfexplorer.formation.uav.dynamics.rotor_commands).
         roll_cmd = k * lateral - k_i * x[17]
         pitch_cmd = pitch_ff + k * (speed_ref - forward) + k_i * x[16]
         tau_x = constants[J_X] * (wn2 * (roll_cmd - x[6]) - damping * p)

@@ -1,7 +1,7 @@
 r"""The leader-follower scenario of the paper's Section IV as data, a linear model and a bound.
 
-Quadcopters (:mod:`lfexplorer.uav.dynamics`), the formation law
-(:mod:`lfexplorer.uav.formation`), and the uncertainties:
+Quadcopters (:mod:`lfexplorer.formation.uav.dynamics`), the formation law
+(:mod:`lfexplorer.formation.uav.formation`), and the uncertainties:
 
 * ``Delta_i``, one per vehicle: its rotor thrust commands carry a relative LTI
   uncertainty — the rotors receive ``f_cmd + Delta_i (f_cmd - f_trim)`` with
@@ -11,8 +11,8 @@ Quadcopters (:mod:`lfexplorer.uav.dynamics`), the formation law
   constant delay ``tau_k in [0, max_delay]``, one per link.
 
 The paper's pair is ``vehicles=2``; larger formations are a chain or a star
-(:mod:`lfexplorer.uav.topology`, where the geometry is documented). The disturbance is a wind
-force on the leader in world x and y [N] with ``||d||_2 <= 1``; the performance output is the
+(:mod:`lfexplorer.formation.uav.topology`, where the geometry is documented). The disturbance is a
+wind force on the leader in world x and y [N] with ``||d||_2 <= 1``; the performance output is the
 observed follower's deviation ``delta_E`` [m] from its formation point (relative to the vehicle
 it follows). Straight level flight is an equilibrium in the plan frame, so deviations from the
 nominal run are deviations from trim.
@@ -27,13 +27,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._validation import choice, integer_in_range, real_in_range
-from .analysis import Status, WorstCaseGainResult, worst_case_gain
+from .._validation import choice, integer_in_range, real_in_range
+from ..engine.analysis import Status, WorstCaseGainResult, worst_case_gain
+from ..engine.system import UncertainSystem
+from ..engine.uncertainty import DELAY_COVERS, DelayUncertainty, DynamicUncertainty
 from .cascade import cascade_start
-from .formation.cells import DelayCell, DelayCover
-from .formation.shift import ShiftNotExact, shifted_formation
-from .formation.shifted_bound import shifted_bound
-from .system import UncertainSystem
+from .cells import DelayCell, DelayCover
+from .shift import ShiftNotExact, shifted_formation
+from .shifted_bound import shifted_bound
 from .uav.dynamics import STATE_NAMES, STATES, trim_state, vehicle_rhs
 from .uav.formation import (
     LINK_NAMES,
@@ -55,7 +56,6 @@ from .uav.topology import (
     formation,
     interconnect,
 )
-from .uncertainty import DELAY_COVERS, DelayUncertainty, DynamicUncertainty
 
 #: How the link delays are analysed: exact time shifts with delay cells, or the cover IQC.
 DELAY_MODELS = ("shift", "cover")
@@ -98,7 +98,8 @@ class Scenario:
     vehicles : int
         N, the leader included, in [2, 8].
     topology : {"chain", "star"}
-        Who follows whom (see :mod:`lfexplorer.uav.topology`; irrelevant for two vehicles).
+        Who follows whom (see :mod:`lfexplorer.formation.uav.topology`; irrelevant for two
+        vehicles).
     observed : int or None
         The follower (1 .. N-1) whose deviation is the performance output; None: the last.
     delay_model : {"shift", "cover"}
@@ -392,7 +393,7 @@ class LinearFormation:
         ``wtau{k}[X]``, ``[Y]``, ``[heading]``, ``[speed]``, ``[altitude]`` (link k's delay
         deviations) and ``d[x]``, ``d[y]`` (wind force [N]); outputs ``v...`` and ``vtau...``
         likewise, and ``e[x]``, ``e[y]`` (the observed follower's deviation [m]); states
-        ``x{i}[name]`` with the names of :data:`lfexplorer.uav.dynamics.STATE_NAMES`.
+        ``x{i}[name]`` with the names of :data:`lfexplorer.formation.uav.dynamics.STATE_NAMES`.
         """
         import control  # only here: the core never needs python-control
 
@@ -491,8 +492,8 @@ class FormationAnalysis:
         claim and the cells (kind "delay-cells"); otherwise the analysis's single claim.
         Re-check it with ``lfexplorer verify PATH``. Raises ValueError without a bound.
         """
-        from .engine.certificate import save_record
-        from .formation.certificate import shift_certificate_record
+        from ..engine.certificate import save_record
+        from .certificate import shift_certificate_record
 
         if self.cover is not None:
             return save_record(shift_certificate_record(self), path)
@@ -531,8 +532,8 @@ def analyze(
         no multiplier certifying robust stability: first analyse again without the delays'
         non-expansiveness IQC (``nonexpansive=False``: fewer constraints on the delays, so the
         bound stays guaranteed, only possibly looser); if that fails too and the formation is
-        a chain, analyse it as given from the cascade start of :mod:`lfexplorer.cascade` (the
-        pair's multipliers scaled down the chain). ``analysed`` and ``message`` say which
+        a chain, analyse it as given from the cascade start of :mod:`lfexplorer.formation.cascade`
+        (the pair's multipliers scaled down the chain). ``analysed`` and ``message`` say which
         attempt gave the result. Measured at T = 20 s (2 cores): the chain of three is
         certified by the second attempt (3.25-3.37 m, against 0.64-0.66 m for the pair), the
         chains of four and five only by the third (see the README for the figures).

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .._validation import real_in_range
+from ..._validation import real_in_range
 
 
 def _require_positive(instance, names) -> None:

@@ -2,8 +2,8 @@
 
 The same members serve the paper-scenario test and its benchmark: a member drawn from a seed
 is a pair of random LTI uncertainties at the bound, a link delay and one late gust, simulated
-by :func:`lfexplorer.uav.simulate.simulate` (``solve_ivp``, exact delay), independently of the
-batched Monte-Carlo simulator.
+by :func:`lfexplorer.formation.uav.simulate.simulate` (``solve_ivp``, exact delay), independently
+of the batched Monte-Carlo simulator.
 """
 
 from __future__ import annotations

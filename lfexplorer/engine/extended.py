@@ -4,10 +4,10 @@ With ``u = [w; d]`` and state ``xi = [x; x_Psi]``::
 
     xi' = A xi + B u,    z = C1 xi + D1 u,    e = C2 xi + D2 u.
 
-For a multiplier ``M`` and a level ``gamma`` the dissipation condition of DESIGN.md §2 asks that
+For a multiplier ``M`` and a level ``gamma`` the dissipation condition asks that
 ``J = |e(T)|^2 + int_0^T (z^T M z - gamma^2 |d|^2) dt`` (terminal) or
 ``J = int_0^T (|e|^2 + z^T M z - gamma^2 |d|^2) dt`` (energy) be negative for every nonzero u
-from zero state. That holds when ``R < 0`` and the RDE of :mod:`lfexplorer.riccati` with
+from zero state. That holds when ``R < 0`` and the RDE of :mod:`lfexplorer.engine.riccati` with
 
     F = A - B R^{-1} S^T,  G = -B R^{-1} B^T,  Q = Qbar - S R^{-1} S^T
 
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validation import choice
+from .._validation import choice
 from .iqc import IQC, block_iqc, combine
 from .riccati import RiccatiData
 from .system import UncertainSystem

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validation import finite_matrix
+from .._validation import finite_matrix
 from .uncertainty import DelayUncertainty, DynamicUncertainty, with_basis_pole
 
 

@@ -4,7 +4,7 @@ Geometry (plan frame, x along the mission, y to the left, angles counter-clockwi
 follower's formation point is ``F = p_1 - d_ref R(psi_1) [cos phi_ref, sin phi_ref]`` — at
 distance ``d_ref`` from the leader, at bearing ``phi_ref`` behind it, turning with its heading.
 
-Law (Consolini et al. 2008 feed-forward, with the corrections of DESIGN.md §3, plus
+Law (Consolini et al. 2008 feed-forward, its signs checked against this geometry, plus
 proportional feedback on the formation error expressed in the follower's heading frame,
 ``[e_f, e_l] = R(psi_2)^T (F - p_2)``), with ``beta = psi_1 - psi_2``::
 

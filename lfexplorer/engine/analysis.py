@@ -7,14 +7,14 @@ with ``||d||_2 <= 1`` on [0, T],
 * ``measure="energy"``: ``||e||_2`` on [0, T] (the finite-horizon induced L2 gain).
 
 Inner loop: for fixed multipliers M, a bisection on gamma over "the RDE has no escape on
-[0, T]" (:mod:`lfexplorer.riccati`). Outer loop: the multiplier parameters. The default uses
+[0, T]" (:mod:`lfexplorer.engine.riccati`). Outer loop: the multiplier parameters. The default uses
 that gamma*^2 is convex in the multiplier entries and that every escape yields a cut
-(:mod:`lfexplorer._cutting_plane`): a robustly stabilizing start from a largest-margin LP, a
+(:mod:`lfexplorer.engine._cutting_plane`): a robustly stabilizing start from a largest-margin LP, a
 scan of scales, then a trust-region level method with one Riccati solve per multiplier. The
 cut model's minimum over the whole class is a proven lower bound on the best bound the class
 can certify (``class_lower_bound``); while the gap to it exceeds ``optimality``, a level method
 with exact evaluations goes on (``_Outer._certify``).
-scipy's derivative-free optimizers run on the coordinates of :mod:`lfexplorer._parameters`.
+scipy's derivative-free optimizers run on the coordinates of :mod:`lfexplorer.engine._parameters`.
 """
 
 from __future__ import annotations
@@ -37,14 +37,14 @@ from joblib.externals.loky import ProcessPoolExecutor
 from scipy.optimize import minimize
 from threadpoolctl import threadpool_limits
 
+from .._validation import choice, finite_matrix, integer_in_range, real_in_range, worker_count
 from ._cutting_plane import Cut, RawCoordinates, TrustRegionCuttingPlane, feasibility_point
 from ._parameters import Coordinates
-from ._validation import choice, finite_matrix, integer_in_range, real_in_range, worker_count
-from .engine.piecewise import PiecewiseSystem, check_horizon
-from .engine.piecewise_gain import check_measure as check_piecewise_measure
-from .engine.piecewise_gain import piecewise_nominal_gain, piecewise_worst_case_gain
 from .extended import ExtendedSystem, check_measure
 from .gramian import adjoint_worst_input, terminal_gain
+from .piecewise import PiecewiseSystem, check_horizon
+from .piecewise_gain import check_measure as check_piecewise_measure
+from .piecewise_gain import piecewise_nominal_gain, piecewise_worst_case_gain
 from .riccati import feasibility_margin, hamiltonian, solve_rde
 from .system import UncertainSystem
 from .uncertainty import DEFAULT_BASIS_POLE, DynamicUncertainty, automatic_pole
@@ -168,7 +168,7 @@ class WorstCaseGainResult:
         Returns the path. Raises ValueError for a result without a finite bound or of a
         piecewise system.
         """
-        from .engine.certificate import save_certificate
+        from .certificate import save_certificate
 
         return save_certificate(self, path)
 
@@ -208,8 +208,8 @@ def nominal_gain(system: UncertainSystem, horizon: float, *, measure: str = "ter
     """Exact finite-horizon gain from d to e with every block removed (w = 0).
 
     Terminal measure: ``sqrt(lambda_max(C_e W(T) C_e^T))`` from the Gramian of
-    :mod:`lfexplorer.gramian` (no Riccati equation). Energy measure: the largest level at which
-    the RDE of the nominal system escapes, located to a relative 1e-10.
+    :mod:`lfexplorer.engine.gramian` (no Riccati equation). Energy measure: the largest level at
+    which the RDE of the nominal system escapes, located to a relative 1e-10.
 
     Parameters
     ----------
@@ -440,7 +440,7 @@ def worst_case_gain(
         be combined with ``initial_multipliers``.
     balance : bool
         Solve again with a balanced Hamiltonian any Riccati equation that is too stiff as
-        given (see :func:`lfexplorer.riccati.solve_rde`). Needed when the multipliers span
+        given (see :func:`lfexplorer.engine.riccati.solve_rde`). Needed when the multipliers span
         many decades, as in the cascade start of a chain; off by default because the default
         start search then accepts badly scaled certificates and the optimizer does worse
         from them (measured on the paper's scenario).
@@ -638,7 +638,7 @@ def _one_start(system, horizon, options, index: int) -> WorstCaseGainResult:
 
 def _resolved_basis(system, index: int):
     """The system with its automatic basis poles chosen for start ``index``: -1 for the first,
-    the plant's time scale (:func:`lfexplorer.uncertainty.automatic_pole`) for the others
+    the plant's time scale (:func:`lfexplorer.engine.uncertainty.automatic_pole`) for the others
     unless it is within a factor 1.5 of 1 rad/s."""
     if not isinstance(system, UncertainSystem) or not any(
         isinstance(b, DynamicUncertainty) and b.basis_pole is None for b in system.blocks
@@ -823,8 +823,8 @@ def _judged(
 class _Outer:
     """Outer loop over multiplier parameters: a scan for a feasible start, then an optimizer.
 
-    Every evaluation of a multiplier also yields a cut (see :mod:`lfexplorer._cutting_plane`),
-    whichever optimizer proposed it.
+    Every evaluation of a multiplier also yields a cut (see
+    :mod:`lfexplorer.engine._cutting_plane`), whichever optimizer proposed it.
     """
 
     def __init__(

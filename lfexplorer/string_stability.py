@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .montecarlo import MonteCarloResult, monte_carlo
-from .scenario import FormationAnalysis, Scenario, analyze
+from .formation.scenario import FormationAnalysis, Scenario, analyze
+from .montecarlo.study import MonteCarloResult, monte_carlo
 
 
 @dataclass(frozen=True, eq=False)

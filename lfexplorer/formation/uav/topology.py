@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import choice, integer_in_range
+from ..._validation import choice, integer_in_range
 from .dynamics import STATES
 
 TOPOLOGIES = ("chain", "star")

@@ -1,7 +1,7 @@
 """The scenario fields an interface exposes: one registry for the dashboard, the CLI and sweeps.
 
-Each :class:`Field` names a :class:`~lfexplorer.scenario.Scenario` attribute with the range the
-dashboard's slider allows, its step and unit. The core accepts wider values (see
+Each :class:`Field` names a :class:`~lfexplorer.formation.scenario.Scenario` attribute with the
+range the dashboard's slider allows, its step and unit. The core accepts wider values (see
 ``Scenario``'s docstring); the interfaces warn outside these ranges, where the analysis was
 never measured to be quick.
 """
@@ -74,7 +74,7 @@ FIELDS = {
 }
 
 #: Formation choices beside the numbers: vehicle count (low, high) and topologies. The count
-#: stops at 6: the analysis of a larger formation takes minutes (DESIGN.md, issue 7).
+#: stops at 6: the analysis of a larger formation takes minutes (a chain of 5: 93 s).
 FORMATION_CHOICES = {"vehicles": (2, 6), "topology": ("chain", "star")}
 FORMATION_FIELDS = tuple(FORMATION_CHOICES)
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .._validation import real_in_range
+from ..._validation import real_in_range
 from .dynamics import STATES, rotor_commands, vehicle_rhs
 from .formation import transmitted
 

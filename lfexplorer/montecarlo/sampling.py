@@ -22,10 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..formation.uav.dynamics import MAX_ORDER
+
 #: Size of each vehicle's uncertainty (its four rotor commands).
 CHANNELS = 4
-#: Largest number of states of a sampled uncertainty (realizations are padded to this).
-MAX_ORDER = 3
 #: Range of the sampled pole magnitudes a_i [rad/s] (log-uniform).
 POLE_RANGE = (0.1, 50.0)
 #: Range of the sampled gust durations [s].

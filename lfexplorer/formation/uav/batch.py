@@ -1,7 +1,7 @@
 r"""Batched simulator: many runs of the formation, each advanced with fixed-step RK4.
 
 State per run: ``(N, 21)``, every vehicle's 18 states and its sampled uncertainty's three.
-The time loop and the right-hand side are compiled (:mod:`lfexplorer.uav.kernel`): a run
+The time loop and the right-hand side are compiled (:mod:`lfexplorer.formation.uav.kernel`): a run
 costs about a millisecond on the paper's pair, whatever the batch. This module checks the
 inputs, builds the model's arrays once per scenario and turns the delayed reads into the
 followers' deviations.
@@ -39,7 +39,7 @@ member worst (4 runs)  5.2e-9      6.9e-8      1.2e-6
 are the hardest; the worst-case gusts of the default study are held over 0.05 s (whole steps
 on both grids, so the same signal) and their runs are accurate to 1e-7. The tests check 5e-6
 with step gusts. Doubling the step from the 0.0125 s of earlier versions halved the cost; the
-lower bounds move by the integration error (see :mod:`lfexplorer.montecarlo`). Disturbances
+lower bounds move by the integration error (see :mod:`lfexplorer.montecarlo.study`). Disturbances
 are constant within each step (gust edges on the step grid, worst-case signals as a
 zero-order hold), so RK4 keeps its fourth order.
 """
@@ -211,7 +211,8 @@ def _systems(deltas) -> np.ndarray:
 
 
 def _model(scenario) -> tuple:
-    """The arrays of the right-hand side :func:`lfexplorer.uav.kernel.derivative` takes."""
+    """The arrays of the right-hand side :func:`lfexplorer.formation.uav.kernel.derivative`
+    takes."""
     N, form = scenario.vehicles, scenario.formation
     vehicle, gains = scenario.vehicle, scenario.controller
     parent = np.array([0] + [form.parent(k) for k in range(1, N)], dtype=np.int64)
