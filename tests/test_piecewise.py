@@ -11,6 +11,7 @@ from scipy.integrate import solve_ivp
 import lfexplorer as lf
 from lfexplorer.engine import PiecewiseExtended, PiecewiseSystem, piecewise_bound, solve_piecewise
 from lfexplorer.engine.extended import ExtendedSystem
+from lfexplorer.engine.outcomes import Search
 from lfexplorer.engine.piecewise import nominal_gramian, nominal_worst_disturbance
 
 
@@ -205,7 +206,7 @@ def test_fixed_multipliers_bisection_brackets_the_bound():
     certificate = lf.worst_case_gain(system, system.horizon, n_jobs=1).multipliers
     M = extended.iqc.multiplier([certificate[label] for label in extended.iqc.labels])
     found = piecewise_bound(extended, M, tolerance=1e-4)
-    assert found.reason == "ok"
+    assert found.search is Search.BOUNDED
     assert found.lower < found.upper <= found.lower * (1 + 1e-4) + 1e-15
     assert solve_piecewise(extended, M, found.upper).exists
     below = solve_piecewise(extended, M, found.lower)
@@ -248,7 +249,7 @@ def test_model_search_brackets_the_bound_like_bisection(seed):
             for search in ("model", "bisection")
         }
         for search, bound in found.items():
-            assert bound.reason == "ok", search
+            assert bound.search is Search.BOUNDED, search
             assert bound.lower < bound.upper <= bound.lower * (1 + 1e-4) + 1e-15
             assert solve_piecewise(extended, M, bound.upper).exists
             below = solve_piecewise(extended, M, bound.lower)

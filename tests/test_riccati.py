@@ -14,7 +14,13 @@ import pytest
 import scipy.linalg as sla
 
 from lfexplorer.engine.gramian import terminal_gain
-from lfexplorer.engine.riccati import RiccatiData, hamiltonian, solve_rde
+from lfexplorer.engine.riccati import (
+    RiccatiData,
+    RiccatiOutcome,
+    RiccatiSolution,
+    hamiltonian,
+    solve_rde,
+)
 
 # ---------------------------------------------------------------------------------------------
 # 1. scalar closed form
@@ -100,6 +106,20 @@ def test_scalar_closed_form(case, method):
             assert sol.escape_time <= t_escape <= sol.escape_time + sol.step * (1 + 1e-12)
         else:  # the ODE stops at the blow-up threshold, just before the escape
             assert sol.escape_time == pytest.approx(t_escape, abs=1e-6 * T)
+
+
+@pytest.mark.parametrize("method", ["hamiltonian", "ode"])
+def test_every_solve_says_how_it_ended(method):
+    """The outcome is a type, not a count of steps: exists, escapes, too stiff."""
+    for a, g, q, p0, T in SCALAR_CASES:
+        solution = solve_rde(scalar_data(a, g, q, p0), T, method=method)
+        expected = RiccatiOutcome.EXISTS if solution.exists else RiccatiOutcome.ESCAPES
+        assert solution.outcome is expected
+    # Fast modes with too few steps allowed: no digits left, so no existence is claimed.
+    stiff = solve_rde(scalar_data(-400.0, 1.0, 1.0, 1.0), 1.0, min_steps=1, max_steps=1)
+    assert stiff.outcome is RiccatiOutcome.TOO_STIFF and not stiff.exists
+    with pytest.raises(ValueError, match="contradicts outcome"):
+        RiccatiSolution(True, None, None, 1, outcome=RiccatiOutcome.ESCAPES)
 
 
 def test_scalar_cases_cover_both_outcomes():
@@ -373,7 +393,8 @@ def test_multiplier_scale_does_not_change_the_answer(seed):
     # Without balancing the same data is either answered alike or declared too stiff (an
     # escape at once, never a claim of existence).
     plain = solve_rde(big, T)
-    assert plain.exists == base.exists or (not plain.exists and plain.steps == 0)
+    assert plain.exists == base.exists or plain.outcome is RiccatiOutcome.TOO_STIFF
+    assert scaled.outcome is not RiccatiOutcome.TOO_STIFF
     if base.exists:
         np.testing.assert_allclose(
             scaled.P0 / s, base.P0, rtol=0, atol=1e-8 * np.abs(base.P0).max()

@@ -30,6 +30,7 @@ from collections.abc import Mapping
 from concurrent.futures import BrokenExecutor
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg as sla
@@ -42,10 +43,18 @@ from ._cutting_plane import Cut, RawCoordinates, TrustRegionCuttingPlane, feasib
 from ._parameters import Coordinates
 from .extended import ExtendedSystem, check_measure
 from .gramian import adjoint_worst_input, terminal_gain
+from .outcomes import Search, StartFailure
 from .piecewise import PiecewiseSystem, check_horizon
 from .piecewise_gain import check_measure as check_piecewise_measure
 from .piecewise_gain import piecewise_nominal_gain, piecewise_worst_case_gain
-from .riccati import feasibility_margin, hamiltonian, solve_rde
+from .riccati import (
+    RiccatiData,
+    RiccatiOutcome,
+    RiccatiSolution,
+    feasibility_margin,
+    hamiltonian,
+    solve_rde,
+)
 from .system import UncertainSystem
 from .uncertainty import DEFAULT_BASIS_POLE, DynamicUncertainty, automatic_pole
 from .worstcase import WorstCaseDisturbance, escape_trajectory, from_escape, unit_energy
@@ -264,15 +273,30 @@ def robustly_stable(system: UncertainSystem, horizon: float, multipliers: dict) 
     search = _GammaSearch(extended, horizon, 0.0, balance=True)
     M = extended.iqc.multiplier(matrices)
     with threadpool_limits(limits=1, user_api="blas"):
-        margin, _, _ = search.solve(M, math.inf, disturbance=False, performance=False)
-    return margin > 0
+        return search.solve(M, math.inf, disturbance=False, performance=False).exists
+
+
+class _Trial(NamedTuple):
+    """One level tested for one multiplier."""
+
+    margin: float  #: > 0: the Riccati equation exists on [0, T] (see ``feasibility_margin``)
+    data: RiccatiData | None  #: None: R is not negative definite (no equation, the level fails)
+    solution: RiccatiSolution | None
+
+    @property
+    def exists(self) -> bool:
+        return self.margin > 0
+
+    @property
+    def r_indefinite(self) -> bool:
+        return self.data is None
 
 
 @dataclass
 class _Evaluation:
     upper: float  # a level at which the RDE exists (the bound); inf if none found
     lower: float  # a level below which the bound cannot be (escape seen, or a proven floor)
-    reason: str  # "ok", "R" or "unstable"
+    search: Search
     escape: tuple | None = None  # (level, RiccatiData, recorded escaping RiccatiSolution)
 
 
@@ -308,24 +332,24 @@ class _GammaSearch:
         performance: bool = True,
         record: bool = False,
     ):
-        """``(margin, data, solution)``; margin < 0 means no solution on [0, T] (or R not < 0)."""
+        """The level ``gamma`` tested for ``M``."""
         data = self.extended.riccati_data(
             M, gamma, disturbance=disturbance, performance=performance
         )
         if data is None:
-            return -1.0, None, None
+            return _Trial(-math.inf, None, None)
         self.solves += 1
         if record or self.riccati == "hamiltonian":
             solution = solve_rde(
                 data, self.horizon, record=record, steps_hint=self.steps, balance=self.balance
             )
-            if solution.steps == 0 and math.isfinite(solution.step) and not self.balance:
+            if solution.outcome is RiccatiOutcome.TOO_STIFF and not self.balance:
                 self.stiff += 1
             if solution.balanced == 1.0 and (solution.exists or solution.steps > 1):
                 self.steps = solution.steps if solution.exists else self.steps
         else:
             solution = solve_rde(data, self.horizon, method="ode")
-        return feasibility_margin(solution, self.horizon, data.scale), data, solution
+        return _Trial(feasibility_margin(solution, self.horizon, data.scale), data, solution)
 
     def gamma_star(
         self,
@@ -343,45 +367,44 @@ class _GammaSearch:
         """
         floor = self.extended.gamma_floor(M)
         if math.isnan(floor):
-            return _Evaluation(math.inf, math.nan, "R")
+            return _Evaluation(math.inf, math.nan, Search.R_INDEFINITE)
         lo = max(floor, self.nominal, lower)
         reference = max(lo, self.reference)
         ceiling = GAMMA_RANGE * max(floor, self.reference)
         escape = None
 
-        def trial_at(gamma):
+        def trial_at(gamma) -> bool:
             nonlocal escape
-            m, data, solution = self.solve(M, gamma, record=record)
-            if m <= 0 and record and data is not None:
-                escape = (gamma, data, solution)
-            return m
+            trial = self.solve(M, gamma, record=record)
+            if not trial.exists and record and not trial.r_indefinite:
+                escape = (gamma, trial.data, trial.solution)
+            return trial.exists
 
         if hint is not None and hint > lo * (1 + tolerance):
             hi = hint
         else:
             hi = lo * (1 + 4 * tolerance) if lower > 0 else 2.0 * reference
-        m_hi = trial_at(hi)
-        if m_hi <= 0:
-            m, data, solution = self.solve(M, math.inf, disturbance=False, record=record)
-            if m <= 0:
-                domain = (math.inf, data, solution) if data is not None else None
-                return _Evaluation(math.inf, math.inf, "unstable", domain)
+        exists_hi = trial_at(hi)
+        if not exists_hi:
+            stability = self.solve(M, math.inf, disturbance=False, record=record)
+            if not stability.exists:
+                domain = None if stability.r_indefinite else (math.inf, *stability[1:])
+                return _Evaluation(math.inf, math.inf, Search.UNSTABLE, domain)
         growth = 1.25
-        while m_hi <= 0:
+        while not exists_hi:
             lo = hi
             if hi >= ceiling:
-                return _Evaluation(math.inf, lo, "unstable", escape)
+                return _Evaluation(math.inf, lo, Search.UNSTABLE, escape)
             hi = min(ceiling, growth * hi)
             growth = min(growth**2, 16.0)
-            m_hi = trial_at(hi)
+            exists_hi = trial_at(hi)
         while hi - lo > tolerance * hi:
-            trial = math.sqrt(lo * hi) if lo > 0 else 0.5 * hi
-            m = trial_at(trial)
-            if m > 0:
-                hi = trial
+            level = math.sqrt(lo * hi) if lo > 0 else 0.5 * hi
+            if trial_at(level):
+                hi = level
             else:
-                lo = trial
-        return _Evaluation(hi, lo, "ok", escape)
+                lo = level
+        return _Evaluation(hi, lo, Search.BOUNDED, escape)
 
 
 def worst_case_gain(
@@ -750,7 +773,7 @@ def _worst_case_gain(
     gamma, lower, signal = best.upper, math.nan, None
     if math.isfinite(gamma):
         gamma, lower, signal = _tighten(search, M, gamma, tolerance, disturbance)
-        best = _Evaluation(gamma, lower, best.reason)
+        best = _Evaluation(gamma, lower, best.search)
         if disturbance and not reduced.blocks and measure == "terminal":
             signal = _nominal_disturbance(reduced, horizon)
     status, message = _status(
@@ -845,7 +868,7 @@ class _Outer:
         self.tolerance = tolerance
         self.start_failure = None
         self.best_matrices = coordinates.matrices(np.zeros(coordinates.dimension))
-        self.best = _Evaluation(math.inf, math.nan, "unstable")
+        self.best = _Evaluation(math.inf, math.nan, Search.UNSTABLE)
         self.evaluations = 0
         self.stalled = False
         self.class_lower = 0.0  # proven lower bound on the class optimum (gamma, not squared)
@@ -861,8 +884,8 @@ class _Outer:
         self.model.add(self._cut(M, result))
         if result.upper < self.best.upper or (
             not math.isfinite(self.best.upper)
-            and self.best.reason == "unstable"
-            and result.reason == "R"
+            and self.best.search is Search.UNSTABLE
+            and result.search is Search.R_INDEFINITE
         ):
             self.best = result
             self.best_matrices = [np.array(X) for X in matrices]
@@ -877,14 +900,14 @@ class _Outer:
 
     def _cut(self, M: np.ndarray, result: _Evaluation) -> Cut | None:
         extended = self.search.extended
-        if result.reason == "R":
+        if result.search is Search.R_INDEFINITE:
             return self._r_cut(M, None)
-        if result.reason == "unstable" and result.escape is not None:
+        if result.search is Search.UNSTABLE and result.escape is not None:
             # Domain cut from the extremal of the problem with d = 0.
             _, data, solution = result.escape
             gains = extended.feedback(M, math.inf, disturbance=False)
             with_disturbance = False
-        elif result.reason == "ok" and result.escape is not None:
+        elif result.search is Search.BOUNDED and result.escape is not None:
             level, data, solution = result.escape
             gains = extended.feedback(M, level)
             with_disturbance = True
@@ -944,25 +967,25 @@ class _Outer:
         Starts from ``matrices``; while the RDE escapes, each escape's extremal signal w gives a
         homogeneous cut ``p . b(w) < 0`` and a linear program proposes the next multiplier with
         the largest margin. Returns the certifying matrices, or the start if none was found;
-        ``self.start_failure`` then says why: "R" or "IQC" when the cuts prove that no
-        multiplier of the class can work, "budget" when the attempts ran out.
+        ``self.start_failure`` (a :class:`StartFailure`) then says why.
         """
         extended = self.search.extended
         cuts = []
         only_r = True
-        self.start_failure = "budget"
+        self.start_failure = StartFailure.BUDGET
         for attempt in range(attempts):
             M = extended.iqc.multiplier(matrices)
-            margin, data, solution = self.search.solve(
+            trial = self.search.solve(
                 M, math.inf, disturbance=False, performance=False, record=True
             )
+            data, solution = trial.data, trial.solution
             # A certificate that needed a balanced solve is badly scaled (measured: the
             # optimizer then starts thousands of times above the bound); the search goes on,
             # but the caller's start is accepted as it is.
-            if margin > 0 and (attempt == 0 or solution.balanced == 1.0):
+            if trial.exists and (attempt == 0 or solution.balanced == 1.0):
                 self.start_failure = None
                 return matrices
-            if data is None:
+            if trial.r_indefinite:
                 cuts.extend(self._r_cut(M, None))
             else:
                 only_r = False
@@ -986,7 +1009,7 @@ class _Outer:
                 if p is None:
                     break
                 if slack <= 1e-12:
-                    self.start_failure = "R" if only_r else "IQC"
+                    self.start_failure = StartFailure.R_INDEFINITE if only_r else StartFailure.IQC
                     break
             matrices = self.raw.matrices(p)
         return self.coordinates.matrices(np.zeros(self.coordinates.dimension))
@@ -1153,13 +1176,14 @@ class _Outer:
         self.evaluations += 1
         extended = self.search.extended
         M = extended.iqc.multiplier(matrices)
-        margin, data, solution = self.search.solve(M, level, record=True)
-        if data is None:
+        trial = self.search.solve(M, level, record=True)
+        data, solution = trial.data, trial.solution
+        if trial.r_indefinite:
             self.model.add(self._r_cut(M, level))
             return False
-        if margin > 0:
+        if trial.exists:
             if level < self.best.upper:
-                self.best = _Evaluation(level, math.nan, "ok")
+                self.best = _Evaluation(level, math.nan, Search.BOUNDED)
                 self.best_matrices = [np.array(X) for X in matrices]
             return True
         self.model.add(
@@ -1318,15 +1342,15 @@ def _tighten(
     extended = search.extended
     for factor in (1 - tolerance, 1 - 4 * tolerance, 1 - 16 * tolerance, 1 - 64 * tolerance):
         level = gamma * factor
-        margin, data, solution = search.solve(M, level, record=True)
-        if margin > 0:
+        trial = search.solve(M, level, record=True)
+        if trial.exists:
             gamma = level
             continue
         signal = None
-        if want_signal and data is not None:
+        if want_signal and not trial.r_indefinite:
             signal = from_escape(
-                solution,
-                hamiltonian(data),
+                trial.solution,
+                hamiltonian(trial.data),
                 extended.feedback(M, level),
                 search.horizon,
                 extended.n_w,
@@ -1351,7 +1375,7 @@ def _status(
     system: UncertainSystem,
     horizon: float,
     budget: int,
-    start_failure: str | None = None,
+    start_failure: StartFailure | None = None,
     *,
     stalled: bool = False,
     evaluations: int = 0,
@@ -1374,20 +1398,22 @@ def _status(
             f"{budget} evaluations); {best.upper:.6g} is a valid bound but may be loose: raise "
             "max_evaluations= or try another optimizer="
         )
-    if start_failure == "R" or (start_failure is None and best.reason == "R"):
+    if start_failure is StartFailure.R_INDEFINITE or (
+        start_failure is None and best.search is Search.R_INDEFINITE
+    ):
         return Status.R_NOT_NEGATIVE_DEFINITE, (
             "R cannot be negative definite for any multiplier of these IQCs: the feedthrough "
             "from the uncertainty outputs w back to their inputs v is too large for the "
             f"uncertainty bounds ({blocks}); reduce the bound or the feedthrough D_vw"
         )
-    if start_failure == "IQC":
+    if start_failure is StartFailure.IQC:
         return Status.NOT_ROBUSTLY_STABLE, (
             f"not robustly stable with these IQCs ({blocks}): no multiplier of the class "
             "certifies stability on the horizon (proven by the start search's cuts); reduce "
             "the uncertainty, shorten the horizon, or enrich the IQCs (higher basis_order, "
             "second-order delay cover)"
         )
-    if start_failure == "budget":
+    if start_failure is StartFailure.BUDGET:
         return Status.NOT_ROBUSTLY_STABLE, (
             f"not robustly stable with the multipliers tried ({blocks}): the start search found "
             "no multiplier that certifies stability (none was ruled out either); enrich the "

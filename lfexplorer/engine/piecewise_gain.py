@@ -23,6 +23,7 @@ import numpy as np
 
 from .._validation import real_in_range
 from .extended import check_measure as check_extended_measure
+from .outcomes import Search
 from .piecewise import (
     PiecewiseExtended,
     PiecewiseSystem,
@@ -49,16 +50,16 @@ class PiecewiseBound:
         A level at which it escapes, or a proven floor (``upper / lower - 1`` is the accuracy).
     solves : int
         Piecewise RDE solves used.
-    reason : {"ok", "R", "unstable"}
-        ``"R"``: R is not negative definite on some segment for these multipliers;
-        ``"unstable"``: the RDE escapes even without the disturbance (these multipliers do not
+    search : Search
+        ``R_INDEFINITE``: R is not negative definite on some segment for these multipliers;
+        ``UNSTABLE``: the RDE escapes even without the disturbance (these multipliers do not
         certify robust stability).
     """
 
     upper: float
     lower: float
     solves: int
-    reason: str
+    search: Search
 
 
 def check_measure(system: PiecewiseSystem, measure) -> str:
@@ -135,7 +136,7 @@ def piecewise_bound(
 
     r_floor = extended.gamma_floor(M)
     if math.isnan(r_floor):
-        return PiecewiseBound(math.inf, math.nan, solves, "R")
+        return PiecewiseBound(math.inf, math.nan, solves, Search.R_INDEFINITE)
     lo = max(r_floor, floor)
     scale = max(lo, reference or 0.0) or 1.0  # the gain scale of the search's range
     hi = hint if hint is not None and hint > lo * (1 + tolerance) else 2.0 * scale
@@ -148,12 +149,12 @@ def piecewise_bound(
             solves += 1
             stable = solve_piecewise(extended, M, math.inf, disturbance=False, balance=balance)
             if stable is None or not stable.exists:
-                return PiecewiseBound(math.inf, math.inf, solves, "unstable")
+                return PiecewiseBound(math.inf, math.inf, solves, Search.UNSTABLE)
             growth = 1.25
             while True:
                 lo = hi
                 if hi >= GAMMA_RANGE * scale:
-                    return PiecewiseBound(math.inf, lo, solves, "unstable")
+                    return PiecewiseBound(math.inf, lo, solves, Search.UNSTABLE)
                 hi = min(GAMMA_RANGE * scale, growth * hi)
                 growth = min(growth**2, 16.0)
                 if exists(hi):
@@ -172,7 +173,7 @@ def piecewise_bound(
             lo = max(lo, trial)
         else:  # an escape above a level where the RDE exists (round-off): bisect from here
             model_steps = MODEL_STEPS
-    return PiecewiseBound(hi, lo, solves, "ok")
+    return PiecewiseBound(hi, lo, solves, Search.BOUNDED)
 
 
 #: Searches of :func:`piecewise_bound`.
@@ -345,7 +346,7 @@ def piecewise_worst_case_gain(
             f"worst-case gain <= {found.upper:.6g} over T = {horizon:g} s "
             f"({reduced.describe()}), with {how}"
         )
-    elif found.reason == "R":
+    elif found.search is Search.R_INDEFINITE:
         status = Status.R_NOT_NEGATIVE_DEFINITE
         message = f"R is not negative definite on some segment with {how}"
     else:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 import scipy.linalg as sla
@@ -53,6 +54,15 @@ class RiccatiData:
         return 1.0 + float(np.abs(self.P_T).max(initial=0.0) + np.abs(self.Q).max(initial=0.0))
 
 
+class RiccatiOutcome(StrEnum):
+    """How one RDE solve ended."""
+
+    EXISTS = "exists"  #: a solution on all of [0, T]
+    ESCAPES = "escapes"  #: a finite escape time inside [0, T]
+    TOO_STIFF = "too stiff"  #: even ``max_steps`` steps lose all digits: no existence claimed
+    NOT_FINITE = "not finite"  #: the Hamiltonian has non-finite eigenvalues
+
+
 @dataclass(frozen=True, eq=False)
 class RiccatiSolution:
     """Outcome of one RDE solve over the horizon.
@@ -81,6 +91,8 @@ class RiccatiSolution:
     balanced : float
         1, or the factor sigma > 1 of a balanced solve: the data was too stiff for the step
         growth limit as given, and ``P / sigma`` was integrated instead (same answer).
+    outcome : RiccatiOutcome
+        Why it exists or not (``exists`` is ``outcome is RiccatiOutcome.EXISTS``).
     """
 
     exists: bool
@@ -92,6 +104,14 @@ class RiccatiSolution:
     propagator: np.ndarray | None = None
     factors: list = field(default_factory=list)
     balanced: float = 1.0
+    outcome: RiccatiOutcome | None = None
+
+    def __post_init__(self):
+        if self.outcome is None:
+            found = RiccatiOutcome.EXISTS if self.exists else RiccatiOutcome.ESCAPES
+            object.__setattr__(self, "outcome", found)
+        elif self.exists != (self.outcome is RiccatiOutcome.EXISTS):
+            raise ValueError(f"exists={self.exists} contradicts outcome {self.outcome!r}")
 
 
 def feasibility_margin(solution: RiccatiSolution, horizon: float, scale: float) -> float:
@@ -173,7 +193,7 @@ def solve_rde(
     if method != "hamiltonian":
         raise ValueError(f"method must be 'hamiltonian' or 'ode'; got {method!r}")
     solution = _solve_hamiltonian(data, horizon, min_steps, max_steps, steps_hint, record)
-    if not balance or solution.steps > 0 or not math.isfinite(solution.step):
+    if not balance or solution.outcome is not RiccatiOutcome.TOO_STIFF:
         return solution
     # Too stiff as given: retry with a balanced Hamiltonian (only then, so that every solve
     # that needs no balancing is unchanged to the last bit).
@@ -233,13 +253,13 @@ def _solve_hamiltonian(data, horizon, min_steps, max_steps, steps_hint, record):
     guess = min_steps if steps_hint is None else min(max(steps_hint, min_steps), max_steps)
     rotation = _rotation_rate(H)
     if not math.isfinite(rotation):
-        return RiccatiSolution(False, None, horizon, 0)
+        return RiccatiSolution(False, None, horizon, 0, outcome=RiccatiOutcome.NOT_FINITE)
     needed = min(max_steps, math.ceil(horizon * rotation / ROTATION_LIMIT))
     Phi, h, steps, growth = _propagator(H, horizon, max(guess, needed), max_steps)
     linear = _expm(van_loan * h)
     if growth > GROWTH_LIMIT:
         # Data so stiff that even max_steps steps lose all digits: no existence is claimed.
-        return RiccatiSolution(False, None, horizon, 0, h)
+        return RiccatiSolution(False, None, horizon, 0, h, outcome=RiccatiOutcome.TOO_STIFF)
     # Linear part (G dropped): P_L(s + h) = E^T P E + W, E = e^{F h}, W its Gramian term.
     # Van Loan: expm([[-F^T, Q], [0, F]] h) = [[., V], [0, E]], W = E^T V.
     E = linear[n:, n:]
