@@ -17,51 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .engine.uncertainty import DELAY_COVERS
-from .formation.scenario import DELAY_MODELS, Scenario
+from .formation.fields import MEANINGS, Meaning
+from .formation.scenario import Scenario
 
-
-@dataclass(frozen=True)
-class FieldInfo:
-    """What a scenario field means: ``unit`` ("" if dimensionless), ``text``, ``choices``."""
-
-    unit: str
-    text: str
-    choices: tuple[str, ...] = ()
-
-
-SCENARIO_FIELDS = {
-    "bound": FieldInfo(
-        "", "relative dynamic uncertainty ||Delta_i||_inf of each vehicle, in [0, 1)"
-    ),
-    "max_delay": FieldInfo("s", "largest link delay tau_max, >= 0"),
-    "horizon": FieldInfo("s", "mission length T, > 0"),
-    "separation": FieldInfo("m", "formation distance d_ref, > 0"),
-    "bearing_deg": FieldInfo("deg", "formation bearing phi_ref, in (-90, 90)"),
-    "k_v": FieldInfo("1/s", "formation gain from the forward error to the speed, >= 0"),
-    "k_omega": FieldInfo(
-        "rad/(s m)", "formation gain from the lateral error to the yaw rate, >= 0"
-    ),
-    "speed": FieldInfo("m/s", "formation speed, > 0"),
-    "altitude": FieldInfo("m", "flight altitude"),
-    "basis_order": FieldInfo("", "IQC basis order of each vehicle's uncertainty, 0 to 6"),
-    "basis_pole": FieldInfo("rad/s", "IQC basis pole of each vehicle's uncertainty, < 0"),
-    "delay_cover": FieldInfo("", "magnitude cover of the delay in the IQC", DELAY_COVERS),
-    "delay_basis_order": FieldInfo("", "IQC basis order of the delay, 0 to 6"),
-    "delay_basis_pole": FieldInfo(
-        "rad/s", "IQC basis pole of the delay, < 0; auto: -1/tau_max clipped to [-10, -0.5]"
-    ),
-    "nonexpansive": FieldInfo("", "also use the delay's non-expansiveness IQC"),
-    "vehicles": FieldInfo("", "number of vehicles N, the leader included"),
-    "topology": FieldInfo("", "who follows whom: chain or star"),
-    "observed": FieldInfo("", "the follower (1 .. N-1) whose deviation is bounded; auto: the last"),
-    "delay_model": FieldInfo(
-        "",
-        "how the analysis treats the link delays: exact time shifts with delay cells, or the "
-        "delay cover IQC",
-        DELAY_MODELS,
-    ),
-}
+#: Unit and meaning of each scenario field (the registry's).
+SCENARIO_FIELDS = MEANINGS
 
 _PLAIN = (bool, int, float, str)
 
@@ -74,7 +34,7 @@ class ScenarioField:
     kind: type
     optional: bool
     default: object
-    info: FieldInfo
+    info: Meaning
 
 
 def scenario_fields() -> list[ScenarioField]:
@@ -86,7 +46,7 @@ def scenario_fields() -> list[ScenarioField]:
         kind, optional = _plain_type(hints[field.name])
         if kind is None:
             continue
-        info = SCENARIO_FIELDS.get(field.name, FieldInfo("", f"Scenario.{field.name}"))
+        info = SCENARIO_FIELDS.get(field.name, Meaning("", f"Scenario.{field.name}", kind))
         fields.append(
             ScenarioField(field.name, kind, optional, getattr(defaults, field.name), info)
         )

@@ -1,4 +1,9 @@
-"""Argument checks whose error messages name the argument, its value and what is allowed."""
+"""Argument checks whose error messages name the argument, its value and what is allowed.
+
+The errors are :class:`ArgumentError` (a ``ValueError``) and :class:`ArgumentTypeError` (a
+``TypeError``); both carry the argument's name as ``argument``, so that an interface can say
+which of its options was wrong without reading the message.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +12,22 @@ import os
 from numbers import Integral, Real
 
 import numpy as np
+
+
+class ArgumentError(ValueError):
+    """A value outside what is allowed; ``argument`` names the argument."""
+
+    def __init__(self, argument: str, message: str):
+        super().__init__(message)
+        self.argument = argument
+
+
+class ArgumentTypeError(TypeError):
+    """A value of the wrong type; ``argument`` names the argument."""
+
+    def __init__(self, argument: str, message: str):
+        super().__init__(message)
+        self.argument = argument
 
 
 def finite_matrix(name: str, value, *, shape: tuple[int | None, int | None]) -> np.ndarray:
@@ -24,16 +45,22 @@ def finite_matrix(name: str, value, *, shape: tuple[int | None, int | None]) -> 
     try:
         array = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a real matrix; got {type(value).__name__}") from exc
+        raise ArgumentTypeError(
+            name, f"{name} must be a real matrix; got {type(value).__name__}"
+        ) from exc
     if array.ndim != 2:
-        raise ValueError(f"{name} must be a 2-D matrix; its shape is {array.shape}")
+        raise ArgumentError(name, f"{name} must be a 2-D matrix; its shape is {array.shape}")
     for axis, (required, actual) in enumerate(zip(shape, array.shape, strict=True)):
         if required is not None and required != actual:
             which = "rows" if axis == 0 else "columns"
-            raise ValueError(f"{name} must have {required} {which}; its shape is {array.shape}")
+            raise ArgumentError(
+                name, f"{name} must have {required} {which}; its shape is {array.shape}"
+            )
     if not np.all(np.isfinite(array)):
         bad = tuple(int(i) for i in np.argwhere(~np.isfinite(array))[0])
-        raise ValueError(f"{name} must contain only finite numbers; entry {bad} is {array[bad]}")
+        raise ArgumentError(
+            name, f"{name} must contain only finite numbers; entry {bad} is {array[bad]}"
+        )
     array.setflags(write=False)
     return array
 
@@ -49,26 +76,26 @@ def real_in_range(
 ) -> float:
     """Return ``value`` as a float after checking it lies in the given interval."""
     if isinstance(value, bool) or not isinstance(value, Real | np.floating | np.integer):
-        raise TypeError(f"{name} must be a real number; got {value!r}")
+        raise ArgumentTypeError(name, f"{name} must be a real number; got {value!r}")
     number = float(value)
     allowed = f"{'(' if low_open else '['}{_fmt(low)}, {_fmt(high)}{')' if high_open else ']'}"
     if math.isnan(number):
-        raise ValueError(f"{name} must be a number in {allowed}; got nan")
+        raise ArgumentError(name, f"{name} must be a number in {allowed}; got nan")
     too_low = number < low or (low_open and number == low)
     too_high = number > high or (high_open and number == high)
     if too_low or too_high or math.isinf(number):
-        raise ValueError(f"{name} must be in {allowed}; got {number:g}")
+        raise ArgumentError(name, f"{name} must be in {allowed}; got {number:g}")
     return number
 
 
 def integer_in_range(name: str, value, *, low: int, high: int | None = None) -> int:
     """Return ``value`` as an int after checking ``low <= value <= high``."""
     if isinstance(value, bool) or not isinstance(value, Integral):
-        raise TypeError(f"{name} must be an integer; got {value!r}")
+        raise ArgumentTypeError(name, f"{name} must be an integer; got {value!r}")
     number = int(value)
     if number < low or (high is not None and number > high):
         upper = "inf" if high is None else str(high)
-        raise ValueError(f"{name} must be an integer in [{low}, {upper}]; got {number}")
+        raise ArgumentError(name, f"{name} must be an integer in [{low}, {upper}]; got {number}")
     return number
 
 
@@ -82,9 +109,10 @@ def worker_count(n_jobs, *, name: str = "n_jobs", cores: int | None = None) -> i
     if n_jobs is None:
         return cores
     if isinstance(n_jobs, bool) or not isinstance(n_jobs, Integral) or n_jobs == 0:
-        raise ValueError(
+        raise ArgumentError(
+            name,
             f"{name} must be a positive number of processes or negative (-1: all cores, -2: all "
-            f"but one, ...) or None; got {n_jobs!r}"
+            f"but one, ...) or None; got {n_jobs!r}",
         )
     return int(n_jobs) if n_jobs > 0 else max(1, cores + 1 + int(n_jobs))
 
@@ -92,7 +120,9 @@ def worker_count(n_jobs, *, name: str = "n_jobs", cores: int | None = None) -> i
 def choice(name: str, value, allowed: tuple[str, ...]) -> str:
     """Check that ``value`` is one of ``allowed`` strings."""
     if value not in allowed:
-        raise ValueError(f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}")
+        raise ArgumentError(
+            name, f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}"
+        )
     return value
 
 

@@ -366,7 +366,7 @@ def scenario_from(args: argparse.Namespace) -> Scenario:
         return dataclasses.replace(paper_scenario(), **given)
     except (TypeError, ValueError) as error:
         message = str(error)
-        field = message.split(" ", 1)[0]
+        field = getattr(error, "argument", None)  # the checks name the field as data
         if field in given:
             message = f"argument {_option(field)}: {message}"
         raise BadInput(message) from error

@@ -1,5 +1,6 @@
 """Every validation branch: bad input raises a clear error naming the argument and its value."""
 
+import dataclasses
 import math
 
 import control
@@ -8,6 +9,7 @@ import pytest
 
 import lfexplorer as lf
 from lfexplorer._validation import worker_count
+from lfexplorer.formation.fields import FIELDS, MEANINGS
 
 
 def good():
@@ -266,3 +268,28 @@ def test_optimizer_budget_exhausted_is_stopped_early_with_a_valid_bound():
     assert early.status is lf.Status.STOPPED_EARLY
     assert "raise max_evaluations" in early.message
     assert early.gamma >= full.gamma * (1 - 2e-3)
+
+
+def test_every_scenario_field_is_in_the_registry_and_offered_within_what_is_accepted():
+    plain = {f.name for f in dataclasses.fields(lf.Scenario)} - {"vehicle", "controller"}
+    assert plain == set(MEANINGS)
+    for name, field in FIELDS.items():
+        meaning = MEANINGS[name]
+        assert field.unit == meaning.unit
+        for value in (field.low, field.high - 1e-9 if field.open_high else field.high):
+            meaning.check(name, value)  # the slider never offers a refused value
+
+
+@pytest.mark.parametrize(
+    ("change", "argument"),
+    [
+        ({"bound": 1.0}, "bound"),
+        ({"topology": "ring"}, "topology"),
+        ({"vehicles": 2.5}, "vehicles"),
+    ],
+)
+def test_a_refused_scenario_value_names_its_field_as_data(change, argument):
+    with pytest.raises((ValueError, TypeError)) as caught:
+        dataclasses.replace(lf.paper_scenario(), **change)
+    assert caught.value.argument == argument
+    assert str(caught.value).startswith(argument)

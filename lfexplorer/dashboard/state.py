@@ -39,10 +39,6 @@ from ..formation.scenario import FormationAnalysis, Scenario, paper_scenario
 from ..montecarlo.study import BoundCheck
 from .jobs import STUDY_NICENESS, shared_board, start_warm, warm_source
 
-#: Scenario fields the dashboard exposes: ((low, high), unit, label) by name.
-SCENARIO_RANGES = {
-    name: ((field.low, field.high), field.unit, field.text) for name, field in FIELDS.items()
-}
 #: Steps either side of the current value drawn in the bound-vs-parameter plot.
 TREND_STEPS = 10
 #: What the status fields can say.
@@ -58,6 +54,11 @@ PARTIAL_STUDY_SECONDS = 4.0
 #: chunks that come in together are drawn once, not a cloud of 100 then one of 200 runs
 #: (each published study redraws every plot in each browser).
 FIRST_CLOUD = 200
+
+
+def _offered(name: str) -> tuple[float, float]:
+    """The range the dashboard offers for a numeric field (the registry's)."""
+    return FIELDS[name].low, FIELDS[name].high
 
 
 def _defaults() -> Scenario:
@@ -99,13 +100,13 @@ class DashboardState(param.Parameterized):
     (analyse the neighbours when idle).
     """
 
-    bound = param.Number(0.2, bounds=SCENARIO_RANGES["bound"][0], inclusive_bounds=(True, False))
-    max_delay = param.Number(0.5, bounds=SCENARIO_RANGES["max_delay"][0])
-    horizon = param.Number(20.0, bounds=SCENARIO_RANGES["horizon"][0])
-    k_v = param.Number(0.5, bounds=SCENARIO_RANGES["k_v"][0])
-    k_omega = param.Number(0.3, bounds=SCENARIO_RANGES["k_omega"][0])
-    separation = param.Number(2.0, bounds=SCENARIO_RANGES["separation"][0])
-    bearing_deg = param.Number(45.0, bounds=SCENARIO_RANGES["bearing_deg"][0])
+    bound = param.Number(0.2, bounds=_offered("bound"), inclusive_bounds=(True, False))
+    max_delay = param.Number(0.5, bounds=_offered("max_delay"))
+    horizon = param.Number(20.0, bounds=_offered("horizon"))
+    k_v = param.Number(0.5, bounds=_offered("k_v"))
+    k_omega = param.Number(0.3, bounds=_offered("k_omega"))
+    separation = param.Number(2.0, bounds=_offered("separation"))
+    bearing_deg = param.Number(45.0, bounds=_offered("bearing_deg"))
     vehicles = param.Integer(2, bounds=FORMATION_CHOICES["vehicles"], doc="N, leader included")
     topology = param.Selector(default="chain", objects=list(FORMATION_CHOICES["topology"]))
     runs = param.Integer(1000, bounds=(10, 20000))
@@ -165,7 +166,7 @@ class DashboardState(param.Parameterized):
     # Scenario --------------------------------------------------------------------------------
     def scenario(self) -> Scenario:
         """The scenario of the current parameters (ValueError if they do not make one)."""
-        values = {name: getattr(self, name) for name in (*SCENARIO_RANGES, *FORMATION_FIELDS)}
+        values = {name: getattr(self, name) for name in (*FIELDS, *FORMATION_FIELDS)}
         return canonical(dataclasses.replace(_defaults(), **values))
 
     def _reset_display(self):
@@ -186,7 +187,7 @@ class DashboardState(param.Parameterized):
         """Start the first generation (the server calls this once the page has loaded)."""
         self.restart()
 
-    @param.depends(*SCENARIO_RANGES, *FORMATION_FIELDS, "runs", "seed", watch=True)
+    @param.depends(*FIELDS, *FORMATION_FIELDS, "runs", "seed", watch=True)
     def restart(self):
         """Start a new generation: drop stale work, show what is known, compute the rest.
 
@@ -194,17 +195,15 @@ class DashboardState(param.Parameterized):
         rounded to their step, e.g. 0.30000000000000004 for 0.3)."""
         if self._closed:
             return
-        key = tuple(round(float(getattr(self, name)), 9) for name in SCENARIO_RANGES)
+        key = tuple(round(float(getattr(self, name)), 9) for name in FIELDS)
         key += (self.vehicles, self.topology, self.runs, self.seed)
         if key == self._key:
             return
         if self._key is not None:
-            numbers = len(SCENARIO_RANGES)
+            numbers = len(FIELDS)
             changed = [
                 name
-                for name, old, new in zip(
-                    SCENARIO_RANGES, self._key[:numbers], key[:numbers], strict=True
-                )
+                for name, old, new in zip(FIELDS, self._key[:numbers], key[:numbers], strict=True)
                 if old != new
             ]
             if changed:
@@ -721,7 +720,7 @@ class DashboardState(param.Parameterized):
 
 def _changes(old: tuple, new: tuple) -> str:
     """``name old -> new`` for each entry of a restart key that changed."""
-    names = (*SCENARIO_RANGES, "vehicles", "topology", "runs", "seed")
+    names = (*FIELDS, "vehicles", "topology", "runs", "seed")
     moved = [f"{n} {a} -> {b}" for n, a, b in zip(names, old, new, strict=True) if a != b]
     return ", ".join(moved) or "none"
 

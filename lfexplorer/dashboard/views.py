@@ -15,14 +15,13 @@ from panel.io.state import set_curdoc
 
 from .. import plots, report
 from ..formation.fields import FIELDS
-from .state import FORMATION_FIELDS, SCENARIO_RANGES, DashboardState
+from .state import FORMATION_FIELDS, DashboardState
 
 pn.extension(notifications=False)
 
 LOG = logging.getLogger("lfexplorer.dashboard")
 
 #: Slider steps of the scenario parameters.
-STEPS = {name: field.step for name, field in FIELDS.items()}
 
 
 #: The views draw what changed at most this long [ms] after the first change, all at once.
@@ -110,11 +109,6 @@ def _watcher(refresh):
     return lambda *_: redraws.ask(refresh)
 
 
-def _label(name: str) -> str:
-    _, unit, text = SCENARIO_RANGES[name]
-    return f"{text} [{unit}]" if unit else text
-
-
 class Controls(pn.viewable.Viewer):
     """Sliders for the scenario (throttled: they act when released) and the run settings."""
 
@@ -125,10 +119,10 @@ class Controls(pn.viewable.Viewer):
             name: {
                 "type": pn.widgets.FloatSlider,
                 "throttled": True,
-                "step": step,
-                "name": _label(name),
+                "step": field.step,
+                "name": field.label,
             }
-            for name, step in STEPS.items()
+            for name, field in FIELDS.items()
         }
         widgets["vehicles"] = {
             "type": pn.widgets.IntSlider,
@@ -147,7 +141,7 @@ class Controls(pn.viewable.Viewer):
         widgets["seed"] = {"type": pn.widgets.IntInput, "name": "seed", "start": 0}
         self._panel = pn.Param(
             state,
-            parameters=[*STEPS, *FORMATION_FIELDS, "runs", "seed"],
+            parameters=[*FIELDS, *FORMATION_FIELDS, "runs", "seed"],
             widgets=widgets,
             show_name=False,
             sizing_mode="stretch_width",

@@ -1,30 +1,161 @@
-"""The scenario fields an interface exposes: one registry for the dashboard, the CLI and sweeps.
+"""The scenario's fields: one registry for validation, the CLI, the report, sweeps and the
+dashboard.
 
-Each :class:`Field` names a :class:`~lfexplorer.formation.scenario.Scenario` attribute with the
-range the dashboard's slider allows, its step and unit. The core accepts wider values (see
-``Scenario``'s docstring); the interfaces warn outside these ranges, where the analysis was
-never measured to be quick.
+:data:`MEANINGS` says, for every plain field of :class:`~lfexplorer.formation.scenario.Scenario`,
+its unit, what it means and which values the model accepts (:class:`Meaning`);
+``Scenario.__post_init__`` checks them, the CLI builds its options and the report its table
+from them. :data:`FIELDS` are the numeric fields an interface offers as sliders, with the
+range offered and the slider's step (:class:`Field`); the core accepts wider values, and the
+interfaces warn outside these ranges, where the analysis was never measured to be quick.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+
+import numpy as np
+
+from .._validation import ArgumentTypeError, choice, integer_in_range, real_in_range
+from ..engine.uncertainty import DELAY_COVERS
+from .uav.topology import MAX_VEHICLES, TOPOLOGIES
+
+#: How the link delays are analysed: exact time shifts with delay cells, or the cover IQC.
+DELAY_MODELS = ("shift", "cover")
+
+
+@dataclass(frozen=True)
+class Meaning:
+    """What one scenario field is and which values the model accepts.
+
+    Attributes
+    ----------
+    unit : str
+        Unit ('' if none).
+    text : str
+        What the field means, one phrase (the report's table, the CLI's help).
+    kind : {float, int, bool, str}
+        The value's type.
+    low, high : float or None
+        Accepted range (None: unbounded), ends excluded where ``low_open`` / ``high_open``.
+    choices : tuple of str, optional
+        The accepted strings.
+    optional : bool
+        None is accepted too ("auto").
+    """
+
+    unit: str
+    text: str
+    kind: type = float
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple | None = None
+    optional: bool = False
+
+    def check(self, name: str, value):
+        """``value`` after checking it (errors name ``name``, the value and what is allowed)."""
+        if value is None and self.optional:
+            return value
+        if self.choices is not None:
+            return choice(name, value, self.choices)
+        if self.kind is bool:
+            if not isinstance(value, bool | np.bool_):
+                raise ArgumentTypeError(name, f"{name} must be True or False; got {value!r}")
+            return value
+        if self.kind is int:
+            return integer_in_range(name, value, low=int(self.low), high=_maybe_int(self.high))
+        low = -math.inf if self.low is None else self.low
+        high = math.inf if self.high is None else self.high
+        return real_in_range(
+            name, value, low=low, high=high, low_open=self.low_open, high_open=self.high_open
+        )
+
+
+def _maybe_int(value):
+    return None if value is None else int(value)
+
+
+#: Every plain field of ``Scenario``: unit, meaning, accepted values.
+MEANINGS = {
+    "bound": Meaning(
+        "",
+        "relative dynamic uncertainty ||Delta_i||_inf of each vehicle, in [0, 1)",
+        low=0.0,
+        high=1.0,
+        high_open=True,
+    ),
+    "max_delay": Meaning("s", "largest link delay tau_max, >= 0", low=0.0),
+    "horizon": Meaning("s", "mission length T, > 0", low=0.0, low_open=True),
+    "separation": Meaning("m", "formation distance d_ref, > 0", low=0.0, low_open=True),
+    "bearing_deg": Meaning(
+        "deg",
+        "formation bearing phi_ref, in (-90, 90)",
+        low=-90.0,
+        high=90.0,
+        low_open=True,
+        high_open=True,
+    ),
+    "k_v": Meaning("1/s", "formation gain from the forward error to the speed, >= 0", low=0.0),
+    "k_omega": Meaning(
+        "rad/(s m)", "formation gain from the lateral error to the yaw rate, >= 0", low=0.0
+    ),
+    "speed": Meaning("m/s", "formation speed, > 0", low=0.0, low_open=True),
+    "altitude": Meaning("m", "flight altitude"),
+    "basis_order": Meaning(
+        "", "IQC basis order of each vehicle's uncertainty, 0 to 6", kind=int, low=0, high=6
+    ),
+    "basis_pole": Meaning(
+        "rad/s", "IQC basis pole of each vehicle's uncertainty, < 0", high=0.0, high_open=True
+    ),
+    "delay_cover": Meaning(
+        "", "magnitude cover of the delay in the IQC", kind=str, choices=DELAY_COVERS
+    ),
+    "delay_basis_order": Meaning(
+        "", "IQC basis order of the delay, 0 to 6", kind=int, low=0, high=6
+    ),
+    "delay_basis_pole": Meaning(
+        "rad/s",
+        "IQC basis pole of the delay, < 0; auto: -1/tau_max clipped to [-10, -0.5]",
+        high=0.0,
+        high_open=True,
+        optional=True,
+    ),
+    "nonexpansive": Meaning("", "also use the delay's non-expansiveness IQC", kind=bool),
+    "vehicles": Meaning(
+        "", "number of vehicles N, the leader included", kind=int, low=2, high=MAX_VEHICLES
+    ),
+    "topology": Meaning("", "who follows whom: chain or star", kind=str, choices=TOPOLOGIES),
+    "observed": Meaning(
+        "",
+        "the follower (1 .. N-1) whose deviation is bounded; auto: the last",
+        kind=int,
+        low=1,
+        optional=True,
+    ),
+    "delay_model": Meaning(
+        "",
+        "how the analysis treats the link delays: exact time shifts with delay cells, or the "
+        "delay cover IQC",
+        kind=str,
+        choices=DELAY_MODELS,
+    ),
+}
 
 
 @dataclass(frozen=True)
 class Field:
-    """One numeric scenario field.
+    """One numeric scenario field an interface offers as a slider.
 
     Attributes
     ----------
     name : str
-        The ``Scenario`` attribute.
+        The ``Scenario`` attribute (a key of :data:`MEANINGS`, which gives its unit).
     low, high : float
         The range interfaces offer (``high`` excluded when ``open_high``).
     step : float
         The dashboard slider's step (and the sweep's neighbour spacing).
-    unit : str
-        Unit ('' if none).
     text : str
         Human label, e.g. "uncertainty bound b".
     nested : bool
@@ -38,10 +169,14 @@ class Field:
     low: float
     high: float
     step: float
-    unit: str
     text: str
     nested: bool = False
     open_high: bool = False
+
+    @property
+    def unit(self) -> str:
+        """Unit ('' if none), from :data:`MEANINGS`."""
+        return MEANINGS[self.name].unit
 
     @property
     def label(self) -> str:
@@ -63,13 +198,13 @@ class Field:
 FIELDS = {
     field.name: field
     for field in (
-        Field("bound", 0.0, 0.6, 0.01, "", "uncertainty bound b", nested=True, open_high=True),
-        Field("max_delay", 0.0, 1.5, 0.05, "s", "delay margin tau_max", nested=True),
-        Field("horizon", 2.0, 40.0, 1.0, "s", "horizon T"),
-        Field("k_v", 0.05, 2.0, 0.05, "1/s", "speed gain K_v"),
-        Field("k_omega", 0.05, 2.0, 0.05, "rad/(s m)", "turn gain K_omega"),
-        Field("separation", 0.5, 10.0, 0.1, "m", "separation d_ref"),
-        Field("bearing_deg", -80.0, 80.0, 1.0, "deg", "bearing phi_ref"),
+        Field("bound", 0.0, 0.6, 0.01, "uncertainty bound b", nested=True, open_high=True),
+        Field("max_delay", 0.0, 1.5, 0.05, "delay margin tau_max", nested=True),
+        Field("horizon", 2.0, 40.0, 1.0, "horizon T"),
+        Field("k_v", 0.05, 2.0, 0.05, "speed gain K_v"),
+        Field("k_omega", 0.05, 2.0, 0.05, "turn gain K_omega"),
+        Field("separation", 0.5, 10.0, 0.1, "separation d_ref"),
+        Field("bearing_deg", -80.0, 80.0, 1.0, "bearing phi_ref"),
     )
 }
 

@@ -27,12 +27,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._validation import choice, integer_in_range, real_in_range
+from .._validation import integer_in_range
 from ..engine.analysis import Status, WorstCaseGainResult, worst_case_gain
 from ..engine.system import UncertainSystem
-from ..engine.uncertainty import DELAY_COVERS, DelayUncertainty, DynamicUncertainty
+from ..engine.uncertainty import DelayUncertainty, DynamicUncertainty
 from .cascade import cascade_start
 from .cells import DelayCell, DelayCover
+from .fields import MEANINGS
 from .shift import ShiftNotExact, shifted_formation
 from .shifted_bound import shifted_bound
 from .uav.dynamics import STATE_NAMES, STATES, trim_state, vehicle_rhs
@@ -47,18 +48,13 @@ from .uav.params import ControllerGains, QuadcopterParameters
 from .uav.topology import (
     DISTURBANCES,
     LINK,
-    MAX_VEHICLES,
     ROTORS,
-    TOPOLOGIES,
     Channels,
     Formation,
     VehicleJacobians,
     formation,
     interconnect,
 )
-
-#: How the link delays are analysed: exact time shifts with delay cells, or the cover IQC.
-DELAY_MODELS = ("shift", "cover")
 
 
 @dataclass(frozen=True)
@@ -134,32 +130,14 @@ class Scenario:
     delay_model: str = "shift"
 
     def __post_init__(self):
-        real_in_range("bound", self.bound, low=0.0, high=1.0, high_open=True)
-        real_in_range("max_delay", self.max_delay, low=0.0)
-        real_in_range("horizon", self.horizon, low=0.0, low_open=True)
-        real_in_range("separation", self.separation, low=0.0, low_open=True)
-        real_in_range(
-            "bearing_deg", self.bearing_deg, low=-90.0, high=90.0, low_open=True, high_open=True
-        )
-        real_in_range("k_v", self.k_v, low=0.0)
-        real_in_range("k_omega", self.k_omega, low=0.0)
-        real_in_range("speed", self.speed, low=0.0, low_open=True)
-        real_in_range("altitude", self.altitude)
+        for name, meaning in MEANINGS.items():  # the registry's accepted values
+            meaning.check(name, getattr(self, name))
         if not isinstance(self.vehicle, QuadcopterParameters):
             raise TypeError(f"vehicle must be QuadcopterParameters; got {self.vehicle!r}")
         if not isinstance(self.controller, ControllerGains):
             raise TypeError(f"controller must be ControllerGains; got {self.controller!r}")
-        integer_in_range("basis_order", self.basis_order, low=0, high=6)
-        real_in_range("basis_pole", self.basis_pole, high=0.0, high_open=True)
-        choice("delay_cover", self.delay_cover, DELAY_COVERS)
-        integer_in_range("delay_basis_order", self.delay_basis_order, low=0, high=6)
-        if self.delay_basis_pole is not None:
-            real_in_range("delay_basis_pole", self.delay_basis_pole, high=0.0, high_open=True)
-        integer_in_range("vehicles", self.vehicles, low=2, high=MAX_VEHICLES)
-        choice("topology", self.topology, TOPOLOGIES)
-        if self.observed is not None:
+        if self.observed is not None:  # the follower must exist
             integer_in_range("observed", self.observed, low=1, high=self.vehicles - 1)
-        choice("delay_model", self.delay_model, DELAY_MODELS)
 
     @property
     def bearing(self) -> float:
