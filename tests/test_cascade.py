@@ -64,6 +64,7 @@ def start():
     return cascade_start(CHAIN)
 
 
+@pytest.mark.slow
 def test_cascade_start_certifies_the_chain(start):
     """The start certifies robust stability, checked independently by scipy's ODE solver on
     the same Riccati data (the start itself used the Hamiltonian solver), and the same pair
@@ -119,6 +120,7 @@ def test_start_multipliers_are_validated_and_exclusive(paper_analysis):
         lf.worst_case_gain(system, 20.0, start_multipliers={"block[0].X": np.eye(2)})
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("cover-analysis")  # one worker computes paper_cover_analysis
 def test_a_cold_start_from_the_certificate_keeps_its_bound(paper_cover_analysis):
     """Started (cold, no optimizer budget) from the paper analysis' certificate, the bound is

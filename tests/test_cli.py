@@ -236,6 +236,7 @@ def test_every_plain_scenario_field_is_an_option_with_its_unit(capsys):
     assert "exit codes: 0 ok" in help_text
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("cover-analysis")  # one worker computes paper_cover_analysis
 def test_certificates_from_analyze(capsys, tmp_path, monkeypatch, paper_cover_analysis):
     target = tmp_path / "cover.json"

@@ -32,6 +32,8 @@ from playwright.sync_api import sync_playwright
 from lfexplorer.cache import ResultCache
 from lfexplorer.formation.scenario import paper_scenario
 
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "artifacts"
 

@@ -11,6 +11,7 @@ import pytest
 import scipy.linalg as sla
 
 import lfexplorer as lf
+from lfexplorer.engine.certificate import Verdict, verify_certificate
 from lfexplorer.formation.uav.batch import grid_step, simulate_batch
 from lfexplorer.formation.uav.dynamics import STATES, mixer
 from lfexplorer.formation.uav.formation import transmitted
@@ -160,6 +161,7 @@ def _lti(deltas, run):
     return LTIUncertainty(A, B, C, deltas.D[run])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("topology", ["chain", "star"])
 def test_batched_simulator_matches_reference_for_three_vehicles(topology):
     """Every follower's deviation, with the delays as exact time shifts (cumulative along the
@@ -254,6 +256,7 @@ CERTIFIED = [(3, "chain"), (4, "chain"), (3, "star"), (4, "star")]
 ANALYSES = pytest.mark.xdist_group("formation-analyses")
 
 
+@pytest.mark.slow
 @ANALYSES
 @pytest.mark.parametrize("key", list(SCENARIOS))
 def test_bound_covers_the_monte_carlo_lower_bound(key, formation_analyses, formation_studies):
@@ -278,6 +281,20 @@ def test_bound_covers_the_monte_carlo_lower_bound(key, formation_analyses, forma
         assert analysis.status == lf.Status.NOT_ROBUSTLY_STABLE
         assert "non-expansiveness IQC" in analysis.message
         assert not analysis.analysed.nonexpansive
+
+
+@pytest.mark.slow
+@ANALYSES
+def test_the_chains_certificate_is_rechecked_independently(formation_analyses, tmp_path):
+    """The chain's bound is not only above its Monte-Carlo runs: its certificate (every fixed
+    delay's multipliers and level, the curvature claim, the cells) holds when re-checked by
+    scipy's ODE solver, which none of the analysis used (about a minute on 2 cores)."""
+    analysis = formation_analyses(SCENARIOS[(3, "chain")])
+    path = analysis.save_certificate(tmp_path / "chain.json")
+    verification = verify_certificate(path, n_jobs=2)
+    assert verification.verdict is Verdict.HOLDS, verification.message
+    assert verification.gamma == analysis.gamma
+    assert f"cover [0, {SCENARIOS[(3, 'chain')].max_delay:g}] s" in verification.message
 
 
 @ANALYSES

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import lfexplorer as lf
+from lfexplorer.engine.analysis import OPTIMIZERS
 from lfexplorer.engine.examples import actuator_delay_loop
 
 HORIZON = 5.0
@@ -44,12 +45,14 @@ def scanned_optimum(static_loop):
     return min(values + [_gain_with(static_loop, x) for x in fine])
 
 
-@pytest.mark.parametrize("optimizer", ["cutting-plane", "nelder-mead", "cobyqa"])
+@pytest.mark.parametrize("optimizer", OPTIMIZERS)
 def test_class_lower_bound_is_below_every_optimizer_and_the_scanned_optimum(
     static_loop, scanned_optimum, optimizer
 ):
+    """Every optimizer offered reaches a verified bound within 10 % of the class optimum."""
     result = lf.worst_case_gain(static_loop, HORIZON, optimizer=optimizer, n_jobs=1)
     assert result.bounded
+    assert result.gamma <= 1.1 * scanned_optimum
     lower = result.class_lower_bound
     assert math.isfinite(lower)
     assert result.nominal_gamma <= lower <= result.gamma
@@ -119,3 +122,38 @@ def test_the_default_basis_reaches_the_published_bound_of_the_fast_plant():
     assert result.gamma <= 1.22
     assert result.gamma <= 1.01 * FAST_PLANT_PUBLISHED_BOUND
     assert any(b.basis_pole not in (None, -1.0) for b in result.system.blocks)
+
+
+def test_every_cut_is_a_minorant_of_the_squared_gain_over_the_class(static_loop):
+    """The cuts the optimizer learns from escapes, ``(a + p . b) / c <= gamma*(p)^2``, hold at
+    every multiplier of the class, not only where they were made (checked on a scan of the
+    single parameter against the gain that each multiplier certifies), and are not vacuous:
+    each is close to the squared level it escaped at, where it was made."""
+    from lfexplorer.engine import analysis  # noqa: PLC0415 (the optimizer's inner parts)
+    from lfexplorer.engine._parameters import Coordinates  # noqa: PLC0415
+    from lfexplorer.engine.extended import ExtendedSystem  # noqa: PLC0415
+
+    system = static_loop.without_trivial_blocks()
+    extended = ExtendedSystem.build(system, "terminal")
+    nominal = lf.nominal_gain(static_loop, HORIZON)
+    search = analysis._GammaSearch(extended, HORIZON, nominal)
+    outer = analysis._Outer(
+        search, Coordinates(extended.iqc.sizes), 1e-3, cut_substeps=analysis.CUT_SUBSTEPS[0]
+    )
+    made = []
+    for scale in (0.03, 1.0, 30.0):
+        gain = _gain_with(static_loop, scale)
+        for level in (0.9 * gain, 0.99 * gain):
+            before = len(outer.model.cuts)
+            assert not outer.evaluate_level([np.array([[scale]])], level)  # an escape: a cut
+            made += [(scale, level, cut) for cut in outer.model.cuts[before:] if cut.c > 0]
+    assert len(made) >= 4
+    raw = outer.raw
+    for scale, level, cut in made:
+        p = raw.from_matrices([np.array([[scale]])])
+        assert (cut.a + p @ cut.b) / cut.c > 0.5 * level**2
+    for x in np.geomspace(1e-3, 1e3, 13):
+        p = raw.from_matrices([np.array([[x]])])
+        ceiling = _gain_with(static_loop, x) ** 2 * (1 + 1e-4)
+        for _, _, cut in made:
+            assert (cut.a + p @ cut.b) / cut.c <= ceiling, (x, cut)

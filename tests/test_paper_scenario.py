@@ -30,6 +30,7 @@ def member(seed: int) -> float:
     return late_gust_member(lf.paper_scenario(), seed)
 
 
+@pytest.mark.slow
 def test_bound_covers_simulated_members(analysis):
     """Every one of the nonlinear runs ends within the guaranteed ball (the runs are a plain
     loop over the reference simulator, on two processes)."""

@@ -17,6 +17,8 @@ from lfexplorer import cli
 from lfexplorer.__main__ import main
 from lfexplorer.plots import RUN_COLOR, UPPER_COLOR
 
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "artifacts"
 

@@ -180,6 +180,7 @@ def test_preconditions_name_what_fails(nominal_pair):
     assert reason is not None and "feedthrough" in reason
 
 
+@pytest.mark.slow
 def test_not_exact_falls_back_to_the_cover_with_a_note(monkeypatch):
     from lfexplorer.formation import scenario as module
 

@@ -23,7 +23,7 @@ from lfexplorer.engine.gramian import terminal_gain
 
 # One worker for the whole module: its module-scoped analyses (minutes) are computed once,
 # not on both test workers.
-pytestmark = pytest.mark.xdist_group("soundness")
+pytestmark = [pytest.mark.xdist_group("soundness"), pytest.mark.slow]
 
 TOLERANCE = 1e-3  # the default relative tolerance of worst_case_gain's gamma search
 SLACK = 1e-9  # relative slack of the soundness comparison (round-off only)

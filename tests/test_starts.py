@@ -1,9 +1,14 @@
 """Several optimizer starts: the best verified bound wins, whatever the number of processes."""
 
+import os
+import time
+
 import numpy as np
+import psutil
 import pytest
 
 import lfexplorer as lf
+from lfexplorer.engine import analysis
 from lfexplorer.engine.examples import actuator_delay_loop
 
 
@@ -44,3 +49,22 @@ def test_best_start_is_reported_with_totals(loop):
 def test_bad_options(loop, option, value, text):
     with pytest.raises(ValueError, match=text):
         lf.worst_case_gain(loop, 10.0, **{option: value})
+
+
+def test_the_pool_of_the_starts_does_not_outlive_its_use(monkeypatch):
+    """Its idle workers exit after POOL_IDLE_SECONDS (no process kept for ever)."""
+    monkeypatch.setattr(analysis, "POOL_IDLE_SECONDS", 1)
+    monkeypatch.setattr(analysis, "_POOL", {})
+    worker = analysis._renew_pool(1).submit(os.getpid).result()
+    assert psutil.pid_exists(worker)
+    deadline = time.monotonic() + 30
+    while psutil.pid_exists(worker) and time.monotonic() < deadline:
+        try:
+            if psutil.Process(worker).status() == psutil.STATUS_ZOMBIE:
+                break
+        except psutil.NoSuchProcess:
+            break
+        time.sleep(0.2)
+    alive = psutil.pid_exists(worker) and psutil.Process(worker).status() != psutil.STATUS_ZOMBIE
+    assert not alive
+    analysis._POOL["executor"].shutdown(wait=True)

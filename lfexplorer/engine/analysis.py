@@ -613,6 +613,9 @@ def worst_case_gains(problems, *, n_jobs: int | None = None) -> list[WorstCaseGa
     return [dataclasses.replace(result, elapsed=min(result.elapsed, elapsed)) for result in results]
 
 
+#: Seconds an idle worker of the optimizer starts' pool lives on (the next call after that
+#: starts a new one, about a second): no process outlives its use by more than this.
+POOL_IDLE_SECONDS = 300
 _POOL: dict = {}  # "executor" and its "workers", kept for later calls
 _POOL_LOCK = threading.Lock()
 
@@ -636,7 +639,8 @@ def _submit(workers: int, *args):
 def _renew_pool(workers: int):
     if "executor" in _POOL:
         _POOL["executor"].shutdown(wait=False)
-    _POOL.update(executor=ProcessPoolExecutor(max_workers=workers), workers=workers)
+    executor = ProcessPoolExecutor(max_workers=workers, timeout=POOL_IDLE_SECONDS)
+    _POOL.update(executor=executor, workers=workers)
     return _POOL["executor"]
 
 

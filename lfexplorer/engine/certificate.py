@@ -24,7 +24,9 @@ import datetime
 import hashlib
 import json
 import math
+import multiprocessing
 import platform
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
@@ -32,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import scipy
 
+from .._validation import worker_count
 from .extended import ExtendedSystem
 from .piecewise import PiecewiseExtended, PiecewiseSystem, solve_piecewise
 from .riccati import feasibility_margin, solve_rde
@@ -275,7 +278,7 @@ def load_certificate(path) -> Certificate:
     return Certificate(kind, gamma, tuple(claims), record)
 
 
-def verify_certificate(certificate, *, system=None) -> Verification:
+def verify_certificate(certificate, *, system=None, n_jobs: int | None = None) -> Verification:
     """Re-check a certificate with scipy's ODE solver.
 
     Parameters
@@ -284,6 +287,9 @@ def verify_certificate(certificate, *, system=None) -> Verification:
     system : UncertainSystem, optional
         The system the caller means (single-claim certificates): a certificate for any other
         system is REFUSED.
+    n_jobs : int, optional
+        Processes for the claims of a "delay-cells" certificate (one Riccati equation each),
+        counted as joblib does (None: one per CPU). The verdict does not depend on it.
 
     Returns
     -------
@@ -308,9 +314,8 @@ def verify_certificate(certificate, *, system=None) -> Verification:
             gamma,
         )
     margins = []
-    for claim in certificate.claims:
-        failure, margin = _verify_claim(claim)
-        if failure is not None:
+    for failure, margin in _verified(certificate.claims, n_jobs):
+        if failure is not None:  # in the claims' order: the first failure is reported
             return Verification(Verdict.FAILS, failure, gamma, margin)
         margins.append(margin)
     if certificate.kind == "bound":
@@ -335,6 +340,26 @@ def verify_certificate(certificate, *, system=None) -> Verification:
         gamma,
         min(margins),
     )
+
+
+def _verified(claims, n_jobs):
+    """``_verify_claim`` of each claim, in order, on up to ``n_jobs`` processes.
+
+    Spawned processes of the standard library's pool: a claim's ODE solve holds its dense
+    Jacobian (300 MB for 78 states), which loky's workers take for a memory leak.
+    """
+    jobs = min(worker_count(n_jobs), len(claims))
+    if jobs == 1 or multiprocessing.current_process().daemon:
+        yield from map(_verify_claim, claims)
+        return
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        futures = [pool.submit(_verify_claim, claim) for claim in claims]
+        try:
+            for future in futures:
+                yield future.result()
+        finally:
+            pool.shutdown(cancel_futures=True)
 
 
 def _check_cells(certificate: Certificate) -> str | None:
