@@ -18,6 +18,7 @@ from lfexplorer.dashboard import state as state_module
 from lfexplorer.dashboard.jobs import shared_board
 from lfexplorer.dashboard.state import DashboardState, dashboard_message
 from lfexplorer.formation.scenario import paper_scenario
+from lfexplorer.montecarlo.study import FIRST_CHUNK
 
 FAST = {"horizon": 10.0, "runs": 100}
 
@@ -125,7 +126,8 @@ def test_the_first_cloud_shown_holds_the_first_chunks_of_both_workers(state):
     assert s.wait(240)
     first_time, first = next((when, study) for when, study in shown if study.partial)
     quick = first_time - began < state_module.PARTIAL_STUDY_SECONDS
-    assert first.runs >= state_module.FIRST_CLOUD or not quick
+    assert s.first_cloud == 2 * FIRST_CHUNK  # two workers
+    assert first.runs >= s.first_cloud or not quick
     assert shown[-1][1].runs == 600 and not shown[-1][1].partial
 
 

@@ -31,12 +31,13 @@ import time
 
 import param
 
+from .._validation import worker_count
 from ..background import JobCancelled, JobFailed
 from ..cache import ResultCache, canonical, shared_cache
 from ..formation.fields import FIELDS, FORMATION_CHOICES, FORMATION_FIELDS
 from ..formation.nested import NestedBound
 from ..formation.scenario import FormationAnalysis, Scenario, paper_scenario
-from ..montecarlo.study import BoundCheck
+from ..montecarlo.study import FIRST_CHUNK, BoundCheck
 from .jobs import STUDY_NICENESS, shared_board, start_warm, warm_source
 
 #: Steps either side of the current value drawn in the bound-vs-parameter plot.
@@ -50,10 +51,6 @@ LOG = logging.getLogger("lfexplorer.dashboard")
 
 #: The shortest time between two partial studies shown while a study runs [s].
 PARTIAL_STUDY_SECONDS = 4.0
-#: Runs of the first partial study shown (each worker's first chunk, on two workers): the
-#: chunks that come in together are drawn once, not a cloud of 100 then one of 200 runs
-#: (each published study redraws every plot in each browser).
-FIRST_CLOUD = 200
 
 
 def _offered(name: str) -> tuple[float, float]:
@@ -468,11 +465,11 @@ class DashboardState(param.Parameterized):
                 f"{result.lower_bound:.4g} m"
             )
             # Every published study redraws the plots in each browser: the first once it has
-            # FIRST_CLOUD runs (or after PARTIAL_STUDY_SECONDS), then at most one per
+            # first_cloud runs (or after PARTIAL_STUDY_SECONDS), then at most one per
             # PARTIAL_STUDY_SECONDS (the message says how far it is meanwhile).
             now = time.perf_counter()
             if math.isinf(shown[0]):
-                due = result.runs >= min(FIRST_CLOUD, self.runs)
+                due = result.runs >= min(self.first_cloud, self.runs)
                 due = due or now - began >= PARTIAL_STUDY_SECONDS
             else:
                 due = now - shown[0] >= PARTIAL_STUDY_SECONDS
@@ -549,6 +546,13 @@ class DashboardState(param.Parameterized):
         ):
             return
         self._maybe_idle(generation)
+
+    @property
+    def first_cloud(self) -> int:
+        """Runs of the first partial study shown: every worker's first chunk. The chunks that
+        come in together are drawn once, not a cloud of 100 then one of 200 runs (each
+        published study redraws every plot in each browser)."""
+        return worker_count(self.n_jobs) * FIRST_CHUNK
 
     # Idle work -------------------------------------------------------------------------------
     def _maybe_idle(self, generation: int):

@@ -65,7 +65,8 @@ class Meaning:
                 raise ArgumentTypeError(name, f"{name} must be True or False; got {value!r}")
             return value
         if self.kind is int:
-            return integer_in_range(name, value, low=int(self.low), high=_maybe_int(self.high))
+            low = -(2**63) if self.low is None else int(self.low)
+            return integer_in_range(name, value, low=low, high=_maybe_int(self.high))
         low = -math.inf if self.low is None else self.low
         high = math.inf if self.high is None else self.high
         return real_in_range(
@@ -131,8 +132,7 @@ MEANINGS = {
         "",
         "the follower (1 .. N-1) whose deviation is bounded; auto: the last",
         kind=int,
-        low=1,
-        optional=True,
+        optional=True,  # its range depends on vehicles: Scenario checks it
     ),
     "delay_model": Meaning(
         "",
