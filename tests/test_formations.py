@@ -12,10 +12,11 @@ import scipy.linalg as sla
 
 import lfexplorer as lf
 from lfexplorer.engine.certificate import Verdict, verify_certificate
+from lfexplorer.engine.statespace import Realization
 from lfexplorer.formation.uav.batch import grid_step, simulate_batch
 from lfexplorer.formation.uav.dynamics import STATES, mixer
 from lfexplorer.formation.uav.formation import transmitted
-from lfexplorer.formation.uav.simulate import Gust, LTIUncertainty, simulate, simulate_formation
+from lfexplorer.formation.uav.simulate import Gust, simulate, simulate_formation
 from lfexplorer.formation.uav.topology import formation
 from lfexplorer.montecarlo.linear_worst import member_worst_gusts
 from lfexplorer.montecarlo.study import draw_runs, step_forces
@@ -158,7 +159,7 @@ def test_reference_simulator_of_three_keeps_the_pair():
 def _lti(deltas, run):
     order = int(deltas.order[run])
     A, B, C = deltas.A[run][:order, :order], deltas.B[run][:order], deltas.C[run][:, :order]
-    return LTIUncertainty(A, B, C, deltas.D[run])
+    return Realization(A, B, C, deltas.D[run])
 
 
 @pytest.mark.slow

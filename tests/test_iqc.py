@@ -26,8 +26,8 @@ import scipy.linalg as sla
 from scipy.optimize import minimize_scalar
 
 import lfexplorer as lf
-from lfexplorer.engine._statespace import Realization, append, static
 from lfexplorer.engine.iqc import FIRST_ORDER_COVER_GAIN, IQC, block_iqc, combine, delay_cover
+from lfexplorer.engine.statespace import Realization, append, static
 
 # ---------------------------------------------------------------------------------------------
 # helpers

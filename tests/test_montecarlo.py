@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 import lfexplorer as lf
+from lfexplorer.engine.statespace import Realization
 from lfexplorer.formation.uav.batch import grid_step, simulate_batch
-from lfexplorer.formation.uav.simulate import Gust, LTIUncertainty, simulate
+from lfexplorer.formation.uav.simulate import Gust, simulate
 from lfexplorer.montecarlo.linear_worst import member_worst_gusts
 from lfexplorer.montecarlo.sampling import POLE_RANGE, run_generator, sample_deltas
 from lfexplorer.montecarlo.study import draw_runs, step_forces
@@ -67,7 +68,7 @@ def test_samples_depend_only_on_seed_and_run_index():
 # Batched simulator against the reference -------------------------------------------------------
 def _lti(deltas, run):
     order = int(deltas.order[run])
-    return LTIUncertainty(
+    return Realization(
         deltas.A[run][:order, :order],
         deltas.B[run][:order],
         deltas.C[run][:, :order],

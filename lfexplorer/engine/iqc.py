@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from ._statespace import Realization, append, kron_eye, series, stack_outputs, static
+from .statespace import Realization, append, kron_eye, series, stack_outputs, static
 from .uncertainty import DelayUncertainty, DynamicUncertainty
 
 #: Gain of the first-order cover k tau s / (tau s + 1); 2.1030 is the smallest that covers.

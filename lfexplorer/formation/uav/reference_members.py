@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-from .simulate import Gust, LTIUncertainty, simulate
+from ...engine.statespace import Realization
+from .simulate import Gust, simulate
 
 
 def random_delta(rng: np.random.Generator, bound: float, order: int = 2, size: int = 4):
@@ -21,7 +22,7 @@ def random_delta(rng: np.random.Generator, bound: float, order: int = 2, size: i
 
     Returns
     -------
-    LTIUncertainty
+    Realization
         Poles uniform in [-5, -0.5] rad/s, ``order`` states.
     """
     A = -np.diag(rng.uniform(0.5, 5.0, order))
@@ -32,7 +33,7 @@ def random_delta(rng: np.random.Generator, bound: float, order: int = 2, size: i
     responses = C @ np.linalg.solve(1j * omega[:, None, None] * np.eye(order) - A, B) + D
     peak = np.linalg.norm(responses, 2, axis=(1, 2)).max()
     factor = bound / (peak * 1.001)
-    return LTIUncertainty(A, B * factor, C, D * factor)
+    return Realization(A, B * factor, C, D * factor)
 
 
 def late_gust_member(scenario, seed: int, *, window: float = 4.0) -> float:

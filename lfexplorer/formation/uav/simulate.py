@@ -16,6 +16,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ..._validation import real_in_range
+from ...engine.statespace import static
 from .dynamics import STATES, rotor_commands, vehicle_rhs
 from .formation import transmitted
 
@@ -54,26 +55,6 @@ class Gust:
     @property
     def edges(self) -> tuple[float, float]:
         return self.start, self.start + self.duration
-
-
-@dataclass(frozen=True, eq=False)
-class LTIUncertainty:
-    """A sampled 4 x 4 LTI Delta as a realization (A, B, C, D); input v, output w."""
-
-    A: np.ndarray
-    B: np.ndarray
-    C: np.ndarray
-    D: np.ndarray
-
-    @property
-    def states(self) -> int:
-        return np.shape(self.A)[0]
-
-    @classmethod
-    def zero(cls, size: int = 4) -> LTIUncertainty:
-        return cls(
-            np.zeros((0, 0)), np.zeros((0, size)), np.zeros((size, 0)), np.zeros((size, size))
-        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -127,7 +108,7 @@ def simulate(
         Wind force on the leader.
     delay : float
         Link delay tau [s], >= 0.
-    leader_delta, follower_delta : LTIUncertainty, optional
+    leader_delta, follower_delta : Realization, optional
         Each vehicle's Delta on its rotor command deviations (None: zero).
     t_eval : (M,) array_like, optional
         Output times (default: 401 points over the horizon).
@@ -170,7 +151,7 @@ def simulate_formation(
         Wind force on the leader.
     delays : (N - 1,) array_like, optional
         Delay tau_k [s] >= 0 of each link k = 1 .. N-1 (None: no delays).
-    deltas : sequence of N (LTIUncertainty or None), optional
+    deltas : sequence of N (Realization or None), optional
         Each vehicle's Delta on its rotor command deviations, the leader's first (None: zero).
     t_eval : (M,) array_like, optional
         Output times (default: 401 points over the horizon).
@@ -185,7 +166,7 @@ def simulate_formation(
     if len(deltas) != N:
         raise ValueError(f"deltas must hold {N} uncertainties (or None); got {len(deltas)}")
     delays = [real_in_range(f"delays[{k}]", tau, low=0.0) for k, tau in enumerate(delays)]
-    deltas = [delta or LTIUncertainty.zero() for delta in deltas]
+    deltas = [delta or static(np.zeros((4, 4))) for delta in deltas]
     T = scenario.horizon
     t_eval = np.linspace(0.0, T, 401) if t_eval is None else np.asarray(t_eval, dtype=float)
     trim = scenario.trim()
