@@ -161,11 +161,16 @@ def throughput(runs: int, single_runs: int) -> None:
     )
     for name, result in (("random", two), ("worst-case", worst)):
         gap = (analysis.gamma - result.lower_bound) / analysis.gamma
-        ok = "ok" if result.lower_bound <= analysis.gamma else "UPPER BELOW LOWER: BUG"
+        # The bound covers the linearized loop: a nonlinear run above it is a limit of the
+        # linearization (said as such); the linearized loop above it would be a bug.
+        check = result.against(analysis.gamma)
+        verdict = "BUG" if check.status == "contradiction" else check.status
         print(
             f"{name:>10} lower bound {result.lower_bound:.4f} m (run {result.worst_run}), "
-            f"gap {100 * gap:.1f} % ({ok}; paper 4.9 %, aim <= 2 % with worst-case)"
+            f"gap {100 * gap:.2f} % ({verdict}; paper 4.9 %, aim <= 2 % with worst-case)"
         )
+        if check.status != "consistent":
+            print(f"{'':>10} {check.message}")
 
 
 def main():

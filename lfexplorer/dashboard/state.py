@@ -497,10 +497,9 @@ class DashboardState(param.Parameterized):
                     n_jobs=self.n_jobs,
                     progress=progress,
                     cancel=cancel,
-                    # A chunk costs about 0.6 s whatever its size (the time loop) plus 2.7 ms
-                    # a run alone, 1.4-2.7 s for 100-200 runs beside the server and a browser
-                    # (measured): 4-5 chunks after the two first ones, none above 400 runs (a
-                    # superseded study stops between chunks: within about 3 s).
+                    # A chunk costs about 1.5 ms a run alone, 3-5 times that beside an analysis
+                    # (the workers are niced): 4-5 chunks after the two first ones, none above
+                    # 400 runs (a superseded study stops between chunks: within about 2 s).
                     chunk_size=min(400, max(100, math.ceil(self.runs / 5))),
                     on_partial=partial,
                     # The worst-case runs take the stored analysis, or the one this state is

@@ -19,8 +19,10 @@ towards the upper bound. Those IQC runs are simulated last, so that without a gi
 ``analysis`` the others start at once while the analysis is computed in a thread.
 
 **Chunks.** Each worker's first chunk is small (:data:`FIRST_CHUNK` runs, so that the first
-results come quickly) and the later ones larger (cheaper per run: a chunk's cost is numpy's
-per-call overhead plus the arithmetic). The result never depends on the chunks nor on
+results come quickly) and the later ones larger (fewer results to send and assemble). A chunk
+costs about 1.5 ms a run on the paper's pair with worst-case gusts (the compiled simulation
+1.1 ms, each member's worst gust 0.34 ms) and nothing fixed: measured 0.075 / 0.15 / 0.31 /
+0.61 s for 50 / 100 / 200 / 400 runs in one process. The result never depends on the chunks nor on
 the number of jobs: every run is fixed by the seed and its index. On the paper's scenario
 (1000 worst-case runs, seed 0, T = 20 s) the lower bound is 0.450044 m (run 540) at the
 default RK4 step of 0.025 s and at 0.0125 s (the step of earlier versions) alike, to 4e-8;
@@ -68,12 +70,10 @@ IQC_SHARE = 0.1
 #: Seconds to wait for a Dask scheduler before reporting it unreachable.
 CONNECT_TIMEOUT = 10.0
 GUST_KINDS = ("step", "member worst case", "IQC worst case")
-#: Largest default chunk: bigger arrays amortize numpy's per-call overhead (a 2000-run chunk
-#: runs ~10 % faster per run than a 1000-run one) at ~70 MB of forces and states.
+#: Largest default chunk: about 70 MB of forces and states (larger ones gain nothing per run).
 MAX_CHUNK = 2000
 #: Largest first chunk of each worker: the first results come back after one small chunk's
-#: time (a chunk's cost is mostly numpy's per-call overhead below a few hundred runs); the
-#: later chunks are larger (cheaper per run).
+#: time (0.15 s for 100 runs on the paper's pair); the later chunks are larger.
 FIRST_CHUNK = 100
 #: Attempts at the chunks of a study when worker processes die (killed, out of memory):
 #: the unfinished chunks are run again, halved if large; after this many attempts the result
@@ -404,8 +404,7 @@ def monte_carlo(
         if analysis is not None and not callable(analysis):
             # Known already: every chunk drives its share of the runs with it (the IQC runs
             # are the first ones), in one schedule. Two phases would leave a worker idle
-            # while the last chunk of the first runs (a chunk costs about 0.6 s whatever its
-            # size: measured in the dashboard, 1000 runs in 9.8 s on 2 cores in two phases).
+            # while the last chunk of the first phase runs.
             driven = iqc_chunk()
             phases = [(chunk_bounds(runs, workers, chunk_size), lambda: driven)]
         else:

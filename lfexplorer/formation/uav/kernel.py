@@ -9,11 +9,12 @@ formation). Its right-hand side, :func:`derivative`, computes for one run what
 :func:`lfexplorer.formation.uav.formation.formation_reference` compute, every vehicle fed by its
 undelayed parent, with each vehicle's uncertainty ``[xi'; w] = [[A, B], [C, D]] [xi; v]``.
 
-The functions are compiled by numba (cached on disk, so a process compiles them once per
-installed version). Runs are independent and computed by the same scalar code, so a run's
-numbers do not depend on the chunk that holds it, to the bit. Compiled, a run of the paper's
-pair costs about 1 ms; the numpy version it replaces paid about 0.6 s of per-call overhead
-per chunk whatever its size (about ninety calls per RK4 stage).
+The functions are compiled by numba and cached on disk: the first use after an install
+compiles them (about 6 s), later processes load them. Runs are independent and computed by
+the same scalar code, so a run's numbers do not depend on the chunk that holds it, to the
+bit. A run of the paper's pair costs about 1.1 ms whatever the chunk's size; the batched
+numpy right-hand side it replaces (about ninety calls per RK4 stage) paid 0.2-0.6 s of
+per-call overhead per chunk, then about 1 ms a run. It agrees with that one to 1e-14 m.
 
 Layouts (float64, C order): a run's state is ``(N, WIDTH)``, each vehicle's 18 states
 (:mod:`lfexplorer.formation.uav.dynamics`) then its uncertainty's ``MAX_ORDER`` states.
