@@ -14,10 +14,10 @@ from hypothesis import strategies as st
 from scipy.stats import ortho_group
 
 import lfexplorer as lf
-from lfexplorer.formation.uav.batch import STATES, WIDTH, _model, _systems, grid_step
+from lfexplorer.formation.uav.batch import STATES, WIDTH, _systems, grid_step
 from lfexplorer.formation.uav.dynamics import rotor_commands, vehicle_rhs
 from lfexplorer.formation.uav.formation import formation_reference, transmitted
-from lfexplorer.formation.uav.kernel import derivative
+from lfexplorer.formation.uav.kernel import derivative, model_arrays
 from lfexplorer.montecarlo.linear_worst import _powers_applied
 from lfexplorer.montecarlo.sampling import (
     DeltaSamples,
@@ -86,7 +86,7 @@ def test_batched_right_hand_side_is_the_reference_dynamics(scenario):
     # Well away from trim: angles of ~0.3 rad, velocities of ~1 m/s, thrusts of ~0.5 N.
     z += rng.normal(size=z.shape) * np.r_[[1.0] * 6, [0.3] * 6, [0.5] * 6, [0.1] * 3][:, None, None]
     push = rng.normal(size=(2, runs))
-    model, systems = _model(scenario), _systems(deltas)
+    model, systems = model_arrays(scenario), _systems(deltas)
     scratch = (np.empty((N, 4)), np.empty((N, 6)), np.empty(7))
     got = np.empty_like(z)
     for run in range(runs):  # the compiled right-hand side takes one run: (N, WIDTH)

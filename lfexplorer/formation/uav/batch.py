@@ -51,37 +51,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dynamics import STATES, _inverse_mixer, mixer, trim_pitch
+from .dynamics import STATES
 from .formation import formation_point
-from .kernel import (
-    ALTITUDE,
-    ATTITUDE_DAMPING,
-    ATTITUDE_SQUARED,
-    CLIMB,
-    CONSTANTS,
-    DRAG,
-    FRICTION,
-    GRAVITY,
-    INVERSE_LAG,
-    J_X,
-    J_Y,
-    J_Z,
-    K_OMEGA,
-    K_V,
-    MASS,
-    OFFSET_X,
-    OFFSET_Y,
-    PLAN_SPEED,
-    READ,
-    TAN_BEARING,
-    TURN_GAIN,
-    VELOCITY,
-    VELOCITY_INTEGRAL,
-    WEIGHT,
-    WIDTH,
-    YAW_RATE,
-    integrate,
-)
+from .kernel import READ, WIDTH, integrate, model_arrays
 
 #: Largest RK4 step [s] (see the module docstring).
 MAX_STEP = 0.025
@@ -187,7 +159,7 @@ def simulate_batch(
         np.ascontiguousarray(forces / scenario.vehicle.mass),
         step,
         _systems(deltas),
-        _model(scenario),
+        model_arrays(scenario),
         np.ascontiguousarray(form.cumulative_delays(delays)),
         times,
         np.array(recorded),
@@ -208,42 +180,3 @@ def _systems(deltas) -> np.ndarray:
     """Every run's and vehicle's ``[[A, B], [C, D]]``: (runs, N, 7, 7)."""
     blocks = [np.block([[d.A, d.B], [d.C, d.D]]) for d in deltas]  # N of (runs, 7, 7)
     return np.ascontiguousarray(np.stack(blocks, axis=1))
-
-
-def _model(scenario) -> tuple:
-    """The arrays of the right-hand side :func:`lfexplorer.formation.uav.kernel.derivative`
-    takes."""
-    N, form = scenario.vehicles, scenario.formation
-    vehicle, gains = scenario.vehicle, scenario.controller
-    parent = np.array([0] + [form.parent(k) for k in range(1, N)], dtype=np.int64)
-    geometry = np.zeros((N, 4))
-    for k in range(1, N):
-        separation, bearing = form.geometry(k)
-        geometry[k, OFFSET_X] = separation * math.cos(bearing)
-        geometry[k, OFFSET_Y] = separation * math.sin(bearing)
-        geometry[k, TAN_BEARING] = math.tan(bearing)
-        geometry[k, TURN_GAIN] = 1.0 / (separation * math.cos(bearing))
-    reference = scenario.leader_reference()
-    leader = np.array([*reference[[0, 2, 3]], trim_pitch(reference[0], vehicle)])
-    constants = np.zeros(CONSTANTS)
-    constants[K_V], constants[K_OMEGA] = scenario.k_v, scenario.k_omega
-    constants[MASS], constants[DRAG] = vehicle.mass, vehicle.drag
-    constants[WEIGHT] = vehicle.mass * vehicle.gravity
-    constants[FRICTION], constants[GRAVITY] = vehicle.drag / vehicle.mass, vehicle.gravity
-    constants[INVERSE_LAG] = 1.0 / vehicle.motor_time_constant
-    constants[J_X], constants[J_Y] = vehicle.inertia_xx, vehicle.inertia_yy
-    constants[J_Z], constants[PLAN_SPEED] = vehicle.inertia_zz, scenario.speed
-    constants[ATTITUDE_SQUARED] = gains.attitude_bandwidth**2
-    constants[ATTITUDE_DAMPING] = 2 * gains.attitude_damping * gains.attitude_bandwidth
-    constants[YAW_RATE], constants[ALTITUDE] = gains.yaw_rate, gains.altitude
-    constants[VELOCITY], constants[VELOCITY_INTEGRAL] = gains.velocity, gains.velocity_integral
-    constants[CLIMB] = gains.climb
-    arrays = (
-        geometry,
-        leader,
-        mixer(vehicle),
-        _inverse_mixer(vehicle),
-        scenario.trim().commands,
-        constants,
-    )
-    return (parent, *(np.ascontiguousarray(a, dtype=float) for a in arrays))

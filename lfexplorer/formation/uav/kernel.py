@@ -27,7 +27,7 @@ import math
 import numba
 import numpy as np
 
-from .dynamics import MAX_ORDER, STATES
+from .dynamics import MAX_ORDER, STATES, _inverse_mixer, mixer, trim_pitch
 
 #: Rows of one vehicle and its uncertainty in a run's state.
 WIDTH = STATES + MAX_ORDER
@@ -187,6 +187,14 @@ def derivative(z, push_x, push_y, systems, model, scratch, out):
 
 
 @_jit
+def _shifted(z, h, slope, out):
+    """``out = z + h slope`` (an RK4 stage's state)."""
+    for n in range(z.shape[0]):
+        for i in range(z.shape[1]):
+            out[n, i] = z[n, i] + h * slope[n, i]
+
+
+@_jit
 def integrate(start, pushes, step, systems, model, lags, times, recorded, rest, values):
     """RK4 of every run from ``start`` (N, WIDTH) over ``pushes.shape[1]`` steps of ``step``
     [s], and the delayed reads.
@@ -226,17 +234,11 @@ def integrate(start, pushes, step, systems, model, lags, times, recorded, rest, 
             if k == steps:
                 break
             px, py = push[k, 0], push[k, 1]
-            for n in range(N):
-                for i in range(WIDTH):
-                    stage[n, i] = z[n, i] + half * f[n, i]
+            _shifted(z, half, f, stage)
             derivative(stage, px, py, system, model, scratch, k2)
-            for n in range(N):
-                for i in range(WIDTH):
-                    stage[n, i] = z[n, i] + half * k2[n, i]
+            _shifted(z, half, k2, stage)
             derivative(stage, px, py, system, model, scratch, k3)
-            for n in range(N):
-                for i in range(WIDTH):
-                    stage[n, i] = z[n, i] + step * k3[n, i]
+            _shifted(z, step, k3, stage)
             derivative(stage, px, py, system, model, scratch, k4)
             for n in range(N):
                 for i in range(WIDTH):
@@ -262,3 +264,41 @@ def integrate(start, pushes, step, systems, model, lags, times, recorded, rest, 
                         + (-2 * t3 + 3 * t2) * read_x[interval + 1, n, c]
                         + (t3 - t2) * step * read_f[interval + 1, n, c]
                     )
+
+
+def model_arrays(scenario) -> tuple:
+    """The ``model`` tuple :func:`derivative` takes, for ``scenario``'s vehicles and formation."""
+    N, form = scenario.vehicles, scenario.formation
+    vehicle, gains = scenario.vehicle, scenario.controller
+    parent = np.array([0] + [form.parent(k) for k in range(1, N)], dtype=np.int64)
+    geometry = np.zeros((N, 4))
+    for k in range(1, N):
+        separation, bearing = form.geometry(k)
+        geometry[k, OFFSET_X] = separation * math.cos(bearing)
+        geometry[k, OFFSET_Y] = separation * math.sin(bearing)
+        geometry[k, TAN_BEARING] = math.tan(bearing)
+        geometry[k, TURN_GAIN] = 1.0 / (separation * math.cos(bearing))
+    reference = scenario.leader_reference()
+    leader = np.array([*reference[[0, 2, 3]], trim_pitch(reference[0], vehicle)])
+    constants = np.zeros(CONSTANTS)
+    constants[K_V], constants[K_OMEGA] = scenario.k_v, scenario.k_omega
+    constants[MASS], constants[DRAG] = vehicle.mass, vehicle.drag
+    constants[WEIGHT] = vehicle.mass * vehicle.gravity
+    constants[FRICTION], constants[GRAVITY] = vehicle.drag / vehicle.mass, vehicle.gravity
+    constants[INVERSE_LAG] = 1.0 / vehicle.motor_time_constant
+    constants[J_X], constants[J_Y] = vehicle.inertia_xx, vehicle.inertia_yy
+    constants[J_Z], constants[PLAN_SPEED] = vehicle.inertia_zz, scenario.speed
+    constants[ATTITUDE_SQUARED] = gains.attitude_bandwidth**2
+    constants[ATTITUDE_DAMPING] = 2 * gains.attitude_damping * gains.attitude_bandwidth
+    constants[YAW_RATE], constants[ALTITUDE] = gains.yaw_rate, gains.altitude
+    constants[VELOCITY], constants[VELOCITY_INTEGRAL] = gains.velocity, gains.velocity_integral
+    constants[CLIMB] = gains.climb
+    arrays = (
+        geometry,
+        leader,
+        mixer(vehicle),
+        _inverse_mixer(vehicle),
+        scenario.trim().commands,
+        constants,
+    )
+    return (parent, *(np.ascontiguousarray(a, dtype=float) for a in arrays))
