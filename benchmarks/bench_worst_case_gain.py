@@ -17,9 +17,9 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 import lfexplorer as lf
-from lfexplorer.engine.analysis import _GammaSearch
 from lfexplorer.engine.examples import random_uncertain_system
 from lfexplorer.engine.extended import ExtendedSystem
+from lfexplorer.engine.gamma_search import GammaSearch
 
 HORIZON = 20.0
 
@@ -27,7 +27,7 @@ HORIZON = 20.0
 def bisection_time(system, multipliers, nominal, riccati, tolerance=1e-3):
     extended = ExtendedSystem.build(system, "terminal")
     M = extended.iqc.multiplier(list(multipliers.values()))
-    search = _GammaSearch(extended, HORIZON, nominal, riccati=riccati)
+    search = GammaSearch(extended, HORIZON, nominal, riccati=riccati)
     with threadpool_limits(limits=1, user_api="blas"):
         start = time.perf_counter()
         evaluation = search.gamma_star(M, None, tolerance=tolerance)

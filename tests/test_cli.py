@@ -354,7 +354,7 @@ def test_analysis_options_reach_the_analysis(capsys, cached_analysis):
 # advice ---------------------------------------------------------------------------------------
 def _status_messages() -> list[str]:
     """The literal text of the analysis's status messages (the advice), from the source."""
-    from lfexplorer.engine import analysis  # noqa: PLC0415
+    from lfexplorer.engine import analysis, results  # noqa: PLC0415
     from lfexplorer.formation import scenario  # noqa: PLC0415
 
     shifted_bound = importlib.import_module("lfexplorer.formation.shifted_bound")
@@ -362,7 +362,7 @@ def _status_messages() -> list[str]:
     texts = []
     for function in (
         analysis._status,
-        analysis._judged,
+        results.judged,
         scenario._fallbacks,
         shifted_bound.shifted_bound,
     ):

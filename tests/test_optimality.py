@@ -132,12 +132,14 @@ def test_every_cut_is_a_minorant_of_the_squared_gain_over_the_class(static_loop)
     from lfexplorer.engine import analysis  # noqa: PLC0415 (the optimizer's inner parts)
     from lfexplorer.engine._parameters import Coordinates  # noqa: PLC0415
     from lfexplorer.engine.extended import ExtendedSystem  # noqa: PLC0415
+    from lfexplorer.engine.gamma_search import GammaSearch  # noqa: PLC0415
+    from lfexplorer.engine.optimizer import MultiplierOptimizer  # noqa: PLC0415
 
     system = static_loop.without_trivial_blocks()
     extended = ExtendedSystem.build(system, "terminal")
     nominal = lf.nominal_gain(static_loop, HORIZON)
-    search = analysis._GammaSearch(extended, HORIZON, nominal)
-    outer = analysis._Outer(
+    search = GammaSearch(extended, HORIZON, nominal)
+    outer = MultiplierOptimizer(
         search, Coordinates(extended.iqc.sizes), 1e-3, cut_substeps=analysis.CUT_SUBSTEPS[0]
     )
     made = []

@@ -8,7 +8,7 @@ import psutil
 import pytest
 
 import lfexplorer as lf
-from lfexplorer.engine import analysis
+from lfexplorer.engine import starts
 from lfexplorer.engine.examples import actuator_delay_loop
 
 
@@ -53,9 +53,9 @@ def test_bad_options(loop, option, value, text):
 
 def test_the_pool_of_the_starts_does_not_outlive_its_use(monkeypatch):
     """Its idle workers exit after POOL_IDLE_SECONDS (no process kept for ever)."""
-    monkeypatch.setattr(analysis, "POOL_IDLE_SECONDS", 1)
-    monkeypatch.setattr(analysis, "_POOL", {})
-    worker = analysis._renew_pool(1).submit(os.getpid).result()
+    monkeypatch.setattr(starts, "POOL_IDLE_SECONDS", 1)
+    monkeypatch.setattr(starts, "_POOL", {})
+    worker = starts.renew_pool(1).submit(os.getpid).result()
     assert psutil.pid_exists(worker)
     deadline = time.monotonic() + 30
     while psutil.pid_exists(worker) and time.monotonic() < deadline:
@@ -67,4 +67,4 @@ def test_the_pool_of_the_starts_does_not_outlive_its_use(monkeypatch):
         time.sleep(0.2)
     alive = psutil.pid_exists(worker) and psutil.Process(worker).status() != psutil.STATUS_ZOMBIE
     assert not alive
-    analysis._POOL["executor"].shutdown(wait=True)
+    starts._POOL["executor"].shutdown(wait=True)

@@ -23,6 +23,7 @@ import numpy as np
 
 from .._validation import real_in_range
 from .extended import check_measure as check_extended_measure
+from .optimizer import initial_matrices
 from .outcomes import Search
 from .piecewise import (
     PiecewiseExtended,
@@ -32,6 +33,7 @@ from .piecewise import (
     nominal_worst_disturbance,
     solve_piecewise,
 )
+from .results import Status, WorstCaseGainResult
 from .uncertainty import DEFAULT_BASIS_POLE
 
 #: Largest bound / nominal gain ratio searched before declaring "not robustly stable".
@@ -282,12 +284,7 @@ def piecewise_worst_case_gain(
     The multipliers come from ``initial_multipliers`` verbatim if given (no optimization),
     otherwise from the surrogate's optimization (see the module docstring).
     """
-    from .analysis import (  # the time-invariant engine (imported here: it imports this)
-        Status,
-        WorstCaseGainResult,
-        _initial_matrices,
-        worst_case_gain,
-    )
+    from .analysis import worst_case_gain  # noqa: PLC0415 (the analysis imports this module)
 
     begin = time.perf_counter()
     horizon = check_horizon(system, horizon)
@@ -297,7 +294,7 @@ def piecewise_worst_case_gain(
     # equation must use one IQC class.
     reduced = system.without_trivial_blocks().with_basis_pole(DEFAULT_BASIS_POLE)
     extended = PiecewiseExtended.build(reduced, measure)
-    matrices = _initial_matrices(extended.iqc, initial_multipliers)
+    matrices = initial_matrices(extended.iqc, initial_multipliers)
     nominal = piecewise_nominal_gain(reduced, measure)
     surrogate = None
     if matrices is None and reduced.blocks:
