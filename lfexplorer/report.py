@@ -34,7 +34,7 @@ from ._records import SCENARIO_FIELDS, accuracy, gap, label, multiplier_summarie
 from .formation.scenario import Scenario
 
 #: Packages whose versions the report lists.
-PACKAGES = ("lfexplorer", "numpy", "scipy", "control", "panel", "holoviews", "bokeh")
+PACKAGES = ("lfexplorer", "numpy", "scipy", "numba", "control", "panel", "holoviews", "bokeh")
 #: The paper's runtimes (MATLAB 2024b, AMD Ryzen 7 1700X) [s].
 PAPER_SECONDS = {"bound": 1338.0, "monte_carlo_8000": 5053.0}
 

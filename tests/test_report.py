@@ -41,7 +41,7 @@ def test_markdown_has_the_results_and_the_certificate(paper_analysis, study):
 def test_versions_timings_and_the_explanation(paper_analysis, study):
     layout = report.report_layout(lf.paper_scenario(), analysis=paper_analysis, studies=[study])
     text = "\n".join(p.object for p in layout.objects if isinstance(p, pn.pane.Markdown))
-    for name in ("numpy", "scipy", "control", "panel", "holoviews", "bokeh"):
+    for name in ("numpy", "scipy", "numba", "control", "panel", "holoviews", "bokeh"):
         assert f"| {name} | {metadata.version(name)} |" in text
     assert f"| IQC upper bound | {paper_analysis.elapsed:.1f} s | 1338 s |" in text
     assert "linearized" in text and "only a lower bound" in text and "IQC class" in text
