@@ -97,10 +97,11 @@ def test_the_layer_check_sees_wrong_imports(tmp_path):
     ]
 
 
-def test_core_imports_no_panel_or_plotting():
+def test_core_imports_no_panel_no_plotting_and_no_python_control():
     code = (
         "import sys, lfexplorer, lfexplorer.engine.analysis, lfexplorer.engine.examples\n"
-        "bad = [m for m in ('panel', 'bokeh', 'holoviews', 'matplotlib') if m in sys.modules]\n"
+        "names = ('panel', 'bokeh', 'holoviews', 'matplotlib', 'control')\n"
+        "bad = [m for m in names if m in sys.modules]\n"
         "print(','.join(bad))\n"
     )
     output = subprocess.run(
