@@ -16,7 +16,7 @@ from lfexplorer.formation.uav.batch import grid_step, simulate_batch
 from lfexplorer.formation.uav.simulate import Gust, simulate
 from lfexplorer.montecarlo.linear_worst import member_worst_gusts
 from lfexplorer.montecarlo.sampling import POLE_RANGE, run_generator, sample_deltas
-from lfexplorer.montecarlo.study import draw_runs, step_forces
+from lfexplorer.montecarlo.study import StudyStatus, draw_runs, step_forces
 
 SCENARIO = lf.paper_scenario()
 STEP = grid_step(SCENARIO.horizon)
@@ -136,7 +136,7 @@ def study():
 
 
 def test_result_is_complete_and_consistent(study):
-    assert study.status == "complete" and not study.partial
+    assert study.status is StudyStatus.COMPLETE and not study.partial
     assert study.runs == 120 and study.requested_runs == 120
     np.testing.assert_array_equal(study.run_index, np.arange(120))
     norms = np.linalg.norm(study.deviation, axis=1)
@@ -184,7 +184,7 @@ def test_cancel_returns_the_partial_result():
     result = lf.monte_carlo(
         SCENARIO, runs=60, seed=1, n_jobs=1, chunk_size=10, progress=progress, cancel=cancel
     )
-    assert result.partial and result.status == "cancelled"
+    assert result.partial and result.status is StudyStatus.CANCELLED
     assert result.runs == 10 and result.requested_runs == 60
     assert result.message.startswith("cancelled")
     assert result.lower_bound == np.linalg.norm(result.deviation, axis=1).max()

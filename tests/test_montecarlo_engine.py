@@ -27,7 +27,13 @@ from lfexplorer.montecarlo.sampling import (
     run_generator,
     sample_delta,
 )
-from lfexplorer.montecarlo.study import FIRST_CHUNK, MAX_CHUNK, chunk_bounds, draw_runs
+from lfexplorer.montecarlo.study import (
+    FIRST_CHUNK,
+    MAX_CHUNK,
+    Check,
+    chunk_bounds,
+    draw_runs,
+)
 
 
 def _reference_rhs(scenario, deltas, z, push):
@@ -233,7 +239,7 @@ def test_worker_niceness_lowers_the_workers_priority_only():
 )
 def test_a_bound_check_tells_a_nonlinear_excess_from_a_bug(upper, lower, linear, status):
     check = lf.BoundCheck.of(upper, lower, linear, run=7)
-    assert check.status == status
+    assert check.status is Check(status)  # a typed outcome that reads as its text
     if status == "nonlinear excess":
         assert "(run 7), 0.44 % above the bound 0.4500 m" in check.message
         assert "at most 0.4400 m" in check.message

@@ -5,9 +5,11 @@ gust on the linearized loop (:mod:`.linear_worst`), and the search for the worst
 input (the IQC worst-case gust), never called from here but through the scenario."""
 
 from .member_search import MemberSearch, search_members
-from .study import BoundCheck, MonteCarloResult, RunSamples, monte_carlo
+from .study import BoundCheck, Check, MonteCarloResult, RunSamples, StudyStatus, monte_carlo
 
 __all__ = [
+    "Check",
+    "StudyStatus",
     "BoundCheck",
     "MemberSearch",
     "MonteCarloResult",

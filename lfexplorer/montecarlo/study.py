@@ -52,6 +52,7 @@ import threading
 import time
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 from joblib import Parallel, delayed, parallel_config
@@ -82,12 +83,30 @@ ATTEMPTS = 3
 #: What a dying worker process raises: joblib's loky backend raises TerminatedWorkerError,
 #: a subclass of the standard library's BrokenProcessPool.
 WORKER_DEATHS = (BrokenProcessPool,)
+
+
+class StudyStatus(StrEnum):
+    """How a study ended (a ``str``: it compares and serializes as its value)."""
+
+    COMPLETE = "complete"  #: every run finished
+    CANCELLED = "cancelled"  #: stopped by ``cancel`` (or a failed analysis): the runs so far
+    INCOMPLETE = "incomplete"  #: worker processes died in every attempt: some runs missing
+
+
+class Check(StrEnum):
+    """How a study's lower bounds compare with the guaranteed bound (see :class:`BoundCheck`)."""
+
+    CONSISTENT = "consistent"
+    NONLINEAR_EXCESS = "nonlinear excess"
+    UNEXPLAINED_EXCESS = "unexplained excess"
+    CONTRADICTION = "contradiction"
+    UNKNOWN = "unknown"
+
+
 #: Status of a result.
-STATUSES = ("complete", "cancelled", "incomplete")
-
-
+STATUSES = tuple(StudyStatus)
 #: Outcomes of :meth:`BoundCheck.of`.
-CHECKS = ("consistent", "nonlinear excess", "unexplained excess", "contradiction", "unknown")
+CHECKS = tuple(Check)
 
 
 @dataclass(frozen=True)
@@ -101,8 +120,8 @@ class BoundCheck:
 
     Attributes
     ----------
-    status : str
-        One of :data:`CHECKS`: ``"consistent"`` (the largest deviation is at most the bound),
+    status : Check
+        ``"consistent"`` (the largest deviation is at most the bound),
         ``"nonlinear excess"`` (a nonlinear run above the bound, the linearized loop within
         it), ``"unexplained excess"`` (a nonlinear run above the bound and no linearized
         figure, random gusts), ``"contradiction"`` (the linearized loop above its own bound: a
@@ -112,44 +131,44 @@ class BoundCheck:
     message : str
     """
 
-    status: str
+    status: Check
     excess: float
     message: str
 
     @property
     def exceeded(self) -> bool:
         """Whether a lower bound is above the upper bound (any cause)."""
-        return self.status not in ("consistent", "unknown")
+        return self.status not in (Check.CONSISTENT, Check.UNKNOWN)
 
     @classmethod
     def of(cls, upper: float, lower: float, linear: float, run: int = -1) -> BoundCheck:
         """Compare ``upper`` with the nonlinear ``lower`` and the ``linear`` lower bound [m]
         (``linear`` nan if the study has none, e.g. random gusts)."""
         if not (math.isfinite(upper) and math.isfinite(lower)):
-            return cls("unknown", math.nan, "no bound or no finished run to compare")
+            return cls(Check.UNKNOWN, math.nan, "no bound or no finished run to compare")
         excess = (lower - upper) / upper
         if math.isfinite(linear) and linear > upper:
             return cls(
-                "contradiction",
+                Check.CONTRADICTION,
                 excess,
                 f"the linearized loop reaches {linear:.4f} m, above its guaranteed bound "
                 f"{upper:.4f} m: this is a bug, please report it",
             )
         if lower <= upper:
-            return cls("consistent", excess, f"every run is within the bound {upper:.4f} m")
+            return cls(Check.CONSISTENT, excess, f"every run is within the bound {upper:.4f} m")
         above = (
             f"the nonlinear simulator reaches {lower:.4f} m (run {run}), {100 * excess:.2f} % "
             f"above the bound {upper:.4f} m proven for the linearized loop"
         )
         if not math.isfinite(linear):
             return cls(
-                "unexplained excess",
+                Check.UNEXPLAINED_EXCESS,
                 excess,
                 f"{above}; this study has no linearized figure to tell a nonlinear effect "
                 "from a bug (run it with worst-case gusts)",
             )
         return cls(
-            "nonlinear excess",
+            Check.NONLINEAR_EXCESS,
             excess,
             f"{above}; on the linearized loop, which the bound covers, the same members reach "
             f"at most {linear:.4f} m: an effect of the nonlinear dynamics, which the guarantee "
@@ -232,10 +251,11 @@ class MonteCarloResult:
         Wall time of each chunk in its worker [s].
     partial : bool
         True if some runs did not finish (cancelled, or lost with worker processes).
-    status, message : str
+    status : StudyStatus
         ``"complete"``, ``"cancelled"`` or ``"incomplete"`` (worker processes died in every
-        attempt at some chunks: the message says how many runs are missing and why) and a
-        readable summary.
+        attempt at some chunks: the message says how many runs are missing and why).
+    message : str
+        A readable summary.
     """
 
     scenario: object = field(repr=False)
@@ -258,7 +278,7 @@ class MonteCarloResult:
     n_jobs: int
     backend: str
     partial: bool
-    status: str
+    status: StudyStatus
     message: str
 
     @property
@@ -804,7 +824,13 @@ def _assemble(
         if np.any(samples.gust_kind == k)
     }
     partial = index.size < runs
-    status = "complete" if not partial else "incomplete" if failure else "cancelled"
+    status = (
+        StudyStatus.COMPLETE
+        if not partial
+        else StudyStatus.INCOMPLETE
+        if failure
+        else StudyStatus.CANCELLED
+    )
     if norms.size:
         message = (
             f"{index.size} of {runs} runs in {elapsed:.1f} s; largest ||delta_E(T)|| = "
