@@ -1,8 +1,8 @@
 """Results as plain data, shared by the command line and the HTML report (no Panel, no plots).
 
-* :data:`SCENARIO_FIELDS` — unit and meaning of each :class:`~lfexplorer.Scenario` field;
-  :func:`scenario_fields` lists every field with a plain type (new fields appear with a
-  generic description until they get a row here).
+* :func:`scenario_fields` — every :class:`~lfexplorer.Scenario` field with a plain type, with
+  its unit and meaning from :data:`lfexplorer.formation.fields.MEANINGS` (a field missing
+  there gets a generic description).
 * :func:`multiplier_summaries` — the certificate's multipliers: shape, eigenvalue range, matrix.
 * :func:`analysis_record`, :func:`monte_carlo_record` — JSON-ready dicts (non-finite -> None).
 """
@@ -19,9 +19,6 @@ import numpy as np
 
 from .formation.fields import MEANINGS, Meaning
 from .formation.scenario import Scenario
-
-#: Unit and meaning of each scenario field (the registry's).
-SCENARIO_FIELDS = MEANINGS
 
 _PLAIN = (bool, int, float, str)
 
@@ -46,7 +43,7 @@ def scenario_fields() -> list[ScenarioField]:
         kind, optional = _plain_type(hints[field.name])
         if kind is None:
             continue
-        info = SCENARIO_FIELDS.get(field.name, Meaning("", f"Scenario.{field.name}", kind))
+        info = MEANINGS.get(field.name, Meaning("", f"Scenario.{field.name}", kind))
         fields.append(
             ScenarioField(field.name, kind, optional, getattr(defaults, field.name), info)
         )
@@ -65,7 +62,7 @@ def _plain_type(hint):
 
 def label(name: str) -> str:
     """``"horizon [s]"``: a field's name with its unit."""
-    info = SCENARIO_FIELDS.get(name)
+    info = MEANINGS.get(name)
     return f"{name} [{info.unit}]" if info and info.unit else name
 
 

@@ -30,7 +30,8 @@ from bokeh.resources import INLINE
 from panel.io.resources import set_resource_mode
 
 from . import plots
-from ._records import SCENARIO_FIELDS, accuracy, gap, label, multiplier_summaries
+from ._records import accuracy, gap, label, multiplier_summaries
+from .formation.fields import MEANINGS
 from .formation.scenario import Scenario
 
 #: Packages whose versions the report lists.
@@ -96,7 +97,7 @@ def _scenario_table(scenario: Scenario | None) -> str:
             parts = ", ".join(f"{k} = {_value(v)}" for k, v in dataclasses.asdict(value).items())
             nested.append(f"| {field.name} | {parts} | |")
             continue
-        info = SCENARIO_FIELDS.get(field.name)
+        info = MEANINGS.get(field.name)
         meaning = info.text.replace("|", "\\|") if info else ""  # a bare | splits the cell
         rows.append(f"| {label(field.name)} | {_value(value)} | {meaning} |")
     return "| parameter | value | meaning |\n|---|---|---|\n" + "\n".join(rows + nested) + "\n"

@@ -267,7 +267,7 @@ def worst_case_gain(
         balance=balance,
         optimality=real_in_range("optimality", optimality, low=0.0, high=1.0, low_open=True),
     )
-    system, horizon = _checked(system, horizon, **options)[:2]
+    system, horizon, options = _checked(system, horizon, options)
     workers = worker_processes(starts, n_jobs)
     begin = time.perf_counter()
     if workers == 1:
@@ -331,8 +331,7 @@ def worst_case_gains(problems, *, n_jobs: int | None = None) -> list[WorstCaseGa
             raise TypeError(f"problems[{index}] has unknown options {sorted(unknown)}")
         if isinstance(system, PiecewiseSystem):
             raise TypeError(f"problems[{index}] must be time invariant (an UncertainSystem)")
-        options = {**defaults, **options}
-        jobs.append((*_checked(system, horizon, **options)[:2], options))
+        jobs.append(_checked(system, horizon, {**defaults, **options}))
     workers = worker_processes(len(jobs), n_jobs)
     begin = time.perf_counter()
     if workers == 1:
@@ -364,17 +363,20 @@ def _one_start(system, horizon, options, index: int) -> WorstCaseGainResult:
         return _worst_case_gain(resolved, horizon, cut_substeps=substeps, **options)
 
 
-def _checked(system, horizon, measure, tolerance, optimizer, max_evaluations, riccati, **_):
-    """The arguments of :func:`_worst_case_gain` checked (before any process starts):
-    ``(system, horizon, measure, tolerance, max_evaluations)``."""
+def _checked(system, horizon, options: dict) -> tuple:
+    """``(system, horizon, options)`` of :func:`_worst_case_gain`, checked once, before any
+    process starts (a StateSpace becomes an UncertainSystem, the numbers plain numbers)."""
     system = _check_system(system)
-    horizon = _check_horizon(horizon)
-    measure = _check_measure(system, measure)
-    tolerance = real_in_range("tolerance", tolerance, low=0.0, high=0.5, low_open=True)
-    choice("optimizer", optimizer, OPTIMIZERS)
-    max_evaluations = integer_in_range("max_evaluations", max_evaluations, low=0)
-    choice("riccati", riccati, ("hamiltonian", "ode"))
-    return system, horizon, measure, tolerance, max_evaluations
+    choice("optimizer", options["optimizer"], OPTIMIZERS)
+    choice("riccati", options["riccati"], ("hamiltonian", "ode"))
+    checked = {
+        "measure": _check_measure(system, options["measure"]),
+        "tolerance": real_in_range(
+            "tolerance", options["tolerance"], low=0.0, high=0.5, low_open=True
+        ),
+        "max_evaluations": integer_in_range("max_evaluations", options["max_evaluations"], low=0),
+    }
+    return system, _check_horizon(horizon), {**options, **checked}
 
 
 def _worst_case_gain(
@@ -393,10 +395,8 @@ def _worst_case_gain(
     cut_substeps,
     optimality=OPTIMALITY,
 ) -> WorstCaseGainResult:
+    """One optimizer start; the arguments were checked by :func:`_checked`."""
     start = time.perf_counter()
-    system, horizon, measure, tolerance, max_evaluations = _checked(
-        system, horizon, measure, tolerance, optimizer, max_evaluations, riccati
-    )
 
     reduced = system.without_trivial_blocks()
     extended = ExtendedSystem.build(reduced, measure)

@@ -66,16 +66,13 @@ class Meaning:
             return value
         if self.kind is int:
             low = -(2**63) if self.low is None else int(self.low)
-            return integer_in_range(name, value, low=low, high=_maybe_int(self.high))
+            high = None if self.high is None else int(self.high)
+            return integer_in_range(name, value, low=low, high=high)
         low = -math.inf if self.low is None else self.low
         high = math.inf if self.high is None else self.high
         return real_in_range(
             name, value, low=low, high=high, low_open=self.low_open, high_open=self.high_open
         )
-
-
-def _maybe_int(value):
-    return None if value is None else int(value)
 
 
 #: Every plain field of ``Scenario``: unit, meaning, accepted values.

@@ -8,12 +8,12 @@ from .member_search import MemberSearch, search_members
 from .study import BoundCheck, Check, MonteCarloResult, RunSamples, StudyStatus, monte_carlo
 
 __all__ = [
-    "Check",
-    "StudyStatus",
     "BoundCheck",
+    "Check",
     "MemberSearch",
     "MonteCarloResult",
     "RunSamples",
+    "StudyStatus",
     "monte_carlo",
     "search_members",
 ]

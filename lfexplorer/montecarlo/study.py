@@ -68,6 +68,8 @@ DISTURBANCES = ("random", "worst-case")
 BACKENDS = ("loky", "threading", "dask")
 #: Share of the worst-case runs driven by the IQC analysis's worst-case disturbance.
 IQC_SHARE = 0.1
+#: Workers a Dask cluster is planned for (the chunk schedule; the cluster may have others).
+DASK_WORKERS = 8
 #: Seconds to wait for a Dask scheduler before reporting it unreachable.
 CONNECT_TIMEOUT = 10.0
 GUST_KINDS = ("step", "member worst case", "IQC worst case")
@@ -378,7 +380,7 @@ def monte_carlo(
         raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
     runs = integer_in_range("runs", runs, low=1)
     seed = integer_in_range("seed", seed, low=0)
-    worker_count(n_jobs)  # checked before anything starts
+    workers = worker_count(n_jobs)  # checked before anything starts
     if chunk_size is not None:
         chunk_size = integer_in_range("chunk_size", chunk_size, low=1)
     if backend is not None:
@@ -390,7 +392,8 @@ def monte_carlo(
     steps = round(scenario.horizon / step)
     stride = max(1, steps // (history_points - 1))
 
-    workers = _worker_count(n_jobs, backend)
+    if backend == "dask":
+        workers = DASK_WORKERS
     chunk = functools.partial(
         _simulate_chunk,
         scenario,
@@ -525,12 +528,6 @@ def chunk_bounds(
     for i in range(count):  # equal chunks, none larger than chunk_size
         bounds.append((at + rest * i // count, at + rest * (i + 1) // count))
     return bounds
-
-
-def _worker_count(n_jobs: int, backend) -> int:
-    if backend == "dask":
-        return 8
-    return worker_count(n_jobs)
 
 
 def _mirrored(scenario, analysis) -> bool:

@@ -51,9 +51,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dynamics import STATES
+from .dynamics import READ, STATES, WIDTH
 from .formation import formation_point
-from .kernel import READ, WIDTH, integrate, model_arrays
 
 #: Largest RK4 step [s] (see the module docstring).
 MAX_STEP = 0.025
@@ -144,6 +143,9 @@ def simulate_batch(
         raise ValueError(
             f"deltas must be {N} DeltaSamples of {runs} runs each; got {[d.runs for d in deltas]}"
         )
+    # Imported on first use: numba takes 0.2 s to import, which lfexplorer alone does not need.
+    from .kernel import integrate, model_arrays  # noqa: PLC0415
+
     trim = scenario.trim()
     form = scenario.formation
 
@@ -161,7 +163,6 @@ def simulate_batch(
         _systems(deltas),
         model_arrays(scenario),
         np.ascontiguousarray(form.cumulative_delays(delays)),
-        times,
         np.array(recorded),
         np.ascontiguousarray(trim.vehicles[:, READ]),
         values,

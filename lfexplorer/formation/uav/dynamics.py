@@ -28,6 +28,10 @@ STATES = 18
 #: Largest number of states of a vehicle's sampled uncertainty: the simulators carry that
 #: many after the vehicle's (smaller realizations are padded to it).
 MAX_ORDER = 3
+#: Rows of one vehicle and its uncertainty in a simulator's state.
+WIDTH = STATES + MAX_ORDER
+#: The states a follower's link reads at delayed times: plan-frame X, Y and the heading.
+READ = np.array([0, 1, 8])
 #: Short names of the 18 states, in order (see the module docstring).
 STATE_NAMES = (
     *("X", "Y", "h", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r"),

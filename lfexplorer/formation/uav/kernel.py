@@ -27,10 +27,8 @@ import math
 import numba
 import numpy as np
 
-from .dynamics import MAX_ORDER, STATES, _inverse_mixer, mixer, trim_pitch
+from .dynamics import MAX_ORDER, READ, STATES, WIDTH, _inverse_mixer, mixer, trim_pitch
 
-#: Rows of one vehicle and its uncertainty in a run's state.
-WIDTH = STATES + MAX_ORDER
 #: Entries of the ``constants`` vector of :func:`derivative`.
 (
     K_V,
@@ -57,8 +55,6 @@ CONSTANTS = 19
 #: Per-follower geometry columns of ``geometry``: the offset's components along and across
 #: the parent's heading [m], tan(bearing), 1 / (d_ref cos(bearing)) [1/m].
 OFFSET_X, OFFSET_Y, TAN_BEARING, TURN_GAIN = range(4)
-#: The states read at delayed times: plan-frame X, Y and the heading.
-READ = np.array([0, 1, 8])
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
@@ -68,13 +64,13 @@ def derivative(z, push_x, push_y, systems, model, scratch, out):
     """Write the derivative of one run's state ``z`` (N, WIDTH) into ``out`` (N, WIDTH).
 
     ``push_*`` is the wind force on the leader over its mass [m/s^2]; ``systems`` (N, 7, 7)
-    each vehicle's ``[[A, B], [C, D]]``; ``model`` the tuple of
-    ``lfexplorer.formation.uav.batch._model``: ``parent`` (N,) int each vehicle's parent (entry 0
-    unused), ``geometry`` (N, 4) the followers' columns (OFFSET_X .. TURN_GAIN), ``leader``
-    (4,) the leader's speed, yaw-rate, altitude and pitch feed-forward references,
-    ``mixer`` (4, 4) rotor thrusts to ``[thrust, tau_x, tau_y, tau_z]`` and
-    ``inverse_mixer``, ``trim_commands`` (4,) [N] and ``constants`` (CONSTANTS,);
-    ``scratch`` the arrays ``(references (N, 4), trig (N, 6), u (7,))``.
+    each vehicle's ``[[A, B], [C, D]]``; ``model`` the tuple of :func:`model_arrays`:
+    ``parent`` (N,) int each vehicle's parent (entry 0 unused), ``geometry`` (N, 4) the
+    followers' columns (OFFSET_X .. TURN_GAIN), ``leader`` (4,) the leader's speed, yaw-rate,
+    altitude and pitch feed-forward references, ``mixer`` (4, 4) rotor thrusts to
+    ``[thrust, tau_x, tau_y, tau_z]`` and ``inverse_mixer``, ``trim_commands`` (4,) [N] and
+    ``constants`` (CONSTANTS,); ``scratch`` the arrays ``(references (N, 4), trig (N, 6),
+    u (7,))``.
     """
     parent, geometry, leader, mixer, inverse_mixer, trim_commands, constants = model
     references, trig, u = scratch
@@ -195,16 +191,16 @@ def _shifted(z, h, slope, out):
 
 
 @_jit
-def integrate(start, pushes, step, systems, model, lags, times, recorded, rest, values):
+def integrate(start, pushes, step, systems, model, lags, recorded, rest, values):
     """RK4 of every run from ``start`` (N, WIDTH) over ``pushes.shape[1]`` steps of ``step``
     [s], and the delayed reads.
 
     ``pushes`` (runs, S, 2) is the wind force on the leader over its mass during each step;
     ``systems`` (runs, N, 7, 7); ``lags`` (runs, N) each vehicle's cumulative delay [s]
-    (the leader's 0); ``times`` (M,) [s] and ``recorded`` (M,) int the history times and
-    their steps; ``rest`` (N, 3) the read states at trim; ``model`` that of
+    (the leader's 0); ``recorded`` (M,) int the steps of the history times
+    ``recorded * step``; ``rest`` (N, 3) the read states at trim; ``model`` that of
     :func:`derivative`. ``values`` (runs, N, M, 3) gets
-    X, Y and heading of vehicle n at ``times - lags[:, n]``: the leader's at the recorded
+    X, Y and heading of vehicle n at ``recorded * step - lags[:, n]``: the leader's at the recorded
     steps, a follower's by cubic Hermite interpolation on the step holding the instant (from
     the states and derivatives at its ends), its trim before ``t = 0``.
     """
@@ -220,7 +216,6 @@ def integrate(start, pushes, step, systems, model, lags, times, recorded, rest, 
     read_x = np.empty((steps + 1, N, 3))
     read_f = np.empty((steps + 1, N, 3))
     half, sixth = 0.5 * step, step / 6.0
-    rows = (0, 1, 8)
     for run in range(runs):
         z[:] = start
         system = systems[run]
@@ -229,8 +224,8 @@ def integrate(start, pushes, step, systems, model, lags, times, recorded, rest, 
         for k in range(steps + 1):
             for n in range(N):
                 for c in range(3):
-                    read_x[k, n, c] = z[n, rows[c]]
-                    read_f[k, n, c] = f[n, rows[c]]
+                    read_x[k, n, c] = z[n, READ[c]]
+                    read_f[k, n, c] = f[n, READ[c]]
             if k == steps:
                 break
             px, py = push[k, 0], push[k, 1]
@@ -246,11 +241,11 @@ def integrate(start, pushes, step, systems, model, lags, times, recorded, rest, 
             if k + 1 < steps:
                 px, py = push[k + 1, 0], push[k + 1, 1]
             derivative(z, px, py, system, model, scratch, f)
-        for j in range(times.shape[0]):
+        for j in range(recorded.shape[0]):
             values[run, 0, j] = read_x[recorded[j], 0]
         for n in range(1, N):
-            for j in range(times.shape[0]):
-                moment = (times[j] - lags[run, n]) / step
+            for j in range(recorded.shape[0]):
+                moment = (recorded[j] * step - lags[run, n]) / step
                 if moment <= 0.0:
                     values[run, n, j] = rest[n]
                     continue
