@@ -109,10 +109,11 @@ def worker_count(n_jobs, *, name: str = "n_jobs", cores: int | None = None) -> i
     if n_jobs is None:
         return cores
     if isinstance(n_jobs, bool) or not isinstance(n_jobs, Integral) or n_jobs == 0:
+        python = "" if name.startswith("--") else " or None"  # a command line has no None
         raise ArgumentError(
             name,
             f"{name} must be a positive number of processes or negative (-1: all cores, -2: all "
-            f"but one, ...) or None; got {n_jobs!r}",
+            f"but one, ...){python}; got {n_jobs!r}",
         )
     return int(n_jobs) if n_jobs > 0 else max(1, cores + 1 + int(n_jobs))
 
