@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 import lfexplorer as lf
@@ -63,7 +65,7 @@ def test_validation_names_the_argument():
         PiecewiseSystem([a, b], [1.0, 1.0], active=[(True, True), (True,)])
     with pytest.raises(TypeError, match=r"active\[1\]\[0\] must be a bool"):
         PiecewiseSystem([a, b], [1.0, 1.0], active=[(True,), (1,)])
-    with pytest.raises(ValueError, match=r"active\[1\]\[0\] is False but block 0's output w"):
+    with pytest.raises(ValueError, match=r"active\[1\]\[0\] is False after block 0's IQC window"):
         PiecewiseSystem([a, b], [1.0, 1.0], active=[(True,), (False,)])
     system = PiecewiseSystem([a, b], [1.0, 2.0])
     with pytest.raises(ValueError, match=r"horizon must equal the sum of .* \(3 s\); got 2.5"):
@@ -298,3 +300,189 @@ def test_short_segments_take_their_share_of_the_steps(monkeypatch):
             np.testing.assert_allclose(fast.P0, ode.P0, rtol=1e-4, atol=1e-8)
     assert outcomes == {True, False}
     assert steps[0.1] < 16 <= steps[3.9]
+
+
+# ---------------------------------------------------------------------------------------------
+# IQC windows: one interval, zero input before it, no effect after it
+# ---------------------------------------------------------------------------------------------
+
+
+def late_window_segment(late: bool) -> lf.UncertainSystem:
+    """x' = -x + [0; w] + [1; 1] d, e = x_2; v = x_1 on the first segment, v = 0 on the late
+    one (so an IQC window opened late sees no input at all)."""
+    B = np.array([[0.0, 1.0], [1.0 if late else 0.0, 1.0]])  # [w, d]
+    C = np.array([[0.0 if late else 1.0, 0.0], [0.0, 1.0]])  # [v, e]
+    block = lf.DynamicUncertainty(bound=0.5, inputs=1, outputs=1, basis_order=0)
+    return lf.UncertainSystem(-np.eye(2), B, C, np.zeros((2, 2)), blocks=[block])
+
+
+def member_system(system: PiecewiseSystem, members) -> PiecewiseSystem:
+    """The nominal piecewise system closed with one LTI member per block, each running across
+    every segment (its state continuous at the switches, whatever the IQC windows).
+
+    ``members[k] = (a, b, c, d)``: the SISO realization ``x' = a x + b v, w = c x + d v``
+    (a has shape (m, m)); the blocks are 1 x 1 and ``D_vw = 0``.
+    """
+    parts = []
+    for segment in system.segments:
+        n = segment.states
+        m = sum(np.shape(a)[0] for a, *_ in members)
+        A = np.zeros((n + m, n + m))
+        A[:n, :n] = segment.A
+        B = np.zeros((n + m, segment.n_d))
+        B[:n] = segment.B_d
+        C = np.hstack([segment.C_e, np.zeros((segment.n_e, m))])
+        D = segment.D_ed.copy()
+        at = n
+        for k, (a, b, c, d) in enumerate(members):
+            a, b, c = np.atleast_2d(a), np.ravel(b), np.ravel(c)
+            states = slice(at, at + a.shape[0])
+            C_v, B_w = segment.C_v[k], segment.B_w[:, k]
+            # w = c x_delta + d v, v = C_v x + D_vd d
+            A[:n, :n] += d * np.outer(B_w, C_v)
+            A[:n, states] += np.outer(B_w, c)
+            B[:n] += d * np.outer(B_w, segment.D_vd[k])
+            C[:, :n] += d * np.outer(segment.D_ew[:, k], C_v)
+            C[:, states] += np.outer(segment.D_ew[:, k], c)
+            A[states, :n] += np.outer(b, C_v)
+            A[states, states] = a
+            B[states] += np.outer(b, segment.D_vd[k])
+            at += a.shape[0]
+        parts.append(lf.UncertainSystem(A, B, C, D))
+    return PiecewiseSystem(parts, system.durations)
+
+
+def test_late_window_on_a_block_that_already_had_an_input_is_refused(monkeypatch):
+    """Regression: the block's input is live on the first segment and its output is used on
+    the second. A window opened on the second segment alone is refused; that it must be is
+    shown by the bound such a window gave (the check bypassed): below the exact gain of the
+    admissible member 0.5 / (s + 1)."""
+    early, late = late_window_segment(False), late_window_segment(True)
+    with pytest.raises(
+        ValueError,
+        match=r"active\[0\]\[0\] is False before block 0's IQC window opens \(segment 1\), "
+        r"but the block's input v is not identically zero on segments\[0\]",
+    ):
+        PiecewiseSystem([early, late], [1.0, 1.0], active=[[False], [True]])
+    member = member_system(
+        PiecewiseSystem([early, late], [1.0, 1.0]), [(-np.eye(1), [1.0], [0.5], 0.0)]
+    )
+    reached = lf.nominal_gain(member, 2.0)
+    monkeypatch.setattr(
+        PiecewiseSystem, "_checked_active", lambda self, _: tuple(map(tuple, self.active))
+    )
+    unsound = PiecewiseSystem([early, late], [1.0, 1.0], active=[[False], [True]])
+    claimed = lf.worst_case_gain(
+        unsound, 2.0, initial_multipliers={"block[0].X": [[100.0]]}, n_jobs=1
+    )
+    assert claimed.bounded and claimed.gamma < reached  # 0.7024 < 0.7167: a wrong bound
+    monkeypatch.undo()
+    sound = lf.worst_case_gain(PiecewiseSystem([early, late], [1.0, 1.0]), 2.0, n_jobs=1)
+    assert sound.gamma >= reached
+
+
+def test_window_rules_name_the_segment():
+    rng = np.random.default_rng(3)
+    a = random_segment(rng)
+    with pytest.raises(ValueError, match=r"active\[1\]\[0\] is False between segments 0 and 2"):
+        PiecewiseSystem([a, a, a], [1.0, 1.0, 1.0], active=[(True,), (False,), (True,)])
+    # Input zero before the window: structurally (v reads no state, no feedthrough) ...
+    C = a.C.copy()
+    C[0] = 0.0
+    quiet = lf.UncertainSystem(a.A, a.B, C, a.D, blocks=a.blocks)
+    PiecewiseSystem([quiet, a], [1.0, 1.0], active=[(False,), (True,)])
+    # ... or because v reads a state nothing reaches yet; feedthrough from d is refused.
+    A = a.A.copy()
+    A[2, :2] = 0.0
+    B = a.B.copy()
+    B[2] = 0.0
+    C = a.C.copy()
+    C[0] = [0.0, 0.0, 1.0]
+    unreached = lf.UncertainSystem(A, B, C, a.D, blocks=a.blocks)
+    PiecewiseSystem(
+        [unreached, unreached, a], [1.0, 1.0, 1.0], active=[(False,), (False,), (True,)]
+    )
+    D = a.D.copy()
+    D[0, 1] = 1e-3
+    fed = lf.UncertainSystem(A, B, C, D, blocks=a.blocks)
+    with pytest.raises(ValueError, match=r"active\[1\]\[0\] is False before .* segments\[1\]"):
+        PiecewiseSystem([unreached, fed, a], [1.0, 1.0, 1.0], active=[(False,), (False,), (True,)])
+    # The state v reads is reached on the second segment: refused there.
+    with pytest.raises(ValueError, match=r"active\[1\]\[0\] is False before .* segments\[1\]"):
+        PiecewiseSystem([unreached, a, a], [1.0, 1.0, 1.0], active=[(False,), (False,), (True,)])
+
+
+MEMBERS = {
+    "static +b": lambda b: (np.zeros((0, 0)), np.zeros(0), np.zeros(0), b),
+    "static -b": lambda b: (np.zeros((0, 0)), np.zeros(0), np.zeros(0), -b),
+    "slow lag": lambda b: (-0.5 * np.eye(1), [1.0], [0.5 * b], 0.0),
+    "fast lag": lambda b: (-4.0 * np.eye(1), [1.0], [4.0 * b], 0.0),
+    "all-pass": lambda b: (-2.0 * np.eye(1), [1.0], [-4.0 * b], b),
+}
+
+
+@st.composite
+def windowed_systems(draw):
+    """A random 3-state piecewise system with 1 or 2 SISO blocks and valid random windows: a
+    block is silent before its window (v reads nothing, or reads the third state while
+    nothing reaches it) and reaches nothing after it."""
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    count = draw(st.integers(2, 3))
+    blocks = draw(st.integers(1, 2))
+    bound = draw(st.sampled_from([0.1, 0.3]))
+    order = draw(st.sampled_from([0, 1]))
+    windows = []
+    for _ in range(blocks):
+        first = draw(st.integers(0, count - 1))
+        windows.append((first, draw(st.integers(first + 1, count))))
+    unreached = draw(st.booleans())
+    n = 3
+    segments = []
+    for j in range(count):
+        A = rng.normal(size=(n, n))
+        A -= (np.abs(np.linalg.eigvals(A).real).max() + 1.0) * np.eye(n)
+        B = rng.normal(size=(n, blocks + 1))
+        C = rng.normal(size=(blocks + 1, n))
+        B[:, :blocks] *= 0.5  # a loop gain that leaves most draws robustly stable
+        silent_before = [k for k, (first, _) in enumerate(windows) if j < first]
+        if silent_before and unreached:
+            A[2, :2] = 0.0
+            B[2] = 0.0
+        for k, (first, end) in enumerate(windows):
+            if j < first:
+                C[k] = [0.0, 0.0, rng.normal()] if unreached else 0.0
+            if j >= end:
+                B[:, k] = 0.0
+        blocks_ = [lf.DynamicUncertainty(bound, 1, 1, basis_order=order) for _ in range(blocks)]
+        segments.append(lf.UncertainSystem(A, B, C, np.zeros((blocks + 1, blocks + 1)), blocks_))
+    durations = rng.uniform(0.3, 1.2, size=count)
+    active = [[first <= j < end for first, end in windows] for j in range(count)]
+    return PiecewiseSystem(segments, durations, active=active), bound
+
+
+@pytest.mark.slow
+@settings(
+    max_examples=10,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(
+    case=windowed_systems(),
+    measure=st.sampled_from(["terminal", "energy"]),
+    kinds=st.lists(st.sampled_from(sorted(MEMBERS)), min_size=2, max_size=2),
+)
+def test_windowed_bound_covers_members_running_across_the_segments(case, measure, kinds):
+    """Every valid window pattern gives a bound above the exact gain of LTI members that run
+    on every segment (memory across the switches included), static and dynamic."""
+    system, bound = case
+    result = lf.worst_case_gain(
+        system, system.horizon, measure=measure, n_jobs=1, max_evaluations=60
+    )
+    if not math.isfinite(result.gamma):
+        return  # no claim, nothing to contradict
+    for kind in kinds:
+        member = member_system(system, [MEMBERS[kind](bound)] * len(system.blocks))
+        gain = lf.nominal_gain(member, system.horizon, measure=measure)
+        assert gain <= result.gamma * (1 + 1e-6), (kind, gain, result.gamma)

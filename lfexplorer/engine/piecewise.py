@@ -6,10 +6,18 @@ segment's ``C_e`` (terminal), or ``int_0^T |e|^2`` with each segment's own ``C_e
 (energy). Mission phases, switching controllers and vehicles that stop at known times are
 such systems.
 
-An uncertainty block may be *inactive* on a segment: its IQC window has ended (a hard IQC
-holds on every ``[0, T']``, so it may stop being integrated at a switch), its filter state is
-held, and its output must affect nothing there (zero columns of ``B_w``, ``D_vw``, ``D_ew``).
-Its ``w`` is then dropped from that segment's dissipation inequality, which stays exact.
+An uncertainty block's IQC is integrated on a *window*: one interval of segments (``active``).
+A hard IQC holds on a window that starts from a zero block state, so outside it:
+
+* before the window opens, the block's input ``v`` must be identically zero (whatever the
+  disturbance and the other blocks do), so that the block's state, and its output ``w``, are
+  still zero when it opens (an LTI block remembers what it saw: a late window on a block that
+  already had an input is not a valid IQC);
+* after the window closes, the block's output must affect nothing (zero columns of ``B_w``,
+  ``D_vw``, ``D_ew``).
+
+Its filter state is held and its ``w`` dropped from those segments' dissipation inequality,
+which stays exact. Anything else is refused when the system is built.
 
 The Riccati equation is solved segment by segment backward from T with the exact
 Hamiltonian flow of :mod:`lfexplorer.engine.riccati` on each (its hidden-escape checks per step);
@@ -53,7 +61,9 @@ class PiecewiseSystem:
         Segment lengths [s], each > 0.
     active : sequence of sequence of bool, optional
         ``active[j][k]``: block k's IQC is integrated on segment j (default: every block on
-        every segment). An inactive block must not reach anything on that segment.
+        every segment). Each block's True flags form one interval (its window); before it the
+        block's input must be identically zero, after it the block's output must reach
+        nothing (see the module docstring).
 
     Raises
     ------
@@ -115,28 +125,20 @@ class PiecewiseSystem:
                 f"active must have one entry per segment ({len(segments)}); got {self.active!r}"
             )
         rows = []
-        for j, (row, segment) in enumerate(zip(self.active, segments, strict=True)):
+        for j, row in enumerate(self.active):
             if not isinstance(row, Sequence) or len(row) != blocks:
                 raise ValueError(
                     f"active[{j}] must have one bool per block ({blocks}); got {row!r}"
                 )
-            w_at = 0
-            for k, (flag, block) in enumerate(zip(row, segment.blocks, strict=True)):
+            for k, flag in enumerate(row):
                 if not isinstance(flag, bool | np.bool_):
                     raise TypeError(f"active[{j}][{k}] must be a bool; got {flag!r}")
-                columns = slice(w_at, w_at + block.outputs)
-                w_at += block.outputs
-                if flag:
-                    continue
-                reach = np.vstack([segment.B[:, columns], segment.D[:, columns]])
-                if np.any(reach != 0):
-                    raise ValueError(
-                        f"active[{j}][{k}] is False but block {k}'s output w still enters "
-                        f"segments[{j}] (max |entry| of its columns of B and D is "
-                        f"{np.abs(reach).max():g}): an inactive block must affect nothing"
-                    )
             rows.append(tuple(bool(flag) for flag in row))
-        return tuple(rows)
+        rows = tuple(rows)
+        windows = [_window(rows, k) for k in range(blocks)]
+        _check_after_windows(segments, windows)
+        _check_before_windows(segments, rows, windows)
+        return rows
 
     @property
     def horizon(self) -> float:
@@ -180,6 +182,111 @@ class PiecewiseSystem:
             f"piecewise constant, {len(self.segments)} segments over "
             f"{self.horizon:g} s; {self.segments[0].describe()}"
         )
+
+
+#: Entries of a block's input map below this, relative to the map's largest entry (or 1),
+#: count as zero when its input must be identically zero before its IQC window.
+SILENT_RTOL = 1e-10
+
+
+def _window(rows: tuple, block: int) -> tuple[int, int]:
+    """``(first, last + 1)`` of the segments on which ``block``'s IQC is integrated ((0, 0)
+    for none), after checking they are one interval."""
+    on = [j for j, row in enumerate(rows) if row[block]]
+    if not on:
+        return 0, 0
+    first, last = on[0], on[-1]
+    if len(on) != last - first + 1:
+        gap = next(j for j in range(first, last) if not rows[j][block])
+        raise ValueError(
+            f"active[{gap}][{block}] is False between segments {first} and {last}, where "
+            f"block {block}'s IQC is integrated: a block's IQC window must be one interval of "
+            "segments (a hard IQC holds on a window only from a zero block state)"
+        )
+    return first, last + 1
+
+
+def _block_slices(segment: UncertainSystem):
+    """``(rows of v, columns of w)`` of each block in ``segment``'s C, D and B, D."""
+    v_at, w_at, slices = 0, 0, []
+    for block in segment.blocks:
+        slices.append((slice(v_at, v_at + block.inputs), slice(w_at, w_at + block.outputs)))
+        v_at += block.inputs
+        w_at += block.outputs
+    return slices
+
+
+def _check_after_windows(segments, windows) -> None:
+    """After its window closes (or everywhere, for a block never integrated) a block's output
+    w must reach nothing: the block's state is no longer described by its IQC there."""
+    for j, segment in enumerate(segments):
+        for k, ((_, columns), (_, end)) in enumerate(
+            zip(_block_slices(segment), windows, strict=True)
+        ):
+            if j < end:
+                continue
+            reach = np.vstack([segment.B[:, columns], segment.D[:, columns]])
+            if np.any(reach != 0):
+                raise ValueError(
+                    f"active[{j}][{k}] is False after block {k}'s IQC window but its output w "
+                    f"still enters segments[{j}] (max |entry| of its columns of B and D is "
+                    f"{np.abs(reach).max():g}): an inactive block must affect nothing"
+                )
+
+
+def _check_before_windows(segments, rows, windows) -> None:
+    """Before its window opens a block's input v must be identically zero, whatever the
+    disturbance and the other blocks' outputs do: then the block's state (and its output w)
+    is zero when the window opens, and the hard IQC holds on the window.
+
+    Checked on the states the system can visit from zero: on each segment, the smallest
+    A-invariant subspace holding the states reached so far and the range of the inputs that
+    can be nonzero there (d, and w of the blocks integrated there).
+    """
+    n = segments[0].states
+    opens = [first for first, end in windows if end > 0 and first > 0]
+    if not opens:
+        return
+    visited = np.zeros((n, 0))
+    for j in range(max(opens)):
+        segment = segments[j]
+        slices = _block_slices(segment)
+        live = [slice(segment.n_w, segment.B.shape[1])]
+        live += [columns for (_, columns), flag in zip(slices, rows[j], strict=True) if flag]
+        inputs = np.hstack([segment.B[:, cols] for cols in live])
+        norms = np.linalg.norm(inputs, axis=0)
+        inputs = inputs[:, norms > 0] / norms[norms > 0]
+        visited = _invariant_span(segment.A, np.hstack([visited, inputs]))
+        for k, ((v_rows, _), (first, end)) in enumerate(zip(slices, windows, strict=True)):
+            if end == 0 or j >= first:
+                continue
+            C_v = segment.C[v_rows]
+            D_v = np.hstack([segment.D[v_rows, cols] for cols in live])
+            size = max(1.0, float(np.abs(C_v).max(initial=0.0)))
+            seen = float(np.abs(C_v @ visited).max(initial=0.0)) / size
+            if np.any(D_v != 0):
+                seen = max(seen, float(np.abs(D_v).max()))
+            if seen > SILENT_RTOL:
+                raise ValueError(
+                    f"active[{j}][{k}] is False before block {k}'s IQC window opens (segment "
+                    f"{first}), but the block's input v is not identically zero on "
+                    f"segments[{j}]: it reads states the disturbance or another block reaches "
+                    f"(relative size {seen:.3g}). A block may be inactive before its window "
+                    "only while its input is zero (an LTI block remembers what it saw)"
+                )
+
+
+def _invariant_span(A: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """Orthonormal basis (n, r) of the smallest A-invariant subspace containing
+    ``range(vectors)``."""
+    basis = sla.orth(vectors) if vectors.size else vectors
+    scale = max(1.0, float(np.abs(A).max(initial=0.0)))
+    while 0 < basis.shape[1] < A.shape[0]:
+        grown = sla.orth(np.hstack([basis, A @ basis / scale]), rcond=1e-12)
+        if grown.shape[1] == basis.shape[1]:
+            break
+        basis = grown
+    return basis
 
 
 def check_horizon(system: PiecewiseSystem, horizon) -> float:
