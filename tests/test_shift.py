@@ -3,7 +3,9 @@ against independent references (two full-system Gramians for the delayed nominal
 exact nominal gain on a fine delay grid for the cell inequality, sampled members)."""
 
 import dataclasses
+import importlib
 import math
+import re
 
 import numpy as np
 import pytest
@@ -15,14 +17,27 @@ from lfexplorer.engine.extended import ExtendedSystem
 from lfexplorer.engine.gramian import finite_gramian
 from lfexplorer.engine.piecewise import nominal_terminal_gain
 from lfexplorer.formation import (
+    ShiftedFormation,
     ShiftNotExact,
     cover_delays,
     shift_preconditions,
+    shifted_bound,
     shifted_formation,
 )
-from lfexplorer.formation.cells import DelayPoint, cell_bound, evaluate_delay, nominal_curve
+from lfexplorer.formation import scenario as scenario_module
+from lfexplorer.formation.cells import (
+    DelayPoint,
+    cell_bound,
+    evaluate_delay,
+    first_grid,
+    nominal_curve,
+)
+from lfexplorer.formation.uav.dynamics import STATES
 from lfexplorer.montecarlo.linear_worst import member_worst_gusts
 from lfexplorer.montecarlo.sampling import run_generator, sample_deltas
+
+# The module (the package's attribute of that name is the function).
+shifted_bound_module = importlib.import_module("lfexplorer.formation.shifted_bound")
 
 
 @pytest.fixture(scope="module")
@@ -138,7 +153,6 @@ def test_cells_cover_the_range_and_refine_where_the_bound_is_largest(nominal_pai
         kappa,
         first=DelayPoint(0.0, first_gain, first_gain),
         cell_tolerance=0.002,
-        n_jobs=1,
     )
     lows = [c.low for c in cover.cells]
     highs = [c.high for c in cover.cells]
@@ -178,6 +192,388 @@ def test_preconditions_name_what_fails(nominal_pair):
     fast = lf.UncertainSystem(system.A, system.B, C, system.D, blocks=system.blocks)
     reason = shift_preconditions(fast, parents, 1)
     assert reason is not None and "feedthrough" in reason
+
+
+# ---------------------------------------------------------------------------------------------
+# preconditions and entry checks (each a small violation of the real pair's matrices)
+# ---------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def paper_pair():
+    """The paper's pair (b = 0.2): its multipliers have a shape."""
+    return shifted_formation(lf.Scenario())
+
+
+def _changed(system, **entries):
+    """``system`` with entries of copies of its matrices changed: ``A=((i, j), value)``."""
+    matrices = {name: getattr(system, name).copy() for name in "ABCD"}
+    for name, (index, value) in entries.items():
+        matrices[name][index] = value
+    return lf.UncertainSystem(**matrices, blocks=system.blocks)
+
+
+X, V, W = STATES, 4, 4  # states, Delta inputs and outputs per vehicle
+LEADER_W, FOLLOWER_W = 0, W  # first w column of each vehicle
+D_COLUMN = 2 * W  # first d column
+E_ROW = 2 * V  # first e row
+
+
+@pytest.mark.parametrize(
+    ("entries", "message"),
+    [
+        # the gust reaches the follower's Delta input (through D_vd)
+        (
+            {"D": ((V + 1, D_COLUMN), 0.5)},
+            r"the disturbance reaches follower 1's uncertainty input v_1 \(D_vd\), downstream",
+        ),
+        # the follower's state reaches the leader's Delta input (C_v)
+        (
+            {"C": ((0, X + 3), 0.2)},
+            r"vehicle 1's state reaches vehicle 0's uncertainty input v_0 \(C_v\), and vehicle "
+            r"0 does not follow vehicle 1: a delay would sit in a feedback loop",
+        ),
+        # the follower's Delta output enters the leader's states (B_w)
+        (
+            {"B": ((4, FOLLOWER_W + 2), 0.1)},
+            r"vehicle 1's uncertainty output w_1 enters vehicle 0's states \(B_w\): each "
+            r"vehicle's Delta must act on that vehicle alone",
+        ),
+        # the leader's Delta output enters the follower's states (B_w): downstream, but the
+        # follower's frozen segment would not silence the leader's Delta there
+        (
+            {"B": ((X + 4, LEADER_W), 0.1)},
+            r"vehicle 0's uncertainty output w_0 enters vehicle 1's states \(B_w\)",
+        ),
+        # the leader's Delta output reaches the follower's Delta input (D_vw)
+        (
+            {"D": ((V, LEADER_W + 1), 0.3)},
+            r"vehicle 0's uncertainty output w_0 reaches vehicle 1's uncertainty input "
+            r"\(D_vw\): each vehicle's Delta must act on that vehicle alone",
+        ),
+        # e has feedthrough from the disturbance or from w
+        ({"D": ((E_ROW, D_COLUMN), 1e-3)}, r"e has feedthrough \(D_ew or D_ed nonzero\)"),
+        ({"D": ((E_ROW + 1, FOLLOWER_W), 1e-3)}, r"e has feedthrough \(D_ew or D_ed nonzero\)"),
+    ],
+)
+def test_preconditions_on_the_uncertainty_channels_and_e(paper_pair, entries, message):
+    parents = paper_pair.parents
+    assert shift_preconditions(paper_pair.system, parents, 1) is None
+    broken = _changed(paper_pair.system, **entries)
+    reason = shift_preconditions(broken, parents, 1)
+    assert reason is not None and re.search(message, reason), reason
+    with pytest.raises(ShiftNotExact, match="the link delays are not exact time shifts here: "):
+        ShiftedFormation(broken, 1, 20.0, parents)
+
+
+def test_e_may_read_only_the_observed_follower_and_its_parent():
+    """A chain of three observed at follower 1: e reading follower 2 is refused; the real
+    model reads vehicles 0 and 1 only, and observed at 2 it reads vehicles 1 and 2."""
+    shifted = shifted_formation(lf.Scenario(vehicles=3, observed=1))
+    assert shifted.parents == (0, 1) and shifted.parent == 0
+    assert shifted_formation(lf.Scenario(vehicles=3)).parent == 1
+    system = shifted.system
+    row = system.n_v  # the first row of e
+    broken = _changed(system, C=((row, 2 * X), 0.5))  # follower 2's X position
+    reason = shift_preconditions(broken, shifted.parents, 1)
+    assert reason == (
+        "e reads vehicle 2's states (C_e), but only the observed follower 1 and the vehicle it "
+        "follows (0) can be read out by the shift"
+    )
+    with pytest.raises(ShiftNotExact, match=r"e reads vehicle 2's states \(C_e\)"):
+        ShiftedFormation(broken, 1, 20.0, shifted.parents)
+    # The same system read at follower 2 (parent 1) refuses the leader's columns instead.
+    assert "e reads vehicle 0's states" in shift_preconditions(system, shifted.parents, 2)
+
+
+def test_a_sibling_is_not_a_parent():
+    """A star of three: follower 2 reading follower 1 (its sibling) is refused, in its
+    states and in its uncertainty's input."""
+    shifted = shifted_formation(lf.Scenario(vehicles=3, topology="star"))
+    assert shifted.parents == (0, 0)
+    assert shift_preconditions(shifted.system, (0, 0), 2) is None
+    broken = _changed(shifted.system, A=((2 * X + 3, X), 0.1))
+    reason = shift_preconditions(broken, shifted.parents, 2)
+    assert reason.startswith("vehicle 1's state reaches vehicle 2, which does not follow it")
+    broken = _changed(shifted.system, C=((2 * V, X + 1), 0.1))
+    reason = shift_preconditions(broken, shifted.parents, 2)
+    assert reason.startswith("vehicle 1's state reaches vehicle 2's uncertainty input v_2 (C_v)")
+
+
+@pytest.mark.parametrize(
+    ("change", "error", "match"),
+    [
+        ({"system": "A"}, TypeError, r"system must be an lfexplorer.UncertainSystem; got str"),
+        ({"observed": 0}, ValueError, r"observed must be an integer in \[1, 1\]; got 0"),
+        ({"observed": 2}, ValueError, r"observed must be an integer in \[1, 1\]; got 2"),
+        ({"observed": 1.0}, TypeError, r"observed must be an integer; got 1.0"),
+        ({"horizon": 0.0}, ValueError, r"horizon must be in \(0, inf\]; got 0"),
+        ({"horizon": math.inf}, ValueError, r"horizon must be in \(0, inf\]; got inf"),
+        ({"horizon": math.nan}, ValueError, r"horizon must be a number in \(0, inf\]; got nan"),
+        ({"parents": 0}, TypeError, r"parents must be a sequence of vehicle indices"),
+        ({"parents": ()}, ValueError, r"parents must name at least one follower's parent"),
+        ({"parents": (0.0,)}, TypeError, r"parents\[0\] must be an integer \(a vehicle index\)"),
+        (
+            {"parents": (1,)},
+            ValueError,
+            r"parents\[0\] \(the vehicle follower 1 follows\) must be in \[0, 1\] and not 1; "
+            r"got 1",
+        ),
+        (
+            {"parents": (0, 3)},
+            ValueError,
+            r"parents\[1\] \(the vehicle follower 2 follows\) must be in \[0, 2\]",
+        ),
+    ],
+)
+def test_shifted_formation_checks_its_fields(paper_pair, change, error, match):
+    fields = dict(system=paper_pair.system, observed=1, horizon=20.0, parents=paper_pair.parents)
+    with pytest.raises(error, match=match) as caught:
+        ShiftedFormation(**{**fields, **change})
+    assert caught.value.argument == next(iter(change))
+
+
+def test_parents_must_form_a_tree_rooted_at_the_leader():
+    shifted = shifted_formation(lf.Scenario(vehicles=3))
+    with pytest.raises(ValueError, match=r"following them from follower 1 loops back to "):
+        ShiftedFormation(shifted.system, 2, 20.0, (2, 1))
+
+
+@pytest.mark.parametrize(
+    ("system", "match"),
+    [
+        # three vehicles' states for the two of parents
+        (
+            lambda pair: shifted_formation(lf.Scenario(vehicles=3)).system,
+            rf"system must have {STATES} states per vehicle \({2 * STATES} for the 2 vehicles "
+            rf"of parents\); it has {3 * STATES}",
+        ),
+        # one block for two vehicles
+        (
+            lambda pair: lf.UncertainSystem(
+                pair.system.A,
+                pair.system.B[:, W:],
+                pair.system.C[V:],
+                pair.system.D[V:, W:],
+                blocks=pair.system.blocks[1:],
+            ),
+            r"system must have one uncertainty block per vehicle \(2 for the 2 vehicles of "
+            r"parents\); it has 1",
+        ),
+        # a delay block in a vehicle's place
+        (
+            lambda pair: lf.UncertainSystem(
+                pair.system.A,
+                pair.system.B,
+                pair.system.C,
+                pair.system.D,
+                blocks=[pair.system.blocks[0], lf.DelayUncertainty(0.5, 4)],
+            ),
+            r"system.blocks\[1\] must be a 4 x 4 DynamicUncertainty \(vehicle 1's rotor "
+            r"channels\); got DelayUncertainty",
+        ),
+    ],
+)
+def test_shifted_formation_checks_the_layout(paper_pair, system, match):
+    with pytest.raises(ValueError, match=match) as caught:
+        ShiftedFormation(system(paper_pair), 1, 20.0, (0,))
+    assert caught.value.argument == "system"
+    with pytest.raises(ValueError, match=match):
+        shift_preconditions(system(paper_pair), (0,), 1)
+
+
+def test_the_factory_passes_the_parents_and_the_result_is_read_only(paper_pair):
+    assert paper_pair.parents == (0,) and paper_pair.vehicles == 2
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        paper_pair.parents = (0, 0)
+    with pytest.raises(ValueError, match=r"order must be an integer in \[1, 2\]; got 3"):
+        paper_pair.derivative_system(3)
+
+
+def _refuse_work(monkeypatch):
+    """Any analysis started fails the test: the entry checks must come first."""
+
+    def work(*_args, **_kwargs):
+        raise AssertionError("work started before the arguments were checked")
+
+    monkeypatch.setattr(shifted_bound_module, "worst_case_gains", work)
+    monkeypatch.setattr(scenario_module, "shifted_formation", work)
+    monkeypatch.setattr(scenario_module, "worst_case_gain", work)
+
+
+@pytest.mark.parametrize(
+    ("arguments", "error", "match"),
+    [
+        ({"shifted": "pair"}, TypeError, r"shifted must be a ShiftedFormation .*; got str"),
+        ({"max_delay": -0.1}, ValueError, r"max_delay must be in \[0, 20\]; got -0.1"),
+        ({"max_delay": 25.0}, ValueError, r"max_delay must be in \[0, 20\]; got 25"),
+        ({"options": [("tolerance", 1e-3)]}, TypeError, r"options must be a dict .*; got list"),
+        (
+            {"options": {"tolerence": 1e-3}},
+            TypeError,
+            r"options has unknown keywords \['tolerence'\]; the keywords of worst_case_gain",
+        ),
+        (
+            {"options": {"measure": "energy"}},
+            ValueError,
+            r"measure must be 'terminal' here \(a formation's performance is the observed "
+            r"follower's terminal deviation delta_E\(T\), and the delay cells bound only "
+            r"that\); got 'energy'",
+        ),
+        (
+            {"options": {"riccati": "ode"}},
+            ValueError,
+            r"riccati must be 'hamiltonian' here \(the fixed delays and the curvature are solved "
+            r"with the Hamiltonian flow only; .*delay_model='cover'\); got 'ode'",
+        ),
+        (
+            {"options": {"initial_multipliers": {}, "start_multipliers": {}}},
+            ValueError,
+            r"initial_multipliers \(a warm start\) and start_multipliers \(a cold start\) "
+            r"cannot be combined",
+        ),
+        ({"options": {"starts": 5}}, ValueError, r"starts must be an integer in \[1, 4\]; got 5"),
+        ({"options": {"n_jobs": 0}}, ValueError, r"n_jobs must be a positive number"),
+        ({"n_jobs": 1.5}, ValueError, r"n_jobs must be a positive number"),
+        ({"cell_tolerance": 0.0}, ValueError, r"cell_tolerance must be in \(0, inf\]; got 0"),
+    ],
+)
+def test_shifted_bound_checks_before_any_work(nominal_pair, monkeypatch, arguments, error, match):
+    _refuse_work(monkeypatch)
+    given = {"shifted": nominal_pair, "max_delay": 0.5, "options": {}, **arguments}
+    keywords = {k: given.pop(k) for k in ("n_jobs", "cell_tolerance") if k in given}
+    with pytest.raises(error, match=match):
+        shifted_bound(given["shifted"], given["max_delay"], given["options"], **keywords)
+
+
+def test_shifted_bound_accepts_the_options_it_honours(nominal_pair, monkeypatch):
+    """measure='terminal' and riccati='hamiltonian' reach the undelayed analysis; starts and
+    n_jobs are dropped."""
+    seen = []
+
+    def record(problems, *, n_jobs=None):
+        seen.append(problems[0][2])
+        raise AssertionError("recorded")
+
+    monkeypatch.setattr(shifted_bound_module, "worst_case_gains", record)
+    options = {"measure": "terminal", "riccati": "hamiltonian", "starts": 2, "n_jobs": 1}
+    with pytest.raises(AssertionError, match="recorded"):
+        shifted_bound(nominal_pair, 0.0, options)
+    assert seen == [{"measure": "terminal", "riccati": "hamiltonian"}]
+
+
+@pytest.mark.parametrize("delay_model", ["shift", "cover"])
+def test_analyze_refuses_the_energy_measure_on_both_paths(monkeypatch, delay_model):
+    _refuse_work(monkeypatch)
+    with pytest.raises(
+        ValueError,
+        match=r"measure must be 'terminal' for a formation: its performance is the observed "
+        r"follower's terminal deviation delta_E\(T\), \|\|d\|\|_2 <= 1; got 'energy'",
+    ) as caught:
+        lf.analyze(lf.Scenario(delay_model=delay_model), measure="energy")
+    assert caught.value.argument == "measure"
+
+
+def test_analyze_shift_refuses_the_ode_solver_and_unknown_options(monkeypatch):
+    _refuse_work(monkeypatch)
+    with pytest.raises(ValueError, match=r"riccati must be 'hamiltonian' here"):
+        lf.analyze(lf.Scenario(), riccati="ode")
+    with pytest.raises(TypeError, match=r"options has unknown keywords \['tolerence'\]"):
+        lf.analyze(lf.Scenario(), tolerence=1e-3)
+
+
+def test_analyze_cover_takes_measure_terminal_once(monkeypatch):
+    """The cover path passes measure='terminal' itself: given too, it is not a duplicate
+    keyword (it was a TypeError), and the ODE solver is allowed there."""
+    seen = []
+
+    def record(system, horizon, **options):
+        seen.append(options)
+        raise AssertionError("recorded")
+
+    monkeypatch.setattr(scenario_module, "worst_case_gain", record)
+    with pytest.raises(AssertionError, match="recorded"):
+        lf.analyze(lf.Scenario(delay_model="cover"), measure="terminal", riccati="ode")
+    assert seen == [{"measure": "terminal", "riccati": "ode"}]
+
+
+@pytest.mark.parametrize(
+    ("arguments", "error", "match"),
+    [
+        ({"shifted": "pair"}, TypeError, r"shifted must be a ShiftedFormation"),
+        ({"max_delay": 0.0}, ValueError, r"max_delay must be in \(0, 20\]; got 0"),
+        ({"max_delay": 20.5}, ValueError, r"max_delay must be in \(0, 20\]; got 20.5"),
+        ({"curvature": -1.0}, ValueError, r"curvature must be in \[0, inf\]; got -1"),
+        ({"curvature": math.inf}, ValueError, r"curvature must be in \[0, inf\]; got inf"),
+        ({"first": 0.3}, TypeError, r"first must be a DelayPoint \(the undelayed bound\)"),
+        (
+            {"first": DelayPoint(0.1, 0.5, 0.4)},
+            ValueError,
+            r"first must be the bound at delay 0; its delay is 0.1",
+        ),
+        ({"cell_tolerance": -0.1}, ValueError, r"cell_tolerance must be in \(0, inf\]"),
+        ({"tolerance": 0.6}, ValueError, r"tolerance must be in \(0, 0.5\]; got 0.6"),
+        ({"max_points": 1}, ValueError, r"max_points must be an integer in \[2, inf\]; got 1"),
+        ({"search": "golden"}, ValueError, r"search must be one of 'model', 'bisection'"),
+        (
+            {"multipliers": {"block[0].X": np.eye(2)}},
+            TypeError,
+            r"multipliers must be a sequence of matrices in the IQC's order",
+        ),
+        (
+            {"multipliers": [np.eye(2)]},
+            ValueError,
+            r"multipliers must hold 2 matrices \(one per label \['block\[0\].X', "
+            r"'block\[1\].X'\]\); got 1",
+        ),
+        (
+            {"multipliers": [np.eye(2), np.eye(3)]},
+            ValueError,
+            r"multipliers\['block\[1\].X'\] must have 2 rows; its shape is \(3, 3\)",
+        ),
+        (
+            {"multipliers": [np.eye(2), np.diag([1.0, -1.0])]},
+            ValueError,
+            r"multipliers\['block\[1\].X'\] must be positive semidefinite; its smallest "
+            r"eigenvalue is -1",
+        ),
+        (
+            {"multipliers": [np.eye(2), [[1.0, math.nan], [math.nan, 1.0]]]},
+            ValueError,
+            r"multipliers\['block\[1\].X'\] must contain only finite numbers",
+        ),
+    ],
+)
+def test_cover_delays_checks_its_arguments(paper_pair, monkeypatch, arguments, error, match):
+    from lfexplorer.formation import cells
+
+    def work(*_args, **_kwargs):
+        raise AssertionError("a fixed delay was evaluated before the arguments were checked")
+
+    monkeypatch.setattr(cells, "evaluate_delay", work)
+    given = dict(
+        shifted=paper_pair,
+        max_delay=0.5,
+        multipliers=[np.eye(2), np.eye(2)],
+        curvature=1.0,
+        first=DelayPoint(0.0, 0.5, 0.4),
+    )
+    given.update(arguments)
+    with pytest.raises(error, match=match):
+        cover_delays(
+            given.pop("shifted"),
+            given.pop("max_delay"),
+            given.pop("multipliers"),
+            given.pop("curvature"),
+            **given,
+        )
+
+
+@pytest.mark.parametrize("count", [3, 6, 12, 24])
+def test_the_first_grid_ends_exactly_at_the_longest_delay(count):
+    assert 0.7 * count / count != 0.7  # the case: the plain formula falls one ulp short
+    grid = first_grid(0.7, count)
+    assert len(grid) == count and grid[-1] == 0.7
+    assert all(a < b for a, b in zip(grid[:-1], grid[1:], strict=True))
+    np.testing.assert_allclose(grid, 0.7 * np.arange(1, count + 1) / count, rtol=1e-15)
 
 
 @pytest.mark.slow

@@ -22,19 +22,29 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from .._validation import (
+    ArgumentError,
+    ArgumentTypeError,
+    choice,
+    integer_in_range,
+    real_in_range,
+)
 from ..engine.extended import ExtendedSystem
 from ..engine.gramian import finite_gramian
+from ..engine.optimizer import initial_matrices
 from ..engine.piecewise import (
     PiecewiseExtended,
     nominal_terminal_gain,
     solve_piecewise,
 )
 from ..engine.piecewise_gain import piecewise_bound
+from .shift import ShiftedFormation
 
 #: Default relative cost of the cells: split until every cell's bound is within this of the
 #: largest fixed-delay bound.
@@ -211,7 +221,6 @@ def cover_delays(
     first: DelayPoint,
     cell_tolerance: float = CELL_TOLERANCE,
     tolerance: float = 1e-3,
-    n_jobs: int = 1,
     max_points: int = MAX_POINTS,
     polish: bool = True,
     progress=None,
@@ -223,31 +232,30 @@ def cover_delays(
     The fixed delays are evaluated one after the other, each search started from what the
     delays evaluated so far (or ``hints``) predict for it: the bound / nominal ratio is smooth
     in the delay, so interpolating it places the first level within a few tenths of a
-    percent of the bound (about 5 Riccati solves per delay).
+    percent of the bound (about 5 Riccati solves per delay). They are evaluated in this
+    process: each search starts from the bounds found before it, threads only contend for the
+    interpreter lock here (measured: 13.7 s with two threads against 10.4 s in one, first
+    release), and the few solves left per delay do not pay for processes.
 
     Parameters
     ----------
     shifted : ShiftedFormation
     max_delay : float
-        tau_max [s], > 0.
-    multipliers : list of ndarray
-        The multiplier matrices (in the IQC's order of ``shifted.system``) used at every delay.
+        tau_max [s], in (0, T].
+    multipliers : sequence of (m_j, m_j) array_like
+        The multiplier matrices (in the IQC's order of ``shifted.system`` without its trivial
+        blocks, positive semidefinite) used at every delay.
     curvature : float
-        kappa [m/s^2] (see the module docstring).
+        kappa [m/s^2], finite and >= 0 (see the module docstring).
     first : DelayPoint
         The bound at delay 0 (the undelayed analysis).
     cell_tolerance : float
-        Split cells until each is within this relative amount of the largest point bound.
+        Split cells until each is within this relative amount of the largest point bound, > 0.
     tolerance : float
-        Relative accuracy of each fixed-delay bound.
-    n_jobs : int
-        Kept for compatibility; not used. The fixed delays are evaluated in this process, one
-        after the other: each one's search starts from the bounds found before it, threads
-        only contend for the interpreter lock here (measured: 13.7 s with two threads against
-        10.4 s in one, first release), and the few solves left per delay do not pay for
-        processes.
+        Relative accuracy of each fixed-delay bound, in (0, 0.5].
     max_points : int
-        Budget of fixed delays; when it runs out the cover is returned as it is (still valid).
+        Budget of fixed delays, >= 2; when it runs out the cover is returned as it is (still
+        valid).
     polish : bool
         Rescale the multiplier matrices one at a time (:func:`polish_multipliers`) at the
         longest delay (and again at the worst delay of the first grid if that is another one),
@@ -264,7 +272,28 @@ def cover_delays(
         The search of each fixed delay (see :func:`lfexplorer.engine.piecewise_bound`).
     """
     begin = time.perf_counter()
+    if not isinstance(shifted, ShiftedFormation):
+        raise ArgumentTypeError(
+            "shifted",
+            f"shifted must be a ShiftedFormation (e.g. shifted_formation(scenario)); got "
+            f"{type(shifted).__name__}",
+        )
+    max_delay = real_in_range("max_delay", max_delay, low=0.0, high=shifted.horizon, low_open=True)
+    curvature = real_in_range("curvature", curvature, low=0.0)
+    if not isinstance(first, DelayPoint):
+        raise ArgumentTypeError(
+            "first", f"first must be a DelayPoint (the undelayed bound); got {first!r}"
+        )
+    if first.delay != 0.0:
+        raise ArgumentError(
+            "first", f"first must be the bound at delay 0; its delay is {first.delay:g}"
+        )
+    cell_tolerance = real_in_range("cell_tolerance", cell_tolerance, low=0.0, low_open=True)
+    tolerance = real_in_range("tolerance", tolerance, low=0.0, high=0.5, low_open=True)
+    max_points = integer_in_range("max_points", max_points, low=2)
+    choice("search", search, ("model", "bisection"))
     extended = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal")
+    multipliers = checked_multipliers(extended.iqc, multipliers)
     M = extended.iqc.multiplier(multipliers)
     ratio = first.bound / first.nominal if first.nominal > 0 else 1.0
     scale = max(first.bound, 1e-12)
@@ -274,7 +303,6 @@ def cover_delays(
     )
     count = max(1, min(max_points // 2, math.ceil(max_delay / width)))
     points = {0.0: first}
-    multipliers = [np.asarray(X, dtype=float) for X in multipliers]
     solves, rescaled = 0, None
     guide = _Hints(hints, ratio)
     built = _ExtendedAtDelay(shifted)
@@ -313,7 +341,7 @@ def cover_delays(
         rescaled = multipliers
         return level
 
-    grid = [max_delay * i / count for i in range(1, count + 1)]
+    grid = first_grid(max_delay, count)
     # The longest delay first: the bound is largest there, and the polish is done there before
     # the other delays are evaluated (with the polished multipliers, once).
     last = evaluate(grid[-1])
@@ -368,6 +396,33 @@ def cover_delays(
         nominal_curve=(grid, nominal),
         multipliers=None if rescaled is None else tuple(rescaled),
     )
+
+
+def first_grid(max_delay: float, count: int) -> list[float]:
+    """The ``count`` delays ``max_delay * i / count``, i = 1 .. count, the last exactly
+    ``max_delay`` (``max_delay * count / count`` can be one ulp short: 0.7 with 3 cells)."""
+    return [max_delay * i / count for i in range(1, count)] + [max_delay]
+
+
+def checked_multipliers(iqc, multipliers) -> list[np.ndarray]:
+    """``multipliers`` (a sequence in the IQC's order) as float matrices after checking
+    their number, shapes, finiteness and that they are positive semidefinite (an indefinite
+    matrix is no IQC: the bound would be no bound)."""
+    if isinstance(multipliers, Mapping) or not hasattr(multipliers, "__len__"):
+        raise ArgumentTypeError(
+            "multipliers",
+            f"multipliers must be a sequence of matrices in the IQC's order {list(iqc.labels)}; "
+            f"got {type(multipliers).__name__}",
+        )
+    if len(multipliers) != len(iqc.labels):
+        raise ArgumentError(
+            "multipliers",
+            f"multipliers must hold {len(iqc.labels)} matrices (one per label "
+            f"{list(iqc.labels)}); got {len(multipliers)}",
+        )
+    initial_matrices(iqc, dict(zip(iqc.labels, multipliers, strict=True)), name="multipliers")
+    # As given (not symmetrized): the bounds must hold for the matrices a certificate stores.
+    return [np.asarray(X, dtype=float) for X in multipliers]
 
 
 class _Hints:

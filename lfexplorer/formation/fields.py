@@ -84,7 +84,8 @@ MEANINGS = {
         high=1.0,
         high_open=True,
     ),
-    "max_delay": Meaning("s", "largest link delay tau_max, >= 0", low=0.0),
+    # At most the horizon too: Scenario checks that pair.
+    "max_delay": Meaning("s", "largest link delay tau_max, >= 0 and at most T", low=0.0),
     "horizon": Meaning("s", "mission length T, > 0", low=0.0, low_open=True),
     "separation": Meaning("m", "formation distance d_ref, > 0", low=0.0, low_open=True),
     "bearing_deg": Meaning(

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._validation import integer_in_range
+from .._validation import ArgumentError, integer_in_range
 from ..engine.analysis import Status, WorstCaseGainResult, worst_case_gain
 from ..engine.system import UncertainSystem
 from ..engine.uncertainty import DelayUncertainty, DynamicUncertainty
@@ -35,7 +35,7 @@ from .cascade import cascade_start
 from .cells import DelayCell, DelayCover
 from .fields import MEANINGS
 from .shift import ShiftNotExact, shifted_formation
-from .shifted_bound import shifted_bound
+from .shifted_bound import checked_options, shifted_bound
 from .uav.dynamics import STATE_NAMES, STATES, trim_state, vehicle_rhs
 from .uav.formation import (
     LINK_NAMES,
@@ -66,7 +66,7 @@ class Scenario:
     bound : float
         Relative dynamic uncertainty of each vehicle, ``||Delta_i||_inf``, in [0, 1).
     max_delay : float
-        Largest delay of each link tau_max [s], >= 0.
+        Largest delay of each link tau_max [s], in [0, horizon].
     horizon : float
         Mission length T [s], > 0.
     separation : float
@@ -138,6 +138,12 @@ class Scenario:
             raise TypeError(f"controller must be ControllerGains; got {self.controller!r}")
         if self.observed is not None:  # the follower must exist
             integer_in_range("observed", self.observed, low=1, high=self.vehicles - 1)
+        if self.max_delay > self.horizon:  # a link delay fits in the mission
+            raise ArgumentError(
+                "max_delay",
+                f"max_delay must be at most horizon ({self.horizon:g} s): a link delay longer "
+                f"than the mission is not analysed; got {self.max_delay:g}",
+            )
 
     @property
     def bearing(self) -> float:
@@ -467,15 +473,17 @@ class FormationAnalysis:
         """Write the bound's certificate as JSON; returns the path.
 
         With the time shift and a delay it holds every fixed delay's claim, the curvature
-        claim and the cells (kind "delay-cells"); otherwise the analysis's single claim.
-        Re-check it with ``lfexplorer verify PATH``. Raises ValueError without a bound.
+        claim and the cells, with the base (undelayed) system they are built from (kind
+        "delay-cells"); otherwise the analysis's single claim. Either way it holds the
+        scenario's fields, so that ``lfexplorer verify PATH`` re-linearizes the scenario and
+        checks that the claims are about it. Raises ValueError without a bound.
         """
         from ..engine.certificate import save_record
-        from .certificate import shift_certificate_record
+        from .certificate import bound_certificate_record, shift_certificate_record
 
         if self.cover is not None:
             return save_record(shift_certificate_record(self), path)
-        return self.result.save_certificate(path)
+        return save_record(bound_certificate_record(self), path)
 
     @property
     def cells(self) -> tuple[DelayCell, ...]:
@@ -516,12 +524,24 @@ def analyze(
         certified by the second attempt (3.25-3.37 m, against 0.64-0.66 m for the pair), the
         chains of four and five only by the third (see the README for the figures).
     **options
-        Passed to :func:`lfexplorer.worst_case_gain` (e.g. ``tolerance``). With
-        ``delay_model="shift"`` they apply to the undelayed formation's analysis, and the
-        undelayed and the curvature analysis run one optimizer start each, side by side.
+        Passed to :func:`lfexplorer.worst_case_gain` (e.g. ``tolerance``), checked before any
+        work starts. ``measure`` can only be ``"terminal"``: the formation's performance is the
+        observed follower's terminal deviation. With ``delay_model="shift"`` they apply to the
+        undelayed formation's analysis (see :func:`lfexplorer.formation.shifted_bound`:
+        ``riccati`` can only be ``"hamiltonian"``, ``disturbance`` applies to the undelayed
+        analysis only), and the undelayed and the curvature analysis run one optimizer start
+        each, side by side (``starts`` is checked, then not used).
+
+    Raises
+    ------
+    TypeError
+        ``scenario`` is not a Scenario, or an unknown option.
+    ValueError
+        An option out of range or one the analysis cannot honour (named in the message).
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
+    options = _checked_options(scenario, options)
     start = time.perf_counter()
     analysed = scenario.reduced() if reduce else scenario
     note = ""
@@ -560,6 +580,23 @@ def analyze(
     return FormationAnalysis(
         result.gamma, result.status, message + note, elapsed, result, scenario, analysed
     )
+
+
+def _checked_options(scenario: Scenario, options: dict) -> dict:
+    """``options`` of :func:`analyze` without ``measure`` (which must be "terminal"), checked
+    for the time shift (:func:`~lfexplorer.formation.shifted_bound.checked_options`) when the
+    scenario asks for it."""
+    options = dict(options)
+    measure = options.pop("measure", "terminal")
+    if measure != "terminal":
+        raise ArgumentError(
+            "measure",
+            "measure must be 'terminal' for a formation: its performance is the observed "
+            f"follower's terminal deviation delta_E(T), ||d||_2 <= 1; got {measure!r}",
+        )
+    if scenario.delay_model == "shift":
+        checked_options(options)
+    return options
 
 
 def _bound(analysed: Scenario, options: dict) -> WorstCaseGainResult:

@@ -15,21 +15,25 @@ the read-out changes: the observed follower m and its parent p enter ``delta_E(T
   runs on ``[0, T - tau_m]``, then follower m is frozen (zero dynamics, its uncertainty's IQC
   window closed) while the others run on to T (:class:`lfexplorer.engine.PiecewiseSystem`).
 
-Preconditions, checked on the linear model (:func:`shift_preconditions`): the disturbance
-enters the leader only, nothing flows from a vehicle back to the one it follows (every delay
-sits on a feed-forward link), and the observed follower's part of ``delta_E`` has no
-feedthrough in its first two derivatives (needed by the delay cells of
-:mod:`lfexplorer.formation.cells`).
+Preconditions, checked on the linear model (:func:`shift_preconditions`) whenever a
+:class:`ShiftedFormation` is built: the disturbance enters the leader only (its states and its
+uncertainty's input); nothing flows from a vehicle back to the one it follows, nor between
+vehicles that do not follow each other, through the states or the uncertainty channels (every
+delay sits on a feed-forward link); each vehicle's uncertainty acts on that vehicle alone (so
+that freezing the observed follower silences its Delta entirely); ``e`` reads the observed
+follower and its parent only (the read-out above), with no feedthrough; and the observed
+follower's part of ``delta_E`` has no feedthrough in its first two derivatives (needed by the
+delay cells of :mod:`lfexplorer.formation.cells`).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+from numbers import Integral
 
 import numpy as np
 
-from .._validation import real_in_range
+from .._validation import ArgumentError, ArgumentTypeError, integer_in_range, real_in_range
 from ..engine.piecewise import PiecewiseSystem
 from ..engine.system import UncertainSystem
 from ..engine.uncertainty import DynamicUncertainty
@@ -46,28 +50,75 @@ class ShiftNotExact(ValueError):
 class ShiftedFormation:
     """The undelayed formation and how its observed follower is read out.
 
+    Built only for a formation where the shift is exact: the layout and every precondition of
+    the module docstring are checked here.
+
     Attributes
     ----------
     system : UncertainSystem
-        The formation with every link delay removed: inputs ``[w_0 .. w_{N-1}, d]``, outputs
-        ``[v_0 .. v_{N-1}, e]``, blocks ``Delta_0 .. Delta_{N-1}`` (4 x 4 each).
+        The formation with every link delay removed: states ``[x_0; ...; x_{N-1}]``
+        (:data:`~lfexplorer.formation.uav.dynamics.STATES` per vehicle), inputs
+        ``[w_0 .. w_{N-1}, d]``, outputs ``[v_0 .. v_{N-1}, e]``, blocks
+        ``Delta_0 .. Delta_{N-1}`` (one 4 x 4 :class:`~lfexplorer.engine.DynamicUncertainty`
+        per vehicle, on its rotor channels).
     observed : int
-        The observed follower's vehicle index (its block index too).
+        The observed follower's vehicle index (its block index too), in [1, N - 1].
     horizon : float
-        T [s].
+        T [s], finite and > 0.
+    parents : tuple of int
+        ``parents[k - 1]`` is the vehicle follower k follows (a tree rooted at the leader,
+        vehicle 0), as :attr:`lfexplorer.formation.uav.topology.Formation.parents`.
+
+    Raises
+    ------
+    TypeError
+        ``system`` is not an UncertainSystem, or an index is not an integer.
+    ValueError
+        A value out of range or a system without this layout (the message names the
+        argument).
+    ShiftNotExact
+        A precondition fails (the message says which; :func:`shift_preconditions`).
     """
 
     system: UncertainSystem
     observed: int
     horizon: float
+    parents: tuple
+
+    def __post_init__(self):
+        if not isinstance(self.system, UncertainSystem):
+            raise ArgumentTypeError(
+                "system",
+                f"system must be an lfexplorer.UncertainSystem; got {type(self.system).__name__}",
+            )
+        parents = _checked_parents(self.parents)
+        observed = integer_in_range("observed", self.observed, low=1, high=len(parents))
+        horizon = real_in_range("horizon", self.horizon, low=0.0, low_open=True)
+        reason = shift_preconditions(self.system, parents, observed)
+        if reason is not None:
+            raise ShiftNotExact(f"the link delays are not exact time shifts here: {reason}")
+        object.__setattr__(self, "parents", parents)
+        object.__setattr__(self, "observed", observed)
+        object.__setattr__(self, "horizon", horizon)
+
+    @property
+    def vehicles(self) -> int:
+        """N, the leader included."""
+        return len(self.parents) + 1
+
+    @property
+    def parent(self) -> int:
+        """The vehicle the observed follower follows."""
+        return self.parents[self.observed - 1]
 
     @property
     def follower_states(self) -> slice:
-        return slice(STATES * self.observed, STATES * (self.observed + 1))
+        return _states(self.observed)
 
     @property
     def follower_output(self) -> np.ndarray:
-        """(2, n) ``C_m``: the observed follower's part of ``e`` (zero elsewhere)."""
+        """(n_e, n) ``C_m``: the observed follower's part of ``e`` (zero elsewhere); the rest
+        of ``C_e`` reads the parent's states only."""
         part = np.zeros_like(self.system.C_e)
         states = self.follower_states
         part[:, states] = self.system.C_e[:, states]
@@ -100,19 +151,21 @@ class ShiftedFormation:
         return PiecewiseSystem([system], [self.horizon])
 
     def frozen(self) -> UncertainSystem:
-        """The formation with the observed follower's state held (and its Delta silent)."""
+        """The formation with the observed follower's state held (and its Delta silent: its
+        output ``w_m`` enters only the follower's own states, checked at construction, whose
+        rows are zeroed, and ``v``, whose columns of D are)."""
         system = self.system
         rows = self.follower_states
         A, B, D = system.A.copy(), system.B.copy(), system.D.copy()
         A[rows] = 0.0
         B[rows] = 0.0
-        w = slice(ROTORS * self.observed, ROTORS * (self.observed + 1))
-        D[:, w] = 0.0
+        D[:, _rotors(self.observed)] = 0.0
         return UncertainSystem(A, B, system.C, D, blocks=system.blocks)
 
     def derivative_system(self, order: int) -> UncertainSystem:
         """The undelayed formation with output ``d^order/dt^order (C_m x)`` (order 1 or 2):
         the observed follower's velocity or acceleration part of ``delta_E``."""
+        order = integer_in_range("order", order, low=1, high=2)
         system = self.system
         output = self.follower_output
         for _ in range(order):
@@ -123,8 +176,92 @@ class ShiftedFormation:
         return UncertainSystem(system.A, system.B, C, D, blocks=system.blocks)
 
 
+def _states(k: int) -> slice:
+    return slice(STATES * k, STATES * (k + 1))
+
+
+def _rotors(k: int) -> slice:
+    """Vehicle k's uncertainty channels (``v_k`` among the rows, ``w_k`` among the columns)."""
+    return slice(ROTORS * k, ROTORS * (k + 1))
+
+
+def _checked_parents(parents) -> tuple[int, ...]:
+    """``parents`` as a tuple of int after checking it is a tree rooted at vehicle 0."""
+    if isinstance(parents, str | bytes) or not hasattr(parents, "__len__"):
+        raise ArgumentTypeError(
+            "parents",
+            f"parents must be a sequence of vehicle indices (parents[k - 1]: the vehicle "
+            f"follower k follows); got {parents!r}",
+        )
+    if len(parents) < 1:
+        raise ArgumentError("parents", "parents must name at least one follower's parent; got ()")
+    vehicles = len(parents) + 1
+    checked = []
+    for k, parent in enumerate(parents, start=1):
+        if isinstance(parent, bool) or not isinstance(parent, Integral):
+            raise ArgumentTypeError(
+                "parents", f"parents[{k - 1}] must be an integer (a vehicle index); got {parent!r}"
+            )
+        if not 0 <= parent < vehicles or parent == k:
+            raise ArgumentError(
+                "parents",
+                f"parents[{k - 1}] (the vehicle follower {k} follows) must be in "
+                f"[0, {vehicles - 1}] and not {k}; got {int(parent)}",
+            )
+        checked.append(int(parent))
+    for k in range(1, vehicles):
+        seen, vehicle = {k}, checked[k - 1]
+        while vehicle != 0:
+            if vehicle in seen:
+                raise ArgumentError(
+                    "parents",
+                    f"parents must form a tree rooted at the leader (vehicle 0); following "
+                    f"them from follower {k} loops back to vehicle {vehicle}: {tuple(checked)}",
+                )
+            seen.add(vehicle)
+            vehicle = checked[vehicle - 1]
+    return tuple(checked)
+
+
+def _check_layout(system: UncertainSystem, vehicles: int) -> None:
+    """One vehicle's states and one 4 x 4 DynamicUncertainty per vehicle (ValueError)."""
+    if system.states != STATES * vehicles:
+        raise ArgumentError(
+            "system",
+            f"system must have {STATES} states per vehicle ({STATES * vehicles} for the "
+            f"{vehicles} vehicles of parents); it has {system.states}",
+        )
+    if len(system.blocks) != vehicles:
+        raise ArgumentError(
+            "system",
+            f"system must have one uncertainty block per vehicle ({vehicles} for the "
+            f"{vehicles} vehicles of parents); it has {len(system.blocks)}",
+        )
+    for k, block in enumerate(system.blocks):
+        square = getattr(block, "inputs", None) == getattr(block, "outputs", None) == ROTORS
+        if not isinstance(block, DynamicUncertainty) or not square:
+            raise ArgumentError(
+                "system",
+                f"system.blocks[{k}] must be a {ROTORS} x {ROTORS} DynamicUncertainty (vehicle "
+                f"{k}'s rotor channels); got {block!r}",
+            )
+
+
 def shift_preconditions(system: UncertainSystem, parents, observed: int) -> str | None:
     """Why the time shift is not exact for this linear formation, or None when it is.
+
+    Checked, in this order (each couplings' check: a block of the matrix that is not exactly
+    zero; vehicle i may read only itself and, through its link, the vehicle it follows):
+
+    1. the disturbance enters no follower, neither its states (``B_d``) nor its uncertainty's
+       input (``D_vd``);
+    2. vehicle i's states (``A``) and its uncertainty's input ``v_i`` (``C_v``) read only its
+       own states and its parent's;
+    3. ``w_k`` enters only vehicle k's states (``B_w``), and no other vehicle's uncertainty
+       input (``D_vw``);
+    4. ``e`` reads only the observed follower's and its parent's states (``C_e``), with no
+       feedthrough (``D_ew = 0``, ``D_ed = 0``);
+    5. the observed follower's part of ``e`` has no feedthrough in its first two derivatives.
 
     Parameters
     ----------
@@ -133,27 +270,78 @@ def shift_preconditions(system: UncertainSystem, parents, observed: int) -> str 
     parents : sequence of int
         ``parents[k - 1]`` is the vehicle follower k follows.
     observed : int
-        The observed follower.
-    """
-    vehicles = len(parents) + 1
+        The observed follower, in [1, N - 1].
 
-    def states(k):
-        return slice(STATES * k, STATES * (k + 1))
+    Raises
+    ------
+    TypeError, ValueError
+        When the arguments do not have the layout of :class:`ShiftedFormation` (the message
+        names the argument).
+    """
+    if not isinstance(system, UncertainSystem):
+        raise ArgumentTypeError(
+            "system", f"system must be an lfexplorer.UncertainSystem; got {type(system).__name__}"
+        )
+    parents = _checked_parents(parents)
+    vehicles = len(parents) + 1
+    observed = integer_in_range("observed", observed, low=1, high=vehicles - 1)
+    _check_layout(system, vehicles)
+
+    def reads(i: int, k: int) -> bool:
+        return i == k or (i >= 1 and parents[i - 1] == k)
 
     for k in range(1, vehicles):
-        if np.any(system.B_d[states(k)]):
+        if np.any(system.B_d[_states(k)]):
             return f"the disturbance enters follower {k}, downstream of a delayed link"
+        if np.any(system.D_vd[_rotors(k)]):
+            return (
+                f"the disturbance reaches follower {k}'s uncertainty input v_{k} (D_vd), "
+                "downstream of a delayed link"
+            )
     for i in range(vehicles):
         for k in range(vehicles):
-            if i == k or (i >= 1 and parents[i - 1] == k):
+            if reads(i, k):
                 continue
-            if np.any(system.A[states(i), states(k)]):
+            if np.any(system.A[_states(i), _states(k)]):
                 return (
                     f"vehicle {k}'s state reaches vehicle {i}, which does not follow it: a "
-                    "delay would sit in a feedback loop"
+                    "delay would sit in a feedback loop (or be bypassed)"
                 )
+            if np.any(system.C_v[_rotors(i), _states(k)]):
+                return (
+                    f"vehicle {k}'s state reaches vehicle {i}'s uncertainty input v_{i} (C_v), "
+                    f"and vehicle {i} does not follow vehicle {k}: a delay would sit in a "
+                    "feedback loop (or be bypassed)"
+                )
+    for i in range(vehicles):
+        for k in range(vehicles):
+            if i == k:
+                continue
+            if np.any(system.B_w[_states(i), _rotors(k)]):
+                return (
+                    f"vehicle {k}'s uncertainty output w_{k} enters vehicle {i}'s states "
+                    "(B_w): each vehicle's Delta must act on that vehicle alone"
+                )
+            if np.any(system.D_vw[_rotors(i), _rotors(k)]):
+                return (
+                    f"vehicle {k}'s uncertainty output w_{k} reaches vehicle {i}'s uncertainty "
+                    "input (D_vw): each vehicle's Delta must act on that vehicle alone"
+                )
+    parent = parents[observed - 1]
+    for k in range(vehicles):
+        if k not in (observed, parent) and np.any(system.C_e[:, _states(k)]):
+            return (
+                f"e reads vehicle {k}'s states (C_e), but only the observed follower "
+                f"{observed} and the vehicle it follows ({parent}) can be read out by the shift"
+            )
+    feedthrough = np.hstack([system.D_ew, system.D_ed])
+    if np.any(feedthrough):
+        return (
+            "e has feedthrough (D_ew or D_ed nonzero): the deviation at T must be read from "
+            "the states alone"
+        )
     part = np.zeros_like(system.C_e)
-    part[:, states(observed)] = system.C_e[:, states(observed)]
+    part[:, _states(observed)] = system.C_e[:, _states(observed)]
     for order in range(2):
         if np.any(np.abs(part @ system.B) > 1e-12 * max(1.0, np.abs(part).max())):
             return (
@@ -189,10 +377,6 @@ def shifted_formation(scenario) -> ShiftedFormation:
     system = UncertainSystem(
         model.A, model.B[:, keep], model.C[keep], model.D[np.ix_(keep, keep)], blocks=blocks
     )
-    observed = scenario.observed_follower
-    reason = shift_preconditions(system, scenario.formation.parents, observed)
-    if reason is not None:
-        raise ShiftNotExact(f"the link delays are not exact time shifts here: {reason}")
-    if not math.isfinite(scenario.horizon):
-        raise ShiftNotExact("the horizon must be finite")
-    return ShiftedFormation(system, observed, scenario.horizon)
+    return ShiftedFormation(
+        system, scenario.observed_follower, scenario.horizon, scenario.formation.parents
+    )

@@ -22,15 +22,30 @@ parent, and the worst case over them is no shift (see :mod:`lfexplorer.formation
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import multiprocessing
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..engine.analysis import Status, WorstCaseGainResult, worst_case_gains
+from .._validation import (
+    ArgumentError,
+    ArgumentTypeError,
+    integer_in_range,
+    real_in_range,
+    worker_count,
+)
+from ..engine.analysis import (
+    MAX_STARTS,
+    Status,
+    WorstCaseGainResult,
+    worst_case_gain,
+    worst_case_gains,
+)
 from ..engine.extended import ExtendedSystem
 from ..engine.piecewise import nominal_worst_disturbance
 from .cells import CELL_TOLERANCE, DelayCover, DelayPoint, cover_delays
@@ -84,11 +99,15 @@ def shifted_bound(
     ----------
     shifted : ShiftedFormation
     max_delay : float
-        tau_max [s] of every link.
+        tau_max [s] of every link, in [0, T].
     options : dict
-        Keywords of :func:`lfexplorer.worst_case_gain` for the undelayed analysis (``starts``
-        and ``n_jobs`` excepted: the undelayed and the curvature analysis take one process
-        each).
+        Keywords of :func:`lfexplorer.worst_case_gain` for the undelayed analysis, checked by
+        :func:`checked_options` before any work starts. ``measure`` must be ``"terminal"``
+        and ``riccati`` ``"hamiltonian"`` (the only ones the cells can honour); ``starts``
+        and ``n_jobs`` are checked and dropped (the undelayed and the curvature analysis take
+        one start and one process each); ``disturbance`` applies to the undelayed analysis
+        only (the result's worst-case gust, when there are cells, is the nominal worst gust
+        at the worst cell's critical delay, always computed).
     cell_tolerance : float
         See :func:`lfexplorer.formation.cells.cover_delays`.
     n_jobs : int, optional
@@ -97,10 +116,18 @@ def shifted_bound(
     cover_hints : DelayCover, optional
         A similar case's cells (e.g. the previous scenario's ``cover``): see ``hints`` of
         :func:`lfexplorer.formation.cells.cover_delays` (fewer Riccati solves, same bound).
+
+    Raises
+    ------
+    TypeError
+        ``shifted`` is not a :class:`ShiftedFormation`, ``options`` not a dict, or an option
+        unknown.
+    ValueError
+        A value out of range or an option the analysis cannot honour (the message names it).
     """
     begin = time.perf_counter()
+    max_delay, options = _checked_arguments(shifted, max_delay, options, cell_tolerance, n_jobs)
     horizon = shifted.horizon
-    options = {k: v for k, v in options.items() if k not in ("starts", "n_jobs")}
     if max_delay == 0:
         (undelayed,) = worst_case_gains([(shifted.system, horizon, options)], n_jobs=n_jobs)
         return ShiftedBound(undelayed, undelayed, None, None)
@@ -166,6 +193,81 @@ def shifted_bound(
         curvature,
         cover,
     )
+
+
+#: Options of :func:`~lfexplorer.engine.analysis.worst_case_gain` the time shift cannot
+#: honour, with the only value it accepts and why.
+_FIXED_OPTIONS = {
+    "measure": (
+        "terminal",
+        "a formation's performance is the observed follower's terminal deviation delta_E(T), "
+        "and the delay cells bound only that",
+    ),
+    "riccati": (
+        "hamiltonian",
+        "the fixed delays and the curvature are solved with the Hamiltonian flow only; the "
+        "ODE cross-check is available with delay_model='cover'",
+    ),
+}
+
+
+def checked_options(options) -> dict:
+    """``options`` for the undelayed analysis of :func:`shifted_bound`, checked before any
+    work starts: known keywords of :func:`~lfexplorer.engine.analysis.worst_case_gain`, the
+    ones the time shift cannot honour at their only accepted value (``measure="terminal"``,
+    ``riccati="hamiltonian"``), ``starts`` and ``n_jobs`` checked and dropped.
+
+    Raises
+    ------
+    TypeError
+        Not a dict, or an unknown option.
+    ValueError
+        An option out of range or one the time shift cannot honour (named in the message).
+    """
+    if not isinstance(options, Mapping):
+        raise ArgumentTypeError(
+            "options",
+            f"options must be a dict of worst_case_gain keywords; got {type(options).__name__}",
+        )
+    known = set(inspect.signature(worst_case_gain).parameters) - {"system", "horizon"}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise ArgumentTypeError(
+            "options",
+            f"options has unknown keywords {unknown}; the keywords of worst_case_gain are "
+            f"{sorted(known)}",
+        )
+    for name, (only, why) in _FIXED_OPTIONS.items():
+        if name in options and options[name] != only:
+            raise ArgumentError(
+                name, f"{name} must be {only!r} here ({why}); got {options[name]!r}"
+            )
+    both = ("initial_multipliers", "start_multipliers")
+    if all(options.get(name) is not None for name in both):
+        raise ArgumentError(
+            "initial_multipliers",
+            "initial_multipliers (a warm start) and start_multipliers (a cold start) cannot be "
+            "combined; pass one of them",
+        )
+    if "starts" in options:
+        integer_in_range("starts", options["starts"], low=1, high=MAX_STARTS)
+    if "n_jobs" in options:
+        worker_count(options["n_jobs"])
+    return {k: v for k, v in options.items() if k not in ("starts", "n_jobs")}
+
+
+def _checked_arguments(shifted, max_delay, options, cell_tolerance, n_jobs):
+    """``(max_delay, options)`` of :func:`shifted_bound` after checking every argument."""
+    if not isinstance(shifted, ShiftedFormation):
+        raise ArgumentTypeError(
+            "shifted",
+            f"shifted must be a ShiftedFormation (e.g. shifted_formation(scenario)); got "
+            f"{type(shifted).__name__}",
+        )
+    max_delay = real_in_range("max_delay", max_delay, low=0.0, high=shifted.horizon)
+    real_in_range("cell_tolerance", cell_tolerance, low=0.0, low_open=True)
+    worker_count(n_jobs)
+    return max_delay, checked_options(options)
 
 
 def _one_process(n_jobs) -> bool:
