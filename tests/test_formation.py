@@ -191,11 +191,21 @@ def test_linear_model_reproduces_the_nonlinear_response():
         (dict(k_v=math.nan), r"k_v must be a number in \[0, inf\]; got nan"),
         (dict(speed=math.nan), r"speed must be a number"),
         (dict(delay_cover="cubic"), r"delay_cover must be one of 'first', 'second'; got 'cubic'"),
+        (
+            dict(max_delay=30.0, horizon=20.0),
+            r"max_delay must be at most horizon \(20 s\): a link delay longer than the mission "
+            r"is not analysed; got 30",
+        ),
+        (dict(horizon=0.3), r"max_delay must be at most horizon \(0.3 s\).*; got 0.5"),
     ],
 )
 def test_scenario_validation(change, match):
     with pytest.raises(ValueError, match=match):
         lf.Scenario(**change)
+
+
+def test_a_delay_range_as_long_as_the_horizon_is_accepted():
+    assert lf.Scenario(max_delay=20.0, horizon=20.0).max_delay == 20.0
 
 
 def test_uncertain_system_shape():

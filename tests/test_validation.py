@@ -286,6 +286,7 @@ def test_every_scenario_field_is_in_the_registry_and_offered_within_what_is_acce
         ({"bound": 1.0}, "bound"),
         ({"topology": "ring"}, "topology"),
         ({"vehicles": 2.5}, "vehicles"),
+        ({"max_delay": 30.0, "horizon": 20.0}, "max_delay"),
     ],
 )
 def test_a_refused_scenario_value_names_its_field_as_data(change, argument):
@@ -293,3 +294,20 @@ def test_a_refused_scenario_value_names_its_field_as_data(change, argument):
         dataclasses.replace(lf.paper_scenario(), **change)
     assert caught.value.argument == argument
     assert str(caught.value).startswith(argument)
+
+
+def test_the_sliders_cannot_offer_a_delay_range_longer_than_the_horizon():
+    """Scenario refuses max_delay > horizon: the dashboard's ranges must not reach it."""
+    assert FIELDS["max_delay"].high <= FIELDS["horizon"].low
+
+
+def test_cli_names_the_option_of_a_delay_range_longer_than_the_horizon(capsys):
+    from lfexplorer.cli import EXIT_BAD_INPUT, main
+
+    code = main(["analyze", "--max-delay", "30", "--horizon", "20"])
+    err = capsys.readouterr().err
+    assert code == EXIT_BAD_INPUT
+    assert err == (
+        "lfexplorer analyze: error: argument --max-delay: max_delay must be at most horizon "
+        "(20 s): a link delay longer than the mission is not analysed; got 30\n"
+    )
