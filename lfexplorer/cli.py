@@ -143,8 +143,11 @@ def build_parser() -> argparse.ArgumentParser:
         "re-check a certificate file independently (scipy's ODE solver)",
         "Rebuild the system and the IQC multipliers from a certificate written by "
         "'analyze --certificate' or result.save_certificate(), and integrate the Riccati "
-        "equation at its gamma with scipy's ODE solver. Exit 0: the claim holds; 3: it does "
-        "not; 2: the file is malformed or for another system.",
+        "equation at its gamma with scipy's ODE solver. A formation's certificate is a proof "
+        "about its scenario: the scenario is re-linearized and compared with the base system, "
+        "and every fixed-delay and curvature system is rebuilt from the base, before any "
+        "Riccati equation is solved. Exit 0: the claim holds; 3: it does not (including a "
+        "claim whose re-check fails numerically); 2: the file is malformed.",
     )
     verify.add_argument("path", type=Path, metavar="PATH", help="the certificate (JSON)")
     _add_sweep(command)
@@ -778,10 +781,11 @@ def run_analyze(args) -> int:
 
 
 def run_verify(args) -> int:
-    from .engine.certificate import CertificateError, verify_certificate  # noqa: PLC0415
+    from .engine.certificate import CertificateError  # noqa: PLC0415
+    from .formation.certificate import verify_formation_certificate  # noqa: PLC0415
 
     try:
-        verification = verify_certificate(args.path)
+        verification = verify_formation_certificate(args.path)
     except CertificateError as error:
         raise BadInput(f"{args.path}: {error}") from error
     if args.json:

@@ -11,12 +11,16 @@ from lfexplorer.engine.certificate import (
     CertificateError,
     Verdict,
     claim_record,
-    delay_cells_record,
     load_certificate,
     save_record,
     verify_certificate,
 )
 from lfexplorer.engine.examples import actuator_delay_loop
+from lfexplorer.formation.certificate import (
+    formation_consistency,
+    shift_certificate_record,
+    verify_formation_certificate,
+)
 
 
 @pytest.fixture(scope="module")
@@ -109,44 +113,206 @@ def test_not_json_and_missing_files(tmp_path, capsys):
     assert "no certificate file" in capsys.readouterr().err
 
 
+#: The smallest scenario on the delay-cells path: a pair, T = 2 s, tau_max = 0.1 s, static
+#: IQC multipliers (36 states; analysed in about 3 s, every claim re-checked in 0.5 s).
+SMALL = {"horizon": 2.0, "max_delay": 0.1, "basis_order": 0}
+
+
 @pytest.fixture(scope="module")
-def cells_record(result):
-    """A small "delay-cells" certificate: delay 0 time-invariant, delay 0.1 piecewise."""
-    system = result.system
-    piecewise = lf.PiecewiseSystem([system, system], [4.5, 0.5])
-    later = lf.worst_case_gain(piecewise, 5.0, initial_multipliers=result.multipliers)
-    kappa = result.gamma  # any certified bound serves as the curvature claim here
-    bound = max(result.gamma, later.gamma) + 0.1**2 / 8 * kappa
-    return delay_cells_record(
-        bound,
-        [
-            (0.0, claim_record(system, result.multipliers, result.gamma, 5.0, "terminal")),
-            (0.1, claim_record(piecewise, later.multipliers, later.gamma, 5.0, "terminal")),
-        ],
-        claim_record(system, result.multipliers, kappa, 5.0, "terminal"),
-        [(0.0, 0.1)],
-        0.1,
-    )
+def small_analysis():
+    return lf.analyze(lf.Scenario(**SMALL), n_jobs=1)
 
 
-def test_delay_cells_certificate_holds_and_checks_the_cells(cells_record, tmp_path):
-    path = save_record(cells_record, tmp_path / "cells.json")
-    verification = verify_certificate(path)
+@pytest.fixture(scope="module")
+def cells_record(small_analysis):
+    """A real "delay-cells" record: delay 0 time-invariant, 0.05 and 0.1 s frozen."""
+    return shift_certificate_record(small_analysis)
+
+
+@pytest.fixture
+def cells_path(cells_record, tmp_path):
+    return save_record(cells_record, tmp_path / "cells.json")
+
+
+def test_delay_cells_certificate_holds_and_checks_the_cells(cells_record, cells_path):
+    record = cells_record
+    assert record["observed"] == 1 and record["bound"] == 0.2 and record["horizon"] == 2.0
+    assert record["scenario"]["max_delay"] == 0.1 and record["delay_model"] == "shift"
+    assert [p["delay"] for p in record["points"]] == [0.0, 0.05, 0.1]
+    assert record["points"][1]["system"]["durations"] == [1.95, 0.05]  # frozen for 0.05 s
+    path = cells_path
+    verification = verify_formation_certificate(path, n_jobs=1)
     assert verification.verdict is Verdict.HOLDS, verification.message
     assert "cells cover [0, 0.1] s" in verification.message
+    assert "re-linearization matches" in verification.message
+    assert main(["verify", str(path)]) == 0
     # A bound below what the cells give: the arithmetic fails.
     lowered = _edited(path, lambda r: r.update(gamma=r["gamma"] * 0.999))
-    assert "is bounded by" in verify_certificate(lowered).message
+    assert "is bounded by" in verify_formation_certificate(lowered, n_jobs=1).message
     # A fixed delay's gamma edited down: its own claim fails.
     point = _edited(path, lambda r: r["points"][1].update(gamma=0.8 * r["points"][1]["gamma"]))
-    failed = verify_certificate(point)
+    failed = verify_formation_certificate(point, n_jobs=1)
     assert (
         failed.verdict is Verdict.FAILS and "piecewise Riccati equation escapes" in failed.message
     )
     # Cells that stop short of max_delay.
     short = _edited(path, lambda r: r.update(max_delay=0.2))
-    assert "do not cover" in verify_certificate(short).message
+    assert "do not cover" in verify_formation_certificate(short, n_jobs=1).message
     assert main(["verify", str(short)]) == 3
+
+
+def test_the_engine_alone_refuses_delay_cells(cells_path):
+    verification = verify_certificate(cells_path)
+    assert verification.verdict is Verdict.REFUSED
+    assert "verify_formation_certificate" in verification.message
+
+
+def _claim_of(system, multipliers, gamma, horizon=2.0):
+    return claim_record(system, multipliers, gamma, horizon, "terminal")
+
+
+def _forged(record, points, curvature, cells, max_delay):
+    """``record`` with its claims replaced (the base and the scenario kept)."""
+    at = {d: claim["gamma"] for d, claim in points}
+    gamma = max(max(at[a], at[b]) + (b - a) ** 2 / 8 * curvature["gamma"] for a, b in cells)
+    forged = dict(record)
+    forged.update(
+        points=[{**claim, "delay": float(d)} for d, claim in points],
+        curvature=curvature,
+        cells=[list(c) for c in cells],
+        max_delay=max_delay,
+        gamma=gamma,
+    )
+    return forged
+
+
+def _no_consistency(_certificate):
+    return None
+
+
+def test_the_forged_certificate_of_issue_23_does_not_verify(small_analysis, cells_record, tmp_path):
+    """One valid time-invariant claim relabelled as a fixed delay, a curvature claim on a
+    copy of the system with e scaled by 1e-6, one cell: every claim holds on its own (the
+    engine's generic checks pass it), but they are not the claims the method needs."""
+    undelayed = small_analysis.undelayed
+    base, multipliers, gamma0 = undelayed.system, undelayed.multipliers, undelayed.gamma
+    C = base.C.copy()
+    C[base.n_v :] *= 1e-6
+    tiny = lf.UncertainSystem(base.A, base.B, C, base.D, blocks=base.blocks)
+    # The dissipation inequality scaled by 1e-12: e by 1e-6, gamma by 1e-6, M by 1e-12.
+    small = {label: 1e-12 * X for label, X in multipliers.items()}
+    curvature = _claim_of(tiny, small, 1e-6 * gamma0 * (1 + 1e-6))
+    point = _claim_of(base, multipliers, gamma0)
+    # As in the issue: the undelayed claim relabelled as the delay tau_max, one cell.
+    forged = _forged(cells_record, [(0.0, point), (0.1, point)], curvature, [(0.0, 0.1)], 0.1)
+    path = save_record(forged, tmp_path / "forged.json")
+    assert verify_certificate(path, consistency=_no_consistency, n_jobs=1).holds
+    verification = verify_formation_certificate(path, n_jobs=1)
+    assert verification.verdict is Verdict.FAILS
+    assert "points[1]'s system (delay 0.1 s) is not the base system frozen" in verification.message
+    assert main(["verify", str(path)]) == 3
+    # With the delay 2 s of the issue: not the scenario's tau_max.
+    issue = _forged(cells_record, [(0.0, point), (2.0, point)], curvature, [(0.0, 2.0)], 2.0)
+    message = verify_formation_certificate(save_record(issue, tmp_path / "i.json")).message
+    assert "max_delay is 2.0, the scenario's is 0.1" in message
+    # The fixed delays right, the curvature forged.
+    points = [(p["delay"], p) for p in cells_record["points"]]
+    cells = cells_record["cells"]
+    kappa = _forged(cells_record, points, curvature, cells, 0.1)
+    message = verify_formation_certificate(save_record(kappa, tmp_path / "k.json")).message
+    assert "the curvature claim's system is not the base system with output C_m A^2" in message
+    # Without the base and the scenario, as the issue's file was: malformed (exit 2).
+    bare = {k: v for k, v in forged.items() if k not in ("base", "base_sha256", "scenario")}
+    bare_path = save_record(bare, tmp_path / "bare.json")
+    with pytest.raises(CertificateError, match="scenario"):
+        verify_formation_certificate(bare_path)
+    assert main(["verify", str(bare_path)]) == 2
+
+
+def test_the_old_fixture_without_freezing_is_refused(small_analysis, cells_record, tmp_path):
+    """The suite's former fixture: a "delay 0.05" claim on the undelayed system split into
+    durations [1.95, 0.05], nothing frozen. Its Riccati claim holds (it is the undelayed
+    system), but it is not the formation at that delay."""
+    undelayed = small_analysis.undelayed
+    base = undelayed.system
+    split = lf.PiecewiseSystem([base, base], [1.95, 0.05])
+    points = [(p["delay"], p) for p in cells_record["points"]]
+    points[1] = (0.05, _claim_of(split, undelayed.multipliers, points[1][1]["gamma"]))
+    record = _forged(cells_record, points, cells_record["curvature"], cells_record["cells"], 0.1)
+    record["gamma"] = cells_record["gamma"]
+    path = save_record(record, tmp_path / "split.json")
+    assert verify_certificate(path, consistency=_no_consistency, n_jobs=1).holds
+    verification = verify_formation_certificate(path, n_jobs=1)
+    assert verification.verdict is Verdict.FAILS
+    assert "points[1]'s system (delay 0.05 s), segment 1, is not the base system frozen" in (
+        verification.message
+    )
+
+
+def test_multipliers_scaled_by_1e12_fail_without_a_traceback(cells_path, capsys):
+    def scale(record):
+        for claim in [*record["points"], record["curvature"]]:
+            for label, X in claim["multipliers"].items():
+                claim["multipliers"][label] = (1e12 * np.array(X)).tolist()
+
+    edited = _edited(cells_path, scale)
+    verification = verify_formation_certificate(edited, n_jobs=1)
+    assert verification.verdict is Verdict.FAILS
+    assert "cannot be re-checked numerically" in verification.message
+    assert main(["verify", "--json", str(edited)]) == 3
+    assert json.loads(capsys.readouterr().out)["verdict"] == "fails"
+
+
+@pytest.fixture(scope="module")
+def undelayed_analysis():
+    """A scenario without delay: one time-invariant claim, with the scenario's fields."""
+    return lf.analyze(lf.Scenario(**{**SMALL, "max_delay": 0.0}), n_jobs=1)
+
+
+def test_a_single_claim_of_a_scenario_is_checked_against_it(undelayed_analysis, tmp_path):
+    path = undelayed_analysis.save_certificate(tmp_path / "bound.json")
+    record = json.loads(path.read_text())
+    assert record["kind"] == "bound" and record["analysed"]["max_delay"] == 0.0
+    verification = verify_formation_certificate(path, n_jobs=1)
+    assert verification.holds, verification.message
+    assert "re-linearization matches within 1e-06" in verification.message
+
+    def faster(r):  # the claim is about another scenario than the one named
+        for key in ("scenario", "analysed"):
+            r[key]["speed"] = 11.0
+
+    message = verify_formation_certificate(_edited(path, faster)).message
+    assert "is not the scenario's undelayed linearization: its A differs by" in message
+
+    def delayed(r):
+        for key in ("scenario", "analysed"):
+            r[key]["max_delay"] = 0.05
+
+    message = verify_formation_certificate(_edited(path, delayed)).message
+    assert "proves nothing about link delays in [0, 0.05] s" in message
+    # Without the scenario it is a claim about its system only, and says so.
+    bare = _edited(path, lambda r: [r.pop(k) for k in ("scenario", "analysed", "delay_model")])
+    verification = verify_formation_certificate(bare, n_jobs=1)
+    assert verification.holds and "names no scenario" in verification.message
+    # A scenario the model rejects: malformed.
+    bad = _edited(path, lambda r: r["scenario"].update(bound=1.5))
+    with pytest.raises(CertificateError, match="scenario is not a valid scenario: bound"):
+        verify_formation_certificate(bad)
+    assert main(["verify", str(bad)]) == 2
+
+
+def test_verify_help_documents_the_exit_codes(capsys):
+    with pytest.raises(SystemExit):
+        lf_cli_parser().parse_args(["verify", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "Exit 0: the claim holds; 3: it does not" in text
+    assert "2: the file is malformed" in text
+
+
+def lf_cli_parser():
+    from lfexplorer.cli import build_parser
+
+    return build_parser()
 
 
 def test_the_paper_bound_writes_every_claim(paper_analysis, tmp_path):
@@ -158,7 +324,22 @@ def test_the_paper_bound_writes_every_claim(paper_analysis, tmp_path):
     assert record["curvature"]["gamma"] == paper_analysis.cover.curvature
     assert len(record["cells"]) == len(paper_analysis.cells)
     assert "segments" in record["points"][1]["system"]  # a piecewise claim
-    # Structure and hashes are checked on loading (the ODE re-check of all five fixed delays
+    # Structure and hashes are checked on loading, the claims against the base and the
+    # scenario without solving a Riccati equation (the ODE re-check of all five fixed delays
     # takes minutes: benchmarks/bench_optimality.py times it).
     certificate = load_certificate(path)
     assert len(certificate.claims) == len(record["points"]) + 1
+    assert formation_consistency(certificate) is None
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("cover-analysis")  # one worker computes paper_cover_analysis
+def test_the_cover_bound_names_its_scenario(paper_cover_analysis, tmp_path):
+    path = paper_cover_analysis.save_certificate(tmp_path / "cover.json")
+    certificate = load_certificate(path)
+    assert certificate.kind == "bound" and certificate.record["delay_model"] == "cover"
+    assert formation_consistency(certificate) is None  # the re-linearization matches
+    record = json.loads(path.read_text())
+    record["scenario"]["k_v"] = record["analysed"]["k_v"] = 0.6
+    edited = save_record(record, tmp_path / "edited.json")
+    assert "not the scenario's linearization" in formation_consistency(load_certificate(edited))

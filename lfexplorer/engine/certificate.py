@@ -12,10 +12,21 @@ A certificate holds one claim (``kind: "bound"``: a time-invariant
 :class:`lfexplorer.UncertainSystem`), or several that together prove a formation's
 time-shift bound (``kind: "delay-cells"``): one claim per fixed delay evaluated (a
 :class:`~lfexplorer.engine.PiecewiseSystem`, or the undelayed system at delay 0), one for the
-curvature bound kappa, and the cells; the verifier checks every claim and recomputes each
-cell's bound ``max(gamma(a), gamma(b)) + (b - a)^2 / 8 kappa``. That these numbers combine to
-a bound over the whole delay range is the mathematics of :mod:`lfexplorer.formation.cells`
-(exact time shifts and the chord inequality), which a file cannot check.
+curvature bound kappa, and the cells. That these claims are the ones the method needs (every
+fixed-delay system the frozen formation of one base system, kappa the bound of that base's
+acceleration output, the base the linearization of a scenario) is a fact about formations:
+:func:`lfexplorer.formation.certificate.verify_formation_certificate` checks it and passes
+the check to :func:`verify_certificate` as ``consistency``; without it a "delay-cells"
+certificate is REFUSED. That the numbers combine to a bound over the whole delay range is the
+mathematics of :mod:`lfexplorer.formation.cells` (exact time shifts and the chord inequality).
+
+Checks run cheapest first, so that a wrong certificate is refused in milliseconds: the file's
+structure and hashes (:func:`load_certificate`, CertificateError), the claims' shared horizon,
+measure and uncertainty set, the cells' coverage and arithmetic, the caller's ``consistency``,
+every multiplier's admissibility (symmetric, PSD), and last the Riccati equations, one ODE
+solve per claim. Verification never raises for a well-formed file: a claim whose re-check
+fails numerically (an exception in scipy or LAPACK, overflow, a non-finite solution) does not
+hold.
 """
 
 from __future__ import annotations
@@ -122,7 +133,7 @@ def claim_record(system, multipliers: dict, gamma: float, horizon: float, measur
         "gamma": float(gamma),
         "horizon": float(horizon),
         "measure": measure,
-        "system": _system_record(system),
+        "system": system_record(system),
         "system_sha256": system_hash(system),
         "iqc": {"labels": list(iqc.labels), "sizes": list(iqc.sizes)},
         "multipliers": {label: np.asarray(X).tolist() for label, X in multipliers.items()},
@@ -157,7 +168,17 @@ def certificate_record(result) -> dict:
     )
 
 
-def delay_cells_record(bound: float, points, curvature: dict, cells, max_delay: float) -> dict:
+def delay_cells_record(
+    bound: float,
+    points,
+    curvature: dict,
+    cells,
+    max_delay: float,
+    *,
+    horizon: float,
+    measure: str = "terminal",
+    extra: dict | None = None,
+) -> dict:
     """The record of a time-shift bound (kind "delay-cells").
 
     Parameters
@@ -171,6 +192,14 @@ def delay_cells_record(bound: float, points, curvature: dict, cells, max_delay: 
     cells : sequence of (float, float)
         The cells' delay intervals.
     max_delay : float
+        tau_max [s].
+    horizon : float
+        T [s], shared by every claim.
+    measure : {"terminal", "energy"}
+        Shared by every claim.
+    extra : dict, optional
+        Further JSON-ready fields of the record (the formation's base system and scenario:
+        :mod:`lfexplorer.formation.certificate`).
     """
     return _envelope(
         "delay-cells",
@@ -180,9 +209,12 @@ def delay_cells_record(bound: float, points, curvature: dict, cells, max_delay: 
         {
             "gamma": float(bound),
             "max_delay": float(max_delay),
+            "horizon": float(horizon),
+            "measure": measure,
             "points": [{"delay": float(delay), **claim} for delay, claim in points],
             "curvature": curvature,
             "cells": [[float(low), float(high)] for low, high in cells],
+            **(extra or {}),
         },
     )
 
@@ -222,7 +254,11 @@ class Claim:
 
 @dataclass(frozen=True)
 class Certificate:
-    """A parsed certificate file: its claims (and, for "delay-cells", the cells)."""
+    """A parsed certificate file: its claims (and, for "delay-cells", the cells).
+
+    ``claims`` of a "delay-cells" certificate are the fixed delays' in the order of
+    ``record["points"]``, then the curvature claim.
+    """
 
     kind: str
     gamma: float
@@ -233,6 +269,19 @@ class Certificate:
     def system(self):
         """The system of a single-claim certificate."""
         return self.claims[0].system
+
+    @property
+    def points(self) -> tuple:
+        """``(delay, claim)`` of every fixed delay ("delay-cells"; empty otherwise)."""
+        if self.kind != "delay-cells":
+            return ()
+        delays = [float(point["delay"]) for point in self.record["points"]]
+        return tuple(zip(delays, self.claims[:-1], strict=True))
+
+    @property
+    def curvature(self) -> Claim | None:
+        """The curvature claim ("delay-cells"; None otherwise)."""
+        return self.claims[-1] if self.kind == "delay-cells" else None
 
 
 def load_certificate(path) -> Certificate:
@@ -248,7 +297,7 @@ def load_certificate(path) -> Certificate:
         record = json.loads(Path(path).read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise CertificateError(f"no certificate file at {str(path)!r}") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as error:
         raise CertificateError(f"{str(path)!r} is not a JSON certificate: {error}") from None
     if not isinstance(record, dict) or record.get("format") != FORMAT:
         found = record.get("format") if isinstance(record, dict) else type(record).__name__
@@ -261,9 +310,14 @@ def load_certificate(path) -> Certificate:
         raise CertificateError(f"kind must be 'bound' or 'delay-cells'; got {kind!r}")
     gamma = _number(record, "gamma", positive=True)
     _number(record, "max_delay", positive=True)
+    _number(record, "horizon", positive=True)
+    if record.get("measure") not in ("terminal", "energy"):
+        raise CertificateError(
+            f"measure must be 'terminal' or 'energy'; got {record.get('measure')!r}"
+        )
     points = record.get("points")
-    if not isinstance(points, list) or not points:
-        raise CertificateError("points must be a non-empty list of claims")
+    if not isinstance(points, list) or not points or not all(isinstance(p, dict) for p in points):
+        raise CertificateError("points must be a non-empty list of claims (objects)")
     claims = [_load_claim(point, f"points[{k}].") for k, point in enumerate(points)]
     for k, point in enumerate(points):
         _number(point, "delay", positive=False, where=f"points[{k}].")
@@ -278,8 +332,17 @@ def load_certificate(path) -> Certificate:
     return Certificate(kind, gamma, tuple(claims), record)
 
 
-def verify_certificate(certificate, *, system=None, n_jobs: int | None = None) -> Verification:
+def verify_certificate(
+    certificate, *, system=None, n_jobs: int | None = None, consistency=None
+) -> Verification:
     """Re-check a certificate with scipy's ODE solver.
+
+    The checks run cheapest first and the first failure is reported: the structure
+    (:func:`load_certificate`); for "delay-cells", that every claim has the certificate's
+    horizon, measure and uncertainty set, that no fixed delay is claimed twice, and that the
+    cells cover ``[0, max_delay]`` one after the other with a claim at both ends of each and a
+    bound of at most gamma; then ``consistency``; then every multiplier's admissibility
+    (symmetric, PSD); last, one ODE solve of the Riccati equation per claim.
 
     Parameters
     ----------
@@ -290,15 +353,25 @@ def verify_certificate(certificate, *, system=None, n_jobs: int | None = None) -
     n_jobs : int, optional
         Processes for the claims of a "delay-cells" certificate (one Riccati equation each),
         counted as joblib does (None: one per CPU). The verdict does not depend on it.
+    consistency : callable, optional
+        ``consistency(certificate) -> str | None``: why the claims do not prove what the
+        certificate says, beyond what this module can see (None when they do); run before
+        any Riccati equation. Required for "delay-cells" (see
+        :func:`lfexplorer.formation.certificate.verify_formation_certificate`): without it
+        such a certificate is REFUSED. An exception other than CertificateError raised by it
+        counts as a failure.
 
     Returns
     -------
     Verification
+        Never raises for a well-formed file: a claim that cannot be re-checked numerically
+        (scipy or LAPACK errors, overflow, non-finite values) FAILS, with the reason.
 
     Raises
     ------
     CertificateError
-        For a malformed file (see :func:`load_certificate`).
+        For a malformed file (see :func:`load_certificate`), or multipliers whose labels or
+        shapes are not those of the claim's IQC class.
     """
     if not isinstance(certificate, Certificate):
         certificate = load_certificate(certificate)
@@ -313,6 +386,32 @@ def verify_certificate(certificate, *, system=None, n_jobs: int | None = None) -
             f"{system_hash(system)[:12]}...)",
             gamma,
         )
+    if certificate.kind == "delay-cells":
+        if consistency is None:
+            return Verification(
+                Verdict.REFUSED,
+                "a delay-cells certificate is a proof about a formation: its claims must be "
+                "checked against the base system and the scenario, which this module cannot "
+                "do; verify it with lfexplorer.formation.certificate."
+                "verify_formation_certificate (or 'lfexplorer verify PATH')",
+                gamma,
+            )
+        failure = _check_shared(certificate) or _check_cells(certificate)
+        if failure is not None:
+            return Verification(Verdict.FAILS, failure, gamma)
+    if consistency is not None:
+        try:
+            failure = consistency(certificate)
+        except CertificateError:
+            raise
+        except Exception as error:  # a check that cannot be made is not passed
+            failure = f"the certificate cannot be checked: {type(error).__name__}: {error}"
+        if failure is not None:
+            return Verification(Verdict.FAILS, failure, gamma)
+    for claim in certificate.claims:
+        failure = _admissibility(claim)
+        if failure is not None:
+            return Verification(Verdict.FAILS, failure, gamma)
     margins = []
     for failure, margin in _verified(certificate.claims, n_jobs):
         if failure is not None:  # in the claims' order: the first failure is reported
@@ -328,9 +427,6 @@ def verify_certificate(certificate, *, system=None, n_jobs: int | None = None) -
             gamma,
             margins[0],
         )
-    failure = _check_cells(certificate)
-    if failure is not None:
-        return Verification(Verdict.FAILS, failure, gamma, min(margins))
     return Verification(
         Verdict.HOLDS,
         f"the claim holds: all {len(certificate.claims) - 1} fixed-delay claims and the "
@@ -342,11 +438,28 @@ def verify_certificate(certificate, *, system=None, n_jobs: int | None = None) -
     )
 
 
+def uncertainty_set(system) -> tuple:
+    """What a system's blocks say about the uncertainty, without the IQC options.
+
+    ``("dynamic", bound, inputs, outputs)`` or ``("delay", max_delay, channels)`` per block:
+    the basis, the cover and the non-expansiveness IQC are choices of the proof, free for
+    each claim, while the set of operators is what the claim is about.
+    """
+    blocks = system.segments[0].blocks if isinstance(system, PiecewiseSystem) else system.blocks
+    return tuple(
+        ("dynamic", float(b.bound), int(b.inputs), int(b.outputs))
+        if isinstance(b, DynamicUncertainty)
+        else ("delay", float(b.max_delay), int(b.channels))
+        for b in blocks
+    )
+
+
 def _verified(claims, n_jobs):
     """``_verify_claim`` of each claim, in order, on up to ``n_jobs`` processes.
 
     Spawned processes of the standard library's pool: a claim's ODE solve holds its dense
-    Jacobian (300 MB for 78 states), which loky's workers take for a memory leak.
+    Jacobian (300 MB for 78 states), which loky's workers take for a memory leak. A worker
+    that dies (e.g. out of memory) fails its claim.
     """
     jobs = min(worker_count(n_jobs), len(claims))
     if jobs == 1 or multiprocessing.current_process().daemon:
@@ -356,24 +469,55 @@ def _verified(claims, n_jobs):
     with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
         futures = [pool.submit(_verify_claim, claim) for claim in claims]
         try:
-            for future in futures:
-                yield future.result()
+            for claim, future in zip(claims, futures, strict=True):
+                try:
+                    yield future.result()
+                except Exception as error:  # the process pool broke: not re-checked
+                    yield _not_rechecked(claim, error), math.nan
         finally:
             pool.shutdown(cancel_futures=True)
+
+
+def _check_shared(certificate: Certificate) -> str | None:
+    """Why the claims of a "delay-cells" certificate are not about one problem (or None):
+    they must share its horizon, measure and uncertainty set, and no delay is claimed twice."""
+    record = certificate.record
+    horizon, measure = record["horizon"], record["measure"]
+    reference = uncertainty_set(certificate.claims[0].system)
+    for claim in certificate.claims:
+        name = claim.where.rstrip(".")
+        if claim.horizon != horizon:
+            return (
+                f"{name} is over T = {claim.horizon:g} s, not the certificate's horizon "
+                f"{horizon:g} s: the claims do not bound one problem"
+            )
+        if claim.measure != measure:
+            return f"{name} has measure {claim.measure!r}, not the certificate's {measure!r}"
+        if uncertainty_set(claim.system) != reference:
+            return (
+                f"{name} is about another uncertainty set than points[0] (blocks "
+                f"{uncertainty_set(claim.system)} against {reference})"
+            )
+    seen = {}
+    for k, (delay, _) in enumerate(certificate.points):
+        if delay in seen:
+            return f"points[{k}] claims the delay {delay:g} s again (as points[{seen[delay]}] does)"
+        seen[delay] = k
+    return None
 
 
 def _check_cells(certificate: Certificate) -> str | None:
     """Why the cells do not prove the bound (None if they do)."""
     record = certificate.record
-    at = {
-        point["delay"]: claim.gamma
-        for point, claim in zip(record["points"], certificate.claims[:-1], strict=True)
-    }
-    kappa = certificate.claims[-1].gamma
+    at = {delay: claim.gamma for delay, claim in certificate.points}
+    kappa = certificate.curvature.gamma
+    max_delay = record["max_delay"]
     cells = sorted(record["cells"])
-    if not cells or cells[0][0] != 0.0 or cells[-1][1] < record["max_delay"]:
-        return f"the cells do not cover [0, {record['max_delay']:g}] s"
+    if not cells or cells[0][0] != 0.0 or cells[-1][1] < max_delay:
+        return f"the cells do not cover [0, {max_delay:g}] s"
     for (low, high), following in zip(cells, [*cells[1:], None], strict=True):
+        if not low < high:
+            return f"cell [{low:g}, {high:g}] s is empty or reversed"
         if following is not None and following[0] != high:
             return f"the cells leave a gap or overlap after {high:g} s"
         if low not in at or high not in at:
@@ -387,17 +531,21 @@ def _check_cells(certificate: Certificate) -> str | None:
     return None
 
 
-def _verify_claim(claim: Claim) -> tuple[str | None, float]:
-    """``(why it fails or None, the ODE solve's margin)``."""
-    extended = _extended(claim.system.without_trivial_blocks(), claim.measure)
-    iqc = extended.iqc
+def _admissibility(claim: Claim) -> str | None:
+    """Why the claim's multipliers are not a valid IQC multiplier (None if they are).
+
+    Raises CertificateError when their labels or shapes are not the IQC class's.
+    """
+    try:
+        iqc = _extended(claim.system, claim.measure).iqc
+    except Exception as error:  # e.g. feedthrough to e under the terminal measure
+        return _not_rechecked(claim, error)
     where = claim.where
     if set(claim.multipliers) != set(iqc.labels):
         raise CertificateError(
             f"{where}multipliers must have the labels {sorted(iqc.labels)} of this system's "
             f"IQC class; got {sorted(claim.multipliers)}"
         )
-    matrices = []
     for label, size in zip(iqc.labels, iqc.sizes, strict=True):
         X = claim.multipliers[label]
         if X.shape != (size, size) or not np.all(np.isfinite(X)):
@@ -406,22 +554,52 @@ def _verify_claim(claim: Claim) -> tuple[str | None, float]:
                 f"shape {X.shape}"
             )
         if not np.allclose(X, X.T, rtol=1e-12, atol=0.0):
-            return f"{where}multipliers[{label!r}] is not symmetric: no valid IQC", math.nan
-        values = np.linalg.eigvalsh(X)
+            return f"{where}multipliers[{label!r}] is not symmetric: no valid IQC"
+        try:
+            values = np.linalg.eigvalsh(X)
+        except np.linalg.LinAlgError as error:
+            return _not_rechecked(claim, error)
         if values[0] < -PSD_TOLERANCE * max(float(np.abs(values).max()), 1e-300):
             return (
                 f"{where}multipliers[{label!r}] is not positive semidefinite (smallest "
-                f"eigenvalue {values[0]:.3g}): it is not a valid IQC multiplier",
-                math.nan,
+                f"eigenvalue {values[0]:.3g}): it is not a valid IQC multiplier"
             )
-        matrices.append(X)
-    M = iqc.multiplier(matrices)
+    return None
+
+
+def _not_rechecked(claim: Claim, error: BaseException) -> str:
+    name = claim.where.rstrip(".") or "the claim"
+    return (
+        f"the claim does not hold: the Riccati equation of {name} cannot be re-checked "
+        f"numerically at gamma = {claim.gamma:.6g} ({type(error).__name__}: {error})"
+    )
+
+
+def _verify_claim(claim: Claim) -> tuple[str | None, float]:
+    """``(why it fails or None, the ODE solve's margin)``; never raises."""
+    try:
+        failure = _admissibility(claim)
+        if failure is not None:
+            return failure, math.nan
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return _solve_claim(claim)
+    except Exception as error:  # scipy, LAPACK, overflow: the claim is not re-checked
+        return _not_rechecked(claim, error), math.nan
+
+
+def _solve_claim(claim: Claim) -> tuple[str | None, float]:
+    extended = _extended(claim.system, claim.measure)
+    iqc = extended.iqc
+    where = claim.where
+    M = iqc.multiplier([claim.multipliers[label] for label in iqc.labels])
     gamma = claim.gamma
     if isinstance(extended, PiecewiseExtended):
         solution = solve_piecewise(extended, M, gamma, method="ode")
         if solution is None:
             return f"{where}R is not negative definite at gamma = {gamma:.6g}", math.nan
         if solution.exists:
+            if not np.all(np.isfinite(solution.P0)):
+                raise FloatingPointError("the solution P(0) is not finite")
             return None, 1.0
         return (
             f"the claim does not hold: {where}the piecewise Riccati equation escapes (segment "
@@ -436,7 +614,11 @@ def _verify_claim(claim: Claim) -> tuple[str | None, float]:
             math.nan,
         )
     solution = solve_rde(data, claim.horizon, method="ode", rtol=VERIFY_RTOL)
+    if solution.exists and not np.all(np.isfinite(solution.P0)):
+        raise FloatingPointError("the solution P(0) is not finite")
     margin = feasibility_margin(solution, claim.horizon, data.scale)
+    if not math.isfinite(margin):
+        raise FloatingPointError(f"the feasibility margin is {margin}")
     if margin > 0:
         return None, margin
     return (
@@ -471,10 +653,12 @@ def _envelope(kind: str, claim: str, body: dict, **extra) -> dict:
     }
 
 
-def _system_record(system) -> dict:
+def system_record(system) -> dict:
+    """A system (time-invariant or piecewise) as a JSON-ready dict; :func:`load_system`
+    reads it back."""
     if isinstance(system, PiecewiseSystem):
         return {
-            "segments": [_system_record(segment) for segment in system.segments],
+            "segments": [system_record(segment) for segment in system.segments],
             "durations": [float(d) for d in system.durations],
             "active": [[bool(flag) for flag in row] for row in system.active],
         }
@@ -487,13 +671,15 @@ def _system_record(system) -> dict:
     }
 
 
-def _load_system(data, where: str):
+def load_system(data, where: str = ""):
+    """The system of :func:`system_record`'s dict (CertificateError naming ``where`` if it is
+    malformed)."""
     if not isinstance(data, dict):
         raise CertificateError(f"{where}system must be an object")
     if "segments" in data:
         try:
             segments = [
-                _load_system(segment, f"{where}segments[{k}].")
+                load_system(segment, f"{where}segments[{k}].")
                 for k, segment in enumerate(data["segments"])
             ]
             return PiecewiseSystem(segments, data["durations"], data.get("active"))
@@ -519,7 +705,7 @@ def _load_claim(record: dict, where: str) -> Claim:
         raise CertificateError(f"{where}measure must be 'terminal' or 'energy'; got {measure!r}")
     if "system" not in record:
         raise CertificateError(f"{where}system is missing")
-    system = _load_system(record["system"], where)
+    system = load_system(record["system"], where)
     if record.get("system_sha256") != system_hash(system):
         raise CertificateError(
             f"{where}system_sha256 does not match the system's matrices and blocks: the file "
