@@ -9,6 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
+from threadpoolctl import threadpool_limits
 
 import lfexplorer as lf
 from lfexplorer.engine import PiecewiseExtended, PiecewiseSystem, piecewise_bound, solve_piecewise
@@ -477,12 +478,95 @@ def test_windowed_bound_covers_members_running_across_the_segments(case, measure
     """Every valid window pattern gives a bound above the exact gain of LTI members that run
     on every segment (memory across the switches included), static and dynamic."""
     system, bound = case
-    result = lf.worst_case_gain(
-        system, system.horizon, measure=measure, n_jobs=1, max_evaluations=60
-    )
-    if not math.isfinite(result.gamma):
-        return  # no claim, nothing to contradict
-    for kind in kinds:
-        member = member_system(system, [MEMBERS[kind](bound)] * len(system.blocks))
-        gain = lf.nominal_gain(member, system.horizon, measure=measure)
-        assert gain <= result.gamma * (1 + 1e-6), (kind, gain, result.gamma)
+    with threadpool_limits(limits=1, user_api="blas"):  # tiny matrices: threads only cost
+        result = lf.worst_case_gain(
+            system, system.horizon, measure=measure, n_jobs=1, max_evaluations=60
+        )
+        if not math.isfinite(result.gamma):
+            return  # no claim, nothing to contradict
+        for kind in kinds:
+            member = member_system(system, [MEMBERS[kind](bound)] * len(system.blocks))
+            gain = lf.nominal_gain(member, system.horizon, measure=measure)
+            assert gain <= result.gamma * (1 + 1e-6), (kind, gain, result.gamma)
+
+
+# ---------------------------------------------------------------------------------------------
+# the optimizer on the piecewise system: cuts from its escapes, a proven class lower bound
+# ---------------------------------------------------------------------------------------------
+
+
+def static_piecewise():
+    """Three segments, a static IQC (one parameter): the last two short, so that escapes
+    happen in the first segment and the extremal runs through the two others."""
+    rng = np.random.default_rng(11)
+    parts = [random_segment(rng, bound=0.4) for _ in range(3)]
+    static = [lf.DynamicUncertainty(0.4, 1, 1, basis_order=0)]
+    parts = [lf.UncertainSystem(p.A, p.B, p.C, p.D, blocks=static) for p in parts]
+    return PiecewiseSystem(parts, [2.0, 0.4, 0.3])
+
+
+def test_piecewise_cuts_are_minorants_of_the_squared_gain_over_the_class():
+    """The cuts made from piecewise escapes (extremal through the later segments) hold at
+    every multiplier of the class, checked on a scan of the single parameter against the
+    bound each multiplier certifies on the piecewise equation, and are tight where made."""
+    from lfexplorer.engine._parameters import Coordinates  # noqa: PLC0415
+    from lfexplorer.engine.optimizer import MultiplierOptimizer  # noqa: PLC0415
+    from lfexplorer.engine.piecewise_search import PiecewiseSearch  # noqa: PLC0415
+
+    system = static_piecewise()
+    extended = PiecewiseExtended.build(system, "terminal")
+    nominal = lf.nominal_gain(system, system.horizon)
+
+    def gain_with(x):
+        M = extended.iqc.multiplier([np.array([[x]])])
+        with threadpool_limits(limits=1, user_api="blas"):  # tiny matrices: threads only cost
+            return piecewise_bound(extended, M, floor=nominal, tolerance=1e-7).upper
+
+    search = PiecewiseSearch(extended, system.horizon, nominal)
+    outer = MultiplierOptimizer(search, Coordinates(extended.iqc.sizes), 1e-3, cut_substeps=4)
+    made, segments = [], set()
+    for scale in (0.5, 1.0, 5.0):
+        gain = gain_with(scale)
+        assert math.isfinite(gain)
+        for level in (0.9 * gain, 0.995 * gain):
+            M = extended.iqc.multiplier([np.array([[scale]])])
+            segments.add(solve_piecewise(extended, M, level).segment)
+            before = len(outer.model.cuts)
+            assert not outer.evaluate_level([np.array([[scale]])], level)
+            made += [(scale, level, cut) for cut in outer.model.cuts[before:] if cut.c > 0]
+    assert 0 in segments  # extremals that cross the switches are among those checked
+    assert len(made) >= 5
+    raw = outer.raw
+    for scale, level, cut in made:
+        p = raw.from_matrices([np.array([[scale]])])
+        assert (cut.a + p @ cut.b) / cut.c > 0.8 * level**2
+    for x in np.geomspace(0.2, 1e2, 9):
+        p = raw.from_matrices([np.array([[x]])])
+        ceiling = gain_with(x) ** 2 * (1 + 1e-5)
+        for _, _, cut in made:
+            assert (cut.a + p @ cut.b) / cut.c <= ceiling, (x, cut)
+
+
+def test_piecewise_optimizer_proves_a_class_lower_bound():
+    """From a poor start the optimizer on the piecewise system lowers the bound and proves a
+    gap: the class lower bound is at most what a scan of the single parameter certifies."""
+    from lfexplorer.engine.piecewise_search import optimize_piecewise  # noqa: PLC0415
+
+    system = static_piecewise()
+    extended = PiecewiseExtended.build(system, "terminal")
+    nominal = lf.nominal_gain(system, system.horizon)
+    start = [np.array([[30.0]])]
+    before = piecewise_bound(extended, extended.iqc.multiplier(start), floor=nominal).upper
+    found = optimize_piecewise(extended, nominal, start, bound=before, optimality=0.005)
+    with threadpool_limits(limits=1, user_api="blas"):  # tiny matrices: threads only cost
+        scanned = min(
+            piecewise_bound(
+                extended, extended.iqc.multiplier([np.array([[x]])]), floor=nominal, tolerance=1e-5
+            ).upper
+            for x in np.geomspace(0.2, 1e2, 15)
+        )
+    assert found.gamma < before
+    assert solve_piecewise(extended, extended.iqc.multiplier(found.matrices), found.gamma).exists
+    assert nominal <= found.class_lower_bound <= scanned * (1 + 1e-6)
+    assert found.optimality_gap <= 0.005
+    assert found.gamma <= scanned * 1.006

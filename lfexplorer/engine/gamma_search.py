@@ -10,6 +10,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ._cutting_plane import Cut, RawCoordinates
+from .cuts import r_cuts, signal_cut
 from .extended import ExtendedSystem
 from .outcomes import Search
 from .riccati import (
@@ -20,7 +22,7 @@ from .riccati import (
     hamiltonian,
     solve_rde,
 )
-from .worstcase import from_escape
+from .worstcase import escape_trajectory, from_escape
 
 #: Largest bound / nominal gain ratio searched before declaring "not robustly stable".
 GAMMA_RANGE = 1e6
@@ -72,6 +74,46 @@ class GammaSearch:
         self.solves = 0
         self.stiff = 0  # solves too stiff to resolve without balancing (counted as escapes)
         self.steps = None  # Hamiltonian steps of the last solve: the first guess for the next
+
+    @property
+    def iqc(self):
+        return self.extended.iqc
+
+    def escape_cut(
+        self,
+        raw: RawCoordinates,
+        M: np.ndarray,
+        level: float,
+        data: RiccatiData,
+        solution: RiccatiSolution,
+        *,
+        with_disturbance: bool,
+        performance: bool,
+        substeps: int,
+    ) -> Cut | None:
+        """The cut of the extremal signal of a recorded solve that escaped at ``level`` (inf
+        and ``with_disturbance=False``: the problem with d dropped); None without a
+        trajectory."""
+        gains = self.extended.feedback(
+            M,
+            level if with_disturbance else math.inf,
+            disturbance=with_disturbance,
+            performance=performance,
+        )
+        trajectory = escape_trajectory(
+            solution, hamiltonian(data), gains, self.horizon, substeps=substeps
+        )
+        if trajectory is None:
+            return None
+        t, _, u = trajectory
+        return signal_cut(
+            self.extended, raw, t, u, with_disturbance=with_disturbance, performance=performance
+        )
+
+    def r_cuts(self, raw: RawCoordinates, M: np.ndarray, level: float | None) -> list[Cut]:
+        """The cuts of ``R < 0`` at ``level`` (None: its w-part); see
+        :func:`lfexplorer.engine.cuts.r_cuts`."""
+        return r_cuts(self.extended, raw, M, level)
 
     def solve(
         self,

@@ -1,7 +1,8 @@
 """The outer loop of the analysis: the multiplier optimizer (:class:`MultiplierOptimizer`).
 
 A robustly stabilizing start from a largest-margin LP, a scan of scales, then a trust-region
-level method on the cuts that every Riccati escape gives (:func:`signal_cut`, the LP in
+level method on the cuts that every Riccati escape gives (:mod:`lfexplorer.engine.cuts`; the
+search, time-invariant or piecewise, makes them from its own solves; the LP in
 :mod:`lfexplorer.engine._cutting_plane`), or one of scipy's derivative-free optimizers on the
 coordinates of :mod:`lfexplorer.engine._parameters`. The cut model's minimum over the whole class
 is the proven lower bound on the best bound the class can certify.
@@ -13,19 +14,14 @@ import math
 from collections.abc import Mapping
 
 import numpy as np
-import scipy.linalg as sla
 from scipy.optimize import minimize
 
 from .._validation import finite_matrix
 from ._cutting_plane import Cut, RawCoordinates, TrustRegionCuttingPlane, feasibility_point
 from ._parameters import Coordinates
-from .extended import ExtendedSystem
+from .cuts import signal_cut  # noqa: F401 (re-exported: the cut of one signal)
 from .gamma_search import Evaluation, GammaSearch
 from .outcomes import Search, StartFailure
-from .riccati import (
-    hamiltonian,
-)
-from .worstcase import escape_trajectory
 
 OPTIMIZERS = ("cutting-plane", "cobyla", "cobyqa", "nelder-mead")
 
@@ -79,7 +75,7 @@ class MultiplierOptimizer:
         self.search = search
         self.cut_substeps = cut_substeps
         self.coordinates = coordinates
-        self.raw = RawCoordinates(search.extended.iqc)
+        self.raw = RawCoordinates(search.iqc)
         self.model = TrustRegionCuttingPlane(self.raw)
         self.tolerance = tolerance
         self.start_failure = None
@@ -92,7 +88,7 @@ class MultiplierOptimizer:
     # Evaluations -----------------------------------------------------------------------------
     def evaluate_matrices(self, matrices, *, lower: float = 0.0, tolerance=None) -> float:
         self.evaluations += 1
-        M = self.search.extended.iqc.multiplier(matrices)
+        M = self.search.iqc.multiplier(matrices)
         hint = self.best.upper if math.isfinite(self.best.upper) else None
         result = self.search.gamma_star(
             M, hint, tolerance=tolerance or self.tolerance, lower=lower, record=True
@@ -114,40 +110,30 @@ class MultiplierOptimizer:
         ref = self.best.upper if math.isfinite(self.best.upper) else 1.0
         return math.log(ref) + 10.0
 
-    def _cut(self, M: np.ndarray, result: Evaluation) -> Cut | None:
-        extended = self.search.extended
+    def _cut(self, M: np.ndarray, result: Evaluation) -> Cut | list[Cut] | None:
         if result.search is Search.R_INDEFINITE:
-            return self._r_cut(M, None)
-        if result.search is Search.UNSTABLE and result.escape is not None:
-            # Domain cut from the extremal of the problem with d = 0.
-            _, data, solution = result.escape
-            gains = extended.feedback(M, math.inf, disturbance=False)
-            with_disturbance = False
-        elif result.search is Search.BOUNDED and result.escape is not None:
-            level, data, solution = result.escape
-            gains = extended.feedback(M, level)
-            with_disturbance = True
-        else:
+            return self.search.r_cuts(self.raw, M, None)
+        if result.escape is None or result.search not in (Search.UNSTABLE, Search.BOUNDED):
             return None
-        return self._escape_cut(data, solution, gains, with_disturbance=with_disturbance)
+        # UNSTABLE: a domain cut from the extremal of the problem with d = 0.
+        level, data, solution = result.escape
+        return self._escape_cut(
+            M, level, data, solution, with_disturbance=result.search is Search.BOUNDED
+        )
 
     def _escape_cut(
-        self, data, solution, gains, *, with_disturbance: bool, performance: bool = True
+        self, M, level, data, solution, *, with_disturbance: bool, performance: bool = True
     ) -> Cut | None:
         """The cut of the extremal signal of an escaping solve (None if it has no trajectory)."""
-        trajectory = escape_trajectory(
-            solution, hamiltonian(data), gains, self.search.horizon, substeps=self.cut_substeps
-        )
-        if trajectory is None:
-            return None
-        t, _, u = trajectory
-        return signal_cut(
-            self.search.extended,
+        return self.search.escape_cut(
             self.raw,
-            t,
-            u,
+            M,
+            level,
+            data,
+            solution,
             with_disturbance=with_disturbance,
             performance=performance,
+            substeps=self.cut_substeps,
         )
 
     # Phases ---------------------------------------------------------------------------------
@@ -185,12 +171,12 @@ class MultiplierOptimizer:
         the largest margin. Returns the certifying matrices, or the start if none was found;
         ``self.start_failure`` (a :class:`StartFailure`) then says why.
         """
-        extended = self.search.extended
+        iqc = self.search.iqc
         cuts = []
         only_r = True
         self.start_failure = StartFailure.BUDGET
         for attempt in range(attempts):
-            M = extended.iqc.multiplier(matrices)
+            M = iqc.multiplier(matrices)
             trial = self.search.solve(
                 M, math.inf, disturbance=False, performance=False, record=True
             )
@@ -202,21 +188,20 @@ class MultiplierOptimizer:
                 self.start_failure = None
                 return matrices
             if trial.r_indefinite:
-                cuts.extend(self._r_cut(M, None))
+                cuts.extend(self.search.r_cuts(self.raw, M, None))
             else:
                 only_r = False
-                gains = extended.feedback(M, math.inf, disturbance=False, performance=False)
                 # An escape seen only after balancing is treated as "too stiff", as before
                 # balancing existed: its R cut steers the search better than its escape cut.
                 cut = (
                     None
                     if solution.balanced != 1.0
                     else self._escape_cut(
-                        data, solution, gains, with_disturbance=False, performance=False
+                        M, math.inf, data, solution, with_disturbance=False, performance=False
                     )
                 )
                 # Too stiff to resolve (R nearly singular): push away from singular R.
-                cuts.extend(self._r_cut(M, None) if cut is None else [cut])
+                cuts.extend(self.search.r_cuts(self.raw, M, None) if cut is None else [cut])
             # Affine scaling around the current point: scale-free, multiplicative steps.
             current = self.raw.from_matrices(matrices)
             p, slack = feasibility_point(self.raw, cuts, self.raw.scales(current))
@@ -390,48 +375,19 @@ class MultiplierOptimizer:
     def evaluate_level(self, matrices, level: float) -> bool:
         """Does the RDE exist at ``level`` for these multipliers? Adds a cut when it does not."""
         self.evaluations += 1
-        extended = self.search.extended
-        M = extended.iqc.multiplier(matrices)
+        M = self.search.iqc.multiplier(matrices)
         trial = self.search.solve(M, level, record=True)
         data, solution = trial.data, trial.solution
         if trial.r_indefinite:
-            self.model.add(self._r_cut(M, level))
+            self.model.add(self.search.r_cuts(self.raw, M, level))
             return False
         if trial.exists:
             if level < self.best.upper:
                 self.best = Evaluation(level, math.nan, Search.BOUNDED)
                 self.best_matrices = [np.array(X) for X in matrices]
             return True
-        self.model.add(
-            self._escape_cut(data, solution, extended.feedback(M, level), with_disturbance=True)
-        )
+        self.model.add(self._escape_cut(M, level, data, solution, with_disturbance=True))
         return False
-
-    def _r_cut(self, M: np.ndarray, level: float | None) -> list[Cut]:
-        """R(p, gamma) < 0 is necessary: a cut along every eigenvector v of R that is not
-        clearly negative (one LP step then fixes all offending directions at once).
-
-        ``level=None`` uses the w-part of R alone (it does not depend on gamma).
-        """
-        extended = self.search.extended
-        nw = extended.n_w
-        if level is None:
-            R = extended.cost(M, 0.0, disturbance=False)[2]
-            D1, D2 = extended.D1[:, :nw], extended.D2[:, :nw]
-        else:
-            R = extended.cost(M, level)[2]
-            D1, D2 = extended.D1, extended.D2
-        values, vectors = np.linalg.eigh(R)
-        threshold = -1e-6 * float(np.abs(values).max(initial=0.0))
-        cuts = []
-        for value, v in zip(values, vectors.T, strict=True):
-            if value < threshold and cuts:
-                continue
-            z = D1 @ v
-            a = float(np.sum((D2 @ v) ** 2)) if extended.measure == "energy" else 0.0
-            c = float(np.sum(v[nw:] ** 2)) if level is not None else 0.0
-            cuts.append(Cut(a, self.raw.coefficients(np.outer(z, z)), c if c > 1e-9 else 0.0))
-        return cuts
 
 
 def initial_matrices(
@@ -470,77 +426,3 @@ def _theta_of(X: np.ndarray) -> np.ndarray:
     L = np.linalg.cholesky(C)
     L = L / np.diag(L)[:, None]
     return np.concatenate([np.log(d), L[np.tril_indices(m, -1)]])
-
-
-def signal_cut(
-    extended: ExtendedSystem,
-    raw: RawCoordinates,
-    t,
-    u,
-    *,
-    with_disturbance: bool,
-    performance: bool = True,
-) -> Cut:
-    """The affine minorant ``(a + p . b) / c`` of gamma*(p)^2 given by one input signal.
-
-    The input is zero before ``t[0]`` and linear between the grid points. The extended system
-    is simulated exactly from zero state at ``t[0]``, and the integrals ``Z = int z z^T``,
-    ``int |d|^2`` and ``int |e|^2`` are exact too (Van Loan): the cut is valid whatever the
-    accuracy of the signal as an extremal.
-    """
-    nw = extended.n_w
-    if with_disturbance:
-        B, D1, D2 = extended.B, extended.D1, extended.D2
-    else:
-        B, D1, D2 = extended.B[:, :nw], extended.D1[:, :nw], extended.D2[:, :nw]
-    n, m = B.shape
-    # Augmented state zeta = [x; u; r] with u' = r on each interval (first-order hold).
-    augmented = np.zeros((n + 2 * m, n + 2 * m))
-    augmented[:n, :n] = extended.A
-    augmented[:n, n : n + m] = B
-    augmented[n : n + m, n + m :] = np.eye(m)
-    dt = np.diff(t)
-    x = np.zeros(n)
-    W = np.zeros((n + 2 * m, n + 2 * m))
-    groups = {}
-    for k, step in enumerate(dt):
-        if step > 0:
-            groups.setdefault(round(float(step), 12), []).append(k)
-    propagators = {key: sla.expm(augmented * key) for key in groups}
-    starts = np.zeros((dt.size, n + 2 * m))
-    for k, step in enumerate(dt):
-        if step <= 0:
-            continue
-        rate = (u[k + 1] - u[k]) / step
-        zeta = np.concatenate([x, u[k], rate])
-        starts[k] = zeta
-        x = (propagators[round(float(step), 12)] @ zeta)[:n]
-    for key, members in groups.items():
-        Y = starts[members].T @ starts[members]
-        # Van Loan: expm([[-A, Y], [0, A^T]] h) = [[., F12], [0, F22]], int = F22^T F12.
-        size = n + 2 * m
-        block = np.zeros((2 * size, 2 * size))
-        block[:size, :size] = -augmented
-        block[:size, size:] = Y
-        block[size:, size:] = augmented.T
-        E = sla.expm(block * key)
-        W += E[size:, size:].T @ E[:size, size:]
-    W = 0.5 * (W + W.T)
-    C_z = np.hstack([extended.C1, D1, np.zeros((D1.shape[0], m))])
-    Z = C_z @ W @ C_z.T
-    if with_disturbance:
-        C_d = np.zeros((extended.n_d, n + 2 * m))
-        C_d[:, n + nw : n + m] = np.eye(extended.n_d)
-        c = float(np.trace(C_d @ W @ C_d.T))
-    else:
-        c = 0.0
-    if not performance:
-        a = 0.0
-    elif extended.measure == "terminal":
-        e = extended.C2 @ x
-        a = float(e @ e)
-    else:
-        C_e = np.hstack([extended.C2, D2, np.zeros((D2.shape[0], m))])
-        a = float(np.trace(C_e @ W @ C_e.T))
-    scale = max(abs(a), c, float(np.abs(Z).max(initial=0.0)), 1e-300)
-    return Cut(a / scale, raw.coefficients(0.5 * (Z + Z.T)) / scale, c / scale)

@@ -386,12 +386,20 @@ class PiecewiseSolution:
         Forward time [s] of the step in which it escaped.
     segment : int or None
         The segment in which it escaped.
+    parts : tuple of (int, RiccatiData, RiccatiSolution)
+        With ``record=True``: every segment solved, in time order (from the one that escaped,
+        or the first, to the last), with the data it was solved with (its ``P_T`` the ``P``
+        at the start of the next segment) and its recorded solution.
+    balanced : float
+        The largest balancing factor of the segments' solves (1: none was balanced).
     """
 
     exists: bool
     P0: np.ndarray | None
     escape_time: float | None
     segment: int | None = None
+    parts: tuple = ()
+    balanced: float = 1.0
 
 
 def solve_piecewise(
@@ -403,17 +411,20 @@ def solve_piecewise(
     performance: bool = True,
     method: str = "hamiltonian",
     balance: bool = False,
+    record: bool = False,
 ) -> PiecewiseSolution | None:
     """Solve the dissipation RDE backward through the segments (None if R is not < 0).
 
     ``P(T)`` is the last segment's terminal cost; each earlier segment starts from the ``P``
     at the beginning of the one after it. Each segment is stepped as
     :func:`lfexplorer.engine.riccati.solve_rde` steps it (rotation and growth limits per step), with
-    at least its share of ``MIN_STEPS`` steps over the horizon.
+    at least its share of ``MIN_STEPS`` steps over the horizon. ``record`` keeps every
+    segment's recorded solve (for the extremal signal of an escape).
     """
     P = None
     ends = np.cumsum(extended.durations)
     horizon = float(ends[-1])
+    parts, balanced = [], 1.0
     for j in range(len(extended.segments) - 1, -1, -1):
         data = extended.segments[j].riccati_data(
             M, gamma, disturbance=disturbance, performance=performance
@@ -426,12 +437,24 @@ def solve_piecewise(
         # The least number of steps in proportion to the segment's share of the horizon (a
         # short segment needs only the steps its rotation and growth limits ask for).
         min_steps = max(1, math.ceil(MIN_STEPS * duration / horizon))
-        solution = solve_rde(data, duration, method=method, balance=balance, min_steps=min_steps)
+        solution = solve_rde(
+            data, duration, method=method, balance=balance, min_steps=min_steps, record=record
+        )
+        balanced = max(balanced, solution.balanced)
+        if record:
+            parts.insert(0, (j, data, solution))
         if not solution.exists:
             start = float(ends[j]) - duration
-            return PiecewiseSolution(False, None, start + float(solution.escape_time), j)
+            return PiecewiseSolution(
+                False,
+                None,
+                start + float(solution.escape_time),
+                j,
+                parts=tuple(parts),
+                balanced=balanced,
+            )
         P = solution.P0
-    return PiecewiseSolution(True, P, None)
+    return PiecewiseSolution(True, P, None, parts=tuple(parts), balanced=balanced)
 
 
 def nominal_gramian(system: PiecewiseSystem) -> np.ndarray:

@@ -85,12 +85,7 @@ def escape_trajectory(
     if solution.exists or not solution.trajectory:
         return None
     n = hamiltonian.shape[0] // 2
-    h = solution.step
-    Phi = solution.propagator
-    sub = sla.expm(hamiltonian * (h / substeps))
-    powers = [np.eye(2 * n)]
-    for _ in range(substeps):
-        powers.append(sub @ powers[-1])
+    powers = _substep_powers(hamiltonian, solution.step, substeps)
     Ps = solution.trajectory
     last = len(Ps) - 1
     # Conjugate point inside the last step: X(r) = [I 0] Phi(r) [I; P] singular.
@@ -104,31 +99,89 @@ def escape_trajectory(
         if np.linalg.det(X) <= 0:
             break
     best = int(np.argmin(sigmas))
-    stop = best + 1
-    # Back through the earlier steps: q_k = X_k^{-1} q_{k+1}, kept as unit vector + log scale.
+    return _extremal(solution, powers, gains, horizon, vectors[best], best + 1)
+
+
+def segment_trajectory(
+    solution: RiccatiSolution,
+    hamiltonian: np.ndarray,
+    gains: tuple[np.ndarray, np.ndarray],
+    duration: float,
+    start: np.ndarray,
+    *,
+    substeps: int = 16,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The extremal trajectory through a segment on which the recorded solve *exists*, from
+    the state ``start`` at the segment's beginning: ``xi`` follows the Hamiltonian flow with
+    ``lambda = P xi`` (the segments of a piecewise equation after the one that escapes).
+
+    Returns ``(t, xi, u)`` as :func:`escape_trajectory`, with ``t`` from 0 to ``duration``.
+    """
+    powers = _substep_powers(hamiltonian, solution.step, substeps)
+    return _extremal(solution, powers, gains, duration, np.asarray(start, float), None)
+
+
+def _substep_powers(hamiltonian: np.ndarray, step: float, substeps: int) -> np.ndarray:
+    """``(substeps + 1, 2n, 2n)``: ``e^{H i step / substeps}``, i = 0 ... substeps."""
+    sub = sla.expm(hamiltonian * (step / substeps))
+    powers = [np.eye(hamiltonian.shape[0])]
+    for _ in range(substeps):
+        powers.append(sub @ powers[-1])
+    return np.array(powers)
+
+
+def _extremal(solution, powers, gains, horizon, top, stop):
+    """States and inputs of the extremal, from the recorded solve's steps.
+
+    ``top`` is xi at the earliest point: the conjugate direction inside the last recorded step
+    (``stop``: the substeps of that step it spans), or with ``stop=None`` the state at the
+    start of a solve that exists (reversed time ``steps * step``).
+    """
+    n = powers.shape[1] // 2
+    h = solution.step
+    Phi = solution.propagator
+    Ps = solution.trajectory
+    substeps = powers.shape[0] - 1
+    last = len(Ps) - 1
+    factors = solution.factors
+    # Back through the steps: q_k = X_k^{-1} q_{k+1}, kept as unit vector + log scale.
     qs = [None] * (last + 1)
     logs = np.zeros(last + 1)
-    qs[last] = vectors[best]
-    factors = solution.factors
-    for k in range(last - 1, -1, -1):
+
+    def back(k, q_next):
         if k < len(factors):  # the LU of X_k^T from the solve itself
-            q_k = sla.lu_solve(factors[k], qs[k + 1], trans=1, check_finite=False)
-        else:
-            q_k = np.linalg.solve((Phi @ np.vstack([np.eye(n), Ps[k]]))[:n], qs[k + 1])
+            return sla.lu_solve(factors[k], q_next, trans=1, check_finite=False)
+        return np.linalg.solve((Phi @ np.vstack([np.eye(n), Ps[k]]))[:n], q_next)
+
+    given = stop is None
+    if given:
+        size = float(np.linalg.norm(top))
+        if size == 0.0:
+            top = np.zeros(n)
+            size = 1.0
+        q = back(last, top / size)
+        qs[last] = q / np.linalg.norm(q)
+        logs[last] = np.log(size) + np.log(np.linalg.norm(q))
+        stop = substeps
+    else:
+        qs[last] = top
+    for k in range(last - 1, -1, -1):
+        q_k = back(k, qs[k + 1])
         size = float(np.linalg.norm(q_k))
         qs[k] = q_k / size
         logs[k] = logs[k + 1] + np.log(size)
     K_x, K_p = gains
-    stacked = np.array(powers)  # (substeps + 1, 2n, 2n)
     times, states = [], []
     for k in range(last + 1):
         basis = (np.vstack([np.eye(n), Ps[k]]) @ qs[k]) * np.exp(logs[k] - logs.max())
         first = 0 if k == 0 else 1
         count = stop if k == last else substeps
-        states.append(stacked[first : count + 1] @ basis)
+        states.append(powers[first : count + 1] @ basis)
         times.append(horizon - (k * h + np.arange(first, count + 1) * h / substeps))
     t = np.clip(np.concatenate(times)[::-1], 0.0, horizon)
     both = np.concatenate(states)[::-1]
+    if given:
+        both = both * np.exp(logs.max())  # the true scale: it continues a given state
     xi = both[:, :n]
     u = xi @ K_x.T + both[:, n:] @ K_p.T
     return t, xi, u
