@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 import lfexplorer as lf
 from lfexplorer.engine.analysis import OPTIMIZERS
@@ -100,6 +101,37 @@ def test_formation_forwards_the_gap(paper_analysis):
     assert paper_analysis.optimality_gap == pytest.approx(
         1 - paper_analysis.class_lower_bound / paper_analysis.gamma
     )
+
+
+def test_the_paper_formation_proves_its_own_gap(paper_analysis):
+    """The optimizer on the worst fixed delay's piecewise system proves the formation's gap
+    (the nominal deviation alone leaves 1.8 %): status BOUNDED with a proven gap <= 1 %, and
+    the class lower bound is below what sampled multipliers certify at that delay."""
+    from lfexplorer.engine.piecewise import PiecewiseExtended  # noqa: PLC0415
+    from lfexplorer.engine.piecewise_gain import piecewise_bound  # noqa: PLC0415
+    from lfexplorer.formation.shift import shifted_formation  # noqa: PLC0415
+
+    analysis = paper_analysis
+    optimum = analysis.worst_delay_optimum
+    assert analysis.status is lf.Status.BOUNDED, analysis.message
+    assert analysis.optimality_gap <= 0.01
+    assert analysis.class_lower_bound == optimum.class_lower_bound
+    assert optimum.class_lower_bound > analysis.result.nominal_gamma * 1.005
+    assert f"{analysis.class_lower_bound:.6g}" in analysis.message
+    delay = analysis.cover.worst_point.delay
+    system = shifted_formation(analysis.analysed).piecewise_at(delay).without_trivial_blocks()
+    extended = PiecewiseExtended.build(system, "terminal")
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        matrices = []
+        for X in optimum.matrices:
+            noise = rng.normal(size=X.shape) * 0.1 * np.sqrt(np.outer(np.diag(X), np.diag(X)))
+            matrices.append(X * rng.uniform(0.5, 2.0) + noise @ noise.T)
+        with threadpool_limits(limits=1, user_api="blas"):  # small matrices: threads cost
+            found = piecewise_bound(
+                extended, extended.iqc.multiplier(matrices), floor=analysis.result.nominal_gamma
+            )
+        assert found.upper >= optimum.class_lower_bound
 
 
 def test_nested_uncertainty_sets_give_monotone_bounds_on_the_paper_scenario(paper_analysis):

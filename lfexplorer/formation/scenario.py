@@ -29,6 +29,7 @@ import numpy as np
 
 from .._validation import ArgumentError, integer_in_range
 from ..engine.analysis import Status, WorstCaseGainResult, worst_case_gain
+from ..engine.piecewise_search import PiecewiseOptimum
 from ..engine.system import UncertainSystem
 from ..engine.uncertainty import DelayUncertainty, DynamicUncertainty
 from .cascade import cascade_start
@@ -439,6 +440,10 @@ class FormationAnalysis:
         ``optimality_gap`` is the optimizer's proven gap there).
     curvature : WorstCaseGainResult or None
         With the shift and a delay: the bound kappa on the follower's acceleration part.
+    worst_delay_optimum : PiecewiseOptimum or None
+        With the shift: the multiplier optimizer on the worst fixed delay's own piecewise
+        system, whose proven class lower bound is the formation's (None when the worst delay
+        is 0 or there are no cells).
     """
 
     gamma: float
@@ -452,15 +457,18 @@ class FormationAnalysis:
     cover: DelayCover | None = field(default=None, repr=False)
     undelayed: WorstCaseGainResult | None = field(default=None, repr=False)
     curvature: WorstCaseGainResult | None = field(default=None, repr=False)
+    worst_delay_optimum: PiecewiseOptimum | None = field(default=None, repr=False)
 
     @property
     def class_lower_bound(self) -> float:
         """Proven lower bound [m] on the best bound this IQC class can certify (nan if none).
 
-        Cover model: the optimizer's, for the analysed system. Shift model: the larger of the
-        undelayed loop's and the exact nominal deviation at the delays evaluated (any valid
-        bound is at least the true worst case, so this gap also holds the IQCs'
-        conservatism at the worst delay).
+        Cover model: the optimizer's, for the analysed system. Shift model: the largest of
+        the undelayed loop's, the one the optimizer proves on the worst fixed delay's own
+        piecewise system (its cuts come from the piecewise Riccati escapes; every bound over
+        the delays is at least the class's best at that delay) and the exact nominal
+        deviation at the delays evaluated. ``status`` is BOUNDED when the gap to it is at most
+        the ``optimality`` asked.
         """
         return self.result.class_lower_bound
 
@@ -567,6 +575,7 @@ def analyze(
                 cover=found.cover,
                 undelayed=found.undelayed,
                 curvature=found.curvature,
+                worst_delay_optimum=found.refined,
             )
     if analysed.vehicles > 2 and options.get("initial_multipliers") is not None:
         # A warm start from a chain's certificate (e.g. the cascade's, badly scaled by design).

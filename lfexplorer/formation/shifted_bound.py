@@ -47,7 +47,8 @@ from ..engine.analysis import (
     worst_case_gains,
 )
 from ..engine.extended import ExtendedSystem
-from ..engine.piecewise import nominal_worst_disturbance
+from ..engine.piecewise import PiecewiseExtended, nominal_worst_disturbance
+from ..engine.piecewise_search import PiecewiseOptimum, optimize_piecewise
 from .cells import CELL_TOLERANCE, DelayCover, DelayPoint, cover_delays
 from .shift import ShiftedFormation
 
@@ -57,6 +58,11 @@ CURVATURE_TOLERANCE = 1e-2
 CURVATURE_EVALUATIONS = 120
 #: Optimality gap asked of the curvature bound.
 CURVATURE_OPTIMALITY = 0.5
+#: Budget of multiplier evaluations of the optimizer at the worst fixed delay (at least; a
+#: larger ``max_evaluations`` of the analysis raises it: 1/15 of that).
+REFINE_EVALUATIONS = 40
+#: Smallest gap asked of it (when the cells alone cost more than the formation's gap).
+MIN_REFINE_OPTIMALITY = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,12 +82,17 @@ class ShiftedBound:
         The bound kappa on the follower's acceleration part of ``delta_E`` (None without delay).
     cover : DelayCover or None
         The cells (None without delay, or when a step before them was not bounded).
+    refined : PiecewiseOptimum or None
+        The multiplier optimizer on the worst fixed delay's piecewise system, whose class
+        lower bound is the formation's (None when there is no such delay; see
+        :func:`worst_delay_optimum`).
     """
 
     result: WorstCaseGainResult
     undelayed: WorstCaseGainResult
     curvature: WorstCaseGainResult | None
     cover: DelayCover | None
+    refined: PiecewiseOptimum | None = None
 
 
 def shifted_bound(
@@ -187,11 +198,79 @@ def shifted_bound(
         tolerance=0.1 * float(options.get("tolerance", 1e-3)),
         hints=cover_hints,
     )
+    refined = worst_delay_optimum(
+        shifted,
+        cover,
+        [undelayed.multipliers[label] for label in labels],
+        optimality=undelayed.optimality,
+        tolerance=float(options.get("tolerance", 1e-3)),
+        balance=bool(options.get("balance", False)),
+        max_evaluations=max(REFINE_EVALUATIONS, int(options.get("max_evaluations", 0)) // 15),
+    )
     return ShiftedBound(
-        _combined(shifted, undelayed, curvature, cover, time.perf_counter() - begin),
+        _combined(shifted, undelayed, curvature, cover, refined, time.perf_counter() - begin),
         undelayed,
         curvature,
         cover,
+        refined,
+    )
+
+
+def worst_delay_optimum(
+    shifted: ShiftedFormation,
+    cover: DelayCover,
+    multipliers: list,
+    *,
+    optimality: float,
+    tolerance: float = 1e-3,
+    balance: bool = False,
+    max_evaluations: int = REFINE_EVALUATIONS,
+) -> PiecewiseOptimum | None:
+    """The multiplier optimizer on the worst fixed delay's own piecewise system.
+
+    The cells' multipliers come from the undelayed formation (rescaled at the longest
+    delays), whose optimum they are not at that delay; this optimizer's cuts come from the
+    piecewise Riccati escapes at that delay, so the minimum of its cut model is a proven lower
+    bound on what the IQC class can certify there, and so over the delays: the formation's
+    own class lower bound. It starts from the multipliers that certified the delay and stops
+    once that bound is within ``optimality / 2`` of the cells' bound (or after
+    ``max_evaluations`` multipliers). None when the worst delay is 0 (the undelayed
+    analysis has proven its gap) or no delay is bounded.
+
+    Parameters
+    ----------
+    shifted : ShiftedFormation
+    cover : DelayCover
+    multipliers : list of ndarray
+        The undelayed analysis's matrices in the IQC's order (used where the cover did not
+        rescale them).
+    optimality : float
+        The gap asked of the formation.
+    tolerance : float
+        Relative accuracy of the optimizer's level searches.
+    balance : bool
+        Balance Hamiltonians too stiff as given.
+    max_evaluations : int
+        Budget of multiplier evaluations.
+    """
+    point = cover.worst_point
+    if point.delay == 0.0 or not math.isfinite(cover.bound) or not math.isfinite(point.bound):
+        return None
+    start = list(cover.multipliers) if cover.multipliers is not None else list(multipliers)
+    system = shifted.piecewise_at(point.delay).without_trivial_blocks()
+    extended = PiecewiseExtended.build(system, "terminal")
+    # The formation's gap is 1 - lower / cover.bound, the optimizer's 1 - lower / (its best
+    # bound at this delay <= point.bound): ask it for the margin that meets half the gap.
+    wanted = 1.0 - (1.0 - 0.5 * optimality) * cover.bound / point.bound
+    return optimize_piecewise(
+        extended,
+        point.nominal,
+        start,
+        bound=point.bound,
+        tolerance=tolerance,
+        optimality=max(wanted, MIN_REFINE_OPTIMALITY),
+        max_evaluations=max_evaluations,
+        balance=balance,
     )
 
 
@@ -282,38 +361,55 @@ def _with_message(result: WorstCaseGainResult, message: str) -> WorstCaseGainRes
     return dataclasses.replace(result, message=message)
 
 
-def _combined(shifted, undelayed, curvature, cover: DelayCover, elapsed) -> WorstCaseGainResult:
+def _combined(
+    shifted, undelayed, curvature, cover: DelayCover, refined, elapsed
+) -> WorstCaseGainResult:
     worst = cover.worst_cell
     point = cover.worst_point
     gust = None
     critical = worst.high if worst.ends[1] >= worst.ends[0] else worst.low
     at_critical = next(p for p in cover.points if p.delay == critical)
+    # Any bound over the delays is at least the class's best at delay 0, the class's best at
+    # the worst fixed delay (the optimizer there) and the exact nominal deviation at every
+    # delay (a lower bound of the true worst case).
+    lowers = [undelayed.class_lower_bound] + [p.nominal for p in cover.points]
+    if refined is not None:
+        lowers.append(refined.class_lower_bound)
+    class_lower = max(lowers)
     if math.isfinite(cover.bound):
         system = shifted.piecewise_at(critical)
         gust = nominal_worst_disturbance(system)
-        status = undelayed.status
-        message = (
+        gap = max(0.0, 1.0 - class_lower / cover.bound)
+        head = (
             f"worst-case deviation <= {cover.bound:.6g} m over T = {shifted.horizon:g} s for "
             f"every link delay in [0, {cover.cells[-1].high:g}] s (exact time shifts, "
             f"{len(cover.cells)} delay cells; the worst fixed delay {point.delay:.4g} s gives "
-            f"{point.bound:.6g} m, the cells add {100 * cover.split_cost:.2f} %); undelayed "
-            f"analysis: {undelayed.message}"
+            f"{point.bound:.6g} m, the cells add {100 * cover.split_cost:.2f} %)"
         )
+        where = "" if refined is None else ", the optimum at the worst fixed delay included"
+        if gap <= undelayed.optimality:
+            status = Status.BOUNDED
+            message = (
+                f"{head}; proven within {100 * gap:.2f} % of the best bound of this IQC class "
+                f"over the delays (no multiplier of it certifies less than {class_lower:.6g} "
+                f"m{where})"
+            )
+        else:
+            status = Status.STOPPED_EARLY
+            message = (
+                f"{head}, valid but maybe loose: proven gap {100 * gap:.2f} % (asked: "
+                f"{100 * undelayed.optimality:.2f} %); the best bound of this IQC class over "
+                f"the delays lies in [{class_lower:.6g}, {cover.bound:.6g}] m{where}: raise "
+                "max_evaluations=, accept a larger gap with optimality=, or try another IQC "
+                "basis"
+            )
+        message += f"; undelayed analysis: {undelayed.message}"
     else:
         status = Status.NOT_ROBUSTLY_STABLE
         bad = [p.delay for p in cover.points if not math.isfinite(p.bound)]
         message = (
             f"the undelayed formation's multipliers certify no bound at delay(s) "
             f"{', '.join(f'{d:.4g}' for d in bad)} s; try delay_model='cover'"
-        )
-    # Any bound over the delays is at least the class's best at delay 0 and at least the
-    # exact nominal deviation at every delay (a lower bound of the true worst case).
-    class_lower = max([undelayed.class_lower_bound] + [p.nominal for p in cover.points])
-    if math.isfinite(cover.bound):
-        gap = max(0.0, 1.0 - class_lower / cover.bound)
-        message += (
-            f"; proven: no multiplier of this IQC class can certify less than "
-            f"{class_lower:.6g} m over the delays ({100 * gap:.2f} % below the bound)"
         )
     multipliers = undelayed.multipliers
     if cover.multipliers is not None and critical > 0:
@@ -322,6 +418,8 @@ def _combined(shifted, undelayed, curvature, cover: DelayCover, elapsed) -> Wors
             X = np.array(X, dtype=float)
             X.setflags(write=False)
             multipliers[label] = X
+    refined_solves = 0 if refined is None else refined.solves
+    refined_evaluations = 0 if refined is None else refined.evaluations
     return dataclasses.replace(
         undelayed,
         gamma=cover.bound,
@@ -332,8 +430,15 @@ def _combined(shifted, undelayed, curvature, cover: DelayCover, elapsed) -> Wors
         worst_case_disturbance=gust,
         nominal_gamma=max(p.nominal for p in cover.points),
         lower_gamma=at_critical.lower,
-        riccati_solves=undelayed.riccati_solves + curvature.riccati_solves + cover.solves,
-        evaluations=undelayed.evaluations + curvature.evaluations + len(cover.points) - 1,
+        riccati_solves=undelayed.riccati_solves
+        + curvature.riccati_solves
+        + cover.solves
+        + refined_solves,
+        evaluations=undelayed.evaluations
+        + curvature.evaluations
+        + len(cover.points)
+        - 1
+        + refined_evaluations,
         class_lower_bound=class_lower if math.isfinite(cover.bound) else math.nan,
         system=None,  # several claims (the delay points, the curvature): no single certificate
     )
