@@ -11,7 +11,8 @@ Prints, on this machine:
   in a daemonic one; the delay cells) and total, cold and warm-started like the dashboard
   after a slider move (``initial_multipliers`` of the scenario before,
   ``max_evaluations=150``, ``starts=1``, in this process and in a daemonic one as the
-  dashboard's jobs are), with the cells' Riccati solves; with ``--before REV`` the same for
+  dashboard's jobs are), with the cells' Riccati solves and the optimizer at the worst fixed
+  delay (the formation's proven gap); with ``--before REV`` the same for
   git revision REV (a temporary worktree), run alternately with this tree's so that both see
   the same load (the machine may be shared: compare only numbers from one run);
 * the paper scenario: bound, status, wall time, cells, and the worst member found by the
@@ -140,9 +141,13 @@ import lfexplorer as lf
 
 def phases(analysis, wall, cpu):
     u, c, cover = analysis.undelayed, analysis.curvature, analysis.cover
-    return dict(gamma=analysis.gamma, total=wall, cpu=cpu, phase1=wall - cover.elapsed,
-                undelayed=u.elapsed, curvature=c.elapsed, cover=cover.elapsed,
-                solves=cover.solves, points=len(cover.points))
+    optimum = getattr(analysis, "worst_delay_optimum", None)  # absent before it existed
+    refine = optimum.elapsed if optimum is not None else 0.0
+    return dict(gamma=analysis.gamma, total=wall, cpu=cpu,
+                phase1=wall - cover.elapsed - refine, undelayed=u.elapsed,
+                curvature=c.elapsed, cover=cover.elapsed, solves=cover.solves,
+                points=len(cover.points), refine=refine, gap=analysis.optimality_gap,
+                status=str(analysis.status))
 
 def timed(scenario, queue=None, **options):
     wall, cpu = time.perf_counter(), time.process_time()
@@ -194,10 +199,11 @@ def print_phases(label: str, found: dict):
     for case in ("cold", "warm", "warm_daemon"):
         p = found[case]
         print(
-            f"  {label:>7s} {case:11s}: {p['gamma']:.5f} m, total {p['total']:5.1f} s "
-            f"(before the cells {p['phase1']:4.1f} s: undelayed {p['undelayed']:.1f} s, "
-            f"curvature {p['curvature']:.1f} s; cells {p['cover']:4.1f} s, {p['solves']} "
-            f"solves, {p['points']} delays)"
+            f"  {label:>7s} {case:11s}: {p['gamma']:.5f} m ({p['status']}, proven gap "
+            f"{100 * p['gap']:.2f} %), total {p['total']:5.1f} s (before the cells "
+            f"{p['phase1']:4.1f} s: undelayed {p['undelayed']:.1f} s, curvature "
+            f"{p['curvature']:.1f} s; cells {p['cover']:4.1f} s, {p['solves']} solves, "
+            f"{p['points']} delays; optimum at the worst delay {p['refine']:.1f} s)"
         )
 
 

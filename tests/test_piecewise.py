@@ -238,9 +238,11 @@ def test_model_search_brackets_the_bound_like_bisection(seed):
     """The model-guided search answers the bisection's question (a level where the RDE exists,
     one where it escapes, within the tolerance), and with a hint within a percent it needs
     fewer solves."""
-    system = random_piecewise(seed)
+    system = random_piecewise(seed).with_basis_pole(-1.0)
     extended = PiecewiseExtended.build(system, "terminal")
-    result = lf.worst_case_gain(system, system.horizon, n_jobs=1)
+    # The time-invariant surrogate's multipliers (those the cells of a formation start from).
+    surrogate = system.segments[system.longest_segment()]
+    result = lf.worst_case_gain(surrogate, system.horizon, disturbance=False, n_jobs=1)
     M = extended.iqc.multiplier([result.multipliers[label] for label in extended.iqc.labels])
     floor = lf.nominal_gain(system, system.horizon)
     reference = piecewise_bound(extended, M, floor=floor, tolerance=1e-7, search="bisection")
@@ -570,3 +572,24 @@ def test_piecewise_optimizer_proves_a_class_lower_bound():
     assert nominal <= found.class_lower_bound <= scanned * (1 + 1e-6)
     assert found.optimality_gap <= 0.005
     assert found.gamma <= scanned * 1.006
+
+
+def test_piecewise_gain_reports_its_proven_gap():
+    """worst_case_gain on a piecewise system: the surrogate's multipliers, then the optimizer
+    on the piecewise system; the status follows the proven gap (stopped early, with the
+    interval, when it is larger than asked), and multipliers given are used as they are."""
+    system = static_piecewise()
+    with threadpool_limits(limits=1, user_api="blas"):
+        result = lf.worst_case_gain(system, system.horizon, n_jobs=1)
+        strict = lf.worst_case_gain(system, system.horizon, n_jobs=1, optimality=1e-7)
+        given = lf.worst_case_gain(
+            system, system.horizon, initial_multipliers={"block[0].X": [[3.0]]}
+        )
+    assert result.status is lf.Status.BOUNDED, result.message
+    assert result.nominal_gamma <= result.class_lower_bound <= result.gamma
+    assert result.optimality_gap <= result.optimality == 0.01
+    assert "then on the piecewise system" in result.message
+    assert strict.status is lf.Status.STOPPED_EARLY
+    assert f"lies in [{strict.class_lower_bound:.6g}, {strict.gamma:.6g}]" in strict.message
+    assert given.status is lf.Status.BOUNDED and math.isnan(given.class_lower_bound)
+    assert "no optimality gap claimed" in given.message

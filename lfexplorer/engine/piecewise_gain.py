@@ -3,13 +3,14 @@ r"""Guaranteed worst-case gains of piecewise-constant uncertain systems.
 For fixed multipliers the bound is a bracket search on "the piecewise RDE exists on [0, T]"
 (:func:`piecewise_bound`: bisection, or by default levels placed by the pole that ``P(0)``
 has at the bound; either way the bound is a level at which the RDE was solved and exists).
-The multipliers themselves are optimized on a time-invariant *surrogate*: the longest
-segment's system over the whole horizon, with the cutting-plane optimizer of
-:func:`lfexplorer.worst_case_gain`. Any multiplier of the class gives a valid
-bound, so the surrogate's choice is verified, never assumed, on the piecewise system; where a
-segment differs from the surrogate only near the end of the horizon (vehicles that stop, the
-time-shift analysis of :mod:`lfexplorer.formation`), the surrogate's multipliers are close to
-the piecewise optimum (measured on the paper's formation: within 0.7 % of the worst member).
+The multipliers are first optimized on a time-invariant *surrogate*: the longest segment's
+system over the whole horizon, with the cutting-plane optimizer of
+:func:`lfexplorer.worst_case_gain`. Any multiplier of the class gives a valid bound, so the
+surrogate's choice is verified, never assumed, on the piecewise system; then the optimizer
+runs on the piecewise system itself from there (:mod:`lfexplorer.engine.piecewise_search`: its
+cuts come from the piecewise Riccati escapes), which lowers the bound where the surrogate's
+choice is not the piecewise optimum and proves the gap that the status reports.
+``initial_multipliers`` are used as they are (no optimization, no gap claimed).
 """
 
 from __future__ import annotations
@@ -33,11 +34,15 @@ from .piecewise import (
     nominal_worst_disturbance,
     solve_piecewise,
 )
-from .results import Status, WorstCaseGainResult
+from .piecewise_search import optimize_piecewise
+from .results import Status, WorstCaseGainResult, judged
 from .uncertainty import DEFAULT_BASIS_POLE
 
 #: Largest bound / nominal gain ratio searched before declaring "not robustly stable".
 GAMMA_RANGE = 1e6
+#: Least budget of multiplier evaluations of the optimizer on the piecewise system (1/15 of
+#: ``max_evaluations`` when that is larger).
+PIECEWISE_EVALUATIONS = 40
 
 
 @dataclass(frozen=True)
@@ -326,19 +331,40 @@ def piecewise_worst_case_gain(
     found = piecewise_bound(
         extended, M, floor=nominal, hint=hint, tolerance=tolerance, balance=balance
     )
+    optimum = None
+    if surrogate is not None and math.isfinite(found.upper):
+        # The surrogate's multipliers are verified on the piecewise equation; the optimizer on
+        # the piecewise system itself then lowers the bound where it can and proves its gap.
+        optimum = optimize_piecewise(
+            extended,
+            nominal,
+            matrices,
+            bound=found.upper,
+            tolerance=tolerance,
+            optimality=surrogate_options["optimality"],
+            max_evaluations=max(PIECEWISE_EVALUATIONS, surrogate_options["max_evaluations"] // 15),
+            balance=balance,
+        )
+        if optimum.gamma < found.upper:
+            matrices = optimum.matrices
+            M = extended.iqc.multiplier(matrices)
+            found = piecewise_bound(
+                extended, M, floor=nominal, hint=optimum.gamma, tolerance=tolerance
+            )
+            found = dataclasses.replace(found, upper=min(found.upper, optimum.gamma))
     multipliers = {}
     for label, X in zip(extended.iqc.labels, matrices, strict=True):
         X = np.array(X, dtype=float)
         X.setflags(write=False)
         multipliers[label] = X
     how = (
-        "the multipliers given"
+        "the multipliers given (used as they are: no optimization, no optimality gap claimed)"
         if surrogate is None
         else f"multipliers optimized on segment {reduced.longest_segment()} as a time-invariant "
-        f"surrogate (its bound {surrogate.gamma:.6g})"
+        f"surrogate (its bound {surrogate.gamma:.6g}), then on the piecewise system"
     )
     if math.isfinite(found.upper):
-        status = Status.BOUNDED if surrogate is None else surrogate.status
+        status = Status.BOUNDED
         message = (
             f"worst-case gain <= {found.upper:.6g} over T = {horizon:g} s "
             f"({reduced.describe()}), with {how}"
@@ -355,7 +381,7 @@ def piecewise_worst_case_gain(
     signal = None
     if disturbance and measure == "terminal" and math.isfinite(found.upper):
         signal = nominal_worst_disturbance(reduced)
-    return WorstCaseGainResult(
+    result = WorstCaseGainResult(
         gamma=found.upper,
         status=status,
         message=message,
@@ -366,9 +392,19 @@ def piecewise_worst_case_gain(
         lower_gamma=found.lower if math.isfinite(found.upper) else math.nan,
         horizon=horizon,
         measure=measure,
-        riccati_solves=found.solves + (0 if surrogate is None else surrogate.riccati_solves),
-        evaluations=1 + (0 if surrogate is None else surrogate.evaluations),
+        riccati_solves=found.solves
+        + (0 if surrogate is None else surrogate.riccati_solves)
+        + (0 if optimum is None else optimum.solves),
+        evaluations=1
+        + (0 if surrogate is None else surrogate.evaluations)
+        + (0 if optimum is None else optimum.evaluations),
         states=extended.states,
         start_gammas=() if surrogate is None else surrogate.start_gammas,
+        class_lower_bound=math.nan if optimum is None else optimum.class_lower_bound,
+        optimality=surrogate_options["optimality"],
         system=system,
     )
+    if optimum is None or not math.isfinite(found.upper):
+        return result
+    judgement = judged(result, reduced)
+    return dataclasses.replace(judgement, message=f"{judgement.message}, with {how}")

@@ -14,6 +14,7 @@ the piecewise system: :func:`optimize_piecewise` reports it.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -165,6 +166,8 @@ class PiecewiseOptimum:
         system (at least ``nominal``).
     evaluations, solves : int
         Multipliers evaluated and piecewise Riccati solves used.
+    elapsed : float
+        Wall time [s].
     """
 
     gamma: float
@@ -172,6 +175,7 @@ class PiecewiseOptimum:
     class_lower_bound: float
     evaluations: int
     solves: int
+    elapsed: float = math.nan
 
     @property
     def optimality_gap(self) -> float:
@@ -220,6 +224,7 @@ def optimize_piecewise(
     substeps : int
         Grid points per Hamiltonian step of the cuts' signals.
     """
+    begin = time.perf_counter()
     horizon = float(np.sum(extended.durations))
     search = PiecewiseSearch(extended, horizon, nominal, balance=balance)
     outer = MultiplierOptimizer(
@@ -245,4 +250,5 @@ def optimize_piecewise(
         lower,
         outer.evaluations,
         search.solves,
+        time.perf_counter() - begin,
     )
