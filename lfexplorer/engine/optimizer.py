@@ -70,8 +70,12 @@ class MultiplierOptimizer:
         *,
         cut_substeps: int,
         optimality: float = 0.01,
+        goal: float = math.inf,
     ):
         self.optimality = optimality
+        # A proven class lower bound at which the certification may stop whatever the gap
+        # (e.g. the one that proves another, larger bound's gap).
+        self.goal = goal
         self.search = search
         self.cut_substeps = cut_substeps
         self.coordinates = coordinates
@@ -158,7 +162,7 @@ class MultiplierOptimizer:
             used = self.evaluations
             converged = self._cutting_plane(budget)
             left = budget - (self.evaluations - used)
-            if self.lower_bound() < (1.0 - self.optimality) * self.best.upper and left > 0:
+            if not self._certified(self.lower_bound(), self.optimality) and left > 0:
                 converged = self._certify(min(left, CERTIFY_EVALUATIONS), self.optimality)
             return converged
         return self._scipy(optimizer, budget)
@@ -346,7 +350,7 @@ class MultiplierOptimizer:
         model = self.model
         for _ in range(budget):
             gamma_low = self.lower_bound()
-            if gamma_low >= (1.0 - optimality) * self.best.upper:
+            if self._certified(gamma_low, optimality):
                 return True
             f_best = self.best.upper**2
             f_low = gamma_low**2
@@ -370,7 +374,10 @@ class MultiplierOptimizer:
             else:
                 self.stalled = True
                 return False
-        return self.lower_bound() >= (1.0 - optimality) * self.best.upper
+        return self._certified(self.lower_bound(), optimality)
+
+    def _certified(self, lower: float, optimality: float) -> bool:
+        return lower >= min((1.0 - optimality) * self.best.upper, self.goal)
 
     def evaluate_level(self, matrices, level: float) -> bool:
         """Does the RDE exist at ``level`` for these multipliers? Adds a cut when it does not."""

@@ -191,6 +191,7 @@ def optimize_piecewise(
     start: list,
     *,
     bound: float | None = None,
+    goal: float = math.inf,
     tolerance: float = 1e-3,
     optimality: float = 0.01,
     max_evaluations: int = 60,
@@ -201,7 +202,7 @@ def optimize_piecewise(
 
     A warm start (small trust region) of the cutting-plane optimizer, then its certification
     phase (a level method with exact evaluations) until the proven gap is at most
-    ``optimality`` or the budget is spent.
+    ``optimality``, the class lower bound reaches ``goal``, or the budget is spent.
 
     Parameters
     ----------
@@ -213,6 +214,10 @@ def optimize_piecewise(
     bound : float, optional
         A level at which the piecewise Riccati equation is known to exist with ``start`` (it
         places the first search; the result is never above it).
+    goal : float, optional
+        A class lower bound that is enough: the certification stops once it is proven, even
+        with a larger gap to this system's own bound (e.g. the one that proves the gap of a
+        larger bound built on this one).
     tolerance : float
         Relative accuracy of the level searches.
     optimality : float
@@ -233,6 +238,7 @@ def optimize_piecewise(
         tolerance,
         cut_substeps=substeps,
         optimality=optimality,
+        goal=goal,
     )
     start = [np.array(X, dtype=float) for X in start]
     if bound is not None and math.isfinite(bound):

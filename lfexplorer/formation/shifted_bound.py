@@ -61,8 +61,6 @@ CURVATURE_OPTIMALITY = 0.5
 #: Budget of multiplier evaluations of the optimizer at the worst fixed delay (at least; a
 #: larger ``max_evaluations`` of the analysis raises it: 1/15 of that).
 REFINE_EVALUATIONS = 40
-#: Smallest gap asked of it (when the cells alone cost more than the formation's gap).
-MIN_REFINE_OPTIMALITY = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -233,7 +231,7 @@ def worst_delay_optimum(
     piecewise Riccati escapes at that delay, so the minimum of its cut model is a proven lower
     bound on what the IQC class can certify there, and so over the delays: the formation's
     own class lower bound. It starts from the multipliers that certified the delay and stops
-    once that bound is within ``optimality / 2`` of the cells' bound (or after
+    once that bound is within ``optimality`` of the cells' bound (or after
     ``max_evaluations`` multipliers). None when the worst delay is 0 (the undelayed
     analysis has proven its gap) or no delay is bounded.
 
@@ -259,16 +257,16 @@ def worst_delay_optimum(
     start = list(cover.multipliers) if cover.multipliers is not None else list(multipliers)
     system = shifted.piecewise_at(point.delay).without_trivial_blocks()
     extended = PiecewiseExtended.build(system, "terminal")
-    # The formation's gap is 1 - lower / cover.bound, the optimizer's 1 - lower / (its best
-    # bound at this delay <= point.bound): ask it for the margin that meets half the gap.
-    wanted = 1.0 - (1.0 - 0.5 * optimality) * cover.bound / point.bound
+    # The formation's gap is 1 - lower / cover.bound: its class lower bound is proven once
+    # the optimizer's reaches (1 - optimality) cover.bound, whatever the gap to its own bound.
     return optimize_piecewise(
         extended,
         point.nominal,
         start,
         bound=point.bound,
+        goal=(1.0 - optimality) * cover.bound,
         tolerance=tolerance,
-        optimality=max(wanted, MIN_REFINE_OPTIMALITY),
+        optimality=optimality,
         max_evaluations=max_evaluations,
         balance=balance,
     )
