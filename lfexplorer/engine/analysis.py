@@ -171,9 +171,10 @@ def worst_case_gain(
         Nominal system and uncertainty blocks (blocks with bound 0 or max_delay 0 are dropped).
         A :class:`~lfexplorer.engine.PiecewiseSystem` (matrices switching at known times) is
         bounded with multipliers optimized on its longest segment as a time-invariant
-        surrogate, or with ``initial_multipliers`` as given, and verified on the piecewise
-        Riccati equation (:mod:`lfexplorer.engine.piecewise_gain`); its worst-case disturbance
-        is the nominal system's exact one.
+        surrogate and then on the piecewise Riccati equation itself (which proves the gap), or
+        with ``initial_multipliers`` as given (no gap claimed)
+        (:mod:`lfexplorer.engine.piecewise_gain`); its worst-case disturbance is the nominal
+        system's exact one.
     horizon : float
         T > 0 [s] (for a piecewise system, the sum of its durations).
     measure : {"terminal", "energy"}

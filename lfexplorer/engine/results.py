@@ -61,7 +61,7 @@ class WorstCaseGainResult:
         A proven lower bound on the best bound that *any* multiplier of this IQC class can
         certify (the minimum of the optimizer's cut model over the whole class, at least the
         nominal gain; the largest over the starts). nan when none is proven (not bounded, or
-        a piecewise system, whose multipliers come from a surrogate).
+        a piecewise system analysed with the multipliers given).
     optimality : float
         The gap asked for: status BOUNDED means ``optimality_gap <= optimality``.
     system : UncertainSystem or PiecewiseSystem
