@@ -161,6 +161,37 @@ def test_delay_cells_certificate_holds_and_checks_the_cells(cells_record, cells_
     assert main(["verify", str(short)]) == 3
 
 
+def test_a_broken_process_pool_does_not_decide_the_verdict(cells_path, monkeypatch):
+    """Workers that cannot start or die (here: every future of the pool raises
+    BrokenProcessPool) leave the claims to this process: the verdict is the same."""
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+
+    from lfexplorer.engine import certificate as engine_certificate
+
+    class BrokenPool:
+        def __init__(self, **_):
+            pass
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *_):
+            return False
+
+        def submit(self, *_):
+            future = Future()
+            future.set_exception(BrokenProcessPool("a worker died"))
+            return future
+
+        def shutdown(self, **_):
+            pass
+
+    monkeypatch.setattr(engine_certificate, "ProcessPoolExecutor", BrokenPool)
+    verification = verify_formation_certificate(cells_path, n_jobs=2)
+    assert verification.verdict is Verdict.HOLDS, verification.message
+
+
 def test_the_engine_alone_refuses_delay_cells(cells_path):
     verification = verify_certificate(cells_path)
     assert verification.verdict is Verdict.REFUSED

@@ -37,7 +37,7 @@ import json
 import math
 import multiprocessing
 import platform
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import BrokenExecutor, ProcessPoolExecutor
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
@@ -458,8 +458,10 @@ def _verified(claims, n_jobs):
     """``_verify_claim`` of each claim, in order, on up to ``n_jobs`` processes.
 
     Spawned processes of the standard library's pool: a claim's ODE solve holds its dense
-    Jacobian (300 MB for 78 states), which loky's workers take for a memory leak. A worker
-    that dies (e.g. out of memory) fails its claim.
+    Jacobian (300 MB for 78 states), which loky's workers take for a memory leak. When the
+    pool breaks (a worker died, or workers cannot be started, e.g. from an interactive
+    session without a main module), the claims not yet re-checked are re-checked in this
+    process: a verdict never depends on the pool.
     """
     jobs = min(worker_count(n_jobs), len(claims))
     if jobs == 1 or multiprocessing.current_process().daemon:
@@ -469,11 +471,12 @@ def _verified(claims, n_jobs):
     with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
         futures = [pool.submit(_verify_claim, claim) for claim in claims]
         try:
-            for claim, future in zip(claims, futures, strict=True):
+            for k, future in enumerate(futures):
                 try:
                     yield future.result()
-                except Exception as error:  # the process pool broke: not re-checked
-                    yield _not_rechecked(claim, error), math.nan
+                except BrokenExecutor:
+                    yield from map(_verify_claim, claims[k:])
+                    return
         finally:
             pool.shutdown(cancel_futures=True)
 

@@ -144,7 +144,9 @@ class DelayCover:
         what the bound is compared with when it is drawn against the delay.
     multipliers : tuple of ndarray or None
         The multiplier matrices (in the IQC's order) that certify every fixed delay but 0
-        when they were rescaled (``polish``); None: the ones passed in certify them all.
+        when they were rescaled (``polish``), or when the time-shift analysis evaluated the
+        cells again with the worst delay's optimized multipliers; None: the ones passed in
+        certify them all.
         Delay 0 is always the undelayed analysis's.
     """
 

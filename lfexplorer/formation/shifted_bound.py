@@ -58,6 +58,9 @@ CURVATURE_TOLERANCE = 1e-2
 CURVATURE_EVALUATIONS = 120
 #: Optimality gap asked of the curvature bound.
 CURVATURE_OPTIMALITY = 0.5
+#: Least relative improvement of the worst delay's bound by the optimizer there for which the
+#: cells are evaluated again with its multipliers (when the formation's gap is not proven).
+NEW_CELLS_GAIN = 1e-3
 #: Budget of multiplier evaluations of the optimizer at the worst fixed delay (at least; a
 #: larger ``max_evaluations`` of the analysis raises it: 1/15 of that).
 REFINE_EVALUATIONS = 40
@@ -205,6 +208,27 @@ def shifted_bound(
         balance=bool(options.get("balance", False)),
         max_evaluations=max(REFINE_EVALUATIONS, int(options.get("max_evaluations", 0)) // 15),
     )
+    if refined is not None and _worth_new_cells(cover, refined, undelayed):
+        # The optimizer found better multipliers at the worst delay, and without them the
+        # formation's gap is not proven: evaluate the cells again with them.
+        again = cover_delays(
+            shifted,
+            max_delay,
+            refined.matrices,
+            curvature.gamma,
+            first=DelayPoint(
+                0.0, undelayed.gamma, undelayed.nominal_gamma, lower=undelayed.lower_gamma
+            ),
+            cell_tolerance=cell_tolerance,
+            tolerance=0.1 * float(options.get("tolerance", 1e-3)),
+            hints=cover,
+            polish=False,
+        )
+        spent = dict(elapsed=cover.elapsed + again.elapsed, solves=cover.solves + again.solves)
+        if again.bound < cover.bound:
+            cover = dataclasses.replace(again, multipliers=tuple(refined.matrices), **spent)
+        else:
+            cover = dataclasses.replace(cover, **spent)
     return ShiftedBound(
         _combined(shifted, undelayed, curvature, cover, refined, time.perf_counter() - begin),
         undelayed,
@@ -345,6 +369,15 @@ def _checked_arguments(shifted, max_delay, options, cell_tolerance, n_jobs):
     real_in_range("cell_tolerance", cell_tolerance, low=0.0, low_open=True)
     worker_count(n_jobs)
     return max_delay, checked_options(options)
+
+
+def _worth_new_cells(cover: DelayCover, refined: PiecewiseOptimum, undelayed) -> bool:
+    """Whether the cells should be evaluated again with the worst delay's optimized
+    multipliers: the formation's gap is not proven with the cells as they are, and those
+    multipliers lower the worst delay's bound by more than ``NEW_CELLS_GAIN``."""
+    lower = max(refined.class_lower_bound, undelayed.class_lower_bound)
+    unproven = lower < (1.0 - undelayed.optimality) * cover.bound
+    return unproven and refined.gamma < (1.0 - NEW_CELLS_GAIN) * cover.worst_point.bound
 
 
 def _one_process(n_jobs) -> bool:
