@@ -192,6 +192,38 @@ def test_a_broken_process_pool_does_not_decide_the_verdict(cells_path, monkeypat
     assert verification.verdict is Verdict.HOLDS, verification.message
 
 
+def test_cells_evaluated_again_with_the_worst_delays_optimum_are_certified(monkeypatch, tmp_path):
+    """When the formation's gap is not proven and the optimizer at the worst delay finds
+    better multipliers, the cells are evaluated again with them; the certificate then claims
+    every delay but 0 with those multipliers, and it holds. (The first cells here start from
+    multipliers scaled by 3, without polish, so that the optimum is clearly better.)"""
+    import sys
+
+    module = sys.modules["lfexplorer.formation.shifted_bound"]
+    original, calls = module.cover_delays, []
+
+    def first_worse(shifted, max_delay, multipliers, *args, **kwargs):
+        if not calls:
+            multipliers = [3.0 * X for X in multipliers]
+            kwargs["polish"] = False
+        calls.append(1)
+        return original(shifted, max_delay, multipliers, *args, **kwargs)
+
+    monkeypatch.setattr(module, "cover_delays", first_worse)
+    analysis = lf.analyze(lf.Scenario(**SMALL), n_jobs=1, optimality=1e-4)
+    optimum = analysis.worst_delay_optimum
+    assert len(calls) == 2
+    assert analysis.cover.multipliers is not None
+    assert all(np.array_equal(X, Y) for X, Y in zip(analysis.cover.multipliers, optimum.matrices))
+    assert analysis.cover.worst_point.bound <= optimum.gamma * (1 + 1e-3)
+    path = analysis.save_certificate(tmp_path / "again.json")
+    record = json.loads(path.read_text())
+    later = record["points"][-1]["multipliers"]
+    assert np.allclose(list(later.values())[0], optimum.matrices[0])
+    verification = verify_formation_certificate(path, n_jobs=1)
+    assert verification.verdict is Verdict.HOLDS, verification.message
+
+
 def test_the_engine_alone_refuses_delay_cells(cells_path):
     verification = verify_certificate(cells_path)
     assert verification.verdict is Verdict.REFUSED
