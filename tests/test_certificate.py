@@ -214,7 +214,8 @@ def test_cells_evaluated_again_with_the_worst_delays_optimum_are_certified(monke
     optimum = analysis.worst_delay_optimum
     assert len(calls) == 2
     assert analysis.cover.multipliers is not None
-    assert all(np.array_equal(X, Y) for X, Y in zip(analysis.cover.multipliers, optimum.matrices))
+    pairs = zip(analysis.cover.multipliers, optimum.matrices, strict=True)
+    assert all(np.array_equal(X, Y) for X, Y in pairs)
     assert analysis.cover.worst_point.bound <= optimum.gamma * (1 + 1e-3)
     path = analysis.save_certificate(tmp_path / "again.json")
     record = json.loads(path.read_text())
