@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 import lfexplorer as lf
-from lfexplorer.engine.certificate import verify_certificate
 from lfexplorer.engine.examples import FAST_PLANT_PUBLISHED_BOUND, fast_plant_benchmark
+from lfexplorer.formation.certificate import verify_formation_certificate
 
 
 def timed(function, *args, **options):
@@ -76,13 +76,14 @@ def paper_shift(verify: bool):
         f"  undelayed loop: proven within {undelayed_gap:.2f} % of its class optimum (target "
         f"<= 1 %: {verdict(undelayed_gap <= 1.0)}); formation: no multiplier of the class "
         f"certifies less than {analysis.class_lower_bound:.4f} m (gap "
-        f"{100 * analysis.optimality_gap:.2f} %, against the exact nominal deviation at the "
-        "worst delay)"
+        f"{100 * analysis.optimality_gap:.2f} %: the optimizer on the worst fixed delay's "
+        "piecewise system, the exact nominal deviations and the undelayed loop's; target "
+        f"<= 1 %: {verdict(analysis.optimality_gap <= 0.01)})"
     )
     if verify:
         with tempfile.TemporaryDirectory() as folder:
             path = analysis.save_certificate(Path(folder) / "paper.json")
-            verification, seconds = timed(verify_certificate, path)
+            verification, seconds = timed(verify_formation_certificate, path)
         print(
             f"  certificate ({path.stat().st_size // 1024} kB, kind delay-cells): "
             f"{verification.verdict.value} after {seconds:.0f} s of ODE re-checks"

@@ -11,8 +11,9 @@ import pytest
 import scipy.linalg as sla
 
 import lfexplorer as lf
-from lfexplorer.engine.certificate import Verdict, verify_certificate
+from lfexplorer.engine.certificate import Verdict
 from lfexplorer.engine.statespace import Realization
+from lfexplorer.formation.certificate import verify_formation_certificate
 from lfexplorer.formation.uav.batch import grid_step, simulate_batch
 from lfexplorer.formation.uav.dynamics import STATES, mixer
 from lfexplorer.formation.uav.formation import transmitted
@@ -292,7 +293,7 @@ def test_the_chains_certificate_is_rechecked_independently(formation_analyses, t
     scipy's ODE solver, which none of the analysis used (about a minute on 2 cores)."""
     analysis = formation_analyses(SCENARIOS[(3, "chain")])
     path = analysis.save_certificate(tmp_path / "chain.json")
-    verification = verify_certificate(path, n_jobs=2)
+    verification = verify_formation_certificate(path, n_jobs=2)
     assert verification.verdict is Verdict.HOLDS, verification.message
     assert verification.gamma == analysis.gamma
     assert f"cover [0, {SCENARIOS[(3, 'chain')].max_delay:g}] s" in verification.message
