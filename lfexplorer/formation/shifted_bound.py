@@ -185,45 +185,38 @@ def shifted_bound(
         )
         return ShiftedBound(failed, undelayed, curvature, None)
     labels = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal").iqc.labels
-    cover = cover_delays(
-        shifted,
-        max_delay,
-        [undelayed.multipliers[label] for label in labels],
-        curvature.gamma,
-        first=DelayPoint(
-            0.0, undelayed.gamma, undelayed.nominal_gamma, lower=undelayed.lower_gamma
-        ),
-        cell_tolerance=cell_tolerance,
-        # The cells compare fixed-delay bounds with each other: ten times finer than the
-        # optimizer's tolerance, so that bisection noise does not decide a comparison.
-        tolerance=0.1 * float(options.get("tolerance", 1e-3)),
-        hints=cover_hints,
-    )
+    matrices = [undelayed.multipliers[label] for label in labels]
+    first = DelayPoint(0.0, undelayed.gamma, undelayed.nominal_gamma, lower=undelayed.lower_gamma)
+    tolerance = float(options.get("tolerance", 1e-3))
+
+    def cells(multipliers, **choices) -> DelayCover:
+        return cover_delays(
+            shifted,
+            max_delay,
+            multipliers,
+            curvature.gamma,
+            first=first,
+            cell_tolerance=cell_tolerance,
+            # The cells compare fixed-delay bounds with each other: ten times finer than the
+            # optimizer's tolerance, so that bisection noise does not decide a comparison.
+            tolerance=0.1 * tolerance,
+            **choices,
+        )
+
+    cover = cells(matrices, hints=cover_hints)
     refined = worst_delay_optimum(
         shifted,
         cover,
-        [undelayed.multipliers[label] for label in labels],
+        matrices,
         optimality=undelayed.optimality,
-        tolerance=float(options.get("tolerance", 1e-3)),
+        tolerance=tolerance,
         balance=bool(options.get("balance", False)),
         max_evaluations=max(REFINE_EVALUATIONS, int(options.get("max_evaluations", 0)) // 15),
     )
     if refined is not None and _worth_new_cells(cover, refined, undelayed):
         # The optimizer found better multipliers at the worst delay, and without them the
         # formation's gap is not proven: evaluate the cells again with them.
-        again = cover_delays(
-            shifted,
-            max_delay,
-            refined.matrices,
-            curvature.gamma,
-            first=DelayPoint(
-                0.0, undelayed.gamma, undelayed.nominal_gamma, lower=undelayed.lower_gamma
-            ),
-            cell_tolerance=cell_tolerance,
-            tolerance=0.1 * float(options.get("tolerance", 1e-3)),
-            hints=cover,
-            polish=False,
-        )
+        again = cells(refined.matrices, hints=cover, polish=False)
         spent = dict(elapsed=cover.elapsed + again.elapsed, solves=cover.solves + again.solves)
         if again.bound < cover.bound:
             cover = dataclasses.replace(again, multipliers=tuple(refined.matrices), **spent)
