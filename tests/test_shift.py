@@ -707,3 +707,17 @@ def test_the_bound_does_not_depend_on_n_jobs():
     assert one.status == side_by_side.status == lf.Status.BOUNDED
     assert one.curvature.gamma == side_by_side.curvature.gamma
     assert one.gamma == side_by_side.gamma
+
+
+def test_a_provisional_analysis_skips_the_formation_gap_only():
+    """prove_gap=False (a dashboard's warm start): the same bound and cells, no optimizer at
+    the worst delay, and the message says the gap was not proven that way."""
+    scenario = lf.Scenario(max_delay=0.2, horizon=6.0)
+    proven = lf.analyze(scenario, n_jobs=1)
+    provisional = lf.analyze(scenario, n_jobs=1, prove_gap=False)
+    assert provisional.gamma == proven.gamma
+    assert proven.worst_delay_optimum is not None and provisional.worst_delay_optimum is None
+    assert provisional.class_lower_bound <= proven.class_lower_bound
+    assert "prove_gap=False" in provisional.message
+    with pytest.raises(TypeError, match="prove_gap must be True or False; got 'yes'"):
+        lf.analyze(scenario, prove_gap="yes")

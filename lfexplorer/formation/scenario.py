@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._validation import ArgumentError, integer_in_range
+from .._validation import ArgumentError, ArgumentTypeError, integer_in_range
 from ..engine.analysis import Status, WorstCaseGainResult, worst_case_gain
 from ..engine.piecewise_search import PiecewiseOptimum
 from ..engine.system import UncertainSystem
@@ -510,7 +510,12 @@ def paper_scenario() -> Scenario:
 
 
 def analyze(
-    scenario: Scenario, *, reduce: bool = True, fallback: bool = True, **options
+    scenario: Scenario,
+    *,
+    reduce: bool = True,
+    fallback: bool = True,
+    prove_gap: bool = True,
+    **options,
 ) -> FormationAnalysis:
     """Guaranteed upper bound on the observed follower's terminal deviation for ``scenario``.
 
@@ -531,6 +536,13 @@ def analyze(
         attempt gave the result. Measured at T = 20 s (2 cores): the chain of three is
         certified by the second attempt (3.25-3.37 m, against 0.64-0.66 m for the pair), the
         chains of four and five only by the third (see the README for the figures).
+    prove_gap : bool
+        With the time shift: run the multiplier optimizer on the worst fixed delay's piecewise
+        system, whose class lower bound proves the formation's gap (about 1 s on the paper's
+        scenario). False skips it (a provisional bound, e.g. a dashboard's warm start): the
+        bound is the same and as valid, but only the undelayed loop's and the nominal
+        deviations' lower bounds are proven, so the status is usually "optimizer stopped
+        early".
     **options
         Passed to :func:`lfexplorer.worst_case_gain` (e.g. ``tolerance``), checked before any
         work starts. ``measure`` can only be ``"terminal"``: the formation's performance is the
@@ -550,6 +562,8 @@ def analyze(
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
     options = _checked_options(scenario, options)
+    if not isinstance(prove_gap, bool):
+        raise ArgumentTypeError("prove_gap", f"prove_gap must be True or False; got {prove_gap!r}")
     start = time.perf_counter()
     analysed = scenario.reduced() if reduce else scenario
     note = ""
@@ -560,7 +574,11 @@ def analyze(
             note = f" ({exc}; analysed with the delay cover IQC instead)"
         else:
             found = shifted_bound(
-                shifted, analysed.max_delay, options, n_jobs=options.get("n_jobs")
+                shifted,
+                analysed.max_delay,
+                options,
+                n_jobs=options.get("n_jobs"),
+                prove_gap=prove_gap,
             )
             result = found.result
             return FormationAnalysis(

@@ -104,6 +104,7 @@ def shifted_bound(
     cell_tolerance: float = CELL_TOLERANCE,
     n_jobs: int | None = None,
     cover_hints=None,
+    prove_gap: bool = True,
 ) -> ShiftedBound:
     """Guaranteed bound over link delays in ``[0, max_delay]`` by time shifts and cells.
 
@@ -128,6 +129,10 @@ def shifted_bound(
     cover_hints : DelayCover, optional
         A similar case's cells (e.g. the previous scenario's ``cover``): see ``hints`` of
         :func:`lfexplorer.formation.cells.cover_delays` (fewer Riccati solves, same bound).
+    prove_gap : bool
+        Run the optimizer at the worst fixed delay (:func:`worst_delay_optimum`), whose class
+        lower bound proves the formation's gap; False: a provisional bound, its gap proven by
+        the undelayed analysis and the nominal deviations only (the message says so).
 
     Raises
     ------
@@ -204,6 +209,13 @@ def shifted_bound(
         )
 
     cover = cells(matrices, hints=cover_hints)
+    if not prove_gap:
+        result = _combined(shifted, undelayed, curvature, cover, None, time.perf_counter() - begin)
+        skipped = (
+            f"{result.message} (prove_gap=False: the optimizer at the worst fixed delay, "
+            "which proves the formation's gap, was not run)"
+        )
+        return ShiftedBound(_with_message(result, skipped), undelayed, curvature, cover)
     refined = worst_delay_optimum(
         shifted,
         cover,
