@@ -718,6 +718,6 @@ def test_a_provisional_analysis_skips_the_formation_gap_only():
     assert provisional.gamma == proven.gamma
     assert proven.worst_delay_optimum is not None and provisional.worst_delay_optimum is None
     assert provisional.class_lower_bound <= proven.class_lower_bound
-    assert "prove_gap=False" in provisional.message
+    assert "a provisional bound: the optimizer at the worst fixed delay" in provisional.message
     with pytest.raises(TypeError, match="prove_gap must be True or False; got 'yes'"):
         lf.analyze(scenario, prove_gap="yes")

@@ -212,7 +212,7 @@ def shifted_bound(
     if not prove_gap:
         result = _combined(shifted, undelayed, curvature, cover, None, time.perf_counter() - begin)
         skipped = (
-            f"{result.message} (prove_gap=False: the optimizer at the worst fixed delay, "
+            f"{result.message} (a provisional bound: the optimizer at the worst fixed delay, "
             "which proves the formation's gap, was not run)"
         )
         return ShiftedBound(_with_message(result, skipped), undelayed, curvature, cover)
