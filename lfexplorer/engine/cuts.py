@@ -123,6 +123,15 @@ def _integrals(extended: ExtendedSystem, t, u, x0: np.ndarray, with_disturbance:
     return Z, c, energy, x
 
 
+def r_matrix(extended: ExtendedSystem, M: np.ndarray, level):
+    """``(R, D1, D2)`` of the condition ``R < 0`` at ``level``; ``level=None``: the w-part of
+    R (it does not depend on gamma) with the w-columns of D1 and D2."""
+    if level is None:
+        nw = extended.n_w
+        return extended.cost(M, 0.0, disturbance=False)[2], extended.D1[:, :nw], extended.D2[:, :nw]
+    return extended.cost(M, level)[2], extended.D1, extended.D2
+
+
 def r_cuts(extended: ExtendedSystem, raw: RawCoordinates, M: np.ndarray, level) -> list[Cut]:
     """R(p, gamma) < 0 is necessary: a cut along every eigenvector v of R that is not
     clearly negative (one LP step then fixes all offending directions at once).
@@ -130,12 +139,7 @@ def r_cuts(extended: ExtendedSystem, raw: RawCoordinates, M: np.ndarray, level) 
     ``level=None`` uses the w-part of R alone (it does not depend on gamma).
     """
     nw = extended.n_w
-    if level is None:
-        R = extended.cost(M, 0.0, disturbance=False)[2]
-        D1, D2 = extended.D1[:, :nw], extended.D2[:, :nw]
-    else:
-        R = extended.cost(M, level)[2]
-        D1, D2 = extended.D1, extended.D2
+    R, D1, D2 = r_matrix(extended, M, level)
     values, vectors = np.linalg.eigh(R)
     threshold = -1e-6 * float(np.abs(values).max(initial=0.0))
     cuts = []

@@ -19,7 +19,6 @@ from scipy.optimize import minimize
 from .._validation import finite_matrix
 from ._cutting_plane import Cut, RawCoordinates, TrustRegionCuttingPlane, feasibility_point
 from ._parameters import Coordinates
-from .cuts import signal_cut  # noqa: F401 (re-exported: the cut of one signal)
 from .gamma_search import Evaluation, GammaSearch
 from .outcomes import Search, StartFailure
 

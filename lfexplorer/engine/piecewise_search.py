@@ -22,7 +22,7 @@ from threadpoolctl import threadpool_limits
 
 from ._cutting_plane import Cut, RawCoordinates
 from ._parameters import Coordinates
-from .cuts import piecewise_signal_cut, r_cuts
+from .cuts import piecewise_signal_cut, r_cuts, r_matrix
 from .gamma_search import Evaluation, GammaSearch, Trial
 from .optimizer import MultiplierOptimizer
 from .outcomes import Search
@@ -137,17 +137,13 @@ class PiecewiseSearch(GammaSearch):
 
     def r_cuts(self, raw: RawCoordinates, M: np.ndarray, level: float | None) -> list[Cut]:
         """The cuts of ``R < 0`` on every segment where it fails (all segments if none does)."""
-        offending, every = [], []
-        for segment in self.extended.segments:
-            cuts = r_cuts(segment, raw, M, level)
-            every.extend(cuts)
-            if level is None:
-                R = segment.cost(M, 0.0, disturbance=False)[2]
-            else:
-                R = segment.cost(M, level)[2]
-            if R.size and np.linalg.eigvalsh(R).max() >= 0:
-                offending.extend(cuts)
-        return offending or every
+        segments = self.extended.segments
+        offending = [
+            segment
+            for segment in segments
+            if (R := r_matrix(segment, M, level)[0]).size and np.linalg.eigvalsh(R).max() >= 0
+        ]
+        return [cut for segment in offending or segments for cut in r_cuts(segment, raw, M, level)]
 
 
 @dataclass(frozen=True, eq=False)
