@@ -1,14 +1,16 @@
-"""Benchmark: analysis and Monte-Carlo time against the number of vehicles N = 2 ... 8.
+"""Benchmark: analysis and Monte-Carlo time against the number of vehicles N = 2 ... 10.
 
-Run: ``python benchmarks/bench_formation_size.py [--max-vehicles 8] [--runs 200]
-[--topology chain star] [--horizon 20] [--max-analysed 8]``.
+Run: ``python benchmarks/bench_formation_size.py [--max-vehicles 10] [--runs 200]
+[--topology chain star V] [--horizon 20] [--max-analysed 10] [--no-members]``.
 
-For each formation it prints the bound, the analysis time, the analysed sub-formation's size
-(a star is analysed as a pair, see :meth:`lfexplorer.Scenario.reduced`), the extended states,
-multiplier parameters, Riccati solves and time per solve, and the Monte-Carlo time of
-``--runs`` random-gust runs of the whole formation (one process), then the growth exponent
-``p`` of ``time ~ N^p`` (least squares in log-log). Target: N = 5 analysed in
-<= 60 s on this 2-core machine.
+For each formation it prints the bound, its status and proven gap, the analysis time, the
+analysed sub-formation's size (a star is analysed as a pair, see
+:meth:`lfexplorer.Scenario.reduced`), the extended states, multiplier parameters, Riccati
+solves and time per solve, the worst member found by :func:`lfexplorer.search_members` on the
+linearized loop and the bound's ratio to it, and the Monte-Carlo time of ``--runs``
+random-gust runs of the whole formation (one process), then the growth exponent ``p`` of
+``time ~ N^p`` (least squares in log-log). Targets (issue 24, 2 cores): every chain bounded
+within 1.15 x the worst member found, the chain of 8 in <= 60 s, the chain of 10 in <= 120 s.
 """
 
 from __future__ import annotations
@@ -39,12 +41,15 @@ def exponent(sizes, times) -> float:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--max-vehicles", type=int, default=8)
+    parser.add_argument("--max-vehicles", type=int, default=10)
     parser.add_argument("--runs", type=int, default=200)
-    parser.add_argument("--topology", nargs="+", default=["chain"], choices=["chain", "star"])
+    parser.add_argument("--topology", nargs="+", default=["chain"], choices=["chain", "star", "V"])
     parser.add_argument("--horizon", type=float, default=20.0)
     parser.add_argument(
-        "--max-analysed", type=int, default=8, help="skip the analysis above this N"
+        "--max-analysed", type=int, default=10, help="skip the analysis above this N"
+    )
+    parser.add_argument(
+        "--no-members", action="store_true", help="skip the member search (the ratio column)"
     )
     args = parser.parse_args()
     print(
@@ -55,7 +60,7 @@ def main():
     header = (
         f"{'topology':8} {'N':>2} {'bound [m]':>10} {'status':>22} {'analysed':>8} "
         f"{'ext. states':>11} {'params':>6} {'solves':>6} {'ms/solve':>8} {'analysis [s]':>12} "
-        f"{'MC [s]':>7} {'MC lower [m]':>12}"
+        f"{'gap':>6} {'member [m]':>10} {'ratio':>6} {'MC [s]':>7} {'MC lower [m]':>12}"
     )
     for topology in args.topology:
         print(f"\nT = {args.horizon:g} s, {args.runs} Monte-Carlo runs (one process)")
@@ -70,12 +75,16 @@ def main():
             if N <= args.max_analysed:
                 analysis = lf.analyze(scenario)
                 result = analysis.result
+                member = math.nan
+                if not args.no_members:
+                    member = lf.search_members(analysis.analysed, seed=0).linear_lower_bound
                 row = (
                     f"{analysis.gamma:10.4f} {analysis.status.value:>22} "
                     f"{analysis.analysed.vehicles:8d} {result.states:11d} "
                     f"{parameters(result):6d} {result.riccati_solves:6d} "
                     f"{1e3 * analysis.elapsed / max(result.riccati_solves, 1):8.0f} "
-                    f"{analysis.elapsed:12.1f}"
+                    f"{analysis.elapsed:12.1f} {100 * analysis.optimality_gap:5.1f}% "
+                    f"{member:10.4f} {analysis.gamma / member:6.3f}"
                 )
                 analysis_times.append(analysis.elapsed)
                 note = "  no non-expansiveness IQC" if not analysis.analysed.nonexpansive else ""
@@ -94,9 +103,11 @@ def main():
             f"growth exponent (time ~ N^p): analysis p = {exponent(sizes, analysis_times):.2f}, "
             f"Monte-Carlo p = {exponent(sizes, mc_times):.2f}"
         )
-        if 5 in sizes and math.isfinite(analysis_times[sizes.index(5)]):
-            t5 = analysis_times[sizes.index(5)]
-            print(f"N = 5 analysed in {t5:.1f} s (target 60 s: {'ok' if t5 <= 60 else 'MISSED'})")
+        for n, target in ((8, 60.0), (10, 120.0)):
+            if n in sizes and math.isfinite(analysis_times[sizes.index(n)]):
+                t = analysis_times[sizes.index(n)]
+                verdict = "ok" if t <= target else "MISSED"
+                print(f"N = {n} analysed in {t:.1f} s (target {target:.0f} s: {verdict})")
 
 
 if __name__ == "__main__":

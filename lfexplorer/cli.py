@@ -263,6 +263,44 @@ def _add_scenario_options(parser: argparse.ArgumentParser) -> None:
                 options["metavar"] = field.kind.__name__.upper()
             text = f"{info.text}{unit} (default {default}{_offered(field.name)})"
         group.add_argument(_option(field.name), help=text, **options)
+    group.add_argument(
+        "--parents",
+        dest=PREFIX + "parents",
+        default=argparse.SUPPRESS,
+        type=_parents,
+        metavar="P1,P2,...",
+        help="any tree: the vehicle each follower 1, 2, ... follows, one ahead of it (the "
+        "leader is 0), e.g. 0,0,1,1 (default: the topology's)",
+    )
+    group.add_argument(
+        "--geometry",
+        dest=PREFIX + "geometry",
+        default=argparse.SUPPRESS,
+        type=_geometry,
+        metavar="D1:PHI1,D2:PHI2,...",
+        help="each follower's separation [m] and bearing [deg] behind the vehicle it follows, "
+        "e.g. 2:45,4:-45 (default: the rule of the topology from --separation and "
+        "--bearing-deg)",
+    )
+
+
+def _parents(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be vehicle indices separated by commas, e.g. 0,0,1,1; got {text!r}"
+        ) from None
+
+
+def _geometry(text: str) -> tuple[tuple[float, float], ...]:
+    try:
+        pairs = [part.split(":") for part in text.split(",")]
+        return tuple((float(d), float(phi)) for d, phi in pairs)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be separation:bearing pairs separated by commas, e.g. 2:45,4:-45; got {text!r}"
+        ) from None
 
 
 def _formation_choices(name: str) -> tuple[str, ...]:

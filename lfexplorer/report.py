@@ -179,6 +179,44 @@ def _delay_cells(analysis) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _followers(scenario, studies, string) -> str:
+    """Every follower's simulated worst deviation (the first study) and, with a string
+    stability report, its guaranteed bound and the amplification per link ('' for a pair)."""
+    if scenario is None or scenario.vehicles <= 2:
+        return ""
+    study = next((s for s in studies if s.runs), None)
+    simulated = study.follower_lower_bounds if study is not None else None
+    form = scenario.formation
+    lines = ["### Followers\n"]
+    if string is not None:
+        lines.append(f"{string.message}\n")
+    lines += [
+        "| follower | follows | guaranteed bound | per link | simulated worst | per link |",
+        "|---|---|---|---|---|---|",
+    ]
+    for k in range(1, scenario.vehicles):
+        bound = _metres(string.upper[k - 1]) if string is not None else "-"
+        link = _ratio(string.amplification[k - 1]) if string is not None else "-"
+        seen = _metres(simulated[k - 1]) if simulated is not None else "-"
+        parent = form.parent(k)
+        seen_link = (
+            _ratio(simulated[k - 1] / simulated[parent - 1])
+            if simulated is not None and parent > 0
+            else "-"
+        )
+        lines.append(f"| {k} | {parent} | {bound} | {link} | {seen} | {seen_link} |")
+    if string is None:
+        lines.append(
+            "\nGuaranteed bounds per follower: `lf.string_stability(scenario)` (one analysis "
+            "per follower, each shorter chain's certificate the start of the next).\n"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _ratio(value: float) -> str:
+    return f"{value:.3g} x" if math.isfinite(value) else "-"
+
+
 def _percent(value: float, digits: int = 1) -> str:
     return f"{100 * value:.{digits}f} %" if math.isfinite(value) else "-"
 
@@ -230,7 +268,7 @@ def _versions() -> str:
 
 
 def report_markdown(
-    scenario: Scenario | None, *, analysis=None, studies=(), notes=(), advice=None
+    scenario: Scenario | None, *, analysis=None, studies=(), notes=(), advice=None, string=None
 ) -> str:
     """The report's text (Markdown) without the figures; see :func:`report_html`."""
     advice = _as_is if advice is None else advice
@@ -270,13 +308,16 @@ def report_markdown(
         else "### Certificate\n\nNo analysis.\n",
         _delay_cells(analysis) if analysis is not None else "",
         "### Monte-Carlo lower bounds\n\n" + _studies_table(studies, upper),
+        _followers(scenario, studies, string),
     ]
     for s in studies:
         parts.append(f"*{s.disturbance}:* {advice(s.message)}\n")
     return "\n".join(parts)
 
 
-def report_layout(scenario: Scenario | None, *, analysis=None, studies=(), notes=(), advice=None):
+def report_layout(
+    scenario: Scenario | None, *, analysis=None, studies=(), notes=(), advice=None, string=None
+):
     """The widget-free Panel layout of the report (figures of the first study)."""
     studies = list(studies)
     upper = analysis.gamma if analysis is not None else math.nan
@@ -293,7 +334,12 @@ def report_layout(scenario: Scenario | None, *, analysis=None, studies=(), notes
     return pn.Column(
         pn.pane.Markdown(
             report_markdown(
-                scenario, analysis=analysis, studies=studies, notes=notes, advice=advice
+                scenario,
+                analysis=analysis,
+                studies=studies,
+                notes=notes,
+                advice=advice,
+                string=string,
             ),
             width=width,
         ),
@@ -318,7 +364,7 @@ def report_layout(scenario: Scenario | None, *, analysis=None, studies=(), notes
 
 
 def report_html(
-    scenario: Scenario | None, *, analysis=None, studies=(), notes=(), advice=None
+    scenario: Scenario | None, *, analysis=None, studies=(), notes=(), advice=None, string=None
 ) -> str:
     """The standalone HTML report (all JavaScript and CSS inline: it opens offline).
 
@@ -336,8 +382,14 @@ def report_html(
         Rewrites the status messages for the interface that writes the report (e.g.
         :func:`lfexplorer.cli.cli_advice`: the CLI's options instead of Python keywords);
         default: the messages as the library words them.
+    string : StringStabilityReport, optional
+        :func:`lfexplorer.string_stability` of the scenario: every follower's guaranteed bound
+        and amplification per link beside the simulated worst runs (without it the followers'
+        table shows the simulated deviations only).
     """
-    layout = report_layout(scenario, analysis=analysis, studies=studies, notes=notes, advice=advice)
+    layout = report_layout(
+        scenario, analysis=analysis, studies=studies, notes=notes, advice=advice, string=string
+    )
     buffer = io.StringIO()
     with set_resource_mode("inline"):
         layout.save(buffer, resources=INLINE, title="lfexplorer report")
@@ -345,7 +397,14 @@ def report_html(
 
 
 def save_report(
-    path, scenario: Scenario | None, *, analysis=None, studies=(), notes=(), advice=None
+    path,
+    scenario: Scenario | None,
+    *,
+    analysis=None,
+    studies=(),
+    notes=(),
+    advice=None,
+    string=None,
 ) -> Path:
     """Write :func:`report_html` to ``path`` (UTF-8) and return the path.
 
@@ -354,7 +413,9 @@ def save_report(
     ``path`` as it was (no partial file). Raises OSError when it cannot be written.
     """
     path = Path(path)
-    html = report_html(scenario, analysis=analysis, studies=studies, notes=notes, advice=advice)
+    html = report_html(
+        scenario, analysis=analysis, studies=studies, notes=notes, advice=advice, string=string
+    )
     temporary = _new_temporary(path)
     try:
         temporary.write_text(html, encoding="utf-8")

@@ -22,7 +22,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .formation.scenario import FormationAnalysis, Scenario, analyze
+from .formation.ladder import next_start
+from .formation.scenario import (
+    BUDGET_VEHICLES,
+    CHAIN_EVALUATIONS,
+    START_OPTIONS,
+    FormationAnalysis,
+    Scenario,
+    analyze,
+)
 from .montecarlo.study import MonteCarloResult, monte_carlo
 
 
@@ -43,6 +51,9 @@ class StringStabilityReport:
         if a bound is not finite).
     upper_ratio, lower_ratio : float
         Last follower's value over the first one's.
+    amplification, simulated_amplification : (N - 1,) ndarray
+        Each follower's guaranteed bound (simulated deviation) over that of the follower it
+        follows: the amplification per link (nan for the leader's followers).
     status : str
         ``"complete"``, or ``"not bounded"`` if some follower's analysis gave no finite bound.
     message : str
@@ -61,6 +72,8 @@ class StringStabilityReport:
     lower_grows: bool
     upper_ratio: float
     lower_ratio: float
+    amplification: np.ndarray
+    simulated_amplification: np.ndarray
     status: str
     message: str
     elapsed: float
@@ -102,7 +115,7 @@ def string_stability(
     followers = np.arange(1, scenario.vehicles)
     targets = [dataclasses.replace(scenario, observed=int(k)) for k in followers]
     if analyses is None:
-        analyses = [analyze(target, **options) for target in targets]
+        analyses = _chained_analyses(scenario, targets, options)
     else:
         analyses = list(analyses)
         if len(analyses) != len(targets):
@@ -124,6 +137,7 @@ def string_stability(
         raise ValueError("study must be a MonteCarloResult of this scenario")
     upper = np.array([a.gamma for a in analyses])
     lower = study.follower_lower_bounds
+    parents = scenario.formation.parents
     bounded = bool(np.all(np.isfinite(upper)))
     upper_grows = bool(upper[-1] >= upper[0]) if bounded else None
     lower_grows = bool(lower[-1] >= lower[0])
@@ -139,6 +153,8 @@ def string_stability(
         lower_grows=lower_grows,
         upper_ratio=upper_ratio,
         lower_ratio=lower_ratio,
+        amplification=_per_link(upper, parents),
+        simulated_amplification=_per_link(lower, parents),
         status=status,
         message=message,
         elapsed=time.perf_counter() - start,
@@ -146,6 +162,45 @@ def string_stability(
         study=study,
         scenario=scenario,
     )
+
+
+def _chained_analyses(scenario, targets, options) -> list[FormationAnalysis]:
+    """One analysis per follower; where a follower follows the previous one (a chain), its
+    analysis starts from the previous one's undelayed certificate with the new vehicle's
+    multipliers added (:func:`lfexplorer.formation.ladder.next_start`), else from its own
+    ladder."""
+    analyses: list[FormationAnalysis] = []
+    parents = scenario.formation.parents
+    user_start = any(options.get(name) is not None for name in START_OPTIONS)
+    for k, target in enumerate(targets, start=1):
+        extra = {}
+        previous = analyses[-1] if analyses else None
+        chained = (
+            previous is not None
+            and parents[k - 1] == k - 1
+            and previous.delay_model == "shift"
+            and previous.undelayed is not None
+            and math.isfinite(previous.undelayed.gamma)
+            and not user_start
+        )
+        if chained:
+            start = next_start(previous.undelayed.multipliers, target.reduced())
+            if start is not None:
+                extra["initial_multipliers"] = start
+                if target.reduced().vehicles >= BUDGET_VEHICLES:
+                    extra["max_evaluations"] = CHAIN_EVALUATIONS
+        analyses.append(analyze(target, **{**extra, **options}))
+    return analyses
+
+
+def _per_link(values: np.ndarray, parents: tuple) -> np.ndarray:
+    """``values[k - 1] / values[parent(k) - 1]`` for every follower k (nan for the leader's)."""
+    out = np.full(values.shape, math.nan)
+    for k, parent in enumerate(parents, start=1):
+        if parent > 0:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                out[k - 1] = values[k - 1] / values[parent - 1]
+    return out
 
 
 def _message(scenario, upper, lower, upper_grows, lower_grows) -> str:

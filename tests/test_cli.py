@@ -200,7 +200,7 @@ def test_montecarlo_on_a_dask_scheduler(capsys):
             ["analyze", "--max-delay", "5", "--strict"],
             "argument --max-delay: max_delay=5 is outside the range [0, 1.5]",
         ),
-        (["report", "--vehicles", "7", "--strict"], "argument --vehicles: vehicles=7 is outside"),
+        (["report", "--vehicles", "11", "--strict"], "argument --vehicles: vehicles must be"),
     ],
 )
 def test_bad_input_exits_2_and_names_the_option(capsys, argv, expected):
@@ -321,7 +321,7 @@ def test_help_lists_choices_and_ranges(capsys):
     assert code == cli.EXIT_OK
     text = " ".join(out.split())
     for option in (
-        "--topology {chain,star}",
+        "--topology {chain,star,V,tree}",
         "--delay-model {shift,cover}",
         "--delay-cover {first,second}",
         "--optimizer {cutting-plane,cobyla,cobyqa,nelder-mead}",
@@ -329,7 +329,7 @@ def test_help_lists_choices_and_ranges(capsys):
         assert option in text, option
     assert "(default 0.5; offered [0, 1.5] s)" in text  # --max-delay
     assert "(default 0.2; offered [0, 0.6))" in text  # --bound
-    assert "offered [-80, 80] deg" in text and "offered [2, 6]" in text
+    assert "offered [-80, 80] deg" in text and "offered [2, 10]" in text
     assert "--strict" in text and "--max-evaluations INT" in text and "(default 600)" in text
     _, out, _ = run(capsys, "report", "--help")
     assert "--disturbance {random,worst-case,both}" in " ".join(out.split())

@@ -285,3 +285,24 @@ def test_advice_names_what_the_dashboard_offers():
     assert "max_evaluations=," not in shown and "initial_multipliers=" not in shown
     assert "--max-evaluations" in shown and shown.startswith("worst-case gain <= 1.2")
     assert dashboard_message("bounded") == "bounded"
+
+
+def test_the_v_formation_and_the_observed_follower_are_chosen(cache):
+    """N up to 10, the V formation and the observed follower reach the scenario; the running
+    message says how long the analysis of that path is expected to take."""
+    from lfexplorer.dashboard.state import running_message
+
+    def chosen(**values):
+        s = DashboardState(autostart=False, cache=cache, **{**FAST, **values})
+        try:
+            return s.scenario()
+        finally:
+            s.close()
+
+    scenario = chosen(vehicles=10, topology="V", observed=7)
+    assert scenario.observed == 7 and scenario.formation.path(7) == (0, 1, 3, 5, 7)
+    assert scenario.reduced().vehicles == 5
+    assert "a path of 5 vehicles: expect about 60 s on 2 cores" in running_message(scenario)
+    assert chosen(vehicles=10, observed=0).observed is None  # 0: the last follower
+    with pytest.raises(ValueError, match=r"observed must be an integer in \[1, 3\]"):
+        chosen(vehicles=4, observed=9)

@@ -43,6 +43,77 @@ def test_star_formation_points_are_distinct_and_chain_is_an_echelon():
     assert chain.parents == (0, 1, 2) and chain.path(3) == (0, 1, 2, 3)
 
 
+def test_named_trees_and_the_sibling_rule():
+    """The V formation is two echelon wings; a tree's j-th follower of one vehicle keeps
+    (ceil(j/2) d_ref, +-phi_ref) on its parent's side first; chain and star are that rule."""
+    vee = formation("V", 7, 2.0, math.radians(30.0))
+    assert vee.parents == (0, 0, 1, 2, 3, 4)
+    assert vee.separations == (2.0,) * 6
+    assert np.allclose(np.degrees(vee.bearings), [30.0, -30.0] * 3)
+    assert vee.path(6) == (0, 2, 4, 6) and vee.path(5) == (0, 1, 3, 5)
+    tree = lf.Scenario(vehicles=6, parents=(0, 0, 1, 1, 1)).formation
+    assert tree.separations == (2.0, 2.0, 2.0, 2.0, 4.0)
+    assert np.allclose(np.degrees(tree.bearings), [45.0, -45.0, 45.0, -45.0, 45.0])
+    for topology in ("chain", "star", "V"):
+        named = lf.Scenario(vehicles=6, topology=topology)
+        assert lf.Scenario(vehicles=6, parents=named.formation.parents) == named
+    for parents in ((0, 0, 1, 1, 1), (0, 1, 1, 2, 0)):  # formation points stay apart
+        points = lf.Scenario(vehicles=6, parents=parents).trim().vehicles[:, :2]
+        gaps = np.linalg.norm(points[:, None] - points[None, :], axis=2)
+        assert gaps[~np.eye(6, dtype=bool)].min() >= 1.0
+
+
+@pytest.mark.parametrize(
+    ("parents", "match"),
+    [
+        ((0, 2, 1), r"parents\[1\] = 2: follower 2 follows itself"),
+        ((0, 3, 1), r"parents\[1\] = 3: follower 2 follows follower 3, which comes after it"),
+        ((0, 0, 7), r"parents\[2\] = 7: follower 3 follows a vehicle that does not exist"),
+        ((0, -1, 0), r"parents\[1\] = -1: follower 2 follows a vehicle that does not exist"),
+        ((0, 0), r"parents must hold vehicles - 1 = 3 entries"),
+    ],
+)
+def test_bad_trees_are_refused_naming_parents(parents, match):
+    with pytest.raises(ValueError, match=match) as raised:
+        lf.Scenario(vehicles=4, parents=parents)
+    assert raised.value.argument == "parents"
+
+
+def test_tree_arguments_that_contradict_are_refused():
+    with pytest.raises(ValueError, match="needs parents"):
+        lf.Scenario(vehicles=4, topology="tree")
+    with pytest.raises(ValueError, match="not those of the topology 'star'"):
+        lf.Scenario(vehicles=4, topology="star", parents=(0, 1, 1))
+    with pytest.raises(TypeError, match="parents\\[0\\] must be an integer"):
+        lf.Scenario(vehicles=3, parents=(0.0, 1))
+    with pytest.raises(ValueError, match=r"geometry\[1\]\[0\] must be"):
+        lf.Scenario(vehicles=3, geometry=((2.0, 45.0), (-1.0, 45.0)))
+
+
+def test_a_path_of_a_tree_is_reduced_to_the_chain_with_its_links():
+    """A V wing is an echelon: its path is the chain (mirrored on the minus side); a path
+    whose links differ keeps them, and its linear model is the tree's restricted to it."""
+    vee = lf.Scenario(vehicles=7, topology="V", observed=6)
+    assert vee.reduced() == lf.Scenario(vehicles=4)
+    tree = lf.Scenario(vehicles=6, parents=(0, 0, 1, 1, 1), observed=5)
+    path = tree.reduced()
+    assert path.vehicles == 3 and path.topology == "chain"
+    assert path.geometry == ((2.0, 45.0), (4.0, 45.0))
+    full, small = tree.linearize(), path.linearize()
+    keep = np.r_[0:18, 18:36, 5 * 18 : 6 * 18]  # the leader, follower 1, follower 5
+    out, e = full.channels, small.channels
+    np.testing.assert_allclose(small.A, full.A[np.ix_(keep, keep)], atol=1e-12)
+    np.testing.assert_allclose(small.C[e.e][:, :], full.C[out.e][:, keep], atol=1e-12)
+    assert np.abs(full.C[out.e]).sum() == pytest.approx(np.abs(full.C[out.e][:, keep]).sum())
+
+
+def test_monte_carlo_simulates_the_whole_tree():
+    scenario = lf.Scenario(vehicles=5, topology="V", horizon=4.0)
+    study = lf.monte_carlo(scenario, runs=6, seed=1, n_jobs=1)
+    assert study.follower_deviation.shape[:2] == (6, 4)  # every run, every follower
+    assert np.all(np.isfinite(study.follower_deviation)) and study.lower_bound > 0
+
+
 @pytest.mark.parametrize("topology", ["chain", "star"])
 def test_every_vehicle_is_at_trim_in_formation(topology):
     scenario = lf.Scenario(vehicles=5, topology=topology)
@@ -62,10 +133,14 @@ def test_every_vehicle_is_at_trim_in_formation(topology):
 @pytest.mark.parametrize(
     ("change", "error", "match"),
     [
-        ({"vehicles": 1}, ValueError, r"vehicles must be an integer in \[2, 8\]; got 1"),
-        ({"vehicles": 9}, ValueError, r"vehicles must be an integer in \[2, 8\]; got 9"),
+        ({"vehicles": 1}, ValueError, r"vehicles must be an integer in \[2, 10\]; got 1"),
+        ({"vehicles": 11}, ValueError, r"vehicles must be an integer in \[2, 10\]; got 11"),
         ({"vehicles": 3.0}, TypeError, "vehicles must be an integer; got 3.0"),
-        ({"topology": "ring"}, ValueError, "topology must be one of 'chain', 'star'; got 'ring'"),
+        (
+            {"topology": "ring"},
+            ValueError,
+            "topology must be one of 'chain', 'star', 'V', 'tree'; got 'ring'",
+        ),
         ({"vehicles": 4, "observed": 4}, ValueError, r"observed must be an integer in \[1, 3\]"),
         ({"vehicles": 4, "observed": 0}, ValueError, r"observed must be an integer in \[1, 3\]"),
     ],
@@ -351,3 +426,35 @@ def test_worst_case_mode_mirrors_the_iqc_gust_for_a_star_follower_at_minus_phi(p
     reached = np.linalg.norm(follower.deviation[0])
     assert reached >= 0.8 * np.linalg.norm(pair.deviation[0])
     assert follower.lower_bound <= paper_analysis.gamma
+
+
+def test_the_ladder_starts_a_chain_from_the_shorter_chain():
+    """The pair's certificate with its follower's multipliers copied certifies the chain of
+    three (the new vehicle's ratio 1), and the start is labelled like the chain's own."""
+    from lfexplorer.engine.analysis import robustly_stable
+    from lfexplorer.formation.ladder import ladder_start
+    from lfexplorer.formation.shift import shifted_formation
+
+    chain = lf.Scenario(vehicles=3, horizon=5.0)
+    ladder = ladder_start(chain, evaluations=4)
+    assert ladder.multipliers is not None and len(ladder.rungs) == 1
+    assert math.isfinite(ladder.rungs[0].gamma) and ladder.ratio in (1.0, 0.3, 0.1, 0.03, 0.01)
+    assert set(ladder.multipliers) == {f"block[{i}].X" for i in range(3)}
+    np.testing.assert_array_equal(
+        ladder.multipliers["block[2].X"], ladder.ratio * ladder.rungs[0].multipliers["block[1].X"]
+    )
+    assert robustly_stable(shifted_formation(chain).system, chain.horizon, ladder.multipliers)
+
+
+def test_no_bound_is_said_with_what_the_members_show():
+    """Without a certificate the message says what the member search found, never a bare
+    "not robustly stable" (fallback=False: one attempt, the member search after it)."""
+    scenario = lf.Scenario(bound=0.5, max_delay=1.2, horizon=30.0, k_v=2.0, k_omega=2.0)
+    analysis = lf.analyze(scenario, fallback=False)
+    assert analysis.status == lf.Status.NOT_ROBUSTLY_STABLE and math.isinf(analysis.gamma)
+    known = analysis.without_bound
+    assert known is not None and known.diverges
+    assert analysis.message.endswith(known.message)
+    assert "a member of the uncertainty set drifts" in analysis.message
+    with pytest.raises(TypeError, match="explain must be True or False"):
+        lf.analyze(scenario, explain="no")

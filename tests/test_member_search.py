@@ -55,3 +55,27 @@ def test_members_found_stay_below_the_bound(paper_analysis):
     found = search_members(paper_analysis.scenario, seed=0, simulate=False, **SMALL)
     assert found.linear_lower_bound > 0.43
     assert found.linear_lower_bound <= paper_analysis.gamma
+
+
+# Where no bound is certified ----------------------------------------------------------------
+def test_a_member_that_drifts_away_is_reported_as_not_robust():
+    """b = 0.5, tau_max = 1.2 s, gains 2: members of the set blow up on the linearized loop,
+    and the explanation says so, with the sliders that shrink the set."""
+    from lfexplorer.montecarlo.unbounded import DIVERGENCE_FACTOR, explain_unbounded
+
+    scenario = lf.Scenario(bound=0.5, max_delay=1.2, horizon=30.0, k_v=2.0, k_omega=2.0)
+    known = explain_unbounded(scenario, candidates=40, generations=1)
+    assert known.diverges and known.linear_worst > DIVERGENCE_FACTOR * known.nominal
+    assert "the formation is not robust here" in known.message
+    assert "b down (now 0.5)" in known.message and "tau_max down (now 1.2 s)" in known.message
+
+
+def test_members_near_the_nominal_say_the_iqc_class_is_what_fails():
+    from lfexplorer.montecarlo.unbounded import explain_unbounded
+
+    scenario = lf.Scenario(horizon=4.0)
+    known = explain_unbounded(scenario, candidates=24, generations=1)
+    assert not known.diverges
+    assert known.nominal <= known.linear_worst < 3 * known.nominal
+    assert "may be robust" in known.message and "basis_order=2" in known.message
+    assert np.isfinite(known.nonlinear_worst)

@@ -34,7 +34,7 @@ import param
 from .._validation import worker_count
 from ..background import JobCancelled, JobFailed
 from ..cache import ResultCache, canonical, shared_cache
-from ..formation.fields import FIELDS, FORMATION_CHOICES, FORMATION_FIELDS
+from ..formation.fields import FIELDS, FORMATION_CHOICES, FORMATION_FIELDS, expected_seconds
 from ..formation.nested import NestedBound
 from ..formation.scenario import FormationAnalysis, Scenario, paper_scenario
 from ..montecarlo.study import FIRST_CHUNK, BoundCheck
@@ -77,6 +77,10 @@ def dashboard_message(message: str) -> str:
     )
 
 
+#: The formation choices of the restart key, after the numeric fields.
+CHOICE_NAMES = (*FORMATION_FIELDS, "observed")
+
+
 class DashboardState(param.Parameterized):
     """Everything the dashboard shows, observable with ``param``.
 
@@ -106,6 +110,9 @@ class DashboardState(param.Parameterized):
     bearing_deg = param.Number(45.0, bounds=_offered("bearing_deg"))
     vehicles = param.Integer(2, bounds=FORMATION_CHOICES["vehicles"], doc="N, leader included")
     topology = param.Selector(default="chain", objects=list(FORMATION_CHOICES["topology"]))
+    observed = param.Integer(
+        0, bounds=(0, FORMATION_CHOICES["vehicles"][1] - 1), doc="observed follower (0: the last)"
+    )
     runs = param.Integer(1000, bounds=(10, 20000))
     seed = param.Integer(0, bounds=(0, 2**31 - 1))
 
@@ -164,6 +171,7 @@ class DashboardState(param.Parameterized):
     def scenario(self) -> Scenario:
         """The scenario of the current parameters (ValueError if they do not make one)."""
         values = {name: getattr(self, name) for name in (*FIELDS, *FORMATION_FIELDS)}
+        values["observed"] = self.observed or None  # 0: the last follower
         return canonical(dataclasses.replace(_defaults(), **values))
 
     def _reset_display(self):
@@ -184,7 +192,7 @@ class DashboardState(param.Parameterized):
         """Start the first generation (the server calls this once the page has loaded)."""
         self.restart()
 
-    @param.depends(*FIELDS, *FORMATION_FIELDS, "runs", "seed", watch=True)
+    @param.depends(*FIELDS, *FORMATION_FIELDS, "observed", "runs", "seed", watch=True)
     def restart(self):
         """Start a new generation: drop stale work, show what is known, compute the rest.
 
@@ -193,7 +201,7 @@ class DashboardState(param.Parameterized):
         if self._closed:
             return
         key = tuple(round(float(getattr(self, name)), 9) for name in FIELDS)
-        key += (self.vehicles, self.topology, self.runs, self.seed)
+        key += (*(getattr(self, name) for name in CHOICE_NAMES), self.runs, self.seed)
         if key == self._key:
             return
         if self._key is not None:
@@ -311,7 +319,7 @@ class DashboardState(param.Parameterized):
                     ),
                 )
             elif not self._board.running(scenario):
-                self.analysis_message = "running: the exact bound of these values"
+                self.analysis_message = running_message(scenario)
                 warm = self._start_warm(scenario, generation)
                 if warm is not None:
                     self._release_stale()  # none of them analyses these values
@@ -325,7 +333,7 @@ class DashboardState(param.Parameterized):
                     if not self._current(generation):
                         return
             else:
-                self.analysis_message = "running: the exact bound of these values"
+                self.analysis_message = running_message(scenario)
             job = self._board.acquire(scenario)
             with self._lock:
                 current = self._current(generation)
@@ -723,9 +731,21 @@ class DashboardState(param.Parameterized):
 
 def _changes(old: tuple, new: tuple) -> str:
     """``name old -> new`` for each entry of a restart key that changed."""
-    names = (*FIELDS, "vehicles", "topology", "runs", "seed")
+    names = (*FIELDS, *CHOICE_NAMES, "runs", "seed")
     moved = [f"{n} {a} -> {b}" for n, a, b in zip(names, old, new, strict=True) if a != b]
     return ", ".join(moved) or "none"
+
+
+def running_message(scenario) -> str:
+    """ "running: the exact bound ... (... expect about 3 min on 2 cores)": what is computed and
+    how long it is expected to take (:func:`~lfexplorer.formation.fields.expected_seconds`)."""
+    vehicles = scenario.reduced().vehicles
+    seconds = expected_seconds(vehicles)
+    when = f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.0f} min"
+    return (
+        f"running: the exact bound of these values (a path of {vehicles} vehicles: expect "
+        f"about {when} on 2 cores)"
+    )
 
 
 def values_text(scenario) -> str:
@@ -736,6 +756,8 @@ def values_text(scenario) -> str:
         unit = f" {field.unit}" if field.unit else ""
         parts.append(f"{symbol} = {getattr(scenario, name):g}{unit}")
     parts.append(f"N = {scenario.vehicles} ({scenario.topology})")
+    if scenario.observed is not None:
+        parts.append(f"observed follower {scenario.observed}")
     return ", ".join(parts)
 
 

@@ -130,6 +130,11 @@ class Controls(pn.viewable.Viewer):
             "name": "vehicles N (leader included)",
         }
         widgets["topology"] = {"type": pn.widgets.RadioButtonGroup, "name": "topology"}
+        widgets["observed"] = {
+            "type": pn.widgets.IntSlider,
+            "throttled": True,
+            "name": "observed follower (0: the last)",
+        }
         widgets["runs"] = {
             "type": pn.widgets.IntSlider,
             "throttled": True,
@@ -141,7 +146,7 @@ class Controls(pn.viewable.Viewer):
         widgets["seed"] = {"type": pn.widgets.IntInput, "name": "seed", "start": 0}
         self._panel = pn.Param(
             state,
-            parameters=[*FIELDS, *FORMATION_FIELDS, "runs", "seed"],
+            parameters=[*FIELDS, *FORMATION_FIELDS, "observed", "runs", "seed"],
             widgets=widgets,
             show_name=False,
             sizing_mode="stretch_width",

@@ -125,7 +125,12 @@ MEANINGS = {
     "vehicles": Meaning(
         "", "number of vehicles N, the leader included", kind=int, low=2, high=MAX_VEHICLES
     ),
-    "topology": Meaning("", "who follows whom: chain or star", kind=str, choices=TOPOLOGIES),
+    "topology": Meaning(
+        "",
+        "who follows whom: chain, star, V (two echelon wings) or tree (with parents)",
+        kind=str,
+        choices=TOPOLOGIES,
+    ),
     "observed": Meaning(
         "",
         "the follower (1 .. N-1) whose deviation is bounded; auto: the last",
@@ -206,13 +211,30 @@ FIELDS = {
     )
 }
 
-#: Formation choices beside the numbers: vehicle count (low, high) and topologies. The count
-#: stops at 6: the analysis of a larger formation takes minutes (a chain of 5: 93 s).
-FORMATION_CHOICES = {"vehicles": (2, 6), "topology": ("chain", "star")}
+#: Formation choices beside the numbers: vehicle count (low, high) and the named topologies
+#: (a "tree" needs parents, which only the API and the CLI take). Analysis times on 2 cores
+#: grow from seconds (pairs, stars) to minutes (chains of eight and more): the interfaces say
+#: how long they expect (:func:`expected_seconds`).
+FORMATION_CHOICES = {"vehicles": (2, MAX_VEHICLES), "topology": ("chain", "star", "V")}
 FORMATION_FIELDS = tuple(FORMATION_CHOICES)
 
 #: The fields that define a scenario for the interfaces (numbers, then formation choices).
 SCENARIO_FIELDS = (*FIELDS, *FORMATION_FIELDS)
+
+
+#: Measured analysis time [s] of the default chain of N vehicles on 2 cores (the benchmark
+#: ``benchmarks/bench_formation_size.py``), by the number of vehicles on the analysed path.
+MEASURED_SECONDS = {2: 5.0, 3: 20.0, 4: 35.0, 5: 60.0, 6: 120.0, 7: 160.0, 8: 210.0}
+
+
+def expected_seconds(vehicles: int) -> float:
+    """About how long [s] the analysis of a path of ``vehicles`` vehicles takes on 2 cores:
+    :data:`MEASURED_SECONDS`, beyond it extrapolated like the cube of N (one Riccati solve
+    costs ~N^3)."""
+    if vehicles in MEASURED_SECONDS:
+        return MEASURED_SECONDS[vehicles]
+    top = max(MEASURED_SECONDS)
+    return MEASURED_SECONDS[top] * (vehicles / top) ** 3
 
 
 def out_of_range(values: dict) -> list[str]:

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._validation import ArgumentError, ArgumentTypeError, integer_in_range
+from .._validation import ArgumentError, ArgumentTypeError, integer_in_range, real_in_range
 from ..engine.analysis import Status, WorstCaseGainResult, worst_case_gain
 from ..engine.piecewise_search import PiecewiseOptimum
 from ..engine.system import UncertainSystem
@@ -35,6 +35,7 @@ from ..engine.uncertainty import DelayUncertainty, DynamicUncertainty
 from .cascade import cascade_start
 from .cells import DelayCell, DelayCover
 from .fields import MEANINGS
+from .ladder import LADDER_VEHICLES, ladder_start
 from .shift import ShiftNotExact, shifted_formation
 from .shifted_bound import checked_options, shifted_bound
 from .uav.dynamics import STATE_NAMES, STATES, trim_state, vehicle_rhs
@@ -49,12 +50,15 @@ from .uav.params import ControllerGains, QuadcopterParameters
 from .uav.topology import (
     DISTURBANCES,
     LINK,
+    NAMED_TOPOLOGIES,
     ROTORS,
     Channels,
     Formation,
     VehicleJacobians,
+    checked_parents,
     formation,
     interconnect,
+    named_parents,
 )
 
 
@@ -93,10 +97,20 @@ class Scenario:
     nonexpansive : bool
         Also use the delay's non-expansiveness IQC.
     vehicles : int
-        N, the leader included, in [2, 8].
-    topology : {"chain", "star"}
+        N, the leader included, in [2, 10].
+    topology : {"chain", "star", "V", "tree"}
         Who follows whom (see :mod:`lfexplorer.formation.uav.topology`; irrelevant for two
-        vehicles).
+        vehicles). ``"tree"``: the ``parents`` given.
+    parents : tuple of int or None
+        Any tree: ``parents[k - 1]`` is the vehicle follower k follows, one ahead of it (the
+        leader is 0), N - 1 entries. Given with the default topology it makes the scenario a
+        ``"tree"`` (or the named topology whose parents these are: ``(0, 0, 0)`` is the star
+        of four); with another named topology it must be that topology's. A cycle, a parent
+        that does not exist or comes later is refused, naming ``parents``.
+    geometry : tuple of (float, float) or None
+        ``(d_k [m], phi_k [deg])`` of every follower behind the vehicle it follows, instead of
+        the rule of :mod:`lfexplorer.formation.uav.topology` (from ``separation`` and
+        ``bearing_deg``); :meth:`reduced` uses it for a path whose links differ.
     observed : int or None
         The follower (1 .. N-1) whose deviation is the performance output; None: the last.
     delay_model : {"shift", "cover"}
@@ -129,6 +143,8 @@ class Scenario:
     topology: str = "chain"
     observed: int | None = None
     delay_model: str = "shift"
+    parents: tuple | None = None
+    geometry: tuple | None = None
 
     def __post_init__(self):
         for name, meaning in MEANINGS.items():  # the registry's accepted values
@@ -137,6 +153,7 @@ class Scenario:
             raise TypeError(f"vehicle must be QuadcopterParameters; got {self.vehicle!r}")
         if not isinstance(self.controller, ControllerGains):
             raise TypeError(f"controller must be ControllerGains; got {self.controller!r}")
+        self._normalize_tree()
         if self.observed is not None:  # the follower must exist
             integer_in_range("observed", self.observed, low=1, high=self.vehicles - 1)
         if self.max_delay > self.horizon:  # a link delay fits in the mission
@@ -145,6 +162,40 @@ class Scenario:
                 f"max_delay must be at most horizon ({self.horizon:g} s): a link delay longer "
                 f"than the mission is not analysed; got {self.max_delay:g}",
             )
+
+    def _normalize_tree(self):
+        """Check ``parents`` and ``geometry``; store them as tuples, and a named topology's
+        parents as that topology (so that equal formations compare equal)."""
+        parents = self.parents
+        if parents is None:
+            if self.topology == "tree":
+                raise ArgumentError(
+                    "parents",
+                    "topology 'tree' needs parents=(...): parents[k-1] is the vehicle follower "
+                    "k follows (the leader is 0); got None",
+                )
+        else:
+            parents = checked_parents(parents, vehicles=self.vehicles)
+            own = (
+                named_parents(self.topology, self.vehicles)
+                if self.topology in NAMED_TOPOLOGIES
+                else None
+            )
+            named = [t for t in NAMED_TOPOLOGIES if named_parents(t, self.vehicles) == parents]
+            if parents == own:
+                topology = self.topology
+            elif self.topology not in ("chain", "tree"):
+                raise ArgumentError(
+                    "parents",
+                    f"parents {parents} are not those of the topology {self.topology!r} "
+                    f"({own}); pass topology='tree' (or leave it out) for another tree",
+                )
+            else:
+                topology = named[0] if named else "tree"
+            object.__setattr__(self, "topology", topology)
+            object.__setattr__(self, "parents", None if topology != "tree" else parents)
+        if self.geometry is not None:
+            object.__setattr__(self, "geometry", _checked_geometry(self.geometry, self.vehicles))
 
     @property
     def bearing(self) -> float:
@@ -159,7 +210,17 @@ class Scenario:
     @property
     def formation(self) -> Formation:
         """Parents, separations and bearings of every follower."""
-        return formation(self.topology, self.vehicles, self.separation, self.bearing)
+        geometry = None
+        if self.geometry is not None:
+            geometry = tuple((d, math.radians(phi)) for d, phi in self.geometry)
+        return formation(
+            self.topology,
+            self.vehicles,
+            self.separation,
+            self.bearing,
+            parents=self.parents,
+            geometry=geometry,
+        )
 
     def _follower(self, follower: int | None) -> int:
         if follower is None:
@@ -312,25 +373,71 @@ class Scenario:
     def reduced(self) -> Scenario:
         """The smallest scenario with the same worst case: the vehicles on the path from the
         leader to the observed follower (nothing else reaches it — nothing flows back along a
-        link). A chain observed at follower m keeps vehicles 0 .. m. A star keeps the leader
-        and the observed follower, as a pair at that follower's separation and at
-        ``+bearing_deg``: a follower on the other side (-phi) is the mirror image, and the
-        reflection y -> -y maps the linearized pair, the uncertainty set and the gust set
-        onto those of the +phi pair (on the rotors it is the orthogonal map
-        ``M^-1 diag(1, -1, 1, -1) M``, M the mixer, whose rows are orthogonal; it flips the
-        signs of the Y, heading and gust-y channels). The uncertainty set seen by the output
-        is the same, so the bound is too; the followers of one rank share one analysis."""
+        link), as a chain. A chain observed at follower m keeps vehicles 0 .. m; a star's
+        follower becomes a pair at its separation; a V formation's or a tree's path a chain.
+
+        Where every link of the path is at ``(d, s phi_ref)`` with one separation d and one
+        side s, the chain has ``separation=d`` and ``bearing_deg`` as given: a path on the
+        other side (s = -1) is the mirror image, and the reflection y -> -y maps the
+        linearized loop, the uncertainty set and the gust set onto those of the mirrored
+        path (on the rotors it is the orthogonal map ``M^-1 diag(1, -1, 1, -1) M``, M the
+        mixer, whose rows are orthogonal; it flips the signs of the Y, heading and gust-y
+        channels). The uncertainty set seen by the output is the same, so the bound is too;
+        mirror-image followers share one analysis. Other paths keep their links' geometry
+        (the ``geometry`` field).
+        """
+        if self.vehicles == 2:
+            return self
         observed = self.observed_follower
-        if self.topology == "chain":
+        form = self.formation
+        path = form.path(observed)
+        if self.topology == "chain" and self.geometry is None:
             if observed == self.vehicles - 1:
                 return self if self.observed is None else dataclasses.replace(self, observed=None)
             return dataclasses.replace(self, vehicles=observed + 1, observed=None)
-        if self.vehicles == 2:
-            return self
-        separation, _ = self.formation.geometry(observed)
-        return dataclasses.replace(
-            self, vehicles=2, topology="chain", observed=None, separation=separation
+        links = [form.geometry(k) for k in path[1:]]
+        first_d, first_phi = links[0]
+        sign = 1.0 if first_phi * self.bearing >= 0 else -1.0
+        uniform = self.geometry is None and all(
+            math.isclose(d, first_d) and math.isclose(phi, sign * self.bearing, abs_tol=1e-12)
+            for d, phi in links
         )
+        chain = dict(
+            vehicles=len(path), topology="chain", parents=None, observed=None, geometry=None
+        )
+        if uniform:
+            return dataclasses.replace(self, separation=first_d, **chain)
+        geometry = tuple((d, math.degrees(phi)) for d, phi in links)
+        return dataclasses.replace(self, **{**chain, "geometry": geometry})
+
+
+def _checked_geometry(geometry, vehicles: int) -> tuple:
+    """``geometry`` as a tuple of ``(d_k, phi_k)`` floats after checking its length and that
+    every separation is > 0 and every bearing in (-90, 90) deg."""
+    if isinstance(geometry, str | bytes) or not hasattr(geometry, "__len__"):
+        raise ArgumentTypeError(
+            "geometry",
+            f"geometry must be a sequence of (separation m, bearing deg) pairs, one per "
+            f"follower; got {geometry!r}",
+        )
+    if len(geometry) != vehicles - 1:
+        raise ArgumentError(
+            "geometry",
+            f"geometry must hold vehicles - 1 = {vehicles - 1} (separation, bearing) pairs; "
+            f"got {len(geometry)}",
+        )
+    checked = []
+    for k, pair in enumerate(geometry, start=1):
+        if isinstance(pair, str | bytes) or not hasattr(pair, "__len__") or len(pair) != 2:
+            raise ArgumentTypeError(
+                "geometry", f"geometry[{k - 1}] must be a (separation, bearing) pair; got {pair!r}"
+            )
+        d = real_in_range(f"geometry[{k - 1}][0]", pair[0], low=0.0, low_open=True)
+        phi = real_in_range(
+            f"geometry[{k - 1}][1]", pair[1], low=-90.0, high=90.0, low_open=True, high_open=True
+        )
+        checked.append((d, phi))
+    return tuple(checked)
 
 
 @dataclass(frozen=True, eq=False)
@@ -444,6 +551,9 @@ class FormationAnalysis:
         With the shift: the multiplier optimizer on the worst fixed delay's own piecewise
         system, whose proven class lower bound is the formation's (None when the worst delay
         is 0 or there are no cells).
+    without_bound : WithoutBound or None
+        Without a bound (and ``explain=True``): what the member search found
+        (:func:`lfexplorer.montecarlo.unbounded.explain_unbounded`), also said in ``message``.
     """
 
     gamma: float
@@ -458,6 +568,7 @@ class FormationAnalysis:
     undelayed: WorstCaseGainResult | None = field(default=None, repr=False)
     curvature: WorstCaseGainResult | None = field(default=None, repr=False)
     worst_delay_optimum: PiecewiseOptimum | None = field(default=None, repr=False)
+    without_bound: object | None = field(default=None, repr=False)
 
     @property
     def class_lower_bound(self) -> float:
@@ -515,6 +626,7 @@ def analyze(
     reduce: bool = True,
     fallback: bool = True,
     prove_gap: bool = True,
+    explain: bool = True,
     **options,
 ) -> FormationAnalysis:
     """Guaranteed upper bound on the observed follower's terminal deviation for ``scenario``.
@@ -543,6 +655,11 @@ def analyze(
         bound is the same and as valid, but only the undelayed loop's and the nominal
         deviations' lower bounds are proven, so the status is usually "optimizer stopped
         early".
+    explain : bool
+        Without a bound, search the uncertainty set's members
+        (:func:`lfexplorer.montecarlo.unbounded.explain_unbounded`, a few seconds) and say in
+        the message what is known: the largest member deviation found (linearized and
+        nonlinear), whether a member drifts away, and which slider to move.
     **options
         Passed to :func:`lfexplorer.worst_case_gain` (e.g. ``tolerance``), checked before any
         work starts. ``measure`` can only be ``"terminal"``: the formation's performance is the
@@ -562,10 +679,63 @@ def analyze(
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
     options = _checked_options(scenario, options)
-    if not isinstance(prove_gap, bool):
-        raise ArgumentTypeError("prove_gap", f"prove_gap must be True or False; got {prove_gap!r}")
+    for name, value in (("prove_gap", prove_gap), ("explain", explain)):
+        if not isinstance(value, bool):
+            raise ArgumentTypeError(name, f"{name} must be True or False; got {value!r}")
     start = time.perf_counter()
+    analysis = _analysis(scenario, reduce, fallback, prove_gap, options, start)
+    if not explain or math.isfinite(analysis.gamma):
+        return analysis
+    from ..montecarlo.unbounded import explain_unbounded  # the Monte-Carlo uses this module
+
+    known = explain_unbounded(analysis.analysed or scenario)
+    return dataclasses.replace(
+        analysis,
+        message=f"{analysis.message}. {known.message}",
+        elapsed=time.perf_counter() - start,
+        without_bound=known,
+    )
+
+
+#: IQC basis poles [rad/s] of the rotor uncertainties tried in turn (``fallback=True``) where
+#: the scenario's own certifies no bound with the time shift.
+FALLBACK_POLES = (-0.5, -3.0)
+
+
+def _analysis(scenario, reduce, fallback, prove_gap, options, start) -> FormationAnalysis:
+    """:func:`analyze` without the member search where no bound is certified."""
     analysed = scenario.reduced() if reduce else scenario
+    first = _one_analysis(scenario, analysed, fallback, prove_gap, options, start)
+    user_start = any(options.get(name) is not None for name in START_OPTIONS)
+    if (
+        not fallback
+        or math.isfinite(first.gamma)
+        or first.delay_model != "shift"
+        or user_start
+        or analysed.bound == 0
+    ):
+        return first
+    tried = [f"basis_pole={analysed.basis_pole:g}: {first.status.value}"]
+    for pole in FALLBACK_POLES:
+        if pole == analysed.basis_pole:
+            continue
+        other = dataclasses.replace(analysed, basis_pole=pole)
+        found = _one_analysis(scenario, other, fallback, prove_gap, options, start)
+        if math.isfinite(found.gamma):
+            return dataclasses.replace(
+                found,
+                message=(
+                    f"{found.message} (certified with the rotor uncertainties' IQC basis pole "
+                    f"{pole:g} rad/s; {'; '.join(tried)})"
+                ),
+            )
+        tried.append(f"basis_pole={pole:g}: {found.status.value}")
+    return dataclasses.replace(
+        first, message=f"{first.message} (also tried: {'; '.join(tried[1:])})"
+    )
+
+
+def _one_analysis(scenario, analysed, fallback, prove_gap, options, start) -> FormationAnalysis:
     note = ""
     if analysed.delay_model == "shift":
         try:
@@ -573,6 +743,7 @@ def analyze(
         except ShiftNotExact as exc:
             note = f" ({exc}; analysed with the delay cover IQC instead)"
         else:
+            options, started = _ladder_options(analysed, options)
             found = shifted_bound(
                 shifted,
                 analysed.max_delay,
@@ -584,7 +755,7 @@ def analyze(
             return FormationAnalysis(
                 result.gamma,
                 result.status,
-                result.message,
+                result.message + started,
                 time.perf_counter() - start,
                 result,
                 scenario,
@@ -626,6 +797,29 @@ def _checked_options(scenario: Scenario, options: dict) -> dict:
     return options
 
 
+#: Multiplier evaluations of a long chain's undelayed optimizer after the ladder's start
+#: (unless ``max_evaluations`` is given): from :data:`BUDGET_VEHICLES` vehicles on.
+CHAIN_EVALUATIONS = 40
+#: Chains from this many vehicles on get the budget above.
+BUDGET_VEHICLES = 6
+
+
+def _ladder_options(analysed: Scenario, options: dict) -> tuple[dict, str]:
+    """``options`` with the ladder's start (:mod:`lfexplorer.formation.ladder`) for a chain of
+    :data:`~lfexplorer.formation.ladder.LADDER_VEHICLES` or more vehicles without a start of
+    the caller's, and the note for the message ("" without it)."""
+    user_start = any(options.get(name) is not None for name in START_OPTIONS)
+    if analysed.vehicles < LADDER_VEHICLES or analysed.bound == 0 or user_start:
+        return options, ""
+    ladder = ladder_start(analysed)
+    if ladder.multipliers is None:
+        return options, f" ({ladder.message}; the default start search was used)"
+    options = {**options, "initial_multipliers": ladder.multipliers}
+    if analysed.vehicles >= BUDGET_VEHICLES:
+        options.setdefault("max_evaluations", CHAIN_EVALUATIONS)
+    return options, f" ({ladder.message})"
+
+
 def _bound(analysed: Scenario, options: dict) -> WorstCaseGainResult:
     return worst_case_gain(
         analysed.uncertain_system(), analysed.horizon, measure="terminal", **options
@@ -633,7 +827,7 @@ def _bound(analysed: Scenario, options: dict) -> WorstCaseGainResult:
 
 
 #: Options of :func:`worst_case_gain` by which the caller chooses the optimizer's start.
-_START_OPTIONS = ("initial_multipliers", "start_multipliers")
+START_OPTIONS = ("initial_multipliers", "start_multipliers")
 
 
 def _fallbacks(
@@ -652,7 +846,7 @@ def _fallbacks(
             f"{result.message} (analysed without the delays' non-expansiveness IQC: with it, "
             f"{first.message}; {first.riccati_solves} Riccati solves spent on that attempt)"
         )
-    user_start = any(options.get(name) is not None for name in _START_OPTIONS)
+    user_start = any(options.get(name) is not None for name in START_OPTIONS)
     if result.status != Status.NOT_ROBUSTLY_STABLE or analysed.topology != "chain" or user_start:
         return analysed, result, message
     cascade = cascade_start(first_scenario)

@@ -1,14 +1,23 @@
 r"""Formations of N vehicles: who follows whom, where, and the linear interconnection.
 
 Vehicle 0 is the leader, vehicles 1 .. N-1 are followers; follower k follows its *parent*
-``parents[k - 1]`` (always a vehicle with a smaller index, so index order is a causal order):
+``parents[k - 1]``, always a vehicle with a smaller index (a vehicle ahead of it), so index
+order is a causal order and the followers form a tree rooted at the leader. Named trees:
 
-* ``"chain"``: follower k follows vehicle k - 1, every one at ``(d_ref, phi_ref)`` behind the
-  vehicle it follows — an echelon line.
-* ``"star"``: every follower follows the leader. Followers at one formation point would
-  collide, so follower k keeps ``(rank d_ref, +-phi_ref)`` with ``rank = ceil(k / 2)``, the
-  sign + for odd k and - for even k: a V (followers 1, 3, 5 ... on one side, 2, 4, 6 ... on the
-  other, ``d_ref`` apart along each arm). With two vehicles both are the paper's pair.
+* ``"chain"``: follower k follows vehicle k - 1 — an echelon line.
+* ``"star"``: every follower follows the leader.
+* ``"V"``: two echelon wings — followers 1 and 2 follow the leader, follower k > 2 follows
+  follower k - 2 (odd followers on one wing, even ones on the other).
+* ``"tree"``: any ``parents`` (see :func:`checked_parents`).
+
+Where each follower flies (:func:`tree_geometry`), so that no two share a formation point:
+the j-th follower of a vehicle (j = 1, 2, ... in index order) keeps
+``(rank d_ref, sign phi_ref)`` behind it, ``rank = ceil(j / 2)``, and ``sign`` the side of
+the vehicle it follows (+ for the leader) for odd j, the other side for even j. A chain is
+then an echelon at ``(d_ref, +phi_ref)`` per link, a star a V with ``d_ref`` between the
+followers along each arm (followers 1, 3, 5 ... at +phi_ref, 2, 4, 6 ... at -phi_ref), and
+the V formation's wings echelons at ``(d_ref, +-phi_ref)``. With two vehicles all are the
+paper's pair.
 
 Each link k (to follower k) has its own unknown constant delay ``tau_k`` and each vehicle its
 own rotor-command uncertainty ``Delta_i``. The linear model of the formation has the inputs
@@ -24,15 +33,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from numbers import Integral
 
 import numpy as np
 
-from ..._validation import choice, integer_in_range
+from ..._validation import ArgumentError, ArgumentTypeError, choice, integer_in_range
 from .dynamics import STATES
 
-TOPOLOGIES = ("chain", "star")
+TOPOLOGIES = ("chain", "star", "V", "tree")
+#: The topologies with a name (every other tree is ``"tree"`` with explicit parents).
+NAMED_TOPOLOGIES = ("chain", "star", "V")
 #: Largest number of vehicles of a scenario (the analysis cost grows like N^3 per solve).
-MAX_VEHICLES = 8
+MAX_VEHICLES = 10
 ROTORS = 4
 LINK = 5
 DISTURBANCES = 2
@@ -44,7 +56,7 @@ class Formation:
 
     Attributes
     ----------
-    topology : {"chain", "star"}
+    topology : {"chain", "star", "V", "tree"}
     parents : tuple of int
         ``parents[k - 1]``: the vehicle follower k follows.
     separations : tuple of float
@@ -88,30 +100,142 @@ class Formation:
         return total
 
 
-def formation(topology: str, vehicles: int, separation: float, bearing: float) -> Formation:
+def named_parents(topology: str, vehicles: int) -> tuple:
+    """``parents`` of a named topology (:data:`NAMED_TOPOLOGIES`) of ``vehicles`` vehicles."""
+    choice("topology", topology, NAMED_TOPOLOGIES)
+    vehicles = integer_in_range("vehicles", vehicles, low=2, high=MAX_VEHICLES)
+    followers = range(1, vehicles)
+    if topology == "chain":
+        return tuple(k - 1 for k in followers)
+    if topology == "star":
+        return tuple(0 for _ in followers)
+    return tuple(0 if k <= 2 else k - 2 for k in followers)
+
+
+def checked_parents(parents, *, vehicles: int | None = None) -> tuple:
+    """``parents`` as a tuple of int after checking that it is a tree rooted at the leader.
+
+    ``parents[k - 1]`` is the vehicle follower k follows: an integer in ``[0, k - 1]`` (a
+    vehicle ahead of it; this also rules out cycles). With ``vehicles``, it must hold
+    ``vehicles - 1`` entries.
+
+    Raises
+    ------
+    TypeError
+        Not a sequence of integers.
+    ValueError
+        A parent that does not exist, is the follower itself or comes after it, or the wrong
+        length (the message names ``parents``, the entry and its value).
+    """
+    if isinstance(parents, str | bytes) or not hasattr(parents, "__len__"):
+        raise ArgumentTypeError(
+            "parents",
+            "parents must be a sequence of vehicle indices (parents[k-1] is the vehicle "
+            f"follower k follows, the leader is 0); got {parents!r}",
+        )
+    parents = tuple(parents)
+    count = len(parents) + 1
+    if vehicles is not None and count != vehicles:
+        raise ArgumentError(
+            "parents",
+            f"parents must hold vehicles - 1 = {vehicles - 1} entries (one per follower); got "
+            f"{len(parents)}: {parents!r}",
+        )
+    if not 2 <= count <= MAX_VEHICLES:
+        raise ArgumentError(
+            "parents",
+            f"parents must hold 1 to {MAX_VEHICLES - 1} entries (2 to {MAX_VEHICLES} "
+            f"vehicles); got {len(parents)}",
+        )
+    checked = []
+    for k, parent in enumerate(parents, start=1):
+        if isinstance(parent, bool) or not isinstance(parent, Integral):
+            raise ArgumentTypeError(
+                "parents", f"parents[{k - 1}] must be an integer vehicle index; got {parent!r}"
+            )
+        parent = int(parent)
+        if parent < 0 or parent >= count:
+            raise ArgumentError(
+                "parents",
+                f"parents[{k - 1}] = {parent}: follower {k} follows a vehicle that does not "
+                f"exist (vehicles are 0 .. {count - 1}, the leader is 0)",
+            )
+        if parent >= k:
+            what = "itself" if parent == k else f"follower {parent}, which comes after it"
+            raise ArgumentError(
+                "parents",
+                f"parents[{k - 1}] = {parent}: follower {k} follows {what}; every follower "
+                f"must follow a vehicle ahead of it (an index in [0, {k - 1}]), which also "
+                "rules out cycles",
+            )
+        checked.append(parent)
+    return tuple(checked)
+
+
+def tree_geometry(parents: tuple, separation: float, bearing: float) -> tuple[tuple, tuple]:
+    """``(separations, bearings)`` of every follower of the tree (rule: the module docstring).
+
+    Parameters
+    ----------
+    parents : tuple of int
+        Checked by :func:`checked_parents`.
+    separation : float
+        d_ref [m].
+    bearing : float
+        phi_ref [rad].
+    """
+    side = [1.0]  # the leader's side
+    children = [0] * (len(parents) + 1)
+    separations, bearings = [], []
+    for parent in parents:
+        children[parent] += 1
+        j = children[parent]
+        sign = side[parent] if j % 2 else -side[parent]
+        side.append(sign)
+        separations.append(math.ceil(j / 2) * separation)
+        bearings.append(sign * bearing)
+    return tuple(separations), tuple(bearings)
+
+
+def formation(
+    topology: str,
+    vehicles: int,
+    separation: float,
+    bearing: float,
+    *,
+    parents: tuple | None = None,
+    geometry: tuple | None = None,
+) -> Formation:
     """The :class:`Formation` of ``vehicles`` vehicles (see the module docstring).
 
     Parameters
     ----------
-    topology : {"chain", "star"}
+    topology : {"chain", "star", "V", "tree"}
     vehicles : int
         N, in [2, :data:`MAX_VEHICLES`].
     separation : float
         d_ref [m].
     bearing : float
         phi_ref [rad].
+    parents : tuple of int, optional
+        Required for ``"tree"`` (and only there): ``parents[k - 1]`` is follower k's parent.
+    geometry : tuple of (float, float), optional
+        ``(d_k [m], phi_k [rad])`` of every follower instead of the rule of
+        :func:`tree_geometry` (e.g. a path cut out of a larger tree).
     """
     choice("topology", topology, TOPOLOGIES)
     vehicles = integer_in_range("vehicles", vehicles, low=2, high=MAX_VEHICLES)
-    followers = range(1, vehicles)
-    if topology == "chain":
-        parents = tuple(k - 1 for k in followers)
-        separations = tuple(separation for _ in followers)
-        bearings = tuple(bearing for _ in followers)
+    if topology == "tree":
+        if parents is None:
+            raise ArgumentError("parents", "topology 'tree' needs parents=(...); got None")
+        parents = checked_parents(parents, vehicles=vehicles)
     else:
-        parents = tuple(0 for _ in followers)
-        separations = tuple(math.ceil(k / 2) * separation for k in followers)
-        bearings = tuple(bearing if k % 2 else -bearing for k in followers)
+        parents = named_parents(topology, vehicles)
+    if geometry is None:
+        separations, bearings = tree_geometry(parents, separation, bearing)
+    else:
+        separations = tuple(float(d) for d, _ in geometry)
+        bearings = tuple(float(phi) for _, phi in geometry)
     return Formation(topology, parents, separations, bearings)
 
 
