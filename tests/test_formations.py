@@ -458,3 +458,17 @@ def test_no_bound_is_said_with_what_the_members_show():
     assert "a member of the uncertainty set drifts" in analysis.message
     with pytest.raises(TypeError, match="explain must be True or False"):
         lf.analyze(scenario, explain="no")
+
+
+def test_a_trees_fields_survive_the_certificates_json():
+    """parents and geometry are stored as JSON lists and read back as the same scenario."""
+    import json
+
+    from lfexplorer.formation.certificate import scenario_from_record, scenario_record
+
+    for scenario in (
+        lf.Scenario(vehicles=6, parents=(0, 0, 1, 1, 1), observed=5),
+        lf.Scenario(vehicles=6, parents=(0, 0, 1, 1, 1), observed=5).reduced(),
+    ):
+        record = json.loads(json.dumps(scenario_record(scenario)))
+        assert scenario_from_record(record) == scenario

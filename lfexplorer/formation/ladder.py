@@ -34,8 +34,10 @@ from .shift import shifted_formation
 RUNG_EVALUATIONS = 10
 #: Scales of the new vehicle's multipliers (relative to the last vehicle's), tried in turn.
 NEW_VEHICLE_RATIOS = (1.0, 0.3, 0.1, 0.03, 0.01)
-#: Chains from this many vehicles on are started from the ladder.
-LADDER_VEHICLES = 3
+#: Chains from this many vehicles on are started from the ladder; shorter ones (three or more)
+#: only where the default start search certifies nothing (it does on the default chains of 3
+#: to 5, and the ladder changed their bounds by less than 0.1 %, measured).
+LADDER_VEHICLES = 6
 
 
 @dataclass(frozen=True, eq=False)

@@ -716,6 +716,14 @@ def _analysis(scenario, reduce, fallback, prove_gap, options, start) -> Formatio
     ):
         return first
     tried = [f"basis_pole={analysed.basis_pole:g}: {first.status.value}"]
+    if 3 <= analysed.vehicles < LADDER_VEHICLES:
+        found = _one_analysis(scenario, analysed, fallback, prove_gap, options, start, ladder=True)
+        if math.isfinite(found.gamma):
+            return dataclasses.replace(
+                found,
+                message=f"{found.message} (the default start search certified nothing)",
+            )
+        tried.append(f"the ladder start: {found.status.value}")
     for pole in FALLBACK_POLES:
         if pole == analysed.basis_pole:
             continue
@@ -735,7 +743,11 @@ def _analysis(scenario, reduce, fallback, prove_gap, options, start) -> Formatio
     )
 
 
-def _one_analysis(scenario, analysed, fallback, prove_gap, options, start) -> FormationAnalysis:
+def _one_analysis(
+    scenario, analysed, fallback, prove_gap, options, start, *, ladder: bool = False
+) -> FormationAnalysis:
+    """One attempt of :func:`analyze`; ``ladder`` starts a chain shorter than
+    :data:`~lfexplorer.formation.ladder.LADDER_VEHICLES` from the ladder too."""
     note = ""
     if analysed.delay_model == "shift":
         try:
@@ -743,7 +755,7 @@ def _one_analysis(scenario, analysed, fallback, prove_gap, options, start) -> Fo
         except ShiftNotExact as exc:
             note = f" ({exc}; analysed with the delay cover IQC instead)"
         else:
-            options, started = _ladder_options(analysed, options)
+            options, started = _ladder_options(analysed, options, force=ladder)
             found = shifted_bound(
                 shifted,
                 analysed.max_delay,
@@ -804,12 +816,14 @@ CHAIN_EVALUATIONS = 40
 BUDGET_VEHICLES = 6
 
 
-def _ladder_options(analysed: Scenario, options: dict) -> tuple[dict, str]:
+def _ladder_options(analysed: Scenario, options: dict, *, force: bool) -> tuple[dict, str]:
     """``options`` with the ladder's start (:mod:`lfexplorer.formation.ladder`) for a chain of
-    :data:`~lfexplorer.formation.ladder.LADDER_VEHICLES` or more vehicles without a start of
-    the caller's, and the note for the message ("" without it)."""
+    :data:`~lfexplorer.formation.ladder.LADDER_VEHICLES` or more vehicles (with ``force``: of
+    three or more) without a start of the caller's, and the note for the message ("" without
+    it)."""
     user_start = any(options.get(name) is not None for name in START_OPTIONS)
-    if analysed.vehicles < LADDER_VEHICLES or analysed.bound == 0 or user_start:
+    fewest = 3 if force else LADDER_VEHICLES
+    if analysed.vehicles < fewest or analysed.bound == 0 or user_start:
         return options, ""
     ladder = ladder_start(analysed)
     if ladder.multipliers is None:
