@@ -302,7 +302,7 @@ def test_the_v_formation_and_the_observed_follower_are_chosen(cache):
     scenario = chosen(vehicles=10, topology="V", observed=7)
     assert scenario.observed == 7 and scenario.formation.path(7) == (0, 1, 3, 5, 7)
     assert scenario.reduced().vehicles == 5
-    assert "a path of 5 vehicles: expect about 60 s on 2 cores" in running_message(scenario)
+    assert "a path of 5 vehicles: expect about 1.5 min on 2 cores" in running_message(scenario)
     assert chosen(vehicles=10, observed=0).observed is None  # 0: the last follower
     with pytest.raises(ValueError, match=r"observed must be an integer in \[1, 3\]"):
         chosen(vehicles=4, observed=9)

@@ -741,7 +741,7 @@ def running_message(scenario) -> str:
     how long it is expected to take (:func:`~lfexplorer.formation.fields.expected_seconds`)."""
     vehicles = scenario.reduced().vehicles
     seconds = expected_seconds(vehicles)
-    when = f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.0f} min"
+    when = f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.1f} min"
     return (
         f"running: the exact bound of these values (a path of {vehicles} vehicles: expect "
         f"about {when} on 2 cores)"

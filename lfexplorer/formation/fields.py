@@ -224,7 +224,17 @@ SCENARIO_FIELDS = (*FIELDS, *FORMATION_FIELDS)
 
 #: Measured analysis time [s] of the default chain of N vehicles on 2 cores (the benchmark
 #: ``benchmarks/bench_formation_size.py``), by the number of vehicles on the analysed path.
-MEASURED_SECONDS = {2: 5.0, 3: 20.0, 4: 35.0, 5: 60.0, 6: 120.0, 7: 160.0, 8: 210.0}
+MEASURED_SECONDS = {
+    2: 5.0,
+    3: 20.0,
+    4: 45.0,
+    5: 90.0,
+    6: 105.0,
+    7: 160.0,
+    8: 205.0,
+    9: 340.0,
+    10: 500.0,
+}
 
 
 def expected_seconds(vehicles: int) -> float:
