@@ -472,3 +472,25 @@ def test_a_trees_fields_survive_the_certificates_json():
     ):
         record = json.loads(json.dumps(scenario_record(scenario)))
         assert scenario_from_record(record) == scenario
+
+
+def test_string_stability_chains_the_followers_certificates(monkeypatch):
+    """Follower 2 of a chain starts from follower 1's undelayed certificate (the new vehicle
+    added): both bounded, above their simulated runs, and the ratios per link reported."""
+    import sys
+
+    module = sys.modules["lfexplorer.string_stability"]  # the attribute is the function
+    starts = []
+
+    def recorded(multipliers, scenario):
+        starts.append((sorted(multipliers), scenario.vehicles))
+        return module_next_start(multipliers, scenario)
+
+    module_next_start = module.next_start
+    monkeypatch.setattr(module, "next_start", recorded)
+    report = lf.string_stability(lf.Scenario(vehicles=3, horizon=4.0), runs=20)
+    assert starts == [(["block[0].X", "block[1].X"], 3)]  # follower 1's certificate, once
+    assert np.all(np.isfinite(report.upper)) and np.all(report.lower <= report.upper)
+    assert np.isnan(report.amplification[0]) and np.isnan(report.simulated_amplification[0])
+    assert report.amplification[1] == pytest.approx(report.upper[1] / report.upper[0])
+    assert report.simulated_amplification[1] == pytest.approx(report.lower[1] / report.lower[0])
