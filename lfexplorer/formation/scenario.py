@@ -639,7 +639,12 @@ def analyze(
         the observed follower (exact: the others do not reach the output). A star is then
         always a pair, a chain observed at follower m has m + 1 vehicles.
     fallback : bool
-        With two or more links in the analysed formation, if the default start search finds
+        With the time shift (the default), where the first attempt certifies no bound: a chain
+        of three to five vehicles is analysed again from the ladder start
+        (:mod:`lfexplorer.formation.ladder`, the default from six vehicles on), then with the
+        rotor uncertainties' IQC basis poles of :data:`FALLBACK_POLES`; the first bound found
+        is returned and the message says which attempt gave it. With the delay cover IQC and
+        two or more links in the analysed formation, if the default start search finds
         no multiplier certifying robust stability: first analyse again without the delays'
         non-expansiveness IQC (``nonexpansive=False``: fewer constraints on the delays, so the
         bound stays guaranteed, only possibly looser); if that fails too and the formation is
