@@ -14,6 +14,7 @@ This package's namespace re-exports the public names of all of them but the inte
 """
 
 from ._version import __version__
+from .bounds import analyze
 from .cache import ResultCache  # noqa: I001 (after .scenario, which it uses)
 from .engine import PiecewiseSystem
 from .engine.analysis import Status, WorstCaseGainResult, nominal_gain, worst_case_gain
@@ -22,7 +23,7 @@ from .engine.riccati import RiccatiData, RiccatiSolution, solve_rde
 from .engine.system import UncertainSystem
 from .engine.uncertainty import DelayUncertainty, DynamicUncertainty
 from .engine.worstcase import WorstCaseDisturbance
-from .formation.scenario import FormationAnalysis, Scenario, analyze, paper_scenario
+from .formation.scenario import FormationAnalysis, Scenario, paper_scenario
 from .montecarlo.member_search import MemberSearch, search_members
 from .montecarlo.study import BoundCheck, MonteCarloResult, RunSamples, monte_carlo
 from .string_stability import StringStabilityReport, string_stability

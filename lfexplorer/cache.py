@@ -26,8 +26,9 @@ from pathlib import Path
 
 import joblib
 
+from .bounds import analyze
 from .formation.fields import FIELDS
-from .formation.scenario import FormationAnalysis, Scenario, analyze
+from .formation.scenario import FormationAnalysis, Scenario
 
 #: Environment variable naming the cache folder.
 CACHE_ENV = "LFEXPLORER_CACHE"

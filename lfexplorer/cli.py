@@ -45,9 +45,10 @@ from ._records import (
 )
 from ._validation import integer_in_range, worker_count
 from ._version import __version__
+from .bounds import analyze
 from .engine.analysis import MAX_STARTS, OPTIMIZERS, worst_case_gain
 from .formation.fields import FIELDS, FORMATION_CHOICES, out_of_range
-from .formation.scenario import Scenario, analyze, paper_scenario
+from .formation.scenario import Scenario, paper_scenario
 from .montecarlo.study import DISTURBANCES, monte_carlo
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_UNBOUNDED = 0, 1, 2, 3

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .bounds import analyze
 from .formation.ladder import next_start
 from .formation.scenario import (
     BUDGET_VEHICLES,
@@ -29,7 +30,6 @@ from .formation.scenario import (
     START_OPTIONS,
     FormationAnalysis,
     Scenario,
-    analyze,
 )
 from .montecarlo.study import MonteCarloResult, monte_carlo
 

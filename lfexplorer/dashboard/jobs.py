@@ -31,7 +31,7 @@ def _analyse_into(cache: ResultCache, scenario, n_jobs):
 
 
 def _warm_analysis(scenario, multipliers):
-    from ..formation.scenario import analyze  # noqa: PLC0415 (the fork server has it imported)
+    from ..bounds import analyze  # noqa: PLC0415 (the fork server has it imported)
 
     # A provisional bound, replaced by the exact analysis: its gap is not worth proving.
     return analyze(scenario, initial_multipliers=multipliers, prove_gap=False)

@@ -34,8 +34,8 @@ class Meaning:
         Unit ('' if none).
     text : str
         What the field means, one phrase (the report's table, the CLI's help).
-    kind : {float, int, bool, str}
-        The value's type.
+    kind : {float, int, bool, str, tuple}
+        The value's type (a tuple is a structure the Scenario checks itself).
     low, high : float or None
         Accepted range (None: unbounded), ends excluded where ``low_open`` / ``high_open``.
     choices : tuple of str, optional
@@ -57,6 +57,8 @@ class Meaning:
     def check(self, name: str, value):
         """``value`` after checking it (errors name ``name``, the value and what is allowed)."""
         if value is None and self.optional:
+            return value
+        if self.kind is tuple:  # a structure the Scenario checks itself (a tree, a geometry)
             return value
         if self.choices is not None:
             return choice(name, value, self.choices)
@@ -136,6 +138,19 @@ MEANINGS = {
         "the follower (1 .. N-1) whose deviation is bounded; auto: the last",
         kind=int,
         optional=True,  # its range depends on vehicles: Scenario checks it
+    ),
+    "parents": Meaning(
+        "",
+        "any tree: the vehicle each follower follows (the leader is 0); auto: the topology's",
+        kind=tuple,
+        optional=True,
+    ),
+    "geometry": Meaning(
+        "m, deg",
+        "each follower's (separation, bearing) behind the vehicle it follows; auto: the "
+        "topology's rule",
+        kind=tuple,
+        optional=True,
     ),
     "delay_model": Meaning(
         "",

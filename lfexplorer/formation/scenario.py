@@ -552,8 +552,9 @@ class FormationAnalysis:
         system, whose proven class lower bound is the formation's (None when the worst delay
         is 0 or there are no cells).
     without_bound : WithoutBound or None
-        Without a bound (and ``explain=True``): what the member search found
-        (:func:`lfexplorer.montecarlo.unbounded.explain_unbounded`), also said in ``message``.
+        Without a bound, from :func:`lfexplorer.analyze` (``explain=True``): what the member
+        search found (:func:`lfexplorer.montecarlo.unbounded.explain_unbounded`), also said
+        in ``message``.
     """
 
     gamma: float
@@ -626,7 +627,6 @@ def analyze(
     reduce: bool = True,
     fallback: bool = True,
     prove_gap: bool = True,
-    explain: bool = True,
     **options,
 ) -> FormationAnalysis:
     """Guaranteed upper bound on the observed follower's terminal deviation for ``scenario``.
@@ -660,11 +660,6 @@ def analyze(
         bound is the same and as valid, but only the undelayed loop's and the nominal
         deviations' lower bounds are proven, so the status is usually "optimizer stopped
         early".
-    explain : bool
-        Without a bound, search the uncertainty set's members
-        (:func:`lfexplorer.montecarlo.unbounded.explain_unbounded`, a few seconds) and say in
-        the message what is known: the largest member deviation found (linearized and
-        nonlinear), whether a member drifts away, and which slider to move.
     **options
         Passed to :func:`lfexplorer.worst_case_gain` (e.g. ``tolerance``), checked before any
         work starts. ``measure`` can only be ``"terminal"``: the formation's performance is the
@@ -684,22 +679,10 @@ def analyze(
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
     options = _checked_options(scenario, options)
-    for name, value in (("prove_gap", prove_gap), ("explain", explain)):
-        if not isinstance(value, bool):
-            raise ArgumentTypeError(name, f"{name} must be True or False; got {value!r}")
+    if not isinstance(prove_gap, bool):
+        raise ArgumentTypeError("prove_gap", f"prove_gap must be True or False; got {prove_gap!r}")
     start = time.perf_counter()
-    analysis = _analysis(scenario, reduce, fallback, prove_gap, options, start)
-    if not explain or math.isfinite(analysis.gamma):
-        return analysis
-    from ..montecarlo.unbounded import explain_unbounded  # the Monte-Carlo uses this module
-
-    known = explain_unbounded(analysis.analysed or scenario)
-    return dataclasses.replace(
-        analysis,
-        message=f"{analysis.message}. {known.message}",
-        elapsed=time.perf_counter() - start,
-        without_bound=known,
-    )
+    return _analysis(scenario, reduce, fallback, prove_gap, options, start)
 
 
 #: IQC basis poles [rad/s] of the rotor uncertainties tried in turn (``fallback=True``) where
