@@ -264,25 +264,15 @@ def _add_scenario_options(parser: argparse.ArgumentParser) -> None:
                 options["metavar"] = field.kind.__name__.upper()
             text = f"{info.text}{unit} (default {default}{_offered(field.name)})"
         group.add_argument(_option(field.name), help=text, **options)
-    group.add_argument(
-        "--parents",
-        dest=PREFIX + "parents",
-        default=argparse.SUPPRESS,
-        type=_parents,
-        metavar="P1,P2,...",
-        help="any tree: the vehicle each follower 1, 2, ... follows, one ahead of it (the "
-        "leader is 0), e.g. 0,0,1,1 (default: the topology's)",
-    )
-    group.add_argument(
-        "--geometry",
-        dest=PREFIX + "geometry",
-        default=argparse.SUPPRESS,
-        type=_geometry,
-        metavar="D1:PHI1,D2:PHI2,...",
-        help="each follower's separation [m] and bearing [deg] behind the vehicle it follows, "
-        "e.g. 2:45,4:-45 (default: the rule of the topology from --separation and "
-        "--bearing-deg)",
-    )
+    for name, convert, metavar, text in _TREE_OPTIONS:
+        group.add_argument(
+            _option(name),
+            dest=PREFIX + name,
+            default=argparse.SUPPRESS,
+            type=convert,
+            metavar=metavar,
+            help=text,
+        )
 
 
 def _parents(text: str) -> tuple[int, ...]:
@@ -302,6 +292,25 @@ def _geometry(text: str) -> tuple[tuple[float, float], ...]:
         raise argparse.ArgumentTypeError(
             f"must be separation:bearing pairs separated by commas, e.g. 2:45,4:-45; got {text!r}"
         ) from None
+
+
+#: The scenario's tree fields on the command line: (field, parser, metavar, help).
+_TREE_OPTIONS = (
+    (
+        "parents",
+        _parents,
+        "P1,P2,...",
+        "any tree: the vehicle each follower 1, 2, ... follows, one ahead of it (the leader "
+        "is 0), e.g. 0,0,1,1 (default: the topology's)",
+    ),
+    (
+        "geometry",
+        _geometry,
+        "D1:PHI1,D2:PHI2,...",
+        "each follower's separation [m] and bearing [deg] behind the vehicle it follows, e.g. "
+        "2:45,4:-45 (default: the rule of the topology from --separation and --bearing-deg)",
+    ),
+)
 
 
 def _formation_choices(name: str) -> tuple[str, ...]:

@@ -98,38 +98,23 @@ def ladder_start(scenario, *, evaluations: int = RUNG_EVALUATIONS, progress=None
     progress : callable, optional
         ``progress(vehicles, result)`` after each rung.
     """
+    if scenario.vehicles < 3:
+        raise ValueError(f"scenario must have three or more vehicles; got {scenario.vehicles}")
     begin = time.perf_counter()
     rungs, solves = [], 0
+
+    def outcome(start, ratio, message) -> LadderStart:
+        return LadderStart(start, tuple(rungs), ratio, solves, time.perf_counter() - begin, message)
+
     multipliers = None
-    for vehicles in range(2, scenario.vehicles + 1):
+    for vehicles in range(2, scenario.vehicles):
         system = shifted_formation(rung(scenario, vehicles)).system
-        start, ratio = None, math.nan
+        options = dict(measure="terminal", max_evaluations=evaluations, starts=1)
         if multipliers is not None:
-            start, ratio, spent = _certified_extension(system, scenario.horizon, multipliers)
+            start, _, spent = _certified_extension(system, scenario.horizon, multipliers)
             solves += spent
             if start is None:
-                return LadderStart(
-                    None,
-                    tuple(rungs),
-                    math.nan,
-                    solves,
-                    time.perf_counter() - begin,
-                    f"no ladder start: no ratio in {_ratios()} of the new vehicle's multipliers "
-                    f"certifies the chain of {vehicles} from that of {vehicles - 1}",
-                )
-        if vehicles == scenario.vehicles:
-            return LadderStart(
-                start,
-                tuple(rungs),
-                ratio,
-                solves,
-                time.perf_counter() - begin,
-                f"started from the chains of 2 to {vehicles - 1} vehicles analysed in turn "
-                f"({solves} Riccati solves, {time.perf_counter() - begin:.1f} s; the new "
-                f"vehicle's multipliers those of the last times {ratio:g})",
-            )
-        options = dict(measure="terminal", max_evaluations=evaluations, starts=1)
-        if start is not None:
+                return outcome(None, math.nan, _no_ratio(vehicles))
             options["initial_multipliers"] = start
         result: WorstCaseGainResult = worst_case_gain(system, scenario.horizon, **options)
         solves += result.riccati_solves
@@ -137,16 +122,31 @@ def ladder_start(scenario, *, evaluations: int = RUNG_EVALUATIONS, progress=None
         if progress is not None:
             progress(vehicles, result)
         if not math.isfinite(result.gamma):
-            return LadderStart(
+            return outcome(
                 None,
-                tuple(rungs),
                 math.nan,
-                solves,
-                time.perf_counter() - begin,
                 f"no ladder start: the chain of {vehicles} is not certified ({result.message})",
             )
         multipliers = result.multipliers
-    raise ValueError(f"scenario must have three or more vehicles; got {scenario.vehicles}")
+    system = shifted_formation(rung(scenario, scenario.vehicles)).system
+    start, ratio, spent = _certified_extension(system, scenario.horizon, multipliers)
+    solves += spent
+    if start is None:
+        return outcome(None, math.nan, _no_ratio(scenario.vehicles))
+    return outcome(
+        start,
+        ratio,
+        f"started from the chains of 2 to {scenario.vehicles - 1} vehicles analysed in turn "
+        f"({solves} Riccati solves, {time.perf_counter() - begin:.1f} s; the new vehicle's "
+        f"multipliers those of the last times {ratio:g})",
+    )
+
+
+def _no_ratio(vehicles: int) -> str:
+    return (
+        f"no ladder start: no ratio in {_ratios()} of the new vehicle's multipliers certifies "
+        f"the chain of {vehicles} from that of {vehicles - 1}"
+    )
 
 
 def next_start(multipliers: dict, scenario) -> dict | None:

@@ -704,28 +704,28 @@ def _analysis(scenario, reduce, fallback, prove_gap, options, start) -> Formatio
     ):
         return first
     tried = [f"basis_pole={analysed.basis_pole:g}: {first.status.value}"]
+    # (scenario, ladder start, how the message says it was certified, how it says it failed)
+    attempts = []
     if 3 <= analysed.vehicles < LADDER_VEHICLES:
-        found = _one_analysis(scenario, analysed, fallback, prove_gap, options, start, ladder=True)
-        if math.isfinite(found.gamma):
-            return dataclasses.replace(
-                found,
-                message=f"{found.message} (the default start search certified nothing)",
-            )
-        tried.append(f"the ladder start: {found.status.value}")
+        attempts.append(
+            (analysed, True, "the default start search certified nothing", "the ladder start")
+        )
     for pole in FALLBACK_POLES:
-        if pole == analysed.basis_pole:
-            continue
-        other = dataclasses.replace(analysed, basis_pole=pole)
-        found = _one_analysis(scenario, other, fallback, prove_gap, options, start)
-        if math.isfinite(found.gamma):
-            return dataclasses.replace(
-                found,
-                message=(
-                    f"{found.message} (certified with the rotor uncertainties' IQC basis pole "
-                    f"{pole:g} rad/s; {'; '.join(tried)})"
-                ),
+        if pole != analysed.basis_pole:
+            attempts.append(
+                (
+                    dataclasses.replace(analysed, basis_pole=pole),
+                    False,
+                    f"certified with the rotor uncertainties' IQC basis pole {pole:g} rad/s",
+                    f"basis_pole={pole:g}",
+                )
             )
-        tried.append(f"basis_pole={pole:g}: {found.status.value}")
+    for other, ladder, certified, name in attempts:
+        found = _one_analysis(scenario, other, fallback, prove_gap, options, start, ladder=ladder)
+        if math.isfinite(found.gamma):
+            note = certified if ladder else f"{certified}; {'; '.join(tried)}"
+            return dataclasses.replace(found, message=f"{found.message} ({note})")
+        tried.append(f"{name}: {found.status.value}")
     return dataclasses.replace(
         first, message=f"{first.message} (also tried: {'; '.join(tried[1:])})"
     )

@@ -109,4 +109,6 @@ def _sliders(scenario) -> str:
     if scenario.vehicles > 2:
         links = scenario.vehicles - 1
         parts.append(f"the observed follower closer to the leader (now {links} links)")
-    return " or ".join([", ".join(parts[:-1]), parts[-1]] if len(parts) > 1 else parts)
+    if len(parts) == 1:
+        return parts[0]
+    return f"{', '.join(parts[:-1])} or {parts[-1]}"
