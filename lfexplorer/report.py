@@ -186,30 +186,59 @@ def _followers(scenario, studies, string) -> str:
         return ""
     study = next((s for s in studies if s.runs), None)
     simulated = study.follower_lower_bounds if study is not None else None
+    if string is None:
+        note = (
+            "Guaranteed bounds per follower: `lf.string_stability(scenario)` (one analysis "
+            "per follower, each shorter chain's certificate the start of the next)."
+        )
+        return followers_markdown(scenario, simulated, None, after=note)
+    if not hasattr(string, "upper"):  # each follower's stored bound (the dashboard's)
+        note = "Each follower's bound is the stored analysis of the path from the leader to it."
+        return followers_markdown(scenario, simulated, tuple(string), after=note)
+    return followers_markdown(scenario, simulated, string.upper, before=string.message)
+
+
+def followers_markdown(scenario, simulated, bounds, *, before: str = "", after: str = "") -> str:
+    """The followers table: for each follower k = 1 .. N-1 the vehicle it follows, its
+    guaranteed bound and its simulated worst deviation [m], each with the ratio to its
+    parent's ('' for a pair).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    simulated : (N-1,) array_like or None
+        Each follower's largest simulated deviation (``MonteCarloResult.follower_lower_bounds``).
+    bounds : (N-1,) array_like or None
+        Each follower's guaranteed bound (inf: none certified; nan: not analysed yet).
+    before, after : str
+        Text above and below the table.
+    """
+    if scenario is None or scenario.vehicles <= 2:
+        return ""
     form = scenario.formation
-    lines = ["### Followers\n"]
-    if string is not None:
-        lines.append(f"{string.message}\n")
+    lines = ["### Followers\n"] + ([f"{before}\n"] if before else [])
     lines += [
         "| follower | follows | guaranteed bound | per link | simulated worst | per link |",
         "|---|---|---|---|---|---|",
     ]
+
+    def per_link(values, k, parent):
+        if values is None or parent == 0:
+            return "-"
+        return _ratio(values[k - 1] / values[parent - 1])
+
     for k in range(1, scenario.vehicles):
-        bound = _metres(string.upper[k - 1]) if string is not None else "-"
-        link = _ratio(string.amplification[k - 1]) if string is not None else "-"
-        seen = _metres(simulated[k - 1]) if simulated is not None else "-"
         parent = form.parent(k)
-        seen_link = (
-            _ratio(simulated[k - 1] / simulated[parent - 1])
-            if simulated is not None and parent > 0
-            else "-"
-        )
-        lines.append(f"| {k} | {parent} | {bound} | {link} | {seen} | {seen_link} |")
-    if string is None:
+        bound = "-" if bounds is None else _metres(bounds[k - 1])
+        if bounds is not None and math.isnan(bounds[k - 1]):
+            bound = "not analysed yet"
+        seen = _metres(simulated[k - 1]) if simulated is not None else "-"
         lines.append(
-            "\nGuaranteed bounds per follower: `lf.string_stability(scenario)` (one analysis "
-            "per follower, each shorter chain's certificate the start of the next).\n"
+            f"| {k} | {parent} | {bound} | {per_link(bounds, k, parent)} | {seen} | "
+            f"{per_link(simulated, k, parent)} |"
         )
+    if after:
+        lines.append(f"\n{after}")
     return "\n".join(lines) + "\n"
 
 
@@ -382,10 +411,11 @@ def report_html(
         Rewrites the status messages for the interface that writes the report (e.g.
         :func:`lfexplorer.cli.cli_advice`: the CLI's options instead of Python keywords);
         default: the messages as the library words them.
-    string : StringStabilityReport, optional
+    string : StringStabilityReport or sequence of float, optional
         :func:`lfexplorer.string_stability` of the scenario: every follower's guaranteed bound
         and amplification per link beside the simulated worst runs (without it the followers'
-        table shows the simulated deviations only).
+        table shows the simulated deviations only); or each follower's bound [m] as stored
+        (nan: not analysed yet; the dashboard's ``follower_bounds``).
     """
     layout = report_layout(
         scenario, analysis=analysis, studies=studies, notes=notes, advice=advice, string=string

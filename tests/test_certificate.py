@@ -196,7 +196,8 @@ def test_cells_evaluated_again_with_the_worst_delays_optimum_are_certified(monke
     """When the formation's gap is not proven and the optimizer at the worst delay finds
     better multipliers, the cells are evaluated again with them; the certificate then claims
     every delay but 0 with those multipliers, and it holds. (The first cells here start from
-    multipliers scaled by 3, without polish, so that the optimum is clearly better.)"""
+    multipliers scaled by 3, without polish and without the optimizer at the longest delay,
+    so that the optimum after them is clearly better.)"""
     import sys
 
     module = sys.modules["lfexplorer.formation.shifted_bound"]
@@ -206,6 +207,7 @@ def test_cells_evaluated_again_with_the_worst_delays_optimum_are_certified(monke
         if not calls:
             multipliers = [3.0 * X for X in multipliers]
             kwargs["polish"] = False
+            kwargs.pop("optimize_longest")
         calls.append(1)
         return original(shifted, max_delay, multipliers, *args, **kwargs)
 
@@ -221,6 +223,33 @@ def test_cells_evaluated_again_with_the_worst_delays_optimum_are_certified(monke
     record = json.loads(path.read_text())
     later = record["points"][-1]["multipliers"]
     assert np.allclose(list(later.values())[0], optimum.matrices[0])
+    verification = verify_formation_certificate(path, n_jobs=1)
+    assert verification.verdict is Verdict.HOLDS, verification.message
+
+
+def test_the_optimizer_at_the_longest_delay_runs_before_the_other_delays(monkeypatch, tmp_path):
+    """The cells are evaluated once: the optimizer runs at the longest delay (where the bound
+    is largest) before the other delays, which are evaluated with its multipliers; the
+    certificate claims them with those, and it holds."""
+    import sys
+
+    module = sys.modules["lfexplorer.formation.shifted_bound"]
+    original, calls = module.cover_delays, []
+
+    def counted(*args, **kwargs):
+        calls.append(kwargs.get("optimize_longest"))
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(module, "cover_delays", counted)
+    analysis = lf.analyze(lf.Scenario(**SMALL), n_jobs=1, optimality=1e-4)
+    optimum = analysis.worst_delay_optimum
+    assert len(calls) == 1 and calls[0] is not None
+    assert analysis.cover.worst_point.delay == analysis.cover.cells[-1].high
+    assert analysis.cover.multipliers is not None
+    pairs = zip(analysis.cover.multipliers, optimum.matrices, strict=True)
+    assert all(np.array_equal(X, Y) for X, Y in pairs)
+    assert analysis.cover.worst_point.bound == optimum.gamma
+    path = analysis.save_certificate(tmp_path / "longest.json")
     verification = verify_formation_certificate(path, n_jobs=1)
     assert verification.verdict is Verdict.HOLDS, verification.message
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 import subprocess
 import sys
@@ -302,7 +303,30 @@ def test_the_v_formation_and_the_observed_follower_are_chosen(cache):
     scenario = chosen(vehicles=10, topology="V", observed=7)
     assert scenario.observed == 7 and scenario.formation.path(7) == (0, 1, 3, 5, 7)
     assert scenario.reduced().vehicles == 5
-    assert "a path of 5 vehicles: expect about 1.5 min on 2 cores" in running_message(scenario)
+    assert "a path of 5 vehicles: expect about 60 s on 2 cores" in running_message(scenario)
     assert chosen(vehicles=10, observed=0).observed is None  # 0: the last follower
     with pytest.raises(ValueError, match=r"observed must be an integer in \[1, 3\]"):
         chosen(vehicles=4, observed=9)
+
+
+def test_the_idle_state_bounds_the_other_followers_first(state, cache):
+    """The followers table fills in: the prefetcher analyses every other follower before the
+    sliders' neighbours, and each follower's bound is its own stored analysis."""
+    from lfexplorer.dashboard.views import followers_text, report_html
+
+    s = state(vehicles=3, topology="star", horizon=3.0, runs=20, prefetch=True)
+    assert s.wait(240)
+    first, last = s.followers()
+    assert first.observed == 1 and last.observed is None  # the dashboard's 0: the last
+    assert s.follower_bounds[1] == s.analysis.gamma
+    deadline = time.monotonic() + 240
+    while math.isnan(s.follower_bounds[0]) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert s.follower_bounds[0] == cache.cached_analysis(first).gamma
+    assert not any(cache.has_analysis(n) for n in s.neighbours())  # the neighbours come later
+    table = followers_text(s)
+    assert "| 1 | 0 |" in table and "| 2 | 0 |" in table and "not analysed yet" not in table
+    assert f"{s.follower_bounds[0]:.4f} m" in table
+    assert f"{s.follower_bounds[0]:.4f} m" in report_html(s)  # the download shows them too
+    s.vehicles = 2
+    assert s.wait(240) and s.follower_bounds == () and followers_text(s) == ""

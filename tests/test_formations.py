@@ -449,7 +449,7 @@ def test_the_ladder_starts_a_chain_from_the_shorter_chain():
 def test_no_bound_is_said_with_what_the_members_show():
     """Without a certificate the message says what the member search found, never a bare
     "not robustly stable" (fallback=False: one attempt, the member search after it)."""
-    scenario = lf.Scenario(bound=0.5, max_delay=1.2, horizon=30.0, k_v=2.0, k_omega=2.0)
+    scenario = lf.Scenario(bound=0.5, max_delay=1.2, horizon=30.0, k_v=1.5, k_omega=1.5)
     analysis = lf.analyze(scenario, fallback=False)
     assert analysis.status == lf.Status.NOT_ROBUSTLY_STABLE and math.isinf(analysis.gamma)
     known = analysis.without_bound

@@ -93,7 +93,9 @@ class DashboardState(param.Parameterized):
     multipliers; or None), ``study`` (MonteCarloResult, partial while it runs, or None),
     ``mc_done``/``mc_total`` for the progress bar, ``analysis_state``/``mc_state`` (what is
     happening, truthfully), ``waited_seconds`` (from the change to the exact bound) and
-    ``trend`` (stored bounds along the parameter moved last).
+    ``trend`` (stored bounds along the parameter moved last) and ``follower_bounds`` (every
+    follower's stored bound, filled in by the idle prefetcher, which analyses the other
+    followers before the neighbours).
 
     Keywords: ``n_jobs`` (Monte-Carlo worker processes, default 2), ``cache`` (a
     ResultCache; default the shared one), ``autostart`` (start at once; False: call
@@ -137,6 +139,9 @@ class DashboardState(param.Parameterized):
     moved = param.String("bound", doc="the field changed last")
     trend = param.Parameter(None, doc="(field, values, bounds) stored along `moved`")
     prefetching = param.String("", doc="what the idle prefetcher analyses")
+    follower_bounds = param.Parameter(
+        (), doc="each follower's stored bound [m] (nan: not analysed yet; () for a pair)"
+    )
 
     def __init__(
         self,
@@ -264,6 +269,7 @@ class DashboardState(param.Parameterized):
             mc_message=f"running: 0 of {self.runs} runs",
             prefetching="",
         )
+        self._refresh_followers()
         self._background(self._run_analysis, scenario, generation)
         self._background(self._run_study, scenario, generation, cancel)
 
@@ -428,6 +434,7 @@ class DashboardState(param.Parameterized):
         ):
             return
         self._last_exact = result
+        self._refresh_followers()
         LOG.info(
             "generation %d: bound %.6g m shown after %.2f s %s",
             generation,
@@ -585,17 +592,49 @@ class DashboardState(param.Parameterized):
                         continue
         return found
 
+    def followers(self) -> list[Scenario]:
+        """The current values observed at each follower 1 .. N-1 ([] for a pair; the last
+        follower as ``observed=None``, the scenario the dashboard's 0 means)."""
+        try:
+            scenario = self.scenario()
+        except (TypeError, ValueError):
+            return []
+        last = scenario.vehicles - 1
+        if last <= 1:
+            return []
+        return [
+            canonical(dataclasses.replace(scenario, observed=None if k == last else k))
+            for k in range(1, last + 1)
+        ]
+
+    def _refresh_followers(self):
+        """Every follower's stored bound (the current analysis for the observed one)."""
+        bounds = []
+        current = self.analysis
+        for scenario in self.followers():
+            if current is not None and canonical(current.scenario) == scenario:
+                bounds.append(current.gamma)
+                continue
+            stored = self.cache.cached_analysis(scenario)
+            bounds.append(math.nan if stored is None else stored.gamma)
+        self.follower_bounds = tuple(bounds)
+
     def _prefetch(self, generation: int):
-        for scenario in self.neighbours():
+        # The other followers first (the followers table), then the neighbours (the sliders).
+        followers = self.followers()
+        for scenario in followers + self.neighbours():
             if not self._current(generation):
                 return
             if self.cache.has_analysis(scenario):
                 continue
-            changed = next(
-                f"{name} = {getattr(scenario, name):g}"
-                for name in FIELDS
-                if getattr(scenario, name) != getattr(self.scenario(), name)
-            )
+            if scenario in followers:
+                changed = f"follower {scenario.observed_follower}"
+            else:
+                changed = next(
+                    f"{name} = {getattr(scenario, name):g}"
+                    for name in FIELDS
+                    if getattr(scenario, name) != getattr(self.scenario(), name)
+                )
             job = self._board.acquire(scenario)
             with self._lock:
                 if not self._current(generation):
@@ -613,6 +652,7 @@ class DashboardState(param.Parameterized):
             self._board.release(scenario, job)
             if self._current(generation):
                 self._refresh_trend()
+                self._refresh_followers()
         if self._current(generation):
             self.prefetching = ""
 

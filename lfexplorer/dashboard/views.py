@@ -217,6 +217,46 @@ class Summary(pn.viewable.Viewer):
         return pn.Column(self._alert, self._text, self._progress, sizing_mode="stretch_width")
 
 
+class Followers(pn.viewable.Viewer):
+    """Every follower's guaranteed bound (as the idle prefetcher analyses them) against its
+    simulated worst deviation, with the ratios per link (hidden for a pair)."""
+
+    def __init__(self, state: DashboardState, **params):
+        super().__init__(**params)
+        self.state = state
+        self._text = pn.pane.Markdown(sizing_mode="stretch_width", css_classes=["lf-followers"])
+        state.param.watch(_watcher(self._refresh), ["follower_bounds", "study", "error"])
+        self._refresh()
+
+    def _refresh(self, *_):
+        self._text.object = followers_text(self.state)
+        self._text.visible = bool(self._text.object)
+
+    def __panel__(self):
+        return self._text
+
+
+def followers_text(state: DashboardState) -> str:
+    """The followers table of the current values ('' for a pair or invalid values)."""
+    try:
+        scenario = state.scenario()
+    except (TypeError, ValueError):
+        return ""
+    bounds = state.follower_bounds
+    if len(bounds) != scenario.vehicles - 1:
+        return ""
+    study = state.study
+    simulated = study.follower_lower_bounds if study is not None and study.runs else None
+    waiting = sum(math.isnan(b) for b in bounds)
+    after = "Each follower's bound is the analysis of the path from the leader to it; " + (
+        f"{waiting} not analysed yet are computed in the background once the dashboard is "
+        "idle (the other followers first, then the sliders' neighbours)."
+        if waiting
+        else "every follower is analysed."
+    )
+    return report.followers_markdown(scenario, simulated, bounds, after=after)
+
+
 def _upper(state: DashboardState) -> float:
     """The bound valid for the values shown: the exact one, or one from a larger set."""
     if state.analysis is not None:
@@ -309,6 +349,7 @@ def report_html(state: DashboardState) -> str:
         analysis=state.analysis,
         studies=[state.study] if state.study is not None else [],
         notes=[n for n in notes if n.split(": ", 1)[-1]],
+        string=state.follower_bounds or None,
     )
 
 
@@ -326,6 +367,7 @@ class Dashboard(pn.viewable.Viewer):
         )
         self.controls = Controls(self.state)
         self.summary = Summary(self.state)
+        self.followers = Followers(self.state)
         self.plots = Plots(self.state)
 
     def _report(self):
@@ -335,7 +377,7 @@ class Dashboard(pn.viewable.Viewer):
         return pn.Column(self.controls, self._download, sizing_mode="stretch_width")
 
     def main(self) -> pn.Column:
-        return pn.Column(self.summary, self.plots, sizing_mode="stretch_width")
+        return pn.Column(self.summary, self.followers, self.plots, sizing_mode="stretch_width")
 
     def _repr_mimebundle_(self, include=None, exclude=None):
         with _RENDERING:  # the state's threads wait (see _RENDERING)

@@ -120,6 +120,25 @@ def nominal_gain(system: UncertainSystem, horizon: float, *, measure: str = "ter
     return search.gamma_star(np.zeros((0, 0)), upper * (1 + 1e-9), tolerance=1e-10).upper
 
 
+#: The nominal loop counts as unstable where an eigenvalue's real part exceeds this [1/s]:
+#: far above the round-off of the formation's integrators (measured up to 6e-8: a Jordan
+#: block at 0 spreads its computed eigenvalues like a root of the machine precision), far
+#: below the unstable gains within the sliders' ranges (0.046 1/s and up, measured).
+UNSTABLE_RATE = 1e-4
+
+
+def nominal_growth_rate(system: UncertainSystem) -> tuple[float, complex]:
+    """The nominal loop's (every block removed) largest eigenvalue real part [1/s] and that
+    eigenvalue. Above :data:`UNSTABLE_RATE` the nominal loop is unstable: the nominal system is
+    a member of every uncertainty set, so no multiplier certifies robust stability."""
+    system = _check_system(system)
+    if system.A.size == 0:
+        return -math.inf, complex(-math.inf)
+    eigenvalues = np.linalg.eigvals(system.A)
+    fastest = complex(eigenvalues[np.argmax(eigenvalues.real)])
+    return fastest.real, fastest
+
+
 def robustly_stable(system: UncertainSystem, horizon: float, multipliers: dict) -> bool:
     """Do these multipliers certify robust stability on [0, T] (d and e dropped)?
 

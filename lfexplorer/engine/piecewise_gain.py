@@ -121,7 +121,11 @@ def piecewise_bound(
     spread : float
         The hint's expected relative accuracy (model search): levels sampled above the hint
         are ``spread / 4`` apart, and after an escape at the hint the level
-        ``hint * (1 + spread)`` is tried before the stability check.
+        ``hint * (1 + spread)`` is tried before the stability check. Where the RDE exists at
+        the hint, a fitted level below ``hint / (1 + 2 spread)`` is first replaced by that
+        level; an escape there shows the fit off, and bisection finishes (measured on the
+        chain of eight at its longest delay, where the trace of P(0) has a large slowly
+        varying part: 10 solves instead of 15 from a hint 0.2 % above the bound).
     """
     if search not in SEARCHES:
         raise ValueError(f"search must be one of {', '.join(map(repr, SEARCHES))}; got {search!r}")
@@ -147,7 +151,12 @@ def piecewise_bound(
     lo = max(r_floor, floor)
     scale = max(lo, reference or 0.0) or 1.0  # the gain scale of the search's range
     hi = hint if hint is not None and hint > lo * (1 + tolerance) else 2.0 * scale
+    # Where the hint holds, the bound is expected within its spread below it: a fitted level
+    # further down is tried no lower than that first (a fit can be far off where the trace of
+    # P(0) has a large slowly varying part, e.g. on long chains).
+    trusted = hi / (1.0 + 2.0 * spread) if modeled and hi == hint else None
     if not exists(hi):
+        trusted = None
         # A hint just below the bound: one level a little higher before the stability check.
         near = modeled and hi * (1 + spread) < GAMMA_RANGE * scale
         if near:
@@ -172,6 +181,13 @@ def piecewise_bound(
         if modeled and model_steps < MODEL_STEPS:
             model_steps += 1
             trial = _model_level(lo, hi, samples, tolerance, None if hint is None else spread)
+            if trial is not None and trusted is not None and lo < trusted and trial < trusted:
+                trial, trusted = trusted, None
+                if not exists(trial):
+                    # The fit lies below the hint's spread and the bound above it: the fit is
+                    # off, bisect from here.
+                    lo, model_steps = trial, MODEL_STEPS
+                    continue
         if trial is None:
             trial = math.sqrt(lo * hi) if lo > 0 else 0.5 * hi
         if exists(trial):

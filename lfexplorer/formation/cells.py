@@ -228,6 +228,7 @@ def cover_delays(
     progress=None,
     hints=None,
     search: str = "model",
+    optimize_longest=None,
 ) -> DelayCover:
     """Cells covering ``[0, max_delay]`` of the observed link, refined where they matter.
 
@@ -272,6 +273,12 @@ def cover_delays(
         solves depends on them, never a bound (each is a bracket of the search).
     search : {"model", "bisection"}
         The search of each fixed delay (see :func:`lfexplorer.engine.piecewise_bound`).
+    optimize_longest : callable, optional
+        ``optimize_longest(point, multipliers)`` once the longest delay is evaluated (and
+        polished): better multipliers there, as ``(point, multipliers)`` (the new
+        :class:`DelayPoint` at ``max_delay`` and matrices certifying its bound), or None. The
+        other delays are then evaluated with them, once (e.g. the multiplier optimizer at the
+        longest delay, where the bound is largest, before the cells rather than after).
     """
     begin = time.perf_counter()
     if not isinstance(shifted, ShiftedFormation):
@@ -352,6 +359,12 @@ def cover_delays(
         if level is not None:
             # The Riccati equation exists at that level with the new multipliers: start there.
             evaluate(grid[-1], guess=level / (1 + POLISHED_SPREAD), spread=POLISHED_SPREAD)
+    if optimize_longest is not None and math.isfinite(points[grid[-1]].bound):
+        found = optimize_longest(points[grid[-1]], list(multipliers))
+        if found is not None:
+            points[grid[-1]], multipliers = found[0], list(found[1])
+            M = extended.iqc.multiplier(multipliers)
+            rescaled = multipliers
     todo = grid[:-1] if math.isfinite(last.bound) else []
     first_round = True
     while True:

@@ -241,14 +241,14 @@ SCENARIO_FIELDS = (*FIELDS, *FORMATION_FIELDS)
 #: ``benchmarks/bench_formation_size.py``), by the number of vehicles on the analysed path.
 MEASURED_SECONDS = {
     2: 5.0,
-    3: 20.0,
-    4: 45.0,
-    5: 90.0,
-    6: 105.0,
-    7: 160.0,
-    8: 205.0,
-    9: 340.0,
-    10: 500.0,
+    3: 13.0,
+    4: 24.0,
+    5: 60.0,
+    6: 90.0,
+    7: 116.0,
+    8: 166.0,
+    9: 237.0,
+    10: 352.0,
 }
 
 

@@ -28,7 +28,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._validation import ArgumentError, ArgumentTypeError, integer_in_range, real_in_range
-from ..engine.analysis import Status, WorstCaseGainResult, worst_case_gain
+from ..engine.analysis import (
+    UNSTABLE_RATE,
+    Status,
+    WorstCaseGainResult,
+    nominal_growth_rate,
+    worst_case_gain,
+)
 from ..engine.piecewise_search import PiecewiseOptimum
 from ..engine.system import UncertainSystem
 from ..engine.uncertainty import DelayUncertainty, DynamicUncertainty
@@ -703,6 +709,14 @@ def _analysis(scenario, reduce, fallback, prove_gap, options, start) -> Formatio
         or analysed.bound == 0
     ):
         return first
+    rate, _ = nominal_growth_rate(analysed.uncertain_system())
+    if rate > UNSTABLE_RATE:
+        # The nominal loop is a member of the set: no start and no basis pole can certify it.
+        return dataclasses.replace(
+            first,
+            message=f"{first.message} (the nominal loop is unstable: its fastest mode grows "
+            f"like e^({rate:.3g} t); no other start or basis pole was tried)",
+        )
     tried = [f"basis_pole={analysed.basis_pole:g}: {first.status.value}"]
     # (scenario, ladder start, how the message says it was certified, how it says it failed)
     attempts = []

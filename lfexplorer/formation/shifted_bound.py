@@ -208,23 +208,39 @@ def shifted_bound(
             **choices,
         )
 
-    cover = cells(matrices, hints=cover_hints)
     if not prove_gap:
+        cover = cells(matrices, hints=cover_hints)
         result = _combined(shifted, undelayed, curvature, cover, None, time.perf_counter() - begin)
         skipped = (
             f"{result.message} (a provisional bound: the optimizer at the worst fixed delay, "
             "which proves the formation's gap, was not run)"
         )
         return ShiftedBound(_with_message(result, skipped), undelayed, curvature, cover)
-    refined = worst_delay_optimum(
-        shifted,
-        cover,
-        matrices,
+    optimizer = dict(
         optimality=undelayed.optimality,
         tolerance=tolerance,
         balance=bool(options.get("balance", False)),
         max_evaluations=max(REFINE_EVALUATIONS, int(options.get("max_evaluations", 0)) // 15),
     )
+    at_longest = []
+
+    def optimize_longest(point, start):
+        # The bound is largest at the longest delay (almost always): the optimizer runs there
+        # before the other delays are evaluated, so that they are evaluated once, with its
+        # multipliers.
+        found = optimum_at(
+            shifted, point, start, goal=(1.0 - undelayed.optimality) * point.bound, **optimizer
+        )
+        at_longest.append(found)
+        if not found.gamma < point.bound:
+            return None
+        return DelayPoint(point.delay, found.gamma, point.nominal), found.matrices
+
+    cover = cells(matrices, hints=cover_hints, optimize_longest=optimize_longest)
+    refined = at_longest[0] if at_longest else None
+    if refined is None or cover.worst_point.delay != max_delay:
+        # The worst fixed delay is another one: the optimizer there proves the gap.
+        refined = worst_delay_optimum(shifted, cover, matrices, **optimizer) or refined
     if refined is not None and _worth_new_cells(cover, refined, undelayed):
         # The optimizer found better multipliers at the worst delay, and without them the
         # formation's gap is not proven: evaluate the cells again with them.
@@ -284,16 +300,42 @@ def worst_delay_optimum(
     if point.delay == 0.0 or not math.isfinite(cover.bound) or not math.isfinite(point.bound):
         return None
     start = list(cover.multipliers) if cover.multipliers is not None else list(multipliers)
-    system = shifted.piecewise_at(point.delay).without_trivial_blocks()
-    extended = PiecewiseExtended.build(system, "terminal")
     # The formation's gap is 1 - lower / cover.bound: its class lower bound is proven once
     # the optimizer's reaches (1 - optimality) cover.bound, whatever the gap to its own bound.
-    return optimize_piecewise(
-        extended,
-        point.nominal,
+    return optimum_at(
+        shifted,
+        point,
         start,
-        bound=point.bound,
         goal=(1.0 - optimality) * cover.bound,
+        optimality=optimality,
+        tolerance=tolerance,
+        balance=balance,
+        max_evaluations=max_evaluations,
+    )
+
+
+def optimum_at(
+    shifted: ShiftedFormation,
+    point: DelayPoint,
+    start: list,
+    *,
+    goal: float,
+    optimality: float,
+    tolerance: float,
+    balance: bool,
+    max_evaluations: int,
+) -> PiecewiseOptimum:
+    """The multiplier optimizer on the piecewise system of ``point``'s delay, started from
+    ``start`` (matrices that certify ``point.bound`` there); see :func:`worst_delay_optimum`
+    for the other arguments and :func:`~lfexplorer.engine.piecewise_search.optimize_piecewise`
+    for ``goal``."""
+    system = shifted.piecewise_at(point.delay).without_trivial_blocks()
+    return optimize_piecewise(
+        PiecewiseExtended.build(system, "terminal"),
+        point.nominal,
+        list(start),
+        bound=point.bound,
+        goal=goal,
         tolerance=tolerance,
         optimality=optimality,
         max_evaluations=max_evaluations,

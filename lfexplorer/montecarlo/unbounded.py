@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from ..engine.analysis import nominal_gain
+from ..engine.analysis import UNSTABLE_RATE, nominal_gain, nominal_growth_rate
 from .member_search import MemberSearch, search_members
 
 #: A member whose linearized worst-gust deviation exceeds this many times the nominal one is
@@ -40,7 +40,12 @@ class WithoutBound:
     nominal : float
         The nominal loop's exact worst-gust deviation [m].
     diverges : bool
-        A member found drifts more than :data:`DIVERGENCE_FACTOR` times the nominal deviation.
+        A member found drifts more than :data:`DIVERGENCE_FACTOR` times the nominal deviation,
+        or the nominal loop itself is unstable.
+    growth_rate : float
+        The nominal loop's largest eigenvalue real part [1/s] (above
+        :data:`~lfexplorer.engine.analysis.UNSTABLE_RATE`: the formation is unstable without
+        any uncertainty, and no bound exists in this class).
     message : str
         What this means and which slider to move.
     search : MemberSearch
@@ -52,6 +57,7 @@ class WithoutBound:
     diverges: bool
     message: str
     search: MemberSearch = field(repr=False)
+    growth_rate: float = math.nan
 
 
 def explain_unbounded(
@@ -76,16 +82,29 @@ def explain_unbounded(
     search = search_members(
         scenario, candidates=candidates, generations=generations, keep=4, seed=seed
     )
-    nominal = nominal_gain(scenario.uncertain_system(), scenario.horizon)
+    system = scenario.uncertain_system()
+    nominal = nominal_gain(system, scenario.horizon)
+    rate, fastest = nominal_growth_rate(system)
+    unstable = rate > UNSTABLE_RATE
     linear, nonlinear = search.linear_lower_bound, search.lower_bound
-    diverges = math.isfinite(linear) and linear > DIVERGENCE_FACTOR * nominal
+    diverges = unstable or (math.isfinite(linear) and linear > DIVERGENCE_FACTOR * nominal)
     sliders = _sliders(scenario)
     found = (
         f"{linear:.3g} m on the linearized loop"
         + (f", {nonlinear:.3g} m on the nonlinear simulator" if math.isfinite(nonlinear) else "")
         + f"; nominal {nominal:.3g} m"
     )
-    if diverges:
+    if unstable:
+        message = (
+            f"the formation is unstable at these values even without uncertainty: the nominal "
+            f"loop has the eigenvalue {fastest.real:.3g}{fastest.imag:+.3g}j 1/s, so its "
+            f"deviation grows like e^({rate:.3g} t) and reaches {nominal:.3g} m by T (the worst "
+            f"member found: {found}); no bound exists here: move the gains K_v (now "
+            f"{scenario.k_v:g}) and K_omega (now {scenario.k_omega:g}), the separation (now "
+            f"{scenario.separation:g} m) or the bearing (now {scenario.bearing_deg:g} deg) back "
+            "to where the formation is stable"
+        )
+    elif diverges:
         message = (
             f"at these values a member of the uncertainty set drifts {linear:.3g} m by T "
             f"({found}, {search.evaluations} members searched): the formation is not robust "
@@ -98,7 +117,7 @@ def explain_unbounded(
             "found drifts away, so the formation may be robust and only this IQC class "
             f"certifies no bound; try basis_order=2 or another basis_pole, or move {sliders}"
         )
-    return WithoutBound(linear, nonlinear, nominal, diverges, message, search)
+    return WithoutBound(linear, nonlinear, nominal, diverges, message, search, rate)
 
 
 def _sliders(scenario) -> str:
