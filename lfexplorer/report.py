@@ -119,7 +119,8 @@ def _certificate(analysis, advice: Callable[[str], str] = _as_is) -> str:
         f"**{analysis.status.value}:** {advice(analysis.message)}\n",
         "| quantity | value |\n|---|---|",
         f"| nominal gain (no uncertainty, exact) | {_metres(result.nominal_gamma)} |",
-        f"| RDE escapes at (these multipliers) | {_metres(result.lower_gamma)} |",
+        f"| RDE escapes at (these multipliers) | "
+        f"{'not located' if math.isnan(result.lower_gamma) else _metres(result.lower_gamma)} |",
         f"| relative accuracy gamma / lower_gamma - 1 | {_percent(accuracy(result), 3)} |",
         f"| proven: no multiplier of this IQC class certifies less than | "
         f"{_metres(analysis.class_lower_bound)} |",
