@@ -13,7 +13,10 @@ r"""The formation's guaranteed bound with exact link delays (the ``"shift"`` del
    the undelayed multipliers would save 0.6 s of 2.7 s on the paper's scenario, and moved its
    bound in the sixth digit).
 3. The observed link's delay range ``[0, tau_max]`` is covered by cells
-   (:mod:`lfexplorer.formation.cells`); the bound is the largest cell bound.
+   (:mod:`lfexplorer.formation.cells`); the bound is the largest cell bound. At the longest
+   delay, where the bound is largest, the multipliers are polished and then optimized on its
+   own piecewise system (which also proves the formation's gap) before the other delays are
+   evaluated, once, with them.
 
 The upstream links of a chain need no cells: their delays only shift the read-out time of the
 parent, and the worst case over them is no shift (see :mod:`lfexplorer.formation.shift`).
@@ -84,9 +87,10 @@ class ShiftedBound:
     cover : DelayCover or None
         The cells (None without delay, or when a step before them was not bounded).
     refined : PiecewiseOptimum or None
-        The multiplier optimizer on the worst fixed delay's piecewise system, whose class
-        lower bound is the formation's (None when there is no such delay; see
-        :func:`worst_delay_optimum`).
+        The multiplier optimizer on the worst fixed delay's piecewise system (run at the
+        longest delay before the other delays are evaluated, and again at the worst one if
+        that is another delay but 0), whose class lower bound is the formation's (None when
+        no delay but 0 was optimized; see :func:`worst_delay_optimum`).
     """
 
     result: WorstCaseGainResult
