@@ -158,6 +158,7 @@ class DashboardState(param.Parameterized):
         self._board = shared_board(self.cache)
         self._prefetch_enabled = prefetch
         self._lock = threading.RLock()
+        self._followers_lock = threading.Lock()
         # One study at a time: a superseded study stops between chunks, and the next one must
         # not start on the worker pool while the old one is still shutting down its tasks.
         self._study_lock = threading.Lock()
@@ -269,7 +270,8 @@ class DashboardState(param.Parameterized):
             mc_message=f"running: 0 of {self.runs} runs",
             prefetching="",
         )
-        self._refresh_followers()
+        # The stored bounds are read off the slider's thread (one file per follower).
+        self._background(self._refresh_followers)
         self._background(self._run_analysis, scenario, generation)
         self._background(self._run_study, scenario, generation, cancel)
 
@@ -608,16 +610,20 @@ class DashboardState(param.Parameterized):
         ]
 
     def _refresh_followers(self):
-        """Every follower's stored bound (the current analysis for the observed one)."""
-        bounds = []
-        current = self.analysis
-        for scenario in self.followers():
-            if current is not None and canonical(current.scenario) == scenario:
-                bounds.append(current.gamma)
-                continue
-            stored = self.cache.cached_analysis(scenario)
-            bounds.append(math.nan if stored is None else stored.gamma)
-        self.follower_bounds = tuple(bounds)
+        """Every follower's stored bound (the current analysis for the observed one).
+
+        One refresh at a time, each reading the values and the analysis when it starts: the
+        last one to start is the last to publish."""
+        with self._followers_lock:
+            bounds = []
+            current = self.analysis
+            for scenario in self.followers():
+                if current is not None and canonical(current.scenario) == scenario:
+                    bounds.append(current.gamma)
+                    continue
+                stored = self.cache.cached_analysis(scenario)
+                bounds.append(math.nan if stored is None else stored.gamma)
+            self.follower_bounds = tuple(bounds)
 
     def _prefetch(self, generation: int):
         # The other followers first (the followers table), then the neighbours (the sliders).
