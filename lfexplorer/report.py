@@ -31,6 +31,7 @@ from panel.io.resources import set_resource_mode
 
 from . import plots
 from ._records import accuracy, gap, label, multiplier_summaries
+from ._validation import ArgumentError
 from .formation.fields import MEANINGS
 from .formation.scenario import Scenario
 
@@ -194,8 +195,15 @@ def _followers(scenario, studies, string) -> str:
         )
         return followers_markdown(scenario, simulated, None, after=note)
     if not hasattr(string, "upper"):  # each follower's stored bound (the dashboard's)
+        bounds = tuple(string)
+        if len(bounds) != scenario.vehicles - 1:
+            raise ArgumentError(
+                "string",
+                f"string must hold one bound per follower ({scenario.vehicles - 1}) or be a "
+                f"StringStabilityReport; got {len(bounds)} values",
+            )
         note = "Each follower's bound is the stored analysis of the path from the leader to it."
-        return followers_markdown(scenario, simulated, tuple(string), after=note)
+        return followers_markdown(scenario, simulated, bounds, after=note)
     return followers_markdown(scenario, simulated, string.upper, before=string.message)
 
 

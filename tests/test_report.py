@@ -121,3 +121,13 @@ def test_save_report_is_atomic(tmp_path, monkeypatch, paper_analysis):
         report.save_report(target, lf.paper_scenario())
     assert target.read_text(encoding="utf-8") == before  # neither truncated nor partial
     assert [p.name for p in tmp_path.iterdir()] == ["r.html"]  # no temporary file left
+
+
+def test_follower_bounds_of_the_wrong_length_are_refused_naming_string():
+    from lfexplorer._validation import ArgumentError
+    from lfexplorer.report import report_markdown
+
+    scenario = lf.Scenario(vehicles=3)
+    with pytest.raises(ArgumentError, match=r"string must hold one bound per follower \(2\)"):
+        report_markdown(scenario, string=(0.5,))
+    assert "| 2 | 1 | 0.6000 m | 1.2 x |" in report_markdown(scenario, string=(0.5, 0.6))
