@@ -697,6 +697,41 @@ def test_cover_counts_every_solve_and_warm_hints_save_solves(paper_analysis, mon
     assert not cells.solve_piecewise(extended, M, point.lower).exists
 
 
+def test_coarse_accuracy_only_where_a_delay_cannot_decide_a_cell():
+    from lfexplorer.formation.cells import COARSE_TOLERANCE, coarse_accuracy
+
+    assert coarse_accuracy(1.0, 2.0, 1e-4) == COARSE_TOLERANCE  # far below: capped
+    assert coarse_accuracy(1.99, 2.0, 1e-4) == pytest.approx(0.25 * 0.005)  # a quarter of it
+    assert coarse_accuracy(2.1, 2.0, 1e-4) == 1e-4  # above the largest: the full accuracy
+    assert coarse_accuracy(1.0, 0.0, 1e-4) == 1e-4  # nothing to compare with
+
+
+@pytest.mark.xdist_group("formations")
+def test_every_fixed_delay_is_a_bracket_and_coarse_only_below_the_largest(paper_analysis):
+    """Each delay's ``[lower, bound]`` is a true bracket for the cover's multipliers (escape at
+    ``lower``, existence at ``bound``), at most the coarse accuracy wide; the delays found only
+    to it lie well below the largest bound (the longest delay's, from the optimizer there)."""
+    from lfexplorer.formation import cells
+
+    cover = paper_analysis.cover
+    shifted = shifted_formation(paper_analysis.analysed)
+    largest = cover.worst_point
+    for point in cover.points:
+        if point.delay == 0.0 or not math.isfinite(point.lower):
+            continue
+        system = shifted.piecewise_at(point.delay).without_trivial_blocks()
+        extended = cells.PiecewiseExtended.build(system, "terminal")
+        M = extended.iqc.multiplier(list(cover.multipliers))
+        assert cells.solve_piecewise(extended, M, point.bound).exists
+        assert not cells.solve_piecewise(extended, M, point.lower).exists
+        accuracy = point.bound / point.lower - 1.0
+        assert accuracy <= cells.COARSE_TOLERANCE * 1.001
+    assert largest.delay == paper_analysis.scenario.max_delay
+    coarse = [p for p in cover.points if p.delay > 0 and p.bound / p.lower - 1.0 > 2e-4]
+    assert coarse, "no delay was found to the coarse accuracy"
+    assert all(p.bound * 1.01 < largest.bound for p in coarse)
+
+
 def test_the_bound_does_not_depend_on_n_jobs():
     """Without worker processes (n_jobs=1, as in a daemonic job) the undelayed and the
     curvature analysis run one after the other from the same starts as side by side: the same

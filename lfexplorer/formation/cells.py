@@ -65,6 +65,10 @@ MIN_SPREAD = 1e-3
 POLISHED_SPREAD = 2e-3
 #: ... of a delay's bound after a second polish (guess: its bound before).
 REPOLISHED_SPREAD = 3e-3
+#: Largest relative accuracy asked of a delay whose bound is expected well below the largest
+#: one so far: a cell's bound is the larger of its ends' (plus the curvature term), so such a
+#: delay's bound only has to be certified below it, not found to the search's tolerance.
+COARSE_TOLERANCE = 0.01
 
 
 @dataclass(frozen=True)
@@ -185,6 +189,7 @@ def evaluate_delay(
     spread: float = FIRST_SPREAD,
     search: str = "model",
     extended: PiecewiseExtended | None = None,
+    below: float | None = None,
 ):
     """The fixed-delay bound at ``delay`` for the multiplier M (a :class:`DelayPoint`).
 
@@ -193,6 +198,9 @@ def evaluate_delay(
     elsewhere) and ``spread`` its relative accuracy. The exact nominal gain is the floor of
     the search; ``search`` is that of :func:`lfexplorer.engine.piecewise_bound`.
     ``extended``: the piecewise extended system at this delay if already built.
+    ``below``: the largest bound [m] of the other delays; where the first level lies well
+    below it, the bound is found only to :func:`coarse_accuracy` (and to ``tolerance`` after
+    all, from that bracket, if it turns out within twice that accuracy of ``below``).
     """
     system = shifted.piecewise_at(delay)
     if extended is None:
@@ -201,17 +209,35 @@ def evaluate_delay(
         nominal = nominal_terminal_gain(system)[0]
         if guess is None:
             guess = nominal * ratio
+        hint = max(guess, nominal) * (1 + spread)
+        accuracy = tolerance if below is None else coarse_accuracy(hint, below, tolerance)
         found = piecewise_bound(
             extended,
             M,
             floor=nominal,
-            hint=max(guess, nominal) * (1 + spread),
-            tolerance=tolerance,
+            hint=hint,
+            tolerance=accuracy,
             spread=spread,
-            search=search,
+            # To a coarse accuracy bisection is quicker: the model's first samples lie above
+            # the hint (measured on the chain of eight: 6 solves a delay instead of 8).
+            search=search if accuracy == tolerance else "bisection",
         )
+        solves = found.solves
+        if accuracy > tolerance and found.upper * (1.0 + 2.0 * accuracy) > below:
+            # Closer to the largest bound than expected: to the full accuracy, from the
+            # bracket found (its escape level is a floor, its bound the first level).
+            found = piecewise_bound(
+                extended,
+                M,
+                floor=max(nominal, found.lower) if math.isfinite(found.lower) else nominal,
+                hint=found.upper,
+                tolerance=tolerance,
+                spread=accuracy,
+                search=search,
+            )
+            solves += found.solves
     lower = found.lower if math.isfinite(found.upper) else math.nan
-    return DelayPoint(delay, found.upper, nominal, found.solves, lower)
+    return DelayPoint(delay, found.upper, nominal, solves, lower)
 
 
 def cover_delays(
@@ -331,6 +357,7 @@ def cover_delays(
             spread=spread,
             search=search,
             extended=built(tau),
+            below=_largest(points, tau),
         )
         solves += point.solves
         points[tau] = point
@@ -495,6 +522,24 @@ def _guess(points: dict, tau: float, hints: _Hints) -> tuple[float, float]:
     quadratic = _lagrange(nearest, tau)
     spread = 2.0 * abs(quadratic - linear) / quadratic
     return quadratic, min(FIRST_SPREAD, max(MIN_SPREAD, spread))
+
+
+def _largest(points: dict, tau: float) -> float:
+    """The largest finite bound [m] of the delays evaluated other than ``tau`` (0 if none)."""
+    bounds = [p.bound for d, p in points.items() if d != tau and math.isfinite(p.bound)]
+    return max(bounds, default=0.0)
+
+
+def coarse_accuracy(expected: float, below: float, tolerance: float) -> float:
+    """The relative accuracy asked of a fixed-delay bound expected at ``expected`` [m] (its
+    first level) when the largest bound so far is ``below`` [m]: ``tolerance``, or up to
+    :data:`COARSE_TOLERANCE` where ``expected`` lies well below ``below`` (a quarter of the
+    headroom, so that the coarse bound still stays below it): such a delay cannot decide a
+    cell."""
+    if not below > 0 or not math.isfinite(below):
+        return tolerance
+    headroom = 1.0 - expected / below
+    return min(COARSE_TOLERANCE, max(tolerance, 0.25 * headroom))
 
 
 def _lagrange(nodes, x: float) -> float:

@@ -59,6 +59,8 @@ from .shift import ShiftedFormation
 CURVATURE_TOLERANCE = 1e-2
 #: Optimizer budget of the curvature bound.
 CURVATURE_EVALUATIONS = 120
+#: ... at least (where the undelayed analysis's own budget is smaller).
+CURVATURE_FLOOR = 40
 #: Optimality gap asked of the curvature bound.
 CURVATURE_OPTIMALITY = 0.5
 #: Least relative improvement of the worst delay's bound by the optimizer there for which the
@@ -155,7 +157,13 @@ def shifted_bound(
     curvature_options = dict(
         measure="terminal",
         tolerance=CURVATURE_TOLERANCE,
-        max_evaluations=CURVATURE_EVALUATIONS,
+        # No more than the undelayed analysis beside it may spend where its budget is small
+        # (a long chain's), down to CURVATURE_FLOOR: the cells wait for both (measured on the
+        # chain of ten: 80 evaluations, 90 s, against the undelayed analysis's 43 in 67 s).
+        max_evaluations=min(
+            CURVATURE_EVALUATIONS,
+            max(CURVATURE_FLOOR, int(options.get("max_evaluations", CURVATURE_EVALUATIONS))),
+        ),
         disturbance=False,
         balance=bool(options.get("balance", False)),
         # Any valid bound serves (a looser one only splits the cells a little more): no
