@@ -9,7 +9,8 @@ the issue's campaign ranges :data:`CAMPAIGN_RANGES`), the
 number of vehicles in 2 .. ``--max-vehicles`` and a topology. For each it prints the values,
 the bound with its status and time (:func:`lfexplorer.analyze`, which explains a missing bound
 by the member search), the worst member found by :func:`lfexplorer.search_members` on the
-linearized loop of the analysed path (seed 0), the ratio of the two and the nominal loop's
+linearized loop of the analysed path (seed 0, started from :func:`lfexplorer.extremal_members`
+of the analysis where it has a bound), the ratio of the two and the nominal loop's
 largest eigenvalue real part (positive: unstable without uncertainty), then a summary
 against the targets of issue 24: the bound within 1.25 x the worst member found wherever the
 members stay finite, and a bound wherever the members stay below a few metres
@@ -75,7 +76,8 @@ def main():
         started = time.perf_counter()
         analysis = lf.analyze(scenario)
         elapsed = time.perf_counter() - started
-        member = lf.search_members(analysis.analysed, seed=0).linear_lower_bound
+        starts = lf.extremal_members(analysis)
+        member = lf.search_members(analysis.analysed, seed=0, starts=starts).linear_lower_bound
         ratio = analysis.gamma / member if member > 0 else math.nan
         rate, _ = nominal_growth_rate(analysis.analysed.uncertain_system())
         rows.append((analysis.gamma, member, ratio, rate))

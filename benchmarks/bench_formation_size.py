@@ -7,10 +7,12 @@ For each formation it prints the bound, its status and proven gap, the analysis 
 analysed sub-formation's size (a star is analysed as a pair, see
 :meth:`lfexplorer.Scenario.reduced`), the extended states, multiplier parameters, Riccati
 solves and time per solve, the worst member found by :func:`lfexplorer.search_members` on the
-linearized loop and the bound's ratio to it, and the Monte-Carlo time of ``--runs``
-random-gust runs of the whole formation (one process), then the growth exponent ``p`` of
-``time ~ N^p`` (least squares in log-log). Targets (issue 24, 2 cores): every chain bounded
-within 1.15 x the worst member found, the chain of 8 in <= 60 s, the chain of 10 in <= 120 s.
+linearized loop (started from :func:`lfexplorer.extremal_members` of the analysis: members
+built from the bound's extremal signal) and the bound's ratio to it, and the Monte-Carlo
+time of ``--runs`` random-gust runs of the whole formation (one process), then the growth
+exponent ``p`` of ``time ~ N^p`` (least squares in log-log). Targets (issue 24, 2 cores):
+every chain bounded within 1.15 x the worst member found, the chain of 8 in <= 60 s, the chain
+of 10 in <= 120 s.
 """
 
 from __future__ import annotations
@@ -77,7 +79,9 @@ def main():
                 result = analysis.result
                 member = math.nan
                 if not args.no_members:
-                    member = lf.search_members(analysis.analysed, seed=0).linear_lower_bound
+                    starts = lf.extremal_members(analysis)
+                    found = lf.search_members(analysis.analysed, seed=0, starts=starts)
+                    member = found.linear_lower_bound
                 row = (
                     f"{analysis.gamma:10.4f} {analysis.status.value:>22} "
                     f"{analysis.analysed.vehicles:8d} {result.states:11d} "

@@ -24,13 +24,15 @@ from .engine.system import UncertainSystem
 from .engine.uncertainty import DelayUncertainty, DynamicUncertainty
 from .engine.worstcase import WorstCaseDisturbance
 from .formation.scenario import FormationAnalysis, Scenario, paper_scenario
-from .montecarlo.member_search import MemberSearch, search_members
+from .montecarlo.extremal_member import extremal_members
+from .montecarlo.member_search import Member, MemberSearch, search_members
 from .montecarlo.study import BoundCheck, MonteCarloResult, RunSamples, monte_carlo
 from .string_stability import StringStabilityReport, string_stability
 from .sweep import SweepResult, sweep
 
 __all__ = [
     "IQC",
+    "Member",
     "MemberSearch",
     "BoundCheck",
     "MonteCarloResult",
@@ -53,6 +55,7 @@ __all__ = [
     "__version__",
     "block_iqc",
     "delay_cover",
+    "extremal_members",
     "monte_carlo",
     "nominal_gain",
     "solve_rde",

@@ -57,6 +57,59 @@ def test_members_found_stay_below_the_bound(paper_analysis):
     assert found.linear_lower_bound <= paper_analysis.gamma
 
 
+# Members from the bound's extremal signals ------------------------------------------------
+
+
+def test_the_phase_fit_answers_the_extremal_direction():
+    """``Delta(j omega)`` of the fitted member maps the input direction onto ``b`` times the
+    output direction, and the member is in the set (norm exactly b on a frequency grid)."""
+    from lfexplorer.montecarlo.extremal_member import phase_matched_delta
+    from lfexplorer.montecarlo.sampling import DeltaSamples
+
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        v = rng.normal(size=4) + 1j * rng.normal(size=4)
+        w = rng.normal(size=4) + 1j * rng.normal(size=4)
+        delta = phase_matched_delta(v, w, 1.3, 0.2, rng)
+        assert delta.norm() == pytest.approx(0.2, rel=1e-12)
+        samples = DeltaSamples.from_draws([delta.realization()])
+        at = samples.frequency_response(np.array([1.3]))[0, 0]
+        answer = at @ (v / np.linalg.norm(v))
+        np.testing.assert_allclose(answer, 0.2 * w / np.linalg.norm(w), atol=1e-6)
+        grid = samples.frequency_response(np.geomspace(1e-3, 1e3, 400))[0]
+        assert np.linalg.norm(grid, ord=2, axis=(1, 2)).max() <= 0.2 * (1 + 1e-9)
+
+
+@pytest.mark.xdist_group("formations")
+def test_extremal_members_start_the_search_close_to_the_bound(paper_analysis):
+    """On the paper's pair the members built from the bound's extremal signal reach within
+    1 % of the bound on the linearized loop (the random search alone: 1.1 %), are members
+    of the set with the observed link at the worst fixed delay, and never exceed the bound."""
+    scenario = paper_analysis.analysed
+    starts = lf.extremal_members(paper_analysis)
+    assert starts
+    for member in starts:
+        assert member.delays[-1] == paper_analysis.cover.worst_point.delay
+        assert all(d.norm() == pytest.approx(scenario.bound, rel=1e-12) for d in member.deltas)
+    found = search_members(scenario, seed=0, simulate=False, starts=starts, **SMALL)
+    alone = search_members(scenario, seed=0, simulate=False, **SMALL)
+    assert found.linear_lower_bound >= alone.linear_lower_bound
+    assert 0.99 * paper_analysis.gamma <= found.linear_lower_bound <= paper_analysis.gamma
+
+
+def test_starts_must_be_members_of_the_set():
+    scenario = lf.Scenario(horizon=4.0)
+    member = search_members(scenario, seed=1, simulate=False, **SMALL).members[0]
+    with pytest.raises(TypeError, match=r"starts\[0\] must be a Member; got int"):
+        search_members(scenario, starts=[3])
+    far = lf.Member(member.deltas, np.array([2.0]))
+    with pytest.raises(ValueError, match=r"starts\[0\]'s delays must lie in \[0, 0.5\] s"):
+        search_members(scenario, starts=[far])
+    short = lf.Member(member.deltas[:1], member.delays)
+    with pytest.raises(ValueError, match="must have 2 uncertainties and 1 delays"):
+        search_members(scenario, starts=[short])
+
+
 # Where no bound is certified ----------------------------------------------------------------
 def test_a_member_that_drifts_away_is_reported_as_not_robust():
     """b = 0.5, tau_max = 1.2 s, gains 1.5: the nominal loop is stable, but members of the set

@@ -102,6 +102,35 @@ class PiecewiseSearch(GammaSearch):
     ) -> Cut | None:
         """The cut of the extremal signal of a recorded piecewise solve that escaped: from the
         conjugate point to T through the later segments (None without a trajectory)."""
+        pieces = self.extremal_pieces(
+            M,
+            level,
+            solution,
+            with_disturbance=with_disturbance,
+            performance=performance,
+            substeps=substeps,
+        )
+        if pieces is None:
+            return None
+        signal = [(self.extended.segments[j], t, u) for j, t, _, u in pieces]
+        return piecewise_signal_cut(
+            signal, raw, with_disturbance=with_disturbance, performance=performance
+        )
+
+    def extremal_pieces(
+        self,
+        M: np.ndarray,
+        level: float,
+        solution: PiecewiseSolution,
+        *,
+        with_disturbance: bool = True,
+        performance: bool = True,
+        substeps: int = CUT_SUBSTEPS,
+    ):
+        """The extremal signal of a recorded piecewise solve that escaped at ``level``, from
+        the conjugate point (zero state) to T: a list of ``(segment index, t, xi, u)``, each
+        segment's times on [0, T] (K,) [s], extended states (K, n) and inputs ``u = [w; d]``
+        (K, n_w + n_d) of that segment's active blocks (None without a trajectory)."""
         if solution is None or solution.exists or not solution.parts:
             return None
         starts = np.concatenate([[0.0], np.cumsum(self.extended.durations)[:-1]])
@@ -130,10 +159,8 @@ class PiecewiseSearch(GammaSearch):
             if not (np.all(np.isfinite(xi)) and np.all(np.isfinite(u))):
                 return None
             state = xi[-1]
-            pieces.append((segment, t + starts[j], u))
-        return piecewise_signal_cut(
-            pieces, raw, with_disturbance=with_disturbance, performance=performance
-        )
+            pieces.append((j, t + starts[j], xi, u))
+        return pieces
 
     def r_cuts(self, raw: RawCoordinates, M: np.ndarray, level: float | None) -> list[Cut]:
         """The cuts of ``R < 0`` on every segment where it fails (all segments if none does)."""

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from .._validation import integer_in_range
+from .._validation import ArgumentError, ArgumentTypeError, integer_in_range
 from ..formation.uav.batch import grid_step, simulate_batch
 from .linear_worst import HOLD, member_worst_gusts
 from .sampling import POLE_RANGE, DeltaSamples, draw_delta_parameters, run_generator
@@ -100,6 +100,7 @@ def search_members(
     keep: int = 8,
     seed: int = 0,
     simulate: bool = True,
+    starts=(),
 ) -> MemberSearch:
     """Search the members of ``scenario``'s uncertainty set for the largest deviation.
 
@@ -117,6 +118,10 @@ def search_members(
         Randomness (the search is reproducible).
     simulate : bool
         Run the kept members on the nonlinear simulator with their worst gusts.
+    starts : sequence of Member
+        Members scored with the random ones (and mutated like them when among the best), e.g.
+        :func:`lfexplorer.extremal_members` of the scenario's analysis: the search's starts
+        from the bound's own worst case.
     """
     candidates = integer_in_range("candidates", candidates, low=1)
     generations = integer_in_range("generations", generations, low=0)
@@ -127,7 +132,7 @@ def search_members(
     model = scenario.linearize()
     step = grid_step(scenario.horizon)
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2**31,)))
-    population = [
+    population = _checked_starts(scenario, starts) + [
         _random_member(scenario, run_generator(seed, r), r % 2 == 0) for r in range(candidates)
     ]
     gains = _score(scenario, model, population, step)
@@ -163,6 +168,39 @@ def search_members(
     )
 
 
+def _checked_starts(scenario, starts) -> list[Member]:
+    """``starts`` as a list after checking each is a member of ``scenario``'s set."""
+    members = list(starts)
+    links = scenario.vehicles - 1
+    for k, member in enumerate(members):
+        if not isinstance(member, Member):
+            raise ArgumentTypeError(
+                "starts", f"starts[{k}] must be a Member; got {type(member).__name__}"
+            )
+        delays = np.asarray(member.delays, dtype=float)
+        if len(member.deltas) != scenario.vehicles or delays.shape != (links,):
+            raise ArgumentError(
+                "starts",
+                f"starts[{k}] must have {scenario.vehicles} uncertainties and {links} delays "
+                f"(the scenario's vehicles and links); it has {len(member.deltas)} and "
+                f"{delays.size}",
+            )
+        if np.any(delays < 0) or np.any(delays > scenario.max_delay):
+            raise ArgumentError(
+                "starts",
+                f"starts[{k}]'s delays must lie in [0, {scenario.max_delay:g}] s (tau_max); "
+                f"got {np.round(delays, 6).tolist()}",
+            )
+        norms = [p.norm() for p in member.deltas]
+        if max(norms, default=0.0) > scenario.bound * (1 + 1e-9):
+            raise ArgumentError(
+                "starts",
+                f"starts[{k}]'s uncertainties must have ||Delta||_inf <= {scenario.bound:g} "
+                f"(b); the largest has {max(norms):g}",
+            )
+    return members
+
+
 def _random_member(scenario, rng, at_max: bool) -> Member:
     links = scenario.vehicles - 1
     delays = (
@@ -195,7 +233,13 @@ def _mutate(member: Member, scenario, sigma: float, rng) -> Member:
             gain_zero=gains[0],
             gain_inf=gains[1],
             static=gains[2],
-            poles=np.clip(p.poles * np.exp(sigma * rng.normal(size=p.poles.shape)), *POLE_RANGE),
+            # Within the draws' range, or as far beyond it as the member already was (a
+            # start fitted to a slow phase).
+            poles=np.clip(
+                p.poles * np.exp(sigma * rng.normal(size=p.poles.shape)),
+                np.minimum(POLE_RANGE[0], p.poles),
+                np.maximum(POLE_RANGE[1], p.poles),
+            ),
         )
         norm = new.norm()
         if norm > 0:  # back onto the boundary ||Delta||_inf = b
