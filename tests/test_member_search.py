@@ -158,6 +158,8 @@ def test_an_unstable_nominal_loop_is_said_so_and_not_tried_further():
     analysis = lf.analyze(scenario, n_jobs=1)
     assert not np.isfinite(analysis.gamma)
     assert "no other start or basis pole was tried" in analysis.message
+    assert analysis.message.startswith("no bound: the nominal loop is unstable")
+    assert "enrich the IQCs" not in analysis.message  # advice that cannot help here
     assert analysis.without_bound.diverges and analysis.without_bound.growth_rate == rate
     message = analysis.without_bound.message
     assert "unstable at these values even without uncertainty" in message

@@ -712,10 +712,12 @@ def _analysis(scenario, reduce, fallback, prove_gap, options, start) -> Formatio
     rate, _ = nominal_growth_rate(analysed.uncertain_system())
     if rate > UNSTABLE_RATE:
         # The nominal loop is a member of the set: no start and no basis pole can certify it.
+        # The engine's advice (enrich the IQCs, reduce the uncertainty) cannot help here.
         return dataclasses.replace(
             first,
-            message=f"{first.message} (the nominal loop is unstable: its fastest mode grows "
-            f"like e^({rate:.3g} t); no other start or basis pole was tried)",
+            message=f"no bound: the nominal loop is unstable (its fastest mode grows like "
+            f"e^({rate:.3g} t)), and no multiplier certifies a set with an unstable member; "
+            "no other start or basis pole was tried",
         )
     tried = [f"basis_pole={analysed.basis_pole:g}: {first.status.value}"]
     # (scenario, ladder start, how the message says it was certified, how it says it failed)
