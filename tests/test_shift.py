@@ -708,28 +708,48 @@ def test_coarse_accuracy_only_where_a_delay_cannot_decide_a_cell():
 
 @pytest.mark.xdist_group("formations")
 def test_every_fixed_delay_is_a_bracket_and_coarse_only_below_the_largest(paper_analysis):
-    """Each delay's ``[lower, bound]`` is a true bracket for the cover's multipliers (escape at
-    ``lower``, existence at ``bound``), at most the coarse accuracy wide; the delays found only
-    to it lie well below the largest bound (the longest delay's, from the optimizer there)."""
+    """With ``coarse=True`` (the default from six vehicles on) each delay's ``[lower, bound]``
+    is a true bracket for the cover's multipliers (escape at ``lower``, existence at
+    ``bound``), at most the coarse accuracy wide; the delays found only to it lie well below
+    the largest bound, and the cover's bound is the fine one's to the tolerance."""
     from lfexplorer.formation import cells
 
-    cover = paper_analysis.cover
     shifted = shifted_formation(paper_analysis.analysed)
+    undelayed = paper_analysis.undelayed
+    labels = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal").iqc.labels
+    multipliers = [undelayed.multipliers[label] for label in labels]
+    first = DelayPoint(0.0, undelayed.gamma, undelayed.nominal_gamma, lower=undelayed.lower_gamma)
+    covers = [
+        cover_delays(
+            shifted,
+            0.5,
+            multipliers,
+            paper_analysis.curvature.gamma,
+            first=first,
+            tolerance=1e-4,
+            coarse=coarse,
+        )
+        for coarse in (None, True)
+    ]
+    fine, cover = covers
+    assert cover.bound == pytest.approx(fine.bound, rel=2e-4)
+    assert cover.solves < fine.solves
     largest = cover.worst_point
+    assert largest.delay == 0.5
     for point in cover.points:
-        if point.delay == 0.0 or not math.isfinite(point.lower):
+        if point.delay == 0.0:
             continue
         system = shifted.piecewise_at(point.delay).without_trivial_blocks()
         extended = cells.PiecewiseExtended.build(system, "terminal")
         M = extended.iqc.multiplier(list(cover.multipliers))
         assert cells.solve_piecewise(extended, M, point.bound).exists
         assert not cells.solve_piecewise(extended, M, point.lower).exists
-        accuracy = point.bound / point.lower - 1.0
-        assert accuracy <= cells.COARSE_TOLERANCE * 1.001
-    assert largest.delay == paper_analysis.scenario.max_delay
+        assert point.bound / point.lower - 1.0 <= cells.COARSE_TOLERANCE * 1.001
     coarse = [p for p in cover.points if p.delay > 0 and p.bound / p.lower - 1.0 > 2e-4]
     assert coarse, "no delay was found to the coarse accuracy"
     assert all(p.bound * 1.01 < largest.bound for p in coarse)
+    # The pair (two vehicles) keeps the fine accuracy by default.
+    assert all(p.bound / p.lower - 1.0 <= 2e-4 for p in fine.points if p.delay > 0)
 
 
 def test_the_bound_does_not_depend_on_n_jobs():

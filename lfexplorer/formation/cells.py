@@ -65,6 +65,9 @@ MIN_SPREAD = 1e-3
 POLISHED_SPREAD = 2e-3
 #: ... of a delay's bound after a second polish (guess: its bound before).
 REPOLISHED_SPREAD = 3e-3
+#: Formations with this many vehicles on the analysed path or more find the delays that cannot
+#: decide a cell only coarsely (``cover_delays(coarse=None)``).
+COARSE_VEHICLES = 6
 #: Largest relative accuracy asked of a delay whose bound is expected well below the largest
 #: one so far: a cell's bound is the larger of its ends' (plus the curvature term), so such a
 #: delay's bound only has to be certified below it, not found to the search's tolerance.
@@ -255,6 +258,7 @@ def cover_delays(
     hints=None,
     search: str = "model",
     optimize_longest=None,
+    coarse: bool | None = None,
 ) -> DelayCover:
     """Cells covering ``[0, max_delay]`` of the observed link, refined where they matter.
 
@@ -305,6 +309,12 @@ def cover_delays(
         :class:`DelayPoint` at ``max_delay`` and matrices certifying its bound), or None. The
         other delays are then evaluated with them, once (e.g. the multiplier optimizer at the
         longest delay, where the bound is largest, before the cells rather than after).
+    coarse : bool, optional
+        Find a delay whose bound is expected well below the largest so far only to
+        :func:`coarse_accuracy` (see :func:`evaluate_delay`'s ``below``). None (default): for
+        formations of :data:`COARSE_VEHICLES` or more on the analysed path only, where a
+        fixed delay costs most (on the pair its coarse claims took scipy's ODE re-check of a
+        certificate 4x longer, 2.7 s against 0.6 s, for 6 solves saved).
     """
     begin = time.perf_counter()
     if not isinstance(shifted, ShiftedFormation):
@@ -327,6 +337,8 @@ def cover_delays(
     tolerance = real_in_range("tolerance", tolerance, low=0.0, high=0.5, low_open=True)
     max_points = integer_in_range("max_points", max_points, low=2)
     choice("search", search, ("model", "bisection"))
+    if coarse is None:
+        coarse = len(shifted.system.blocks) >= COARSE_VEHICLES
     extended = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal")
     multipliers = checked_multipliers(extended.iqc, multipliers)
     M = extended.iqc.multiplier(multipliers)
@@ -357,7 +369,7 @@ def cover_delays(
             spread=spread,
             search=search,
             extended=built(tau),
-            below=_largest(points, tau),
+            below=_largest(points, tau) if coarse else None,
         )
         solves += point.solves
         points[tau] = point
