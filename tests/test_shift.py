@@ -647,6 +647,25 @@ def test_bound_is_monotone_in_the_delay_range(paper_analysis):
     assert shorter.gamma >= delayed_nominal_gain(shifted_formation(shorter.analysed), 0.25)
 
 
+def _paper_cover(paper_analysis, **choices):
+    """The paper pair's cells over [0, 0.5] s from its undelayed analysis's multipliers, at the
+    tolerance 1e-4 (``choices``: further keywords of ``cover_delays``)."""
+    shifted = shifted_formation(paper_analysis.analysed)
+    undelayed = paper_analysis.undelayed
+    labels = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal").iqc.labels
+    multipliers = [undelayed.multipliers[label] for label in labels]
+    first = DelayPoint(0.0, undelayed.gamma, undelayed.nominal_gamma, lower=undelayed.lower_gamma)
+    return cover_delays(
+        shifted,
+        0.5,
+        multipliers,
+        paper_analysis.curvature.gamma,
+        first=first,
+        tolerance=1e-4,
+        **choices,
+    )
+
+
 @pytest.mark.xdist_group("formations")
 def test_cover_counts_every_solve_and_warm_hints_save_solves(paper_analysis, monkeypatch):
     """``cover.solves`` counts every piecewise Riccati solve (the polish's and the re-evaluated
@@ -657,10 +676,6 @@ def test_cover_counts_every_solve_and_warm_hints_save_solves(paper_analysis, mon
     from lfexplorer.formation import cells
 
     shifted = shifted_formation(paper_analysis.analysed)
-    undelayed = paper_analysis.undelayed
-    labels = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal").iqc.labels
-    multipliers = [undelayed.multipliers[label] for label in labels]
-    first = DelayPoint(0.0, undelayed.gamma, undelayed.nominal_gamma, lower=undelayed.lower_gamma)
     counted = []
     for module in (piecewise_gain, cells):
         solve = module.solve_piecewise
@@ -673,15 +688,7 @@ def test_cover_counts_every_solve_and_warm_hints_save_solves(paper_analysis, mon
     covers = []
     for hints in (None, paper_analysis.cover):
         counted.clear()
-        cover = cover_delays(
-            shifted,
-            0.5,
-            multipliers,
-            paper_analysis.curvature.gamma,
-            first=first,
-            tolerance=1e-4,
-            hints=hints,
-        )
+        cover = _paper_cover(paper_analysis, hints=hints)
         assert cover.solves == len(counted)
         covers.append(cover)
     cold, warm = covers
@@ -715,22 +722,7 @@ def test_every_fixed_delay_is_a_bracket_and_coarse_only_below_the_largest(paper_
     from lfexplorer.formation import cells
 
     shifted = shifted_formation(paper_analysis.analysed)
-    undelayed = paper_analysis.undelayed
-    labels = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal").iqc.labels
-    multipliers = [undelayed.multipliers[label] for label in labels]
-    first = DelayPoint(0.0, undelayed.gamma, undelayed.nominal_gamma, lower=undelayed.lower_gamma)
-    covers = [
-        cover_delays(
-            shifted,
-            0.5,
-            multipliers,
-            paper_analysis.curvature.gamma,
-            first=first,
-            tolerance=1e-4,
-            coarse=coarse,
-        )
-        for coarse in (None, True)
-    ]
+    covers = [_paper_cover(paper_analysis, coarse=coarse) for coarse in (None, True)]
     fine, cover = covers
     assert cover.bound == pytest.approx(fine.bound, rel=2e-4)
     assert cover.solves < fine.solves

@@ -34,6 +34,8 @@ PEAKS = 3
 #: Range of the fitted channels' poles [rad/s] (wider than the random draws' POLE_RANGE: a
 #: phase at a low frequency needs a slow pole).
 FITTED_POLES = (1e-3, 1e3)
+#: Parameters of one rotation (the strict upper triangle of a skew matrix).
+_SKEW = CHANNELS * (CHANNELS - 1) // 2
 #: Restarts of the unitary fit (each from a random rotation pair).
 FIT_RESTARTS = 3
 
@@ -189,9 +191,6 @@ def phase_matched_delta(
     _, p, sign = best
     U, V, phases = _unpack(p, sign)
     return _realized(U, V, phases, omega, bound)
-
-
-_SKEW = CHANNELS * (CHANNELS - 1) // 2
 
 
 def _rotation(parameters: np.ndarray) -> np.ndarray:
