@@ -12,5 +12,7 @@ def paper_analysis():
 
 @pytest.fixture(scope="session")
 def paper_cover_analysis():
-    """The paper scenario analysed with the delay cover IQC (the first release's analysis)."""
-    return lf.analyze(lf.Scenario(delay_model="cover"))
+    """The paper scenario analysed with the delay cover IQC (the first release's analysis), over
+    an 8 s horizon: the tests that use it need a cover certificate, not the 20 s figure, and
+    it takes a third of the time."""
+    return lf.analyze(lf.Scenario(delay_model="cover", horizon=8.0))

@@ -126,9 +126,10 @@ def test_a_cold_start_from_the_certificate_keeps_its_bound(paper_cover_analysis)
     """Started (cold, no optimizer budget) from the paper analysis' certificate, the bound is
     that certificate's to the search tolerance: the start is used, and rescaled only if that
     helps."""
+    scenario = paper_cover_analysis.scenario
     result = lf.worst_case_gain(
-        lf.paper_scenario().uncertain_system(),
-        20.0,
+        scenario.uncertain_system(),
+        scenario.horizon,
         start_multipliers=paper_cover_analysis.result.multipliers,
         max_evaluations=0,
         starts=1,

@@ -365,7 +365,7 @@ def test_bound_covers_the_monte_carlo_lower_bound(key, formation_analyses, forma
 def test_the_chains_certificate_is_rechecked_independently(formation_analyses, tmp_path):
     """The chain's bound is not only above its Monte-Carlo runs: its certificate (every fixed
     delay's multipliers and level, the curvature claim, the cells) holds when re-checked by
-    scipy's ODE solver, which none of the analysis used (about a minute on 2 cores)."""
+    scipy's ODE solver, which none of the analysis used (44 s on one core)."""
     analysis = formation_analyses(SCENARIOS[(3, "chain")])
     path = analysis.save_certificate(tmp_path / "chain.json")
     verification = verify_formation_certificate(path, n_jobs=2)

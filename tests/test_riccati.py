@@ -18,6 +18,7 @@ from lfexplorer.engine.riccati import (
     RiccatiData,
     RiccatiOutcome,
     RiccatiSolution,
+    _SymmetricJacobian,
     hamiltonian,
     solve_rde,
 )
@@ -401,3 +402,33 @@ def test_multiplier_scale_does_not_change_the_answer(seed):
         )
     else:
         assert scaled.escape_time == pytest.approx(base.escape_time, abs=base.step + 1e-9)
+
+
+def test_the_ode_paths_jacobian_is_the_right_hand_sides_derivative():
+    """The independent ODE check integrates P's upper entries with an exact Jacobian: on random
+    data it matches central differences of the right-hand side."""
+    rng = np.random.default_rng(3)
+    n = 5
+    F = rng.normal(size=(n, n))
+    B = rng.normal(size=(n, 2))
+    G = B @ B.T
+    Q = rng.normal(size=(n, n))
+    Q = Q + Q.T
+    upper = np.triu_indices(n)
+
+    def full(p):
+        P = np.zeros((n, n))
+        P[upper] = p
+        return P + np.triu(P, 1).T
+
+    def rhs(p):
+        P = full(p)
+        return (F.T @ P + P @ F + P @ G @ P + Q)[upper]
+
+    p = rng.normal(size=upper[0].size)
+    exact = _SymmetricJacobian(n)(F + G @ full(p))
+    step = 1e-6
+    differences = np.column_stack(
+        [(rhs(p + step * e) - rhs(p - step * e)) / (2 * step) for e in np.eye(p.size)]
+    )
+    np.testing.assert_allclose(exact, differences, atol=1e-7)

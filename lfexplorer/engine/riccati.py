@@ -13,7 +13,8 @@ on the whole horizon or escapes to ``+inf`` at a finite time. Two solvers share 
   below) is caught because a true solution always stays above the solution ``P_L`` of the
   linear part (``G`` dropped) from the same start: each step checks ``P - P_L >= 0``,
   ``det X > 0`` and a blow-up threshold.
-* ``method="ode"``: scipy's ``solve_ivp`` on the n^2 entries, the independent cross-check.
+* ``method="ode"``: scipy's ``solve_ivp`` (LSODA) on the entries on and above the diagonal,
+  the independent cross-check.
 """
 
 from __future__ import annotations
@@ -335,23 +336,41 @@ def _escaped(horizon, k, h, steps, trajectory, Phi, record, factors) -> RiccatiS
 
 
 def _solve_ode(data: RiccatiData, horizon: float, *, rtol: float) -> RiccatiSolution:
+    # The n (n + 1) / 2 entries on and above the diagonal (P stays symmetric), with the exact
+    # Jacobian: the stiff steps' LU costs an eighth of the full n^2 system's, and no step
+    # spends n^2 right-hand sides on finite differences.
     n = data.F.shape[0]
-    F, G, Q = data.F, data.G, data.Q
+    F = data.F
+    G, Q = 0.5 * (data.G + data.G.T), 0.5 * (data.Q + data.Q.T)
+    upper = np.triu_indices(n)
+    jacobian = _SymmetricJacobian(n)
     limit = 1e8 * data.scale
 
+    def full(p):
+        P = np.empty((n, n))
+        P[upper] = p
+        P.T[upper] = p
+        return P
+
     def rhs(_s, p):
-        P = p.reshape(n, n)
-        return (F.T @ P + P @ F + P @ G @ P + Q).ravel()
+        P = full(p)
+        FP = F.T @ P
+        return (FP + FP.T + P @ G @ P + Q)[upper]
+
+    def jac(_s, p):
+        return jacobian(F + G @ full(p))
 
     def blowup(_s, p):
         return limit - float(np.abs(p).max())
 
     blowup.terminal = True
+    P_T = np.asarray(data.P_T, float)
     result = solve_ivp(
         rhs,
         (0.0, horizon),
-        np.asarray(data.P_T, float).ravel(),
+        (0.5 * (P_T + P_T.T))[upper],
         method="LSODA",
+        jac=jac,
         rtol=rtol,
         atol=1e-12 * data.scale,
         events=blowup,
@@ -359,5 +378,34 @@ def _solve_ode(data: RiccatiData, horizon: float, *, rtol: float) -> RiccatiSolu
     if result.status == 1 or not result.success:
         reached = float(result.t[-1])
         return RiccatiSolution(False, None, max(0.0, horizon - reached), result.nfev)
-    P0 = result.y[:, -1].reshape(n, n)
-    return RiccatiSolution(True, 0.5 * (P0 + P0.T), None, result.nfev)
+    return RiccatiSolution(True, full(result.y[:, -1]), None, result.nfev)
+
+
+class _SymmetricJacobian:
+    """d/dp of the upper entries of ``A^T P + P A`` for P's upper entries p: an (N, N) matrix,
+    N = n (n + 1) / 2, for the closed-loop A = F + G P of the RDE's right-hand side.
+
+    The entry p_ij moves P by E = e_i e_j^T + e_j e_i^T (E = e_i e_i^T on the diagonal), so the
+    right-hand side by S + S^T with S = A^T E: column j of S is row i of A, column i is row j.
+    Entry (a, b) of S + S^T sits at the upper position of {a, b}, twice on the diagonal.
+    """
+
+    def __init__(self, n: int):
+        rows, cols = np.triu_indices(n)
+        position = np.empty((n, n), dtype=np.intp)
+        position[rows, cols] = np.arange(rows.size)
+        position[cols, rows] = np.arange(rows.size)
+        a = np.arange(n)[:, None]
+        self._columns = np.broadcast_to(np.arange(rows.size), (n, rows.size))
+        self._rows_j = position[a, cols]
+        self._rows_i = position[a, rows]
+        self._weight_j = np.where(a == cols, 2.0, 1.0)
+        self._weight_i = np.where(a == rows, 2.0, 1.0) * (rows != cols)
+        self._i, self._j, self._a = rows, cols, a
+        self._size = rows.size
+
+    def __call__(self, A: np.ndarray) -> np.ndarray:
+        J = np.zeros((self._size, self._size))
+        J[self._rows_j, self._columns] += A[self._i, self._a] * self._weight_j
+        J[self._rows_i, self._columns] += A[self._j, self._a] * self._weight_i
+        return J
