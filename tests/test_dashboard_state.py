@@ -18,6 +18,7 @@ from lfexplorer.cache import ResultCache
 from lfexplorer.dashboard import state as state_module
 from lfexplorer.dashboard.jobs import shared_board
 from lfexplorer.dashboard.state import DashboardState, dashboard_message
+from lfexplorer.formation.fields import quick_seconds
 from lfexplorer.formation.scenario import paper_scenario
 from lfexplorer.montecarlo.study import FIRST_CHUNK
 
@@ -245,6 +246,55 @@ def test_a_gain_step_shows_a_warm_started_bound_before_the_exact_one(state, cach
     assert warm.gamma >= exact.class_lower_bound
     assert warm.gamma == pytest.approx(exact.gamma, rel=0.02)
     assert cache.cached_analysis(exact.scenario).gamma == exact.gamma  # the cold one is stored
+
+
+def test_a_long_path_shows_a_quick_bound_before_the_exact_one(state, cache, monkeypatch):
+    """From six vehicles on (here from two, so that the test is quick) a cold start first runs
+    the quick pass (a small optimizer budget, no gap proof) and shows its valid bound, then
+    the exact analysis, which alone is stored."""
+    monkeypatch.setattr(state_module, "QUICK_VEHICLES", 2)
+    board = shared_board(cache)
+    acquire = board.acquire
+    holder = {}
+
+    class HeldBack:
+        """The exact analysis's job, answering only once a provisional bound is shown."""
+
+        def __init__(self, job):
+            self.job = job
+
+        def result(self):
+            deadline = time.monotonic() + 120
+            while holder["state"].provisional is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            return self.job.result()
+
+    monkeypatch.setattr(board, "acquire", lambda scenario, **o: HeldBack(acquire(scenario, **o)))
+    s = holder["state"] = state(horizon=3.0, runs=20, autostart=False)
+    s.start()
+    deadline = time.monotonic() + 120
+    while s.provisional is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    quick = s.provisional
+    assert isinstance(quick, lf.FormationAnalysis) and quick.scenario == s.scenario()
+    assert "valid, a quick first pass" in s.summary()["upper"]
+    assert "a quick first pass: 10 multiplier evaluations" in s.analysis_message
+    assert s.wait(240)
+    exact = s.analysis
+    assert s.provisional is None and exact.scenario == quick.scenario
+    assert quick.gamma >= exact.class_lower_bound
+    assert quick.gamma == pytest.approx(exact.gamma, rel=0.05)
+    assert cache.cached_analysis(exact.scenario).gamma == exact.gamma  # the exact one is stored
+
+
+def test_the_quick_pass_says_how_long_each_part_takes():
+    chain = lf.Scenario(vehicles=8)
+    message = state_module.quick_message(chain)
+    assert message.startswith("running: a quick first bound of these values (a path of 8")
+    assert "expect about 88 s" in message and "then the exact one (about 2.8 min more)" in message
+    # Beyond the measured entries, like the cube of N from the nearest one below.
+    assert quick_seconds(9) == pytest.approx(quick_seconds(8) * (9 / 8) ** 3)
+    assert quick_seconds(6) < quick_seconds(7) < quick_seconds(8) < quick_seconds(10)
 
 
 def test_closing_a_session_stops_its_analysis(state, cache):

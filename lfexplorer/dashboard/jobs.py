@@ -37,6 +37,30 @@ def _warm_analysis(scenario, multipliers):
     return analyze(scenario, initial_multipliers=multipliers, prove_gap=False)
 
 
+#: Multiplier evaluations of the quick first pass of a long path (:func:`start_quick`).
+QUICK_EVALUATIONS = 10
+#: Paths from this many vehicles on get the quick first pass when nothing else gives a bound
+#: soon (the chains of six to ten take 1.5 to 6 minutes exactly).
+QUICK_VEHICLES = 6
+
+
+def _quick_analysis(scenario):
+    from ..bounds import analyze  # noqa: PLC0415 (the fork server has it imported)
+
+    return analyze(scenario, max_evaluations=QUICK_EVALUATIONS, prove_gap=False)
+
+
+def start_quick(scenario) -> background.Job:
+    """A job analysing ``scenario`` with a small optimizer budget and no gap proof: a valid
+    bound of these values sooner than the exact analysis, and within 3 % of it on the default
+    chains (measured on 2 cores, quick against exact: six vehicles 1.1256 m in 45 s against
+    1.1177 m in 90 s, eight 2.0330 m in 88 s against 2.0211 m in 148 s, ten 3.7930 m in 222 s
+    against 3.6943 m in 314 s). Not stored, like a warm start."""
+    return background.start(
+        _quick_analysis, scenario, name="lfexplorer quick analysis", niceness=NICENESS
+    )
+
+
 def warm_source(previous, scenario):
     """The multipliers of ``previous`` (a FormationAnalysis) to start ``scenario``'s analysis
     from, or None if they do not fit: only the interface numbers may differ, and the previous

@@ -34,11 +34,25 @@ import param
 from .._validation import worker_count
 from ..background import JobCancelled, JobFailed
 from ..cache import ResultCache, canonical, shared_cache
-from ..formation.fields import FIELDS, FORMATION_CHOICES, FORMATION_FIELDS, expected_seconds
+from ..formation.fields import (
+    FIELDS,
+    FORMATION_CHOICES,
+    FORMATION_FIELDS,
+    expected_seconds,
+    quick_seconds,
+)
 from ..formation.nested import NestedBound
 from ..formation.scenario import FormationAnalysis, Scenario, paper_scenario
 from ..montecarlo.study import FIRST_CHUNK, BoundCheck
-from .jobs import STUDY_NICENESS, shared_board, start_warm, warm_source
+from .jobs import (
+    QUICK_EVALUATIONS,
+    QUICK_VEHICLES,
+    STUDY_NICENESS,
+    shared_board,
+    start_quick,
+    start_warm,
+    warm_source,
+)
 
 #: Steps either side of the current value drawn in the bound-vs-parameter plot.
 TREND_STEPS = 10
@@ -166,6 +180,7 @@ class DashboardState(param.Parameterized):
         self._held: list = []  # (scenario, job) this state holds on the board
         self._warm_jobs: list = []  # warm-start analyses of the current generation
         self._last_exact = None  # the last exact analysis shown (a warm start's source)
+        self._provisional_kind = "from a warm start"  # how the provisional bound was found
         self._stale: list = []  # held by superseded generations, released once superseded
         self._key = None
         self._started = time.perf_counter()
@@ -330,12 +345,18 @@ class DashboardState(param.Parameterized):
                 self.analysis_message = running_message(scenario)
                 warm = self._start_warm(scenario, generation)
                 if warm is not None:
-                    self._release_stale()  # none of them analyses these values
-                    # The warm start first, alone with the study: a valid bound soonest.
                     self.analysis_message = (
                         "running: a bound of these values from the previous values' "
                         "multipliers, then the exact one"
                     )
+                else:
+                    warm = self._start_quick(scenario, generation)
+                    if warm is not None:
+                        self.analysis_message = quick_message(scenario)
+                if warm is not None:
+                    self._release_stale()  # none of them analyses these values
+                    # The warm start (or the quick pass) first, alone with the study: a valid
+                    # bound soonest.
                     while not warm.done() and self._current(generation):
                         time.sleep(0.05)
                     if not self._current(generation):
@@ -373,16 +394,36 @@ class DashboardState(param.Parameterized):
         multipliers = warm_source(self._last_exact, scenario)
         if multipliers is None:
             return None
-        source = self._last_exact.scenario
+        origin = f"started from the multipliers of {values_text(self._last_exact.scenario)}"
         with self._lock:
             if not self._current(generation):
                 return None
             job = start_warm(scenario, multipliers)
             self._warm_jobs.append(job)
-        self._background(self._run_warm, job, source, generation)
+        self._background(self._run_warm, job, origin, "from a warm start", generation)
         return job
 
-    def _run_warm(self, job, source: Scenario, generation: int):
+    def _start_quick(self, scenario: Scenario, generation: int):
+        """A quick first pass (a small optimizer budget, no gap proof) for a path of
+        :data:`~lfexplorer.dashboard.jobs.QUICK_VEHICLES` vehicles or more, whose exact
+        analysis takes minutes. Returns the job or None (a shorter path)."""
+        if scenario.reduced().vehicles < QUICK_VEHICLES:
+            return None
+        origin = (
+            f"a quick first pass: {QUICK_EVALUATIONS} multiplier evaluations, its gap not proven"
+        )
+        with self._lock:
+            if not self._current(generation):
+                return None
+            job = start_quick(scenario)
+            self._warm_jobs.append(job)
+        self._background(self._run_warm, job, origin, "a quick first pass", generation)
+        return job
+
+    def _run_warm(self, job, origin: str, kind: str, generation: int):
+        """Show the result of a warm start or quick pass ``job`` as the provisional bound if
+        it is the best so far; ``origin`` says in the message where it comes from, ``kind``
+        in the summary."""
         try:
             result = job.result()
         except (JobCancelled, JobFailed):
@@ -395,17 +436,17 @@ class DashboardState(param.Parameterized):
             if self.provisional is not None and self.provisional.gamma <= result.gamma:
                 return
             first = self.first_bound_seconds
+            self._provisional_kind = kind
             self.param.update(
                 provisional=result,
                 first_bound_seconds=self._elapsed() if math.isnan(first) else first,
                 analysis_message=(
-                    f"valid for these values (started from the multipliers of "
-                    f"{values_text(source)}): {dashboard_message(result.message)}; the exact "
-                    "bound of these values is being computed"
+                    f"valid for these values ({origin}): {dashboard_message(result.message)}; "
+                    "the exact bound of these values is being computed"
                 ),
             )
         LOG.info(
-            "generation %d: warm-start bound %.6g m shown after %.2f s",
+            "generation %d: provisional bound %.6g m shown after %.2f s",
             generation,
             result.gamma,
             self._elapsed(),
@@ -733,7 +774,7 @@ class DashboardState(param.Parameterized):
         elif isinstance(provisional, NestedBound):
             shown = f"{_metres(provisional.gamma)} (valid, from a larger set; refining ...)"
         elif provisional is not None:
-            shown = f"{_metres(provisional.gamma)} (valid, from a warm start; refining ...)"
+            shown = f"{_metres(provisional.gamma)} (valid, {self._provisional_kind}; refining ...)"
         elif self.analysis_state == "running":
             shown = "computing ..."
         else:
@@ -786,12 +827,25 @@ def running_message(scenario) -> str:
     """ "running: the exact bound ... (... expect about 3 min on 2 cores)": what is computed and
     how long it is expected to take (:func:`~lfexplorer.formation.fields.expected_seconds`)."""
     vehicles = scenario.reduced().vehicles
-    seconds = expected_seconds(vehicles)
-    when = f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.1f} min"
     return (
         f"running: the exact bound of these values (a path of {vehicles} vehicles: expect "
-        f"about {when} on 2 cores)"
+        f"about {_duration(expected_seconds(vehicles))} on 2 cores)"
     )
+
+
+def quick_message(scenario) -> str:
+    """ "running: a quick first bound ... then the exact one (...)": the quick pass of a long
+    path and how long each part is expected to take."""
+    vehicles = scenario.reduced().vehicles
+    return (
+        f"running: a quick first bound of these values (a path of {vehicles} vehicles: expect "
+        f"about {_duration(quick_seconds(vehicles))}), then the exact one (about "
+        f"{_duration(expected_seconds(vehicles))} more) on 2 cores"
+    )
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.1f} min"
 
 
 def values_text(scenario) -> str:

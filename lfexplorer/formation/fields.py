@@ -262,6 +262,19 @@ def expected_seconds(vehicles: int) -> float:
     return MEASURED_SECONDS[top] * (vehicles / top) ** 3
 
 
+#: Measured time [s] of the dashboard's quick first pass (10 multiplier evaluations, no gap
+#: proof) of the default chain of N vehicles on 2 cores, from six vehicles on.
+QUICK_SECONDS = {6: 45.0, 7: 74.0, 8: 88.0, 10: 222.0}
+
+
+def quick_seconds(vehicles: int) -> float:
+    """About how long [s] the quick first pass of a path of ``vehicles`` vehicles takes on 2
+    cores: :data:`QUICK_SECONDS`, between and beyond its entries like the cube of N from the
+    nearest one below."""
+    below = max((n for n in QUICK_SECONDS if n <= vehicles), default=min(QUICK_SECONDS))
+    return QUICK_SECONDS[below] * (vehicles / below) ** 3
+
+
 def out_of_range(values: dict) -> list[str]:
     """Messages for the ``values`` (field name -> value) outside the interfaces' ranges."""
     messages = []
