@@ -1,6 +1,7 @@
 """Certificate files: they round-trip, tampering is caught, other systems are refused."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -59,6 +60,19 @@ def test_a_lowered_gamma_fails(certificate):
     assert verification.verdict is Verdict.FAILS
     assert "does not hold" in verification.message
     assert main(["verify", str(edited)]) == 3
+
+
+def test_a_re_check_that_does_not_fit_in_memory_says_so(certificate, monkeypatch):
+    """Where LSODA's dense Jacobians would not fit into the memory available (a long chain's
+    certificate), the re-check says what it needs instead of exhausting the machine, and the
+    claim is not accepted."""
+    from lfexplorer.engine import riccati
+
+    monkeypatch.setattr(riccati, "_available_memory", lambda: 1000)
+    verification = verify_certificate(certificate)
+    assert verification.verdict is Verdict.FAILS
+    assert "cannot be re-checked" in verification.message
+    assert re.search(r"needs about [\d.]+ [MG]B for LSODA's dense Jacobians", verification.message)
 
 
 def test_a_tampered_multiplier_fails(certificate):

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -340,6 +341,7 @@ def _solve_ode(data: RiccatiData, horizon: float, *, rtol: float) -> RiccatiSolu
     # Jacobian: the stiff steps' LU costs an eighth of the full n^2 system's, and no step
     # spends n^2 right-hand sides on finite differences.
     n = data.F.shape[0]
+    _check_memory(n)
     F = data.F
     G, Q = 0.5 * (data.G + data.G.T), 0.5 * (data.Q + data.Q.T)
     upper = np.triu_indices(n)
@@ -379,6 +381,33 @@ def _solve_ode(data: RiccatiData, horizon: float, *, rtol: float) -> RiccatiSolu
         reached = float(result.t[-1])
         return RiccatiSolution(False, None, max(0.0, horizon - reached), result.nfev)
     return RiccatiSolution(True, full(result.y[:, -1]), None, result.nfev)
+
+
+def _check_memory(n: int) -> None:
+    """Raise MemoryError, saying what is needed, if the dense Jacobians of the ODE path (the
+    one returned and LSODA's iteration matrix, (n(n+1)/2)^2 doubles each) do not fit into the
+    memory available: gigabytes from a chain of six vehicles on (156 states)."""
+    unknowns = n * (n + 1) // 2
+    needed = 2 * 8 * unknowns**2
+    available = _available_memory()
+    if available is not None and needed > available:
+        raise MemoryError(
+            f"the ODE re-check of this {n}-state Riccati equation needs about "
+            f"{_size(needed)} for LSODA's dense Jacobians ({unknowns} unknowns), and "
+            f"{_size(available)} are available"
+        )
+
+
+def _size(size: int) -> str:
+    return f"{size / 1e9:.1f} GB" if size >= 1e9 else f"{size / 1e6:.1f} MB"
+
+
+def _available_memory() -> int | None:
+    """Bytes of physical memory available now (None where the system does not say)."""
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, OSError, ValueError):
+        return None
 
 
 class _SymmetricJacobian:
