@@ -395,13 +395,9 @@ class DashboardState(param.Parameterized):
         if multipliers is None:
             return None
         origin = f"started from the multipliers of {values_text(self._last_exact.scenario)}"
-        with self._lock:
-            if not self._current(generation):
-                return None
-            job = start_warm(scenario, multipliers)
-            self._warm_jobs.append(job)
-        self._background(self._run_warm, job, origin, "from a warm start", generation)
-        return job
+        return self._start_provisional(
+            lambda: start_warm(scenario, multipliers), origin, "from a warm start", generation
+        )
 
     def _start_quick(self, scenario: Scenario, generation: int):
         """A quick first pass (a small optimizer budget, no gap proof) for a path of
@@ -412,12 +408,19 @@ class DashboardState(param.Parameterized):
         origin = (
             f"a quick first pass: {QUICK_EVALUATIONS} multiplier evaluations, its gap not proven"
         )
+        return self._start_provisional(
+            lambda: start_quick(scenario), origin, "a quick first pass", generation
+        )
+
+    def _start_provisional(self, start, origin: str, kind: str, generation: int):
+        """The job ``start()`` for ``generation`` (None if it is no longer current), whose
+        bound is shown as provisional when it lands (:meth:`_run_warm`)."""
         with self._lock:
             if not self._current(generation):
                 return None
-            job = start_quick(scenario)
+            job = start()
             self._warm_jobs.append(job)
-        self._background(self._run_warm, job, origin, "a quick first pass", generation)
+        self._background(self._run_warm, job, origin, kind, generation)
         return job
 
     def _run_warm(self, job, origin: str, kind: str, generation: int):
