@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .formation.fields import MEANINGS, Meaning
+from .formation.fields import MEANINGS, PARAMETER_MEANINGS, Meaning, field_value
 from .formation.scenario import Scenario
 
 _PLAIN = (bool, int, float, str)
@@ -35,7 +35,8 @@ class ScenarioField:
 
 
 def scenario_fields() -> list[ScenarioField]:
-    """Every field of :class:`~lfexplorer.Scenario` whose type is a plain value (or None)."""
+    """Every field of :class:`~lfexplorer.Scenario` whose type is a plain value (or None),
+    then the vehicle's and the controller's parameters by their dotted names."""
     hints = typing.get_type_hints(Scenario)
     defaults = Scenario()
     fields = []
@@ -47,6 +48,8 @@ def scenario_fields() -> list[ScenarioField]:
         fields.append(
             ScenarioField(field.name, kind, optional, getattr(defaults, field.name), info)
         )
+    for name, info in PARAMETER_MEANINGS.items():  # the vehicle's and the controller's
+        fields.append(ScenarioField(name, info.kind, False, field_value(defaults, name), info))
     return fields
 
 

@@ -27,7 +27,7 @@ from pathlib import Path
 import joblib
 
 from .bounds import analyze
-from .formation.fields import FIELDS
+from .formation.fields import ALL_FIELDS, FIELDS, field_value, replace_fields
 from .formation.scenario import FormationAnalysis, Scenario
 
 #: Environment variable naming the cache folder.
@@ -61,11 +61,12 @@ def code_version() -> str:
 
 
 def canonical(scenario: Scenario) -> Scenario:
-    """``scenario`` with its interface numbers rounded to ``KEY_DECIMALS`` decimals."""
+    """``scenario`` with its interface numbers (the advanced ones too) rounded to
+    ``KEY_DECIMALS`` decimals."""
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
-    rounded = {name: round(float(getattr(scenario, name)), KEY_DECIMALS) for name in FIELDS}
-    return dataclasses.replace(scenario, **rounded)
+    rounded = {name: round(float(field_value(scenario, name)), KEY_DECIMALS) for name in ALL_FIELDS}
+    return replace_fields(scenario, rounded)
 
 
 class _Incomplete(Exception):

@@ -47,7 +47,7 @@ from ._validation import integer_in_range, worker_count
 from ._version import __version__
 from .bounds import analyze
 from .engine.analysis import MAX_STARTS, OPTIMIZERS, worst_case_gain
-from .formation.fields import FIELDS, FORMATION_CHOICES, out_of_range
+from .formation.fields import ALL_FIELDS, FORMATION_CHOICES, out_of_range
 from .formation.scenario import Scenario, paper_scenario
 from .montecarlo.study import DISTURBANCES, monte_carlo
 
@@ -321,8 +321,8 @@ def _formation_choices(name: str) -> tuple[str, ...]:
 
 def _offered(name: str) -> str:
     """``"; offered [0, 1.5] s"``: the range the dashboard offers for a field ('' if none)."""
-    if name in FIELDS:
-        field = FIELDS[name]
+    if name in ALL_FIELDS:
+        field = ALL_FIELDS[name]
         unit = f" {field.unit}" if field.unit else ""
         return f"; offered {field.range_text()}{unit}"
     choices = FORMATION_CHOICES.get(name, ())
@@ -414,7 +414,7 @@ def scenario_from(args: argparse.Namespace) -> Scenario:
         name[len(PREFIX) :]: value for name, value in vars(args).items() if name.startswith(PREFIX)
     }
     try:
-        return dataclasses.replace(paper_scenario(), **given)
+        return paper_scenario().with_values(given)
     except (TypeError, ValueError) as error:
         message = str(error)
         field = getattr(error, "argument", None)  # the checks name the field as data
@@ -1063,10 +1063,11 @@ def run_sweep(args) -> int:
         )
     else:
         print(f"sweep of {name}: {result.message}")
-        print(f"{name:>12}  {'bound [m]':>10}  {'status':<24}  cached")
+        width = max(12, len(name))
+        print(f"{name:>{width}}  {'bound [m]':>10}  {'status':<24}  cached")
         for row in result.rows():
             bound = "none" if row["bound_m"] is None else f"{row['bound_m']:.4f}"
-            print(f"{row[name]:>12g}  {bound:>10}  {row['status']:<24}  {row['cached']}")
+            print(f"{row[name]:>{width}g}  {bound:>10}  {row['status']:<24}  {row['cached']}")
     if result.status == "failed":
         return EXIT_FAILED
     return EXIT_OK if all(math.isfinite(g) for g in result.gammas) else EXIT_UNBOUNDED

@@ -26,7 +26,7 @@ import math
 import holoviews as hv
 import numpy as np
 
-from .formation.fields import FIELDS
+from .formation.fields import ALL_FIELDS
 
 hv.extension("bokeh", logo=False)
 
@@ -368,7 +368,7 @@ def bound_trend(trend=None, *, height: int = 260):
         Minimum plot height [px].
     """
     name, values, bounds, current = trend if trend is not None else ("bound", (), (), math.nan)
-    field = FIELDS[name]
+    field = ALL_FIELDS[name]
     finite = [(v, g) for v, g in zip(values, bounds, strict=True) if math.isfinite(g)]
     here = [(v, g) for v, g in finite if abs(v - current) < 1e-9]
     kdim, vdim = hv.Dimension("value", label=field.label), "guaranteed bound [m]"

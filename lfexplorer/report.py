@@ -32,7 +32,7 @@ from panel.io.resources import set_resource_mode
 from . import plots
 from ._records import accuracy, gap, label, multiplier_summaries
 from ._validation import ArgumentError
-from .formation.fields import MEANINGS
+from .formation.fields import MEANINGS, field_value
 from .formation.scenario import Scenario
 
 #: Packages whose versions the report lists.
@@ -94,13 +94,15 @@ def _scenario_table(scenario: Scenario | None) -> str:
     nested = []
     for field in dataclasses.fields(scenario):
         value = getattr(scenario, field.name)
-        if dataclasses.is_dataclass(value):
-            parts = ", ".join(f"{k} = {_value(v)}" for k, v in dataclasses.asdict(value).items())
-            nested.append(f"| {field.name} | {parts} | |")
-            continue
-        info = MEANINGS.get(field.name)
-        meaning = info.text.replace("|", "\\|") if info else ""  # a bare | splits the cell
-        rows.append(f"| {label(field.name)} | {_value(value)} | {meaning} |")
+        if dataclasses.is_dataclass(value):  # one row per parameter, by its dotted name
+            names = [f"{field.name}.{inner.name}" for inner in dataclasses.fields(value)]
+        else:
+            names = [field.name]
+        for name in names:
+            info = MEANINGS.get(name)
+            meaning = info.text.replace("|", "\\|") if info else ""  # a bare | splits the cell
+            row = f"| {label(name)} | {_value(field_value(scenario, name))} | {meaning} |"
+            (nested if "." in name else rows).append(row)
     return "| parameter | value | meaning |\n|---|---|---|\n" + "\n".join(rows + nested) + "\n"
 
 

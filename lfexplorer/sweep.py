@@ -20,7 +20,7 @@ from joblib import Parallel, delayed, parallel_config
 
 from ._validation import worker_count
 from .cache import ResultCache, shared_cache
-from .formation.fields import FIELDS
+from .formation.fields import ALL_FIELDS, FIELDS, field_value, replace_fields
 from .formation.scenario import Scenario
 
 BACKENDS = ("loky", "threading", "dask")
@@ -61,15 +61,16 @@ class SweepResult:
 
     def values(self, name: str) -> np.ndarray:
         """(K,) the scenarios' values of field ``name``."""
-        return np.array([getattr(s, name) for s in self.scenarios], dtype=float)
+        return np.array([field_value(s, name) for s in self.scenarios], dtype=float)
 
     def rows(self) -> list[dict]:
-        """One dict per scenario: the interface fields, the bound, status and message."""
+        """One dict per scenario: the interface fields (the advanced ones by their dotted
+        names), the bound, status and message."""
         rows = []
         for scenario, analysis, cached, error in zip(
             self.scenarios, self.analyses, self.from_cache, self.errors, strict=True
         ):
-            row = {name: getattr(scenario, name) for name in FIELDS}
+            row = {name: field_value(scenario, name) for name in ALL_FIELDS}
             row.update(vehicles=scenario.vehicles, topology=scenario.topology)
             if analysis is None:
                 row.update(bound_m=None, status="failed", message=error, cached=False)
@@ -92,12 +93,21 @@ def _finite(value: float):
 
 
 def scenarios_along(base: Scenario, name: str, values) -> list[Scenario]:
-    """``base`` with field ``name`` set to each of ``values`` (checked by Scenario)."""
+    """``base`` with field ``name`` set to each of ``values`` (checked by Scenario).
+
+    ``name`` is a Scenario field (``"bound"``) or a dotted parameter of the vehicle or the
+    controller (``"controller.velocity"``, see
+    :data:`lfexplorer.formation.fields.PARAMETER_MEANINGS`).
+    """
     if not isinstance(base, Scenario):
         raise TypeError(f"base must be an lfexplorer.Scenario; got {type(base).__name__}")
-    if name not in {f.name for f in dataclasses.fields(Scenario)}:
-        raise ValueError(f"name must be a Scenario field (e.g. {', '.join(FIELDS)}); got {name!r}")
-    return [dataclasses.replace(base, **{name: value}) for value in values]
+    plain = {f.name for f in dataclasses.fields(Scenario)}
+    if "." not in str(name) and name not in plain:
+        raise ValueError(
+            f"name must be a Scenario field (e.g. {', '.join(FIELDS)}) or a dotted parameter "
+            f"(e.g. controller.velocity); got {name!r}"
+        )
+    return [replace_fields(base, {name: value}) for value in values]
 
 
 def _one(cache: ResultCache, scenario: Scenario, inner_jobs: int):

@@ -24,6 +24,7 @@ import lfexplorer as lf
 from lfexplorer import cli
 from lfexplorer.__main__ import main
 from lfexplorer.engine.certificate import load_certificate
+from lfexplorer.formation.fields import MEANINGS
 
 
 def run(capsys, *argv):
@@ -221,6 +222,30 @@ def test_options_reach_the_scenario():
     args = parser.parse_args(["analyze", "--delay-basis-pole", "-2", "--basis-order", "2"])
     assert cli.scenario_from(args) == lf.Scenario(delay_basis_pole=-2.0, basis_order=2)
     assert cli.scenario_from(parser.parse_args(["analyze"])) == lf.paper_scenario()
+    args = parser.parse_args(
+        ["analyze", "--controller.velocity", "0.5", "--vehicle.motor-time-constant", "0.05"]
+    )
+    assert cli.scenario_from(args) == lf.paper_scenario().with_values(
+        {"controller.velocity": 0.5, "vehicle.motor_time_constant": 0.05}
+    )
+
+
+def test_the_vehicles_and_the_controllers_parameters_are_options_with_their_units(capsys):
+    code, out, _ = run(capsys, "analyze", "--help")
+    help_text = " ".join(out.split())
+    assert code == cli.EXIT_OK
+    for name in (name for name in MEANINGS if "." in name):
+        assert "--" + name.replace("_", "-") in help_text, name
+    assert "--controller.velocity FLOAT inner velocity loop" in help_text
+    assert "[rad/(m/s)] (default 0.25; offered [0.05, 1] rad/(m/s))" in help_text
+    code, _, err = run(capsys, "analyze", "--controller.velocity", "-1")
+    assert code == cli.EXIT_BAD_INPUT
+    assert "argument --controller.velocity: controller.velocity must be in (0, inf]" in err
+    code, _, err = run(capsys, "analyze", "--vehicle.mass", "9", "--strict")
+    assert code == cli.EXIT_BAD_INPUT
+    assert (
+        "argument --vehicle.mass: vehicle.mass=9 is outside the range [0.3, 3] the dashboard" in err
+    )
 
 
 def test_every_plain_scenario_field_is_an_option_with_its_unit(capsys):
@@ -615,3 +640,7 @@ def test_sweep_input_is_checked(capsys):
     assert "outside the range [0, 0.6)" in capsys.readouterr().err
     assert main(["sweep", "--param", "wind", "1"]) == 2
     assert "must be a Scenario field" in capsys.readouterr().err
+    assert main(["sweep", "--param", "controller.speed", "1"]) == 2
+    assert "is not a parameter of the scenario" in capsys.readouterr().err
+    assert main(["sweep", "--param", "controller.velocity", "-1"]) == 2
+    assert "controller.velocity must be in (0, inf]" in capsys.readouterr().err

@@ -380,3 +380,19 @@ def test_the_idle_state_bounds_the_other_followers_first(state, cache):
     assert f"{s.follower_bounds[0]:.4f} m" in report_html(s)  # the download shows them too
     s.vehicles = 2
     assert s.wait(240) and s.follower_bounds == () and followers_text(s) == ""
+
+
+def test_an_advanced_field_is_a_scenario_change_like_the_sliders(state):
+    s = state(runs=20)
+    assert s.wait(240)
+    base = s.analysis.gamma
+    s.controller_velocity = 0.5  # the inner velocity loop (issue 25: -42 % on the paper's pair)
+    assert s.wait(240)
+    assert s.moved == "controller.velocity"
+    assert s.analysis.scenario.controller.velocity == 0.5
+    assert s.study.scenario.controller.velocity == 0.5
+    assert s.analysis.gamma < base
+    assert "velocity-loop gain = 0.5 rad/(m/s)" in state_module.values_text(s.scenario())
+    name, values, bounds, current = s.trend
+    assert name == "controller.velocity" and current == 0.5
+    assert 0.5 in values  # the stored bound of the current value, along the moved field

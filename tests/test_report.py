@@ -15,6 +15,7 @@ import pytest
 
 import lfexplorer as lf
 from lfexplorer import report
+from lfexplorer.formation.uav.params import QuadcopterParameters
 
 
 @pytest.fixture(scope="module")
@@ -131,3 +132,13 @@ def test_follower_bounds_of_the_wrong_length_are_refused_naming_string():
     with pytest.raises(ArgumentError, match=r"string must hold one bound per follower \(2\)"):
         report_markdown(scenario, string=(0.5,))
     assert "| 2 | 1 | 0.6000 m | 1.2 x |" in report_markdown(scenario, string=(0.5, 0.6))
+
+
+def test_the_scenario_table_lists_every_vehicle_and_controller_parameter_with_its_meaning():
+    scenario = lf.paper_scenario().with_values({"controller.velocity": 0.5})
+    table = report._scenario_table(scenario)
+    assert "| controller.velocity [rad/(m/s)] | 0.5 | inner velocity loop:" in table
+    assert "| vehicle.mass [kg] | 1.023 | vehicle mass, > 0 |" in table
+    assert "| vehicle.drag [N/(m/s)^2] | 0.0069 |" in table
+    rows = [line for line in table.splitlines() if line.startswith("| vehicle.")]
+    assert len(rows) == len(dataclasses.fields(QuadcopterParameters))

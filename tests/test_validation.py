@@ -9,7 +9,13 @@ import pytest
 
 import lfexplorer as lf
 from lfexplorer._validation import worker_count
-from lfexplorer.formation.fields import FIELDS, MEANINGS
+from lfexplorer.formation.fields import (
+    ADVANCED_FIELDS,
+    ALL_FIELDS,
+    FIELDS,
+    MEANINGS,
+    PARAMETER_GROUPS,
+)
 
 
 def good():
@@ -272,12 +278,53 @@ def test_optimizer_budget_exhausted_is_stopped_early_with_a_valid_bound():
 
 def test_every_scenario_field_is_in_the_registry_and_offered_within_what_is_accepted():
     plain = {f.name for f in dataclasses.fields(lf.Scenario)} - {"vehicle", "controller"}
-    assert plain == set(MEANINGS)
-    for name, field in FIELDS.items():
+    dotted = {
+        f"{group}.{f.name}"
+        for group, kind in PARAMETER_GROUPS.items()
+        for f in dataclasses.fields(kind)
+    }
+    assert plain | dotted == set(MEANINGS)
+    for name, field in ALL_FIELDS.items():
         meaning = MEANINGS[name]
         assert field.unit == meaning.unit
         for value in (field.low, field.high - 1e-9 if field.open_high else field.high):
             meaning.check(name, value)  # the slider never offers a refused value
+    defaults = lf.paper_scenario()
+    for name, field in ADVANCED_FIELDS.items():  # the paper's values are on offer, on the grid
+        value = defaults.value(name)
+        assert field.allows(value), name
+        steps = (value - field.low) / field.step
+        assert abs(steps - round(steps)) < 1e-6, name  # a slider would snap it to another value
+        assert abs(round(value, field.decimals) - value) < 1e-12, name  # and shows it as it is
+
+
+def test_dotted_fields_read_and_set_the_vehicle_and_the_controller():
+    base = lf.paper_scenario()
+    moved = base.with_values({"controller.velocity": 0.5, "vehicle.mass": 1.5}, bound=0.3)
+    assert moved.controller.velocity == 0.5 and moved.vehicle.mass == 1.5 and moved.bound == 0.3
+    assert moved.value("controller.velocity") == 0.5
+    assert moved.controller.yaw_rate == base.controller.yaw_rate  # the others are kept
+    assert base.controller.velocity == 0.25  # frozen: the base is unchanged
+    assert moved.with_values({"controller.velocity": 0.25, "vehicle.mass": 1.023}, bound=0.2) == (
+        base
+    )
+
+
+@pytest.mark.parametrize(
+    ("values", "error", "argument", "match"),
+    [
+        ({"controller.velocity": -0.1}, ValueError, "controller.velocity", r"\(0, inf\]"),
+        ({"vehicle.drag": "light"}, TypeError, "vehicle.drag", "real number"),
+        ({"controller.speed": 1.0}, ValueError, "name", "PARAMETER_MEANINGS"),
+        ({"wing.span": 1.0}, ValueError, "name", "not a parameter"),
+    ],
+)
+def test_a_refused_dotted_value_names_its_field(values, error, argument, match):
+    with pytest.raises(error, match=match) as caught:
+        lf.paper_scenario().with_values(values)
+    assert caught.value.argument == argument
+    if argument != "name":
+        assert str(caught.value).startswith(argument)
 
 
 @pytest.mark.parametrize(

@@ -8,14 +8,13 @@ Results land in the :class:`~lfexplorer.cache.ResultCache`, which every session 
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 
 import joblib
 
 from .. import background
 from ..cache import ResultCache, canonical, shared_cache
-from ..formation.fields import FIELDS
+from ..formation.fields import ALL_FIELDS, field_value, replace_fields
 
 #: Niceness of the server's analyses: the server and the browser on the same machine keep
 #: the CPU they need to answer at once.
@@ -68,8 +67,8 @@ def warm_source(previous, scenario):
     undelayed = getattr(previous, "undelayed", None)
     if undelayed is None or not getattr(undelayed, "bounded", False):
         return None
-    numbers = {name: getattr(scenario, name) for name in FIELDS}
-    if canonical(dataclasses.replace(previous.scenario, **numbers)) != canonical(scenario):
+    numbers = {name: field_value(scenario, name) for name in ALL_FIELDS}
+    if canonical(replace_fields(previous.scenario, numbers)) != canonical(scenario):
         return None
     if (previous.scenario.bound > 0) != (scenario.bound > 0):  # no uncertainty: other IQCs
         return None

@@ -35,11 +35,15 @@ from .._validation import worker_count
 from ..background import JobCancelled, JobFailed
 from ..cache import ResultCache, canonical, shared_cache
 from ..formation.fields import (
+    ADVANCED_FIELDS,
+    ALL_FIELDS,
     FIELDS,
     FORMATION_CHOICES,
     FORMATION_FIELDS,
     expected_seconds,
+    field_value,
     quick_seconds,
+    replace_fields,
 )
 from ..formation.nested import NestedBound
 from ..formation.scenario import FormationAnalysis, Scenario, paper_scenario
@@ -76,6 +80,20 @@ def _defaults() -> Scenario:
     return paper_scenario()
 
 
+#: The dashboard's parameter of each advanced field (``controller_velocity`` for
+#: ``controller.velocity``).
+ADVANCED_PARAMETERS = {field.parameter: name for name, field in ADVANCED_FIELDS.items()}
+
+
+def _advanced(name: str) -> param.Number:
+    """The dashboard parameter of advanced field ``name``: the paper's value, the offered
+    range."""
+    field = ADVANCED_FIELDS[name]
+    return param.Number(
+        field_value(_defaults(), name), bounds=(field.low, field.high), doc=field.label
+    )
+
+
 _ADVICE = re.compile(r"(: raise max_evaluations=.*|: start from initial_multipliers=.*)")
 
 
@@ -91,6 +109,9 @@ def dashboard_message(message: str) -> str:
     )
 
 
+#: The numeric parameters of the restart key (the sliders', then the advanced ones), in the
+#: order of :data:`~lfexplorer.formation.fields.ALL_FIELDS`.
+NUMBER_PARAMETERS = (*FIELDS, *ADVANCED_PARAMETERS)
 #: The formation choices of the restart key, after the numeric fields.
 CHOICE_NAMES = (*FORMATION_FIELDS, "observed")
 
@@ -98,8 +119,10 @@ CHOICE_NAMES = (*FORMATION_FIELDS, "observed")
 class DashboardState(param.Parameterized):
     """Everything the dashboard shows, observable with ``param``.
 
-    Scenario parameters are bounded numbers, the vehicle count and the topology; ``runs`` and
-    ``seed`` set the Monte-Carlo study.
+    Scenario parameters are bounded numbers, the vehicle count and the topology; the
+    vehicle's and the controller's parameters are the advanced numbers
+    (:data:`ADVANCED_PARAMETERS`: ``controller_velocity`` is ``controller.velocity``); ``runs``
+    and ``seed`` set the Monte-Carlo study.
 
     Results: ``analysis`` (the FormationAnalysis of the values shown, or None),
     ``provisional`` (valid for the values shown while ``analysis`` is computed: a NestedBound
@@ -124,6 +147,22 @@ class DashboardState(param.Parameterized):
     k_omega = param.Number(0.3, bounds=_offered("k_omega"))
     separation = param.Number(2.0, bounds=_offered("separation"))
     bearing_deg = param.Number(45.0, bounds=_offered("bearing_deg"))
+    # The vehicle's and the controller's parameters (the "advanced" section).
+    controller_velocity = _advanced("controller.velocity")
+    controller_velocity_integral = _advanced("controller.velocity_integral")
+    controller_attitude_bandwidth = _advanced("controller.attitude_bandwidth")
+    controller_attitude_damping = _advanced("controller.attitude_damping")
+    controller_yaw_rate = _advanced("controller.yaw_rate")
+    controller_altitude = _advanced("controller.altitude")
+    controller_climb = _advanced("controller.climb")
+    vehicle_mass = _advanced("vehicle.mass")
+    vehicle_inertia_xx = _advanced("vehicle.inertia_xx")
+    vehicle_inertia_yy = _advanced("vehicle.inertia_yy")
+    vehicle_inertia_zz = _advanced("vehicle.inertia_zz")
+    vehicle_arm = _advanced("vehicle.arm")
+    vehicle_yaw_moment = _advanced("vehicle.yaw_moment")
+    vehicle_motor_time_constant = _advanced("vehicle.motor_time_constant")
+    vehicle_drag = _advanced("vehicle.drag")
     vehicles = param.Integer(2, bounds=FORMATION_CHOICES["vehicles"], doc="N, leader included")
     topology = param.Selector(default="chain", objects=list(FORMATION_CHOICES["topology"]))
     observed = param.Integer(
@@ -192,8 +231,9 @@ class DashboardState(param.Parameterized):
     def scenario(self) -> Scenario:
         """The scenario of the current parameters (ValueError if they do not make one)."""
         values = {name: getattr(self, name) for name in (*FIELDS, *FORMATION_FIELDS)}
+        values.update({name: getattr(self, p) for p, name in ADVANCED_PARAMETERS.items()})
         values["observed"] = self.observed or None  # 0: the last follower
-        return canonical(dataclasses.replace(_defaults(), **values))
+        return canonical(replace_fields(_defaults(), values))
 
     def _reset_display(self):
         """Nothing of the previous values stays on show (called under the lock)."""
@@ -213,7 +253,9 @@ class DashboardState(param.Parameterized):
         """Start the first generation (the server calls this once the page has loaded)."""
         self.restart()
 
-    @param.depends(*FIELDS, *FORMATION_FIELDS, "observed", "runs", "seed", watch=True)
+    @param.depends(
+        *FIELDS, *ADVANCED_PARAMETERS, *FORMATION_FIELDS, "observed", "runs", "seed", watch=True
+    )
     def restart(self):
         """Start a new generation: drop stale work, show what is known, compute the rest.
 
@@ -221,15 +263,17 @@ class DashboardState(param.Parameterized):
         rounded to their step, e.g. 0.30000000000000004 for 0.3)."""
         if self._closed:
             return
-        key = tuple(round(float(getattr(self, name)), 9) for name in FIELDS)
+        key = tuple(round(float(getattr(self, name)), 9) for name in NUMBER_PARAMETERS)
         key += (*(getattr(self, name) for name in CHOICE_NAMES), self.runs, self.seed)
         if key == self._key:
             return
         if self._key is not None:
-            numbers = len(FIELDS)
+            numbers = len(ALL_FIELDS)
             changed = [
                 name
-                for name, old, new in zip(FIELDS, self._key[:numbers], key[:numbers], strict=True)
+                for name, old, new in zip(
+                    ALL_FIELDS, self._key[:numbers], key[:numbers], strict=True
+                )
                 if old != new
             ]
             if changed:
@@ -713,17 +757,15 @@ class DashboardState(param.Parameterized):
         except (TypeError, ValueError):
             return
         name = self.moved
-        field = FIELDS[name]
-        value = getattr(scenario, name)
+        field = ALL_FIELDS[name]
+        value = field_value(scenario, name)
         values, bounds = [], []
         for k in range(-TREND_STEPS, TREND_STEPS + 1):
             candidate = round(value + k * field.step, 9)
             if not field.allows(candidate):
                 continue
             try:
-                stored = self.cache.cached_analysis(
-                    dataclasses.replace(scenario, **{name: candidate})
-                )
+                stored = self.cache.cached_analysis(replace_fields(scenario, {name: candidate}))
             except ValueError:
                 continue
             if stored is not None:
@@ -821,7 +863,7 @@ class DashboardState(param.Parameterized):
 
 def _changes(old: tuple, new: tuple) -> str:
     """``name old -> new`` for each entry of a restart key that changed."""
-    names = (*FIELDS, *CHOICE_NAMES, "runs", "seed")
+    names = (*ALL_FIELDS, *CHOICE_NAMES, "runs", "seed")
     moved = [f"{n} {a} -> {b}" for n, a, b in zip(names, old, new, strict=True) if a != b]
     return ", ".join(moved) or "none"
 
@@ -858,6 +900,12 @@ def values_text(scenario) -> str:
         symbol = field.text.split()[-1]
         unit = f" {field.unit}" if field.unit else ""
         parts.append(f"{symbol} = {getattr(scenario, name):g}{unit}")
+    defaults = _defaults()
+    for name, field in ADVANCED_FIELDS.items():  # only those moved from the paper's values
+        value = field_value(scenario, name)
+        if value != field_value(defaults, name):
+            unit = f" {field.unit}" if field.unit else ""
+            parts.append(f"{field.text} = {value:g}{unit}")
     parts.append(f"N = {scenario.vehicles} ({scenario.topology})")
     if scenario.observed is not None:
         parts.append(f"observed follower {scenario.observed}")

@@ -14,8 +14,8 @@ from panel.io.document import hold
 from panel.io.state import set_curdoc
 
 from .. import plots, report
-from ..formation.fields import FIELDS
-from .state import FORMATION_FIELDS, DashboardState
+from ..formation.fields import ADVANCED_FIELDS, FIELDS
+from .state import ADVANCED_PARAMETERS, FORMATION_FIELDS, DashboardState
 
 pn.extension(notifications=False)
 
@@ -151,9 +151,39 @@ class Controls(pn.viewable.Viewer):
             show_name=False,
             sizing_mode="stretch_width",
         )
+        advanced = {
+            ADVANCED_FIELDS[name].parameter: {
+                "type": pn.widgets.FloatSlider,
+                "throttled": True,
+                "step": ADVANCED_FIELDS[name].step,
+                "format": "0." + "0" * ADVANCED_FIELDS[name].decimals,
+                "name": ADVANCED_FIELDS[name].label,
+            }
+            for name in ADVANCED_PARAMETERS.values()
+        }
+        self._advanced = pn.Card(
+            pn.pane.Markdown(
+                "Every vehicle's controller and airframe (the paper's values to start with); "
+                "each move is a new scenario, certified and simulated like the others.",
+                sizing_mode="stretch_width",
+            ),
+            pn.Param(
+                state,
+                parameters=list(ADVANCED_PARAMETERS),
+                widgets=advanced,
+                show_name=False,
+                sizing_mode="stretch_width",
+            ),
+            title="Advanced: vehicle and controller",
+            collapsed=True,
+            sizing_mode="stretch_width",
+            css_classes=["lf-advanced"],
+        )
 
     def __panel__(self):
-        return pn.Column("### Scenario and study", self._panel, sizing_mode="stretch_width")
+        return pn.Column(
+            "### Scenario and study", self._panel, self._advanced, sizing_mode="stretch_width"
+        )
 
 
 class Summary(pn.viewable.Viewer):

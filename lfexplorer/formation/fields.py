@@ -1,23 +1,35 @@
 """The scenario's fields: one registry for validation, the CLI, the report, sweeps and the
 dashboard.
 
-:data:`MEANINGS` says, for every plain field of :class:`~lfexplorer.formation.scenario.Scenario`,
-its unit, what it means and which values the model accepts (:class:`Meaning`);
-``Scenario.__post_init__`` checks them, the CLI builds its options and the report its table
-from them. :data:`FIELDS` are the numeric fields an interface offers as sliders, with the
-range offered and the slider's step (:class:`Field`); the core accepts wider values, and the
-interfaces warn outside these ranges, where the analysis was never measured to be quick.
+:data:`MEANINGS` says, for every plain field of :class:`~lfexplorer.formation.scenario.Scenario`
+and for every parameter of its vehicle and controller (dotted names such as
+``"controller.velocity"`` or ``"vehicle.mass"``), its unit, what it means and which values the
+model accepts (:class:`Meaning`); ``Scenario.__post_init__`` checks them, the CLI builds its
+options and the report its table from them. :func:`field_value` reads any of these names from a
+scenario and :func:`replace_fields` sets them. :data:`FIELDS` are the numeric fields an
+interface offers as sliders, with the range offered and the slider's step (:class:`Field`), and
+:data:`ADVANCED_FIELDS` the vehicle's and the controller's (the dashboard's "advanced" section);
+the core accepts wider values, and the interfaces warn outside these ranges, where the analysis
+was never measured.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import ArgumentTypeError, choice, integer_in_range, real_in_range
+from .._validation import (
+    ArgumentError,
+    ArgumentTypeError,
+    choice,
+    integer_in_range,
+    real_in_range,
+)
 from ..engine.uncertainty import DELAY_COVERS
+from .uav.params import ControllerGains, QuadcopterParameters
 from .uav.topology import MAX_VEHICLES, TOPOLOGIES
 
 #: How the link delays are analysed: exact time shifts with delay cells, or the cover IQC.
@@ -162,6 +174,104 @@ MEANINGS = {
 }
 
 
+#: The scenario's parameter groups: ``"<group>.<attribute>"`` names ``attribute`` of
+#: ``Scenario.<group>``.
+PARAMETER_GROUPS = {"vehicle": QuadcopterParameters, "controller": ControllerGains}
+
+_POSITIVE = {"low": 0.0, "low_open": True}
+#: The vehicle's and the controller's parameters (dotted names), as :data:`MEANINGS` has them.
+PARAMETER_MEANINGS = {
+    "vehicle.mass": Meaning("kg", "vehicle mass, > 0", **_POSITIVE),
+    "vehicle.inertia_xx": Meaning("kg m^2", "roll moment of inertia, > 0", **_POSITIVE),
+    "vehicle.inertia_yy": Meaning("kg m^2", "pitch moment of inertia, > 0", **_POSITIVE),
+    "vehicle.inertia_zz": Meaning("kg m^2", "yaw moment of inertia, > 0", **_POSITIVE),
+    "vehicle.arm": Meaning("m", "distance from the centre to each rotor, > 0", **_POSITIVE),
+    "vehicle.yaw_moment": Meaning(
+        "m", "rotor reaction torque about z per newton of rotor thrust, > 0", **_POSITIVE
+    ),
+    "vehicle.motor_time_constant": Meaning(
+        "s", "first-order lag from commanded to actual rotor thrust, > 0", **_POSITIVE
+    ),
+    "vehicle.drag": Meaning(
+        "N/(m/s)^2", "quadratic drag coefficient (force -drag |v| v), >= 0", low=0.0
+    ),
+    "vehicle.gravity": Meaning("m/s^2", "gravitational acceleration, > 0", **_POSITIVE),
+    "controller.attitude_bandwidth": Meaning(
+        "rad/s", "natural frequency of the roll and pitch loops, > 0", **_POSITIVE
+    ),
+    "controller.attitude_damping": Meaning(
+        "", "damping ratio of the roll and pitch loops, > 0", **_POSITIVE
+    ),
+    "controller.yaw_rate": Meaning("1/s", "gain of the yaw-rate loop, > 0", **_POSITIVE),
+    "controller.velocity": Meaning(
+        "rad/(m/s)",
+        "inner velocity loop: tilt commanded per m/s of speed error, > 0",
+        **_POSITIVE,
+    ),
+    "controller.velocity_integral": Meaning(
+        "rad/m", "inner velocity loop: tilt commanded per metre of integrated error, >= 0", low=0.0
+    ),
+    "controller.altitude": Meaning(
+        "1/s^2", "altitude loop: vertical acceleration per metre of height error, > 0", **_POSITIVE
+    ),
+    "controller.climb": Meaning(
+        "1/s", "altitude loop: vertical acceleration per m/s of climb rate, > 0", **_POSITIVE
+    ),
+}
+MEANINGS.update(PARAMETER_MEANINGS)
+
+
+def field_value(scenario, name: str):
+    """The value of field ``name`` of ``scenario``: a plain field (``"horizon"``) or a dotted
+    parameter of its vehicle or controller (``"controller.velocity"``)."""
+    group, attribute = _split(name)
+    return getattr(scenario if group is None else getattr(scenario, group), attribute)
+
+
+def replace_fields(scenario, values):
+    """``scenario`` with the fields ``values`` (name -> value) replaced and checked.
+
+    Dotted names set one parameter of the vehicle or the controller
+    (``{"controller.velocity": 0.5}``); a whole group given as well (``"controller"``) is the
+    one they change. Errors name the field as given (``controller.velocity must be in (0,
+    inf]; got -1``).
+    """
+    plain, grouped = {}, {}
+    for name, value in values.items():
+        group, attribute = _split(name)
+        if group is None:
+            plain[name] = value
+        else:
+            grouped.setdefault(group, {})[attribute] = value
+    for group, changes in grouped.items():
+        owner = plain.get(group, getattr(scenario, group))
+        try:
+            plain[group] = dataclasses.replace(owner, **changes)
+        except (ArgumentError, ArgumentTypeError) as error:
+            dotted = f"{group}.{error.argument}"
+            raise type(error)(dotted, f"{group}.{error}") from None
+    return dataclasses.replace(scenario, **plain)
+
+
+def _split(name: str) -> tuple[str | None, str]:
+    """``(group, attribute)`` of a dotted parameter name, ``(None, name)`` of a plain one."""
+    if not isinstance(name, str):
+        raise ArgumentTypeError("name", f"a field name must be a string; got {name!r}")
+    group, dot, attribute = name.partition(".")
+    if not dot:
+        return None, name
+    kind = PARAMETER_GROUPS.get(group)
+    if kind is None or attribute not in {f.name for f in dataclasses.fields(kind)}:
+        examples = ", ".join(list(PARAMETER_MEANINGS)[:2])
+        raise ArgumentError(
+            "name",
+            f"{name!r} is not a parameter of the scenario: dotted names are the vehicle's or "
+            f"the controller's parameters ({examples}, ...: lfexplorer.formation.fields."
+            "PARAMETER_MEANINGS lists them)",
+        )
+    return group, attribute
+
+
 @dataclass(frozen=True)
 class Field:
     """One numeric scenario field an interface offers as a slider.
@@ -190,6 +300,17 @@ class Field:
     text: str
     nested: bool = False
     open_high: bool = False
+
+    @property
+    def decimals(self) -> int:
+        """Decimals that show every value on the slider's grid (2 at least)."""
+        return max(2, -math.floor(math.log10(self.step) + 1e-9))
+
+    @property
+    def parameter(self) -> str:
+        """The name as a Python identifier (``controller.velocity`` -> ``controller_velocity``):
+        the dashboard's parameter."""
+        return self.name.replace(".", "_")
 
     @property
     def unit(self) -> str:
@@ -225,6 +346,33 @@ FIELDS = {
         Field("bearing_deg", -80.0, 80.0, 1.0, "bearing phi_ref"),
     )
 }
+
+#: The vehicle's and the controller's parameters an interface offers (the dashboard's
+#: "advanced" section), around the defaults of :class:`ControllerGains` and
+#: :class:`QuadcopterParameters`; gravity is left out.
+ADVANCED_FIELDS = {
+    field.name: field
+    for field in (
+        Field("controller.velocity", 0.05, 1.0, 0.01, "velocity-loop gain"),
+        Field("controller.velocity_integral", 0.0, 0.4, 0.01, "velocity-loop integral gain"),
+        Field("controller.attitude_bandwidth", 3.0, 30.0, 0.5, "attitude bandwidth"),
+        Field("controller.attitude_damping", 0.3, 1.5, 0.05, "attitude damping"),
+        Field("controller.yaw_rate", 2.0, 20.0, 0.5, "yaw-rate gain"),
+        Field("controller.altitude", 1.0, 10.0, 0.5, "altitude gain"),
+        Field("controller.climb", 1.0, 10.0, 0.5, "climb-rate gain"),
+        Field("vehicle.mass", 0.3, 3.0, 0.001, "vehicle mass"),
+        Field("vehicle.inertia_xx", 0.002, 0.05, 0.0001, "roll moment of inertia"),
+        Field("vehicle.inertia_yy", 0.002, 0.05, 0.0001, "pitch moment of inertia"),
+        Field("vehicle.inertia_zz", 0.004, 0.1, 0.0001, "yaw moment of inertia"),
+        Field("vehicle.arm", 0.1, 0.5, 0.001, "rotor arm length"),
+        Field("vehicle.yaw_moment", 0.005, 0.05, 0.0005, "rotor yaw moment"),
+        Field("vehicle.motor_time_constant", 0.005, 0.1, 0.005, "motor time constant"),
+        Field("vehicle.drag", 0.0, 0.03, 0.0001, "drag coefficient"),
+    )
+}
+
+#: Every numeric field an interface offers: the sliders, then the advanced ones.
+ALL_FIELDS = {**FIELDS, **ADVANCED_FIELDS}
 
 #: Formation choices beside the numbers: vehicle count (low, high) and the named topologies
 #: (a "tree" needs parents, which only the API and the CLI take). Analysis times on 2 cores
@@ -279,8 +427,8 @@ def out_of_range(values: dict) -> list[str]:
     """Messages for the ``values`` (field name -> value) outside the interfaces' ranges."""
     messages = []
     for name, value in values.items():
-        if name in FIELDS and not FIELDS[name].allows(float(value)):
-            field = FIELDS[name]
+        if name in ALL_FIELDS and not ALL_FIELDS[name].allows(float(value)):
+            field = ALL_FIELDS[name]
             messages.append(
                 f"{name}={value:g} is outside the range {field.range_text()} the dashboard "
                 f"offers for the {field.text}"

@@ -40,7 +40,7 @@ from ..engine.system import UncertainSystem
 from ..engine.uncertainty import DelayUncertainty, DynamicUncertainty
 from .cascade import cascade_start
 from .cells import DelayCell, DelayCover
-from .fields import MEANINGS
+from .fields import MEANINGS, field_value, replace_fields
 from .ladder import LADDER_VEHICLES, ladder_start
 from .shift import ShiftNotExact, shifted_formation
 from .shifted_bound import checked_options, shifted_bound
@@ -153,12 +153,12 @@ class Scenario:
     geometry: tuple | None = None
 
     def __post_init__(self):
-        for name, meaning in MEANINGS.items():  # the registry's accepted values
-            meaning.check(name, getattr(self, name))
         if not isinstance(self.vehicle, QuadcopterParameters):
             raise TypeError(f"vehicle must be QuadcopterParameters; got {self.vehicle!r}")
         if not isinstance(self.controller, ControllerGains):
             raise TypeError(f"controller must be ControllerGains; got {self.controller!r}")
+        for name, meaning in MEANINGS.items():  # the registry's accepted values
+            meaning.check(name, field_value(self, name))
         self._normalize_tree()
         if self.observed is not None:  # the follower must exist
             integer_in_range("observed", self.observed, low=1, high=self.vehicles - 1)
@@ -202,6 +202,19 @@ class Scenario:
             object.__setattr__(self, "parents", None if topology != "tree" else parents)
         if self.geometry is not None:
             object.__setattr__(self, "geometry", _checked_geometry(self.geometry, self.vehicles))
+
+    def value(self, name: str):
+        """The value of field ``name``: a plain field (``"horizon"``) or a dotted parameter of
+        the vehicle or the controller (``"controller.velocity"``, ``"vehicle.mass"``)."""
+        return field_value(self, name)
+
+    def with_values(self, values=None, /, **plain) -> Scenario:
+        """This scenario with fields replaced and checked, dotted names included.
+
+        ``scenario.with_values({"controller.velocity": 0.5}, bound=0.3)``; errors name the
+        field as given.
+        """
+        return replace_fields(self, {**(values or {}), **plain})
 
     @property
     def bearing(self) -> float:
