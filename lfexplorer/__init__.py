@@ -5,8 +5,8 @@ Layers, each importing only those before it (``tests/test_layers.py`` checks it)
 1. :mod:`lfexplorer.engine` -- systems, IQCs, Riccati equations, worst-case gains;
 2. :mod:`lfexplorer.formation` -- the vehicles, the scenario, its analysis, the simulators;
 3. :mod:`lfexplorer.montecarlo` -- the sampled lower bound and the member search;
-4. services: :mod:`.cache` (results on disk), :mod:`.sweep`, :mod:`.string_stability`,
-   :mod:`.background` (killable child-process jobs);
+4. services: :mod:`.cache` (results on disk), :mod:`.sweep`, :mod:`.sensitivities`,
+   :mod:`.string_stability`, :mod:`.background` (killable child-process jobs);
 5. interfaces: :mod:`.cli`, :mod:`.report`, :mod:`.plots`, :mod:`._records` and
    :mod:`.dashboard` -- the only modules that import Panel, HoloViews or Bokeh.
 
@@ -27,6 +27,7 @@ from .formation.scenario import FormationAnalysis, Scenario, paper_scenario
 from .montecarlo.extremal_member import extremal_members
 from .montecarlo.member_search import Member, MemberSearch, search_members
 from .montecarlo.study import BoundCheck, MonteCarloResult, RunSamples, monte_carlo
+from .sensitivities import FieldSensitivity, SensitivityResult, sensitivity
 from .string_stability import StringStabilityReport, string_stability
 from .sweep import SweepResult, sweep
 
@@ -40,6 +41,8 @@ __all__ = [
     "ResultCache",
     "RunSamples",
     "SweepResult",
+    "FieldSensitivity",
+    "SensitivityResult",
     "FormationAnalysis",
     "Scenario",
     "analyze",
@@ -60,6 +63,7 @@ __all__ = [
     "nominal_gain",
     "solve_rde",
     "search_members",
+    "sensitivity",
     "string_stability",
     "sweep",
     "StringStabilityReport",

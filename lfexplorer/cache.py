@@ -20,6 +20,7 @@ import dataclasses
 import functools
 import hashlib
 import itertools
+import math
 import os
 import threading
 from pathlib import Path
@@ -28,7 +29,7 @@ import joblib
 
 from .bounds import analyze
 from .formation.fields import ALL_FIELDS, FIELDS, field_value, replace_fields
-from .formation.scenario import FormationAnalysis, Scenario
+from .formation.scenario import FormationAnalysis, Scenario, recertify
 
 #: Environment variable naming the cache folder.
 CACHE_ENV = "LFEXPLORER_CACHE"
@@ -81,6 +82,34 @@ def _analysis(scenario: Scenario, version: str, n_jobs=None) -> FormationAnalysi
     return analyze(scenario, n_jobs=n_jobs)
 
 
+def _recertified(scenario: Scenario, start: str, version: str, previous=None):
+    return recertify(previous, scenario)
+
+
+def _start_key(previous: FormationAnalysis) -> str:
+    """A digest of the multipliers ``previous`` certifies with (all a re-certification uses)."""
+    parts = [getattr(previous.undelayed, "multipliers", None)]
+    parts.append(getattr(previous.curvature, "multipliers", None))
+    parts.append(getattr(previous.cover, "multipliers", None))
+    return joblib.hash(parts)
+
+
+def start_multipliers(previous: FormationAnalysis, scenario: Scenario) -> dict | None:
+    """The multipliers of ``previous`` (a FormationAnalysis) that start ``scenario``'s
+    analysis, or None if they do not fit: only the numeric fields (:data:`ALL_FIELDS`) may
+    differ, b must stay on the same side of 0, and the previous analysis must have an
+    undelayed part (the time-shift analysis's warm start)."""
+    undelayed = getattr(previous, "undelayed", None)
+    if undelayed is None or not getattr(undelayed, "bounded", False):
+        return None
+    numbers = {name: field_value(scenario, name) for name in ALL_FIELDS}
+    if canonical(replace_fields(previous.scenario, numbers)) != canonical(scenario):
+        return None
+    if (previous.scenario.bound > 0) != (scenario.bound > 0):  # no uncertainty: other IQCs
+        return None
+    return undelayed.multipliers
+
+
 def _study(
     scenario, runs, seed, disturbance, version, n_jobs=None, progress=None, cancel=None, extra=None
 ):
@@ -119,6 +148,7 @@ class ResultCache:
         self._memory = joblib.Memory(self.location, verbose=0)
         self._analysis = self._memory.cache(_analysis, ignore=["n_jobs"])
         self._study = self._memory.cache(_study, ignore=["n_jobs", "progress", "cancel", "extra"])
+        self._recertified = self._memory.cache(_recertified, ignore=["previous"])
         self._lock = threading.Lock()
         self._running: dict = {}
 
@@ -149,6 +179,29 @@ class ResultCache:
         """
         args = (canonical(scenario), self.version)
         return self._once(("analysis", *args), lambda: self._analysis(*args, n_jobs=n_jobs))
+
+    def recertified(
+        self, scenario: Scenario, previous: FormationAnalysis, *, n_jobs: int | None = 1
+    ) -> FormationAnalysis:
+        """The bound of ``scenario`` at the multipliers of ``previous`` (a similar scenario's
+        analysis, :func:`lfexplorer.formation.scenario.recertify`), from the cache or computed
+        and stored apart from the analyses (the stored analysis of a scenario stays its own).
+
+        Where ``previous`` cannot start ``scenario`` (another formation, no bound, the delay
+        cover model) or its multipliers certify no bound there, it is :meth:`analysis` (cold,
+        with its fallbacks; ``n_jobs`` processes).
+        """
+        if start_multipliers(previous, scenario) is not None:
+            args = (canonical(scenario), _start_key(previous), self.version)
+            try:
+                found = self._once(
+                    ("recertified", *args), lambda: self._recertified(*args, previous=previous)
+                )
+            except ValueError:  # previous cannot start it after all: the cold analysis
+                found = None
+            if found is not None and math.isfinite(found.gamma):
+                return found
+        return self.analysis(scenario, n_jobs=n_jobs)
 
     def nested(self, scenario: Scenario, *, steps: int = 10):
         """The smallest stored bound for ``scenario`` from a containing set (or None).

@@ -50,6 +50,7 @@ from .engine.analysis import MAX_STARTS, OPTIMIZERS, worst_case_gain
 from .formation.fields import ALL_FIELDS, FORMATION_CHOICES, out_of_range
 from .formation.scenario import Scenario, paper_scenario
 from .montecarlo.study import DISTURBANCES, monte_carlo
+from .sensitivities import DEFAULT_STEP
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_UNBOUNDED = 0, 1, 2, 3
 PREFIX = "scenario_"
@@ -124,6 +125,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_monte_carlo_options(mc, runs=8000, disturbances=DISTURBANCES)
     _add_monte_carlo_options(report, runs=1000, disturbances=(*DISTURBANCES, "both"))
     report.add_argument(
+        "--sensitivity",
+        action="store_true",
+        help="also certify every field a 5 %% step either side and add the ranked "
+        "elasticities and the tornado chart (lf.sensitivity; about 30 s on the paper's pair)",
+    )
+    report.add_argument(
         "-o",
         "--output",
         type=Path,
@@ -152,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     verify.add_argument("path", type=Path, metavar="PATH", help="the certificate (JSON)")
     _add_sweep(command)
+    _add_sensitivity(command)
     verify.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     for sub in (analyze_, mc, report):
         _add_analysis_options(sub)
@@ -896,9 +904,24 @@ def run_report(args) -> int:
         problems.append(problem)
     kinds = DISTURBANCES if args.disturbance == "both" else (args.disturbance,)
     studies = [_run_study(scenario, options, kind, analysis, args) for kind in kinds]
+    sensitivities = None
+    if args.sensitivity:
+        from .sensitivities import sensitivity  # noqa: PLC0415
+
+        bar = None if args.json else ProgressBar(sys.stderr, "sensitivity")
+        try:
+            sensitivities = sensitivity(scenario, base=analysis, progress=bar)
+        finally:
+            if bar is not None:
+                bar.close()
     try:
         report.save_report(
-            args.output, scenario, analysis=analysis, studies=studies, advice=cli_advice
+            args.output,
+            scenario,
+            analysis=analysis,
+            studies=studies,
+            advice=cli_advice,
+            sensitivities=sensitivities,
         )
     except OSError as error:  # the results are printed all the same
         problems.append(f"failed: --output {args.output}: {error}")
@@ -914,6 +937,12 @@ def run_report(args) -> int:
             "monte_carlo": [monte_carlo_record(s) for s in studies],
             "gap": [finite(gap(upper, s.lower_bound)) for s in studies],
         }
+        if sensitivities is not None:
+            record["sensitivity"] = {
+                "status": sensitivities.status,
+                "message": sensitivities.message,
+                "fields": sensitivities.rows(),
+            }
         if args.certificate is not None:
             record["certificate"] = None if problem else str(args.certificate)
         _emit(record)
@@ -1073,7 +1102,131 @@ def run_sweep(args) -> int:
     return EXIT_OK if all(math.isfinite(g) for g in result.gammas) else EXIT_UNBOUNDED
 
 
+def _add_sensitivity(command) -> None:
+    sensitivity = command(
+        "sensitivity",
+        "certified bounds a step either side of every field, and the elasticities",
+        "Analyse the scenario, then every numeric field (the sliders' and the vehicle's and "
+        "controller's parameters) a relative step below and above, each bound certified and "
+        "started from the scenario's own multipliers (lf.sensitivity); print them ranked by "
+        "elasticity d ln(bound) / d ln(field), the fields that lose the bound first. Results "
+        "are stored in the shared cache.",
+    )
+    _add_scenario_options(sensitivity)
+    sensitivity.add_argument(
+        "--fields",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="the fields to move (default: every numeric field whose value is not 0), e.g. "
+        "controller.velocity k_v",
+    )
+    sensitivity.add_argument(
+        "--step",
+        type=float,
+        default=DEFAULT_STEP,
+        help=f"relative step, in (0, 0.5] (default {DEFAULT_STEP:g})",
+    )
+    sensitivity.add_argument(
+        "--n-jobs",
+        "--jobs",
+        dest="n_jobs",
+        type=int,
+        default=None,
+        help="analyses at a time, >= 1, or negative: all cores (-1), all but one (-2) ... "
+        "(default: one per CPU)",
+    )
+    sensitivity.add_argument(
+        "--backend", choices=("loky", "dask"), default="loky", help="where the analyses run"
+    )
+    sensitivity.add_argument(
+        "--scheduler", default=None, help="with --backend dask: the scheduler's address"
+    )
+    sensitivity.add_argument(
+        "--cache", type=Path, default=None, metavar="DIR", help="the cache folder to use"
+    )
+    sensitivity.add_argument("--json", action="store_true", help="print one JSON object to stdout")
+    sensitivity.add_argument(
+        "--strict", action="store_true", help="refuse values outside the offered ranges"
+    )
+
+
+def run_sensitivity(args) -> int:
+    from .cache import ResultCache  # noqa: PLC0415
+    from .sensitivities import sensitivity  # noqa: PLC0415
+
+    scenario = checked_scenario(args)
+    try:
+        worker_count(args.n_jobs, name="--n-jobs")
+    except ValueError as error:
+        raise BadInput(f"argument {error}") from error
+    cache = ResultCache(args.cache) if args.cache is not None else None
+    bar = None if args.json else ProgressBar(sys.stderr, "sensitivity")
+    try:
+        result = sensitivity(
+            scenario,
+            args.fields,
+            step=args.step,
+            n_jobs=args.n_jobs,
+            backend=args.backend,
+            scheduler=args.scheduler,
+            cache=cache,
+            progress=bar,
+        )
+    except (TypeError, ValueError) as error:
+        name = getattr(error, "argument", None)
+        option = f"--{name}" if name in ("fields", "step") else "input"
+        raise BadInput(f"argument {option}: {error}") from error
+    finally:
+        if bar is not None:
+            bar.close()
+    if args.json:
+        _emit(
+            {
+                "command": "sensitivity",
+                "status": result.status,
+                "message": result.message,
+                "elapsed_s": result.elapsed,
+                "step": result.step,
+                "bound_m": _finite_or_none(result.base.gamma),
+                "base_status": result.base.status.value,
+                "fields": result.rows(),
+            }
+        )
+    else:
+        print(f"bound {result.base.gamma:.4f} m ({result.base.status.value}); {result.message}")
+        width = max([len(f.name) for f in result.fields] + [5])
+        print(
+            f"{'field':<{width}}  {'value':>9}  {'below [m]':>9}  {'above [m]':>9}  "
+            f"{'elasticity':>10}  status"
+        )
+        for entry in result.ranked():
+            elasticity = (
+                f"{round(entry.elasticity, 3) + 0.0:+.3f}"
+                if math.isfinite(entry.elasticity)
+                else "-"
+            )
+            print(
+                f"{entry.name:<{width}}  {entry.value:>9.4g}  {_metres_text(entry.bound_below)}"
+                f"  {_metres_text(entry.bound_above)}  {elasticity:>10}  {entry.status}"
+            )
+    if result.status == "failed":
+        return EXIT_FAILED
+    return EXIT_OK if result.status == "complete" else EXIT_UNBOUNDED
+
+
+def _finite_or_none(value: float):
+    return value if math.isfinite(value) else None
+
+
+def _metres_text(value: float) -> str:
+    if math.isnan(value):
+        return f"{'-':>9}"
+    return f"{'none':>9}" if math.isinf(value) else f"{value:>9.4f}"
+
+
 COMMANDS = {
+    "sensitivity": run_sensitivity,
     "sweep": run_sweep,
     "analyze": run_analyze,
     "montecarlo": run_montecarlo,

@@ -10,6 +10,7 @@
 * :func:`delay_bounds` — the guaranteed bound against the observed link's delay: the cells
   as steps, the fixed-delay bounds as points, the exact nominal gain as a line.
 * :func:`bound_trend` — the stored bounds along the field moved last (the dashboard's).
+* :func:`sensitivity_tornado` — the certified bounds a step either side of every field.
 * :class:`LiveFigure` — one of those figures updated in place (a DynamicMap fed by a Pipe).
 
 The scatter, the histories and the delay plot always have the same layers, some of them
@@ -392,6 +393,71 @@ def bound_trend(trend=None, *, height: int = 260):
         responsive=True,
         min_height=height,
         legend_position="top_left",
+        show_grid=True,
+    )
+
+
+def sensitivity_tornado(result, *, height: int | None = None, top: int | None = None):
+    """The certified sensitivities as a tornado: each field's change of the bound [%] a step
+    below (blue) and a step above (red) its value, the fields that lose the bound and then the
+    largest elasticities on top.
+
+    Parameters
+    ----------
+    result : SensitivityResult or None
+        From :func:`lfexplorer.sensitivity` (None: an empty frame).
+    height : int, optional
+        Plot height [px] (default: 28 px per field, at least 200).
+    top : int, optional
+        Only the first ``top`` fields of :meth:`SensitivityResult.ranked`.
+
+    A side without a certified bound is drawn as a grey bar to the edge, labelled "no bound".
+    """
+    entries = [] if result is None else result.ranked()[:top] if top else result.ranked()
+    gamma = math.nan if result is None else result.base.gamma
+    sides = []  # (row, offset, change [%] or nan for no bound, side)
+    for row, entry in enumerate(reversed(entries)):  # the first entry on top
+        for offset, side, value, bound in (
+            (0.18, "a step below", entry.below, entry.bound_below),
+            (-0.18, "a step above", entry.above, entry.bound_above),
+        ):
+            if value is not None and not math.isnan(bound):
+                change = math.nan if math.isinf(bound) else 100.0 * (bound / gamma - 1.0)
+                sides.append((row, offset, change, side))
+    finite = [abs(change) for *_, change, _ in sides if math.isfinite(change)]
+    edge = 1.2 * max(finite, default=1.0) or 1.0
+    colors = {"a step below": LOWER_COLOR, "a step above": UPPER_COLOR, "no bound": RUN_COLOR}
+    boxes = [
+        (
+            0.0,
+            row + offset - 0.16,
+            edge if math.isnan(c) else c,
+            row + offset + 0.16,
+            "no bound" if math.isnan(c) else side,
+        )
+        for row, offset, c, side in sides
+    ]
+    kdims = [hv.Dimension("x0", label="change of the certified bound [%]"), "y0", "x1", "y1"]
+    bars = hv.Rectangles(boxes or np.zeros((0, 5)), kdims, ["side"]).opts(
+        color=hv.dim("side").categorize(colors), line_color=None
+    )
+    lost = [(0.5 * edge, row + offset, "no bound") for row, offset, c, _ in sides if math.isnan(c)]
+    labels = hv.Labels(lost or np.zeros((0, 3)), ["x0", "y0"], ["text"]).opts(
+        text_font_size="9pt", text_color="black"
+    )
+    zero = hv.VLine(0.0).opts(color="black", line_width=1)
+    height = height or max(200, 28 * len(entries) + 80)
+    ticks = [(row, entry.name) for row, entry in enumerate(reversed(entries))] or [(0, "")]
+    return (bars * labels * zero).opts(
+        backend_opts=CANVAS,
+        title="Which field moves the guarantee: each bound certified, a "
+        f"{100 * (result.step if result is not None else 0.05):g} % step (blue below, red above)",
+        responsive=True,
+        min_height=height,
+        height=height,
+        yticks=ticks,
+        ylabel="",
+        ylim=(-0.6, max(len(entries), 1) - 0.4),
         show_grid=True,
     )
 

@@ -253,6 +253,41 @@ def followers_markdown(scenario, simulated, bounds, *, before: str = "", after: 
     return "\n".join(lines) + "\n"
 
 
+def _sensitivities(result) -> str:
+    """The certified sensitivities, ranked (the fields that lose the bound first)."""
+    if not result.fields:
+        return f"### Which field moves the guarantee\n\n{result.message}.\n"
+    rows = [
+        "| field | value | bound a step below | bound a step above | elasticity | status |",
+        "|---|---|---|---|---|---|",
+    ]
+    for entry in result.ranked():
+        elasticity = (
+            f"{round(entry.elasticity, 3) + 0.0:+.3f}" if math.isfinite(entry.elasticity) else "-"
+        )
+        below = _side(entry.below, entry.bound_below)
+        above = _side(entry.above, entry.bound_above)
+        rows.append(
+            f"| {label(entry.name)} | {_value(entry.value)} | {below} | {above} | {elasticity} "
+            f"| {entry.status} |"
+        )
+    return (
+        "### Which field moves the guarantee\n\n"
+        f"`lf.sensitivity`: every bound certified for its own values, a {100 * result.step:g} % "
+        "step either side of each field, at the scenario's own multipliers (re-certified, not "
+        "re-optimized). Elasticity: d ln(bound) / d ln(field), the bound's relative change per "
+        f"relative change of the field. {result.message}.\n\n" + "\n".join(rows) + "\n"
+    )
+
+
+def _side(value, bound: float) -> str:
+    if value is None:
+        return "outside the model's range"
+    if math.isnan(bound):
+        return "-"
+    return f"{_value(value)}: {'no bound' if math.isinf(bound) else _metres(bound)}"
+
+
 def _ratio(value: float) -> str:
     return f"{value:.3g} x" if math.isfinite(value) else "-"
 
@@ -308,7 +343,14 @@ def _versions() -> str:
 
 
 def report_markdown(
-    scenario: Scenario | None, *, analysis=None, studies=(), notes=(), advice=None, string=None
+    scenario: Scenario | None,
+    *,
+    analysis=None,
+    studies=(),
+    notes=(),
+    advice=None,
+    string=None,
+    sensitivities=None,
 ) -> str:
     """The report's text (Markdown) without the figures; see :func:`report_html`."""
     advice = _as_is if advice is None else advice
@@ -349,6 +391,7 @@ def report_markdown(
         _delay_cells(analysis) if analysis is not None else "",
         "### Monte-Carlo lower bounds\n\n" + _studies_table(studies, upper),
         _followers(scenario, studies, string),
+        _sensitivities(sensitivities) if sensitivities is not None else "",
     ]
     for s in studies:
         parts.append(f"*{s.disturbance}:* {advice(s.message)}\n")
@@ -356,7 +399,14 @@ def report_markdown(
 
 
 def report_layout(
-    scenario: Scenario | None, *, analysis=None, studies=(), notes=(), advice=None, string=None
+    scenario: Scenario | None,
+    *,
+    analysis=None,
+    studies=(),
+    notes=(),
+    advice=None,
+    string=None,
+    sensitivities=None,
 ):
     """The widget-free Panel layout of the report (figures of the first study)."""
     studies = list(studies)
@@ -380,6 +430,7 @@ def report_layout(
                 notes=notes,
                 advice=advice,
                 string=string,
+                sensitivities=sensitivities,
             ),
             width=width,
         ),
@@ -397,6 +448,17 @@ def report_layout(
                 responsive=False, width=width - 40
             )
         ),
+        *(
+            [
+                pn.pane.HoloViews(
+                    plots.sensitivity_tornado(sensitivities).opts(
+                        responsive=False, width=width - 40
+                    )
+                )
+            ]
+            if sensitivities is not None and sensitivities.fields
+            else []
+        ),
         pn.pane.Markdown(
             _timings(analysis, studies) + "\n" + _versions() + "\n" + EXPLANATION, width=width
         ),
@@ -404,7 +466,14 @@ def report_layout(
 
 
 def report_html(
-    scenario: Scenario | None, *, analysis=None, studies=(), notes=(), advice=None, string=None
+    scenario: Scenario | None,
+    *,
+    analysis=None,
+    studies=(),
+    notes=(),
+    advice=None,
+    string=None,
+    sensitivities=None,
 ) -> str:
     """The standalone HTML report (all JavaScript and CSS inline: it opens offline).
 
@@ -427,9 +496,18 @@ def report_html(
         and amplification per link beside the simulated worst runs (without it the followers'
         table shows the simulated deviations only); or each follower's bound [m] as stored
         (nan: not analysed yet; the dashboard's ``follower_bounds``).
+    sensitivities : SensitivityResult, optional
+        :func:`lfexplorer.sensitivity` of the scenario: the table of the fields ranked by
+        elasticity and the tornado chart.
     """
     layout = report_layout(
-        scenario, analysis=analysis, studies=studies, notes=notes, advice=advice, string=string
+        scenario,
+        analysis=analysis,
+        studies=studies,
+        notes=notes,
+        advice=advice,
+        string=string,
+        sensitivities=sensitivities,
     )
     buffer = io.StringIO()
     with set_resource_mode("inline"):
@@ -446,6 +524,7 @@ def save_report(
     notes=(),
     advice=None,
     string=None,
+    sensitivities=None,
 ) -> Path:
     """Write :func:`report_html` to ``path`` (UTF-8) and return the path.
 
@@ -455,7 +534,13 @@ def save_report(
     """
     path = Path(path)
     html = report_html(
-        scenario, analysis=analysis, studies=studies, notes=notes, advice=advice, string=string
+        scenario,
+        analysis=analysis,
+        studies=studies,
+        notes=notes,
+        advice=advice,
+        string=string,
+        sensitivities=sensitivities,
     )
     temporary = _new_temporary(path)
     try:

@@ -396,3 +396,46 @@ def test_an_advanced_field_is_a_scenario_change_like_the_sliders(state):
     name, values, bounds, current = s.trend
     assert name == "controller.velocity" and current == 0.5
     assert 0.5 in values  # the stored bound of the current value, along the moved field
+
+
+def _wait_for(predicate, timeout=240.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_sensitivities_on_demand_belong_to_the_values_shown(state, monkeypatch):
+    real = state_module.sensitivity
+    started, finished = threading.Event(), threading.Event()
+
+    def two_fields(scenario, **options):  # the real computation, on two fields only
+        started.set()
+        try:
+            return real(scenario, ("controller.velocity", "k_v"), **options)
+        finally:
+            finished.set()
+
+    monkeypatch.setattr(state_module, "sensitivity", two_fields)
+    s = state(runs=20)
+    assert s.wait(240)
+    s.compute_sensitivities()
+    assert s.sensitivity_state == "running"
+    assert _wait_for(lambda: s.sensitivity_state != "running")
+    assert s.sensitivity_state == "finished", s.sensitivity_message
+    result = s.sensitivities
+    assert result.scenario == s.scenario() and result.base.gamma == s.analysis.gamma
+    assert [f.name for f in result.ranked()] == ["controller.velocity", "k_v"]
+    assert "2 fields, 4 certified neighbours" in s.sensitivity_message
+    # New values: the old sensitivities are gone, and one still running never lands.
+    started.clear()
+    finished.clear()
+    s.compute_sensitivities()
+    assert started.wait(30)
+    s.bound = 0.15
+    assert s.sensitivities is None and s.sensitivity_state == "idle"
+    assert finished.wait(120)  # the superseded computation has returned ...
+    time.sleep(0.5)  # ... and had the time to publish
+    assert s.sensitivities is None and s.sensitivity_state == "idle"

@@ -12,7 +12,7 @@ LAYERS = (
     ("engine", ("engine",)),
     ("formation", ("formation",)),
     ("montecarlo", ("montecarlo",)),
-    ("services", ("bounds", "cache", "sweep", "string_stability", "background")),
+    ("services", ("bounds", "cache", "sweep", "sensitivities", "string_stability", "background")),
     ("interfaces", ("cli", "report", "plots", "_records", "dashboard", "__main__")),
 )
 

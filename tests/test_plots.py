@@ -287,3 +287,39 @@ def test_every_figure_draws_on_the_2d_canvas(bokeh_log):
     }
     backends = {name: render(figure, bokeh_log).output_backend for name, figure in figures.items()}
     assert backends == dict.fromkeys(figures, "canvas")
+
+
+def _sensitivities(*entries):
+    """A SensitivityResult of hand-made entries around a bound of 0.45 m."""
+    fields = tuple(
+        lf.FieldSensitivity(name, name, value, 0.95 * value, 1.05 * value, low, high, 0, e, s, "")
+        for name, value, low, high, e, s in entries
+    )
+    base = types.SimpleNamespace(gamma=0.45)
+    return lf.SensitivityResult(None, base, fields, 0.05, 1.0, "complete", "")
+
+
+def test_the_tornado_ranks_the_fields_and_marks_a_lost_bound(bokeh_log):
+    result = _sensitivities(
+        ("k_v", 0.5, 0.4506, 0.4512, 0.013, "bounded"),
+        ("controller.velocity", 0.25, 0.4703, 0.4333, -0.82, "bounded"),
+        ("bound", 0.2, 0.44, math.inf, math.nan, "loses the bound above"),
+    )
+    figure = render(plots.sensitivity_tornado(result), bokeh_log)
+    # Top down: the lost bound, the largest elasticity, then the smallest.
+    ticks = figure.yaxis[0].major_label_overrides
+    assert [ticks[k] for k in (2, 1, 0)] == ["bound", "controller.velocity", "k_v"]
+    quads = next(r for r in figure.renderers if "left" in getattr(r, "data_source", {}).data)
+    data = quads.data_source.data
+    bars = {
+        round(0.5 * (bottom + top), 2): (left if left < 0 else right, color)
+        for left, right, bottom, top, color in zip(
+            data["left"], data["right"], data["bottom"], data["top"], data["color"], strict=True
+        )
+    }
+    assert bars[0.82] == (pytest.approx(100 * (0.4333 / 0.45 - 1)), plots.UPPER_COLOR)
+    assert bars[1.18] == (pytest.approx(100 * (0.4703 / 0.45 - 1)), plots.LOWER_COLOR)
+    assert bars[1.82] == (pytest.approx(1.2 * 100 * (0.4703 / 0.45 - 1)), plots.RUN_COLOR)
+    labels = next(r for r in figure.renderers if "text" in getattr(r, "data_source", {}).data)
+    assert list(labels.data_source.data["text"]) == ["no bound"]
+    assert list(labels.data_source.data["y0"]) == [pytest.approx(1.82)]

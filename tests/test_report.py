@@ -142,3 +142,27 @@ def test_the_scenario_table_lists_every_vehicle_and_controller_parameter_with_it
     assert "| vehicle.drag [N/(m/s)^2] | 0.0069 |" in table
     rows = [line for line in table.splitlines() if line.startswith("| vehicle.")]
     assert len(rows) == len(dataclasses.fields(QuadcopterParameters))
+
+
+def test_the_report_ranks_the_certified_sensitivities():
+    import types
+
+    entries = (
+        ("k_v", 0.5, 0.475, 0.525, 0.4506, 0.4512, 0.013, "bounded"),
+        ("controller.velocity", 0.25, 0.2375, 0.2625, 0.4703, 0.4333, -0.82, "bounded"),
+        ("bound", 0.99, 0.9405, None, 0.9, math.nan, math.nan, "bounded"),
+    )
+    fields = tuple(
+        lf.FieldSensitivity(n, n, v, lo, hi, gl, gh, 0.0, e, st, "")
+        for n, v, lo, hi, gl, gh, e, st in entries
+    )
+    result = lf.SensitivityResult(
+        None, types.SimpleNamespace(gamma=0.45), fields, 0.05, 1.0, "complete", "3 fields"
+    )
+    text = report.report_markdown(lf.paper_scenario(), sensitivities=result)
+    section = text[text.index("### Which field moves the guarantee") :]
+    rows = [line for line in section.splitlines() if line.startswith("| ") and "---" not in line]
+    assert rows[1].startswith("| controller.velocity [rad/(m/s)] | 0.25 | 0.2375: 0.4703 m |")
+    assert "| -0.820 | bounded |" in rows[1]
+    assert "outside the model's range" in rows[3]  # b = 0.99: no step above
+    assert "a 5 % step either side" in section

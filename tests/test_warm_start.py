@@ -54,3 +54,53 @@ def test_wrong_shape_and_indefinite_matrices_are_named(cold):
         lf.worst_case_gain(actuator_delay_loop(), HORIZON, initial_multipliers=indefinite)
     with pytest.raises(TypeError, match="initial_multipliers must be a dict"):
         lf.worst_case_gain(actuator_delay_loop(), HORIZON, initial_multipliers=[np.eye(2)])
+
+
+#: A formation with delay cells small enough for the ODE re-check (see test_certificate).
+CELLS = {"horizon": 2.0, "max_delay": 0.1, "basis_order": 0}
+
+
+@pytest.fixture(scope="module")
+def cells_analysis():
+    return lf.analyze(lf.Scenario(**CELLS), n_jobs=1)
+
+
+def test_a_recertified_neighbour_is_as_tight_as_its_own_analysis_and_its_certificate_holds(
+    cells_analysis, tmp_path
+):
+    from lfexplorer.formation.certificate import verify_formation_certificate
+    from lfexplorer.formation.scenario import recertify
+
+    moved = cells_analysis.scenario.with_values({"controller.velocity": 0.2625, "max_delay": 0.105})
+    again = recertify(cells_analysis, moved)
+    cold = lf.analyze(moved, n_jobs=1)
+    assert again.scenario == moved and again.delay_model == "shift"
+    assert "re-certified at a similar case's multipliers" in again.message
+    assert again.result.riccati_solves < cold.result.riccati_solves / 2
+    assert cold.gamma * (1 - 2e-3) <= again.gamma <= cold.gamma * 1.01
+    assert again.cover.cells[-1].high == pytest.approx(0.105)  # the new delay range is covered
+    # The independent re-check (scipy's ODE solver, the scenario re-linearized) holds.
+    verification = verify_formation_certificate(
+        again.save_certificate(tmp_path / "r.json"), n_jobs=1
+    )
+    assert verification.verdict.value == "holds", verification.message
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ({"vehicles": 3}, "same formation with other numbers only"),
+        ({"bound": 0.0}, "same side of 0"),
+        ({"delay_model": "cover"}, "same formation"),
+    ],
+)
+def test_a_previous_analysis_that_cannot_start_the_scenario_is_refused(
+    cells_analysis, change, match
+):
+    import dataclasses
+
+    from lfexplorer.formation.scenario import recertify
+
+    with pytest.raises(ValueError, match=match) as caught:
+        recertify(cells_analysis, dataclasses.replace(cells_analysis.scenario, **change))
+    assert caught.value.argument == "previous"

@@ -13,8 +13,7 @@ import threading
 import joblib
 
 from .. import background
-from ..cache import ResultCache, canonical, shared_cache
-from ..formation.fields import ALL_FIELDS, field_value, replace_fields
+from ..cache import ResultCache, canonical, shared_cache, start_multipliers
 
 #: Niceness of the server's analyses: the server and the browser on the same machine keep
 #: the CPU they need to answer at once.
@@ -61,18 +60,9 @@ def start_quick(scenario) -> background.Job:
 
 
 def warm_source(previous, scenario):
-    """The multipliers of ``previous`` (a FormationAnalysis) to start ``scenario``'s analysis
-    from, or None if they do not fit: only the interface numbers may differ, and the previous
-    analysis must have an undelayed part (the time-shift analysis)."""
-    undelayed = getattr(previous, "undelayed", None)
-    if undelayed is None or not getattr(undelayed, "bounded", False):
-        return None
-    numbers = {name: field_value(scenario, name) for name in ALL_FIELDS}
-    if canonical(replace_fields(previous.scenario, numbers)) != canonical(scenario):
-        return None
-    if (previous.scenario.bound > 0) != (scenario.bound > 0):  # no uncertainty: other IQCs
-        return None
-    return undelayed.multipliers
+    """The multipliers of ``previous`` to start ``scenario``'s analysis from, or None
+    (:func:`lfexplorer.cache.start_multipliers`)."""
+    return start_multipliers(previous, scenario)
 
 
 def start_warm(scenario, multipliers) -> background.Job:

@@ -48,6 +48,7 @@ from ..formation.fields import (
 from ..formation.nested import NestedBound
 from ..formation.scenario import FormationAnalysis, Scenario, paper_scenario
 from ..montecarlo.study import FIRST_CHUNK, BoundCheck
+from ..sensitivities import sensitivity
 from .jobs import (
     QUICK_EVALUATIONS,
     QUICK_VEHICLES,
@@ -195,6 +196,11 @@ class DashboardState(param.Parameterized):
     follower_bounds = param.Parameter(
         (), doc="each follower's stored bound [m] (nan: not analysed yet; () for a pair)"
     )
+    sensitivities = param.Parameter(
+        None, doc="SensitivityResult of the current values (None: not computed)"
+    )
+    sensitivity_state = param.Selector(default="idle", objects=list(ANALYSIS_STATES))
+    sensitivity_message = param.String("")
 
     def __init__(
         self,
@@ -241,6 +247,9 @@ class DashboardState(param.Parameterized):
             analysis=None,
             provisional=None,
             study=None,
+            sensitivities=None,
+            sensitivity_state="idle",
+            sensitivity_message="",
             analysis_running=True,
             mc_running=True,
             analysis_state="running",
@@ -365,6 +374,54 @@ class DashboardState(param.Parameterized):
 
     def _elapsed(self) -> float:
         return time.perf_counter() - self._started
+
+    # Sensitivities ---------------------------------------------------------------------------
+    def compute_sensitivities(self):
+        """Certify every field a step either side of the current values
+        (:func:`lfexplorer.sensitivity`, on ``n_jobs`` processes, through the cache), in the
+        background; ``sensitivities`` shows the result if the values have not changed since."""
+        try:
+            scenario = self.scenario()
+        except (TypeError, ValueError) as error:
+            self.param.update(sensitivity_state="failed", sensitivity_message=str(error))
+            return
+        with self._lock:
+            if self.sensitivity_state == "running":
+                return
+            generation = self.generation
+            self.param.update(
+                sensitivities=None,
+                sensitivity_state="running",
+                sensitivity_message="certifying every field a step either side ...",
+            )
+        self._background(self._run_sensitivities, scenario, generation)
+
+    def _run_sensitivities(self, scenario: Scenario, generation: int):
+        started = time.perf_counter()
+
+        def progress(done, total):
+            self._publish(
+                generation,
+                sensitivity_message=f"{done} of {total} bounds certified "
+                f"({time.perf_counter() - started:.0f} s)",
+            )
+
+        try:
+            found = sensitivity(scenario, cache=self.cache, n_jobs=self.n_jobs, progress=progress)
+        except Exception as error:  # noqa: BLE001 (shown, never a trace in the UI)
+            LOG.exception("sensitivities failed")
+            self._publish(
+                generation,
+                sensitivity_state="failed",
+                sensitivity_message=f"the sensitivities failed: {type(error).__name__}: {error}",
+            )
+            return
+        self._publish(
+            generation,
+            sensitivities=found,
+            sensitivity_state="finished" if found.status == "complete" else "failed",
+            sensitivity_message=found.message,
+        )
 
     # The bound -------------------------------------------------------------------------------
     def _run_analysis(self, scenario: Scenario, generation: int):

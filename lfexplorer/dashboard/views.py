@@ -266,6 +266,63 @@ class Followers(pn.viewable.Viewer):
         return self._text
 
 
+class Sensitivities(pn.viewable.Viewer):
+    """The certified sensitivities of the current values on demand: a button, the progress,
+    the tornado chart (:func:`lfexplorer.plots.sensitivity_tornado`)."""
+
+    def __init__(self, state: DashboardState, **params):
+        super().__init__(**params)
+        self.state = state
+        self._button = pn.widgets.Button(
+            name="Which field matters? Certify every field a step either side",
+            button_type="default",
+            css_classes=["lf-sensitivity-button"],
+        )
+        self._button.on_click(lambda _event: state.compute_sensitivities())
+        self._shown = None  # the result drawn
+        self._text = pn.pane.Markdown(sizing_mode="stretch_width", css_classes=["lf-sensitivity"])
+        # A new figure per result (its rows and ticks are the result's), shown and hidden
+        # through its column: toggling a HoloViews pane's own ``visible`` makes Panel re-sync
+        # its Bokeh properties, which fails (its stylesheets are models).
+        self._pane = pn.pane.HoloViews(
+            plots.sensitivity_tornado(None), sizing_mode="stretch_width", min_height=200
+        )
+        self._figure = pn.Column(
+            self._pane,
+            visible=False,
+            sizing_mode="stretch_width",
+        )
+        state.param.watch(
+            _watcher(self._refresh),
+            ["sensitivities", "sensitivity_state", "sensitivity_message"],
+        )
+        self._refresh()
+
+    def _refresh(self, *_):
+        state = self.state
+        running = state.sensitivity_state == "running"
+        self._button.disabled = running
+        result = state.sensitivities
+        if state.sensitivity_state == "idle":
+            self._text.object = (
+                "*Sensitivities: every numeric field (the sliders and the advanced ones) a 5 % "
+                "step either side, each bound certified at the current certificate's "
+                "multipliers (about 30 s for the paper's pair on 2 cores).*"
+            )
+        else:
+            self._text.object = f"**Sensitivities ({state.sensitivity_state}):** " + (
+                state.sensitivity_message
+            )
+        shown = result is not None and bool(result.fields)
+        if shown and result is not self._shown:
+            self._pane.object = plots.sensitivity_tornado(result)
+            self._shown = result
+        self._figure.visible = shown
+
+    def __panel__(self):
+        return pn.Column(self._button, self._text, self._figure, sizing_mode="stretch_width")
+
+
 def followers_text(state: DashboardState) -> str:
     """The followers table of the current values ('' for a pair or invalid values)."""
     try:
@@ -380,6 +437,7 @@ def report_html(state: DashboardState) -> str:
         studies=[state.study] if state.study is not None else [],
         notes=[n for n in notes if n.split(": ", 1)[-1]],
         string=state.follower_bounds or None,
+        sensitivities=state.sensitivities,
     )
 
 
@@ -399,6 +457,7 @@ class Dashboard(pn.viewable.Viewer):
         self.summary = Summary(self.state)
         self.followers = Followers(self.state)
         self.plots = Plots(self.state)
+        self.sensitivities = Sensitivities(self.state)
 
     def _report(self):
         return io.BytesIO(report_html(self.state).encode("utf-8"))
@@ -407,7 +466,13 @@ class Dashboard(pn.viewable.Viewer):
         return pn.Column(self.controls, self._download, sizing_mode="stretch_width")
 
     def main(self) -> pn.Column:
-        return pn.Column(self.summary, self.followers, self.plots, sizing_mode="stretch_width")
+        return pn.Column(
+            self.summary,
+            self.followers,
+            self.plots,
+            self.sensitivities,
+            sizing_mode="stretch_width",
+        )
 
     def _repr_mimebundle_(self, include=None, exclude=None):
         with _RENDERING:  # the state's threads wait (see _RENDERING)

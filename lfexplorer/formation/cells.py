@@ -259,6 +259,7 @@ def cover_delays(
     search: str = "model",
     optimize_longest=None,
     coarse: bool | None = None,
+    alternative=None,
 ) -> DelayCover:
     """Cells covering ``[0, max_delay]`` of the observed link, refined where they matter.
 
@@ -309,6 +310,10 @@ def cover_delays(
         :class:`DelayPoint` at ``max_delay`` and matrices certifying its bound), or None. The
         other delays are then evaluated with them, once (e.g. the multiplier optimizer at the
         longest delay, where the bound is largest, before the cells rather than after).
+    alternative : sequence of (m_j, m_j) array_like, optional
+        A second set of multiplier matrices, evaluated at the longest delay too (before the
+        polish): the set with the smaller bound there is used from then on (e.g. a similar
+        case's cells' multipliers and this case's undelayed optimum).
     coarse : bool, optional
         Find a delay whose bound is expected well below the largest so far only to
         :func:`coarse_accuracy` (see :func:`evaluate_delay`'s ``below``). None (default): for
@@ -393,6 +398,23 @@ def cover_delays(
     # The longest delay first: the bound is largest there, and the polish is done there before
     # the other delays are evaluated (with the polished multipliers, once).
     last = evaluate(grid[-1])
+    if alternative is not None:
+        other = checked_multipliers(extended.iqc, alternative)
+        point = evaluate_delay(
+            shifted,
+            grid[-1],
+            extended.iqc.multiplier(other),
+            ratio=ratio,
+            tolerance=tolerance,
+            guess=last.bound if math.isfinite(last.bound) else None,
+            spread=POLISHED_SPREAD,
+            search=search,
+            extended=built(grid[-1]),
+        )
+        solves += point.solves
+        if point.bound < last.bound:
+            points[grid[-1]] = last = point
+            multipliers, M, rescaled = other, extended.iqc.multiplier(other), other
     if polish and math.isfinite(last.bound):
         level = polished_at(last)
         if level is not None:

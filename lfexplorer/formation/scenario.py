@@ -40,10 +40,10 @@ from ..engine.system import UncertainSystem
 from ..engine.uncertainty import DelayUncertainty, DynamicUncertainty
 from .cascade import cascade_start
 from .cells import DelayCell, DelayCover
-from .fields import MEANINGS, field_value, replace_fields
+from .fields import ALL_FIELDS, MEANINGS, field_value, replace_fields
 from .ladder import LADDER_VEHICLES, ladder_start
 from .shift import ShiftNotExact, shifted_formation
-from .shifted_bound import checked_options, shifted_bound
+from .shifted_bound import checked_options, recertified_bound, shifted_bound
 from .uav.dynamics import STATE_NAMES, STATES, trim_state, vehicle_rhs
 from .uav.formation import (
     LINK_NAMES,
@@ -702,6 +702,75 @@ def analyze(
         raise ArgumentTypeError("prove_gap", f"prove_gap must be True or False; got {prove_gap!r}")
     start = time.perf_counter()
     return _analysis(scenario, reduce, fallback, prove_gap, options, start)
+
+
+#: Relative accuracy of each gamma search of :func:`recertify`.
+RECERTIFY_TOLERANCE = 1e-4
+
+
+def recertify(
+    previous: FormationAnalysis, scenario: Scenario, *, tolerance: float = RECERTIFY_TOLERANCE
+) -> FormationAnalysis:
+    """The bound of ``scenario`` at the multipliers of ``previous``, a similar scenario's
+    analysis: no optimizer, about one gamma search per claim.
+
+    ``scenario`` may differ from ``previous.scenario`` in its numeric fields only (the sliders'
+    and the vehicle's and controller's parameters; b on the same side of 0), and ``previous``
+    must be a time-shift analysis with a bound. The bound is certified for ``scenario``'s own
+    values (:func:`~lfexplorer.formation.shifted_bound.recertified_bound`); it is close to
+    :func:`analyze`'s for a small change of the values and may be looser, or absent, after a
+    large one. The status is that of a bound whose gap is not proven (usually "optimizer
+    stopped early"). ``tolerance`` is the relative accuracy of each gamma search (default
+    :data:`RECERTIFY_TOLERANCE`, finer than :func:`analyze`'s 1e-3: differences of nearby
+    bounds, e.g. :func:`lfexplorer.sensitivity`'s, stay above it).
+
+    Raises
+    ------
+    TypeError
+        ``previous`` is not a FormationAnalysis or ``scenario`` not a Scenario.
+    ValueError
+        ``previous`` cannot start ``scenario`` (named ``previous``, with the reason).
+    """
+    if not isinstance(previous, FormationAnalysis):
+        raise ArgumentTypeError(
+            "previous", f"previous must be a FormationAnalysis; got {type(previous).__name__}"
+        )
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
+    start = time.perf_counter()
+    if previous.delay_model != "shift" or previous.undelayed is None:
+        raise ArgumentError(
+            "previous", "previous must be a time-shift analysis (delay_model='shift')"
+        )
+    if not (math.isfinite(previous.gamma) and previous.undelayed.bounded):
+        raise ArgumentError("previous", "previous has no bound: no multipliers to start from")
+    numbers = {name: field_value(scenario, name) for name in ALL_FIELDS}
+    same = replace_fields(previous.scenario, numbers) == scenario
+    if not same or (previous.scenario.bound > 0) != (scenario.bound > 0):
+        raise ArgumentError(
+            "previous",
+            "previous must analyse the same formation with other numbers only (and b on the "
+            "same side of 0)",
+        )
+    analysed = scenario.reduced()
+    tolerance = real_in_range("tolerance", tolerance, low=0.0, high=0.5, low_open=True)
+    found = recertified_bound(
+        shifted_formation(analysed), analysed.max_delay, previous, tolerance=tolerance
+    )
+    result = found.result
+    return FormationAnalysis(
+        result.gamma,
+        result.status,
+        result.message,
+        time.perf_counter() - start,
+        result,
+        scenario,
+        analysed,
+        delay_model="shift",
+        cover=found.cover,
+        undelayed=found.undelayed,
+        curvature=found.curvature,
+    )
 
 
 #: IQC basis poles [rad/s] of the rotor uncertainties tried in turn (``fallback=True``) where
