@@ -235,7 +235,8 @@ def test_a_gain_step_shows_a_warm_started_bound_before_the_exact_one(state, cach
         warm = s.provisional
         assert isinstance(warm, lf.FormationAnalysis) and warm.scenario.k_v == 0.55
         assert "valid, from a warm start" in s.summary()["upper"]
-        assert "started from the multipliers of" in s.analysis_message
+        assert "from the certificate of" in s.analysis_message
+        assert "re-certified at a similar case's multipliers" in warm.message
         assert "K_v = 0.5 1/s" in s.analysis_message
         assert s.wait(240)
     finally:

@@ -8,6 +8,7 @@ Results land in the :class:`~lfexplorer.cache.ResultCache`, which every session 
 
 from __future__ import annotations
 
+import math
 import threading
 
 import joblib
@@ -28,11 +29,20 @@ def _analyse_into(cache: ResultCache, scenario, n_jobs):
     return cache.analysis(scenario, n_jobs=n_jobs)
 
 
-def _warm_analysis(scenario, multipliers):
+def _warm_analysis(scenario, previous):
     from ..bounds import analyze  # noqa: PLC0415 (the fork server has it imported)
+    from ..formation.scenario import recertify  # noqa: PLC0415
 
-    # A provisional bound, replaced by the exact analysis: its gap is not worth proving.
-    return analyze(scenario, initial_multipliers=multipliers, prove_gap=False)
+    # A provisional bound, replaced by the exact analysis: the previous certificate's
+    # multipliers re-certified for these values (about a second on the paper's pair), or,
+    # where they certify nothing here, an analysis started from them (its gap not proven).
+    try:
+        found = recertify(previous, scenario)
+    except ValueError:
+        found = None
+    if found is not None and math.isfinite(found.gamma):
+        return found
+    return analyze(scenario, initial_multipliers=warm_source(previous, scenario), prove_gap=False)
 
 
 #: Multiplier evaluations of the quick first pass of a long path (:func:`start_quick`).
@@ -65,11 +75,13 @@ def warm_source(previous, scenario):
     return start_multipliers(previous, scenario)
 
 
-def start_warm(scenario, multipliers) -> background.Job:
-    """A job analysing ``scenario`` from ``multipliers`` (a warm start; not stored: the stored
-    bound of a scenario is its cold analysis, the number the CLI prints)."""
+def start_warm(scenario, previous) -> background.Job:
+    """A job bounding ``scenario`` from ``previous`` (the last exact analysis, whose
+    multipliers fit: :func:`warm_source`): its certificate re-certified for these values, or an
+    analysis started from its multipliers where that certifies nothing (a warm start; not
+    stored: the stored bound of a scenario is its cold analysis, the number the CLI prints)."""
     return background.start(
-        _warm_analysis, scenario, multipliers, name="lfexplorer warm analysis", niceness=NICENESS
+        _warm_analysis, scenario, previous, name="lfexplorer warm analysis", niceness=NICENESS
     )
 
 

@@ -6,10 +6,11 @@ A change of any scenario parameter (or of the run settings) starts a new *genera
    :class:`~lfexplorer.cache.ResultCache`) is shown at once. Otherwise the smallest stored
    bound of a *containing* set (larger b or tau_max, :mod:`lfexplorer.formation.nested`) is
    shown at once as ``provisional`` — a guarantee for the values shown, labelled with the set
-   it comes from. Otherwise these values are first analysed from the multipliers of the last
-   exact analysis shown (a warm start, a verified bound of these values, shown as
-   ``provisional`` too). Then the exact analysis runs in a child process
-   (:mod:`lfexplorer.dashboard.jobs`); every job is stopped as soon as the values move on.
+   it comes from. Otherwise the last exact analysis shown is re-certified for these values
+   (:func:`lfexplorer.formation.scenario.recertify`: its multipliers, a verified bound of these
+   values in about a second on the paper's pair, shown as ``provisional`` too). Then the
+   exact analysis runs in a child process (:mod:`lfexplorer.dashboard.jobs`); every job is
+   stopped as soon as the values move on.
 2. The Monte-Carlo study runs in worker processes and shows its runs as chunks arrive; a
    superseded study is cancelled between chunks and never shown.
 3. When both are done, the neighbours of the slider positions (one step either way) are
@@ -448,7 +449,7 @@ class DashboardState(param.Parameterized):
                 if warm is not None:
                     self.analysis_message = (
                         "running: a bound of these values from the previous values' "
-                        "multipliers, then the exact one"
+                        "certificate (re-certified), then the exact one"
                     )
                 else:
                     warm = self._start_quick(scenario, generation)
@@ -492,12 +493,12 @@ class DashboardState(param.Parameterized):
     def _start_warm(self, scenario: Scenario, generation: int):
         """Analyse ``scenario`` from the last exact analysis's multipliers if they fit: a valid
         bound for these values, sooner than the exact (cold) one. Returns the job or None."""
-        multipliers = warm_source(self._last_exact, scenario)
-        if multipliers is None:
+        previous = self._last_exact
+        if warm_source(previous, scenario) is None:
             return None
-        origin = f"started from the multipliers of {values_text(self._last_exact.scenario)}"
+        origin = f"from the certificate of {values_text(previous.scenario)}"
         return self._start_provisional(
-            lambda: start_warm(scenario, multipliers), origin, "from a warm start", generation
+            lambda: start_warm(scenario, previous), origin, "from a warm start", generation
         )
 
     def _start_quick(self, scenario: Scenario, generation: int):
