@@ -28,7 +28,13 @@ from pathlib import Path
 import joblib
 
 from .bounds import analyze
-from .formation.fields import ALL_FIELDS, FIELDS, field_value, replace_fields
+from .formation.fields import (
+    ALL_FIELDS,
+    FIELDS,
+    differs_in_numbers_only,
+    field_value,
+    replace_fields,
+)
 from .formation.scenario import FormationAnalysis, Scenario, recertify
 
 #: Environment variable naming the cache folder.
@@ -102,10 +108,7 @@ def start_multipliers(previous: FormationAnalysis, scenario: Scenario) -> dict |
     undelayed = getattr(previous, "undelayed", None)
     if undelayed is None or not getattr(undelayed, "bounded", False):
         return None
-    numbers = {name: field_value(scenario, name) for name in ALL_FIELDS}
-    if canonical(replace_fields(previous.scenario, numbers)) != canonical(scenario):
-        return None
-    if (previous.scenario.bound > 0) != (scenario.bound > 0):  # no uncertainty: other IQCs
+    if not differs_in_numbers_only(previous.scenario, scenario):
         return None
     return undelayed.multipliers
 

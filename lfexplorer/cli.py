@@ -1021,28 +1021,7 @@ def _add_sweep(command) -> None:
         help="the parameter (b, tau, T or a scenario option's name such as k_v) and its "
         "values: 'start:stop:count' (both ends included, e.g. 0.1:0.3:11) or a comma list",
     )
-    sweep.add_argument(
-        "--n-jobs",
-        "--jobs",
-        dest="n_jobs",
-        type=int,
-        default=None,
-        help="scenarios at a time, >= 1, or negative: all cores (-1), all but one (-2) ... "
-        "(default: one per CPU)",
-    )
-    sweep.add_argument(
-        "--backend", choices=("loky", "dask"), default="loky", help="where the analyses run"
-    )
-    sweep.add_argument(
-        "--scheduler", default=None, help="with --backend dask: the scheduler's address"
-    )
-    sweep.add_argument(
-        "--cache", type=Path, default=None, metavar="DIR", help="the cache folder to use"
-    )
-    sweep.add_argument("--json", action="store_true", help="print one JSON object to stdout")
-    sweep.add_argument(
-        "--strict", action="store_true", help="refuse values outside the offered ranges"
-    )
+    _add_batch_options(sweep, "scenarios")
 
 
 def run_sweep(args) -> int:
@@ -1102,6 +1081,33 @@ def run_sweep(args) -> int:
     return EXIT_OK if all(math.isfinite(g) for g in result.gammas) else EXIT_UNBOUNDED
 
 
+def _add_batch_options(parser, what: str) -> None:
+    """The options of a command that analyses many scenarios through the cache (``sweep``,
+    ``sensitivity``): where they run, the cache, JSON output and ``--strict``."""
+    parser.add_argument(
+        "--n-jobs",
+        "--jobs",
+        dest="n_jobs",
+        type=int,
+        default=None,
+        help=f"{what} at a time, >= 1, or negative: all cores (-1), all but one (-2) ... "
+        "(default: one per CPU)",
+    )
+    parser.add_argument(
+        "--backend", choices=("loky", "dask"), default="loky", help="where the analyses run"
+    )
+    parser.add_argument(
+        "--scheduler", default=None, help="with --backend dask: the scheduler's address"
+    )
+    parser.add_argument(
+        "--cache", type=Path, default=None, metavar="DIR", help="the cache folder to use"
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object to stdout")
+    parser.add_argument(
+        "--strict", action="store_true", help="refuse values outside the offered ranges"
+    )
+
+
 def _add_sensitivity(command) -> None:
     sensitivity = command(
         "sensitivity",
@@ -1127,28 +1133,7 @@ def _add_sensitivity(command) -> None:
         default=DEFAULT_STEP,
         help=f"relative step, in (0, 0.5] (default {DEFAULT_STEP:g})",
     )
-    sensitivity.add_argument(
-        "--n-jobs",
-        "--jobs",
-        dest="n_jobs",
-        type=int,
-        default=None,
-        help="analyses at a time, >= 1, or negative: all cores (-1), all but one (-2) ... "
-        "(default: one per CPU)",
-    )
-    sensitivity.add_argument(
-        "--backend", choices=("loky", "dask"), default="loky", help="where the analyses run"
-    )
-    sensitivity.add_argument(
-        "--scheduler", default=None, help="with --backend dask: the scheduler's address"
-    )
-    sensitivity.add_argument(
-        "--cache", type=Path, default=None, metavar="DIR", help="the cache folder to use"
-    )
-    sensitivity.add_argument("--json", action="store_true", help="print one JSON object to stdout")
-    sensitivity.add_argument(
-        "--strict", action="store_true", help="refuse values outside the offered ranges"
-    )
+    _add_batch_options(sensitivity, "analyses")
 
 
 def run_sensitivity(args) -> int:

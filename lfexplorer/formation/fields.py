@@ -253,6 +253,16 @@ def replace_fields(scenario, values):
     return dataclasses.replace(scenario, **plain)
 
 
+def differs_in_numbers_only(previous, scenario) -> bool:
+    """Whether ``scenario`` is ``previous`` with other values of the numeric fields
+    (:data:`ALL_FIELDS`) only, b on the same side of 0 (b = 0 drops the rotor IQCs): the
+    same formation and uncertainty structure, so that ``previous``'s multipliers fit it."""
+    numbers = {name: field_value(scenario, name) for name in ALL_FIELDS}
+    if replace_fields(previous, numbers) != scenario:
+        return False
+    return (previous.bound > 0) == (scenario.bound > 0)
+
+
 def _split(name: str) -> tuple[str | None, str]:
     """``(group, attribute)`` of a dotted parameter name, ``(None, name)`` of a plain one."""
     if not isinstance(name, str):

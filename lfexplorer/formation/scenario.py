@@ -40,7 +40,7 @@ from ..engine.system import UncertainSystem
 from ..engine.uncertainty import DelayUncertainty, DynamicUncertainty
 from .cascade import cascade_start
 from .cells import DelayCell, DelayCover
-from .fields import ALL_FIELDS, MEANINGS, field_value, replace_fields
+from .fields import MEANINGS, differs_in_numbers_only, field_value, replace_fields
 from .ladder import LADDER_VEHICLES, ladder_start
 from .shift import ShiftNotExact, shifted_formation
 from .shifted_bound import checked_options, recertified_bound, shifted_bound
@@ -744,9 +744,7 @@ def recertify(
         )
     if not (math.isfinite(previous.gamma) and previous.undelayed.bounded):
         raise ArgumentError("previous", "previous has no bound: no multipliers to start from")
-    numbers = {name: field_value(scenario, name) for name in ALL_FIELDS}
-    same = replace_fields(previous.scenario, numbers) == scenario
-    if not same or (previous.scenario.bound > 0) != (scenario.bound > 0):
+    if not differs_in_numbers_only(previous.scenario, scenario):
         raise ArgumentError(
             "previous",
             "previous must analyse the same formation with other numbers only (and b on the "
@@ -757,11 +755,17 @@ def recertify(
     found = recertified_bound(
         shifted_formation(analysed), analysed.max_delay, previous, tolerance=tolerance
     )
+    return _shift_analysis(found, scenario, analysed, start)
+
+
+def _shift_analysis(found, scenario, analysed, start, note: str = "") -> FormationAnalysis:
+    """The FormationAnalysis of a time-shift bound ``found`` (a ShiftedBound) of ``analysed``,
+    with ``note`` after its message; ``start`` is the analysis's start time."""
     result = found.result
     return FormationAnalysis(
         result.gamma,
         result.status,
-        result.message,
+        result.message + note,
         time.perf_counter() - start,
         result,
         scenario,
@@ -770,6 +774,7 @@ def recertify(
         cover=found.cover,
         undelayed=found.undelayed,
         curvature=found.curvature,
+        worst_delay_optimum=found.refined,
     )
 
 
@@ -849,21 +854,7 @@ def _one_analysis(
                 n_jobs=options.get("n_jobs"),
                 prove_gap=prove_gap,
             )
-            result = found.result
-            return FormationAnalysis(
-                result.gamma,
-                result.status,
-                result.message + started,
-                time.perf_counter() - start,
-                result,
-                scenario,
-                analysed,
-                delay_model="shift",
-                cover=found.cover,
-                undelayed=found.undelayed,
-                curvature=found.curvature,
-                worst_delay_optimum=found.refined,
-            )
+            return _shift_analysis(found, scenario, analysed, start, started)
     if analysed.vehicles > 2 and options.get("initial_multipliers") is not None:
         # A warm start from a chain's certificate (e.g. the cascade's, badly scaled by design).
         options = {"balance": True, **options}

@@ -320,11 +320,9 @@ def recertified_bound(
         max_evaluations=evaluations,
         initial_multipliers=previous.undelayed.multipliers,
     )
-    if max_delay == 0 or previous.curvature is None or previous.cover is None:
-        if max_delay > 0:
-            raise ArgumentError(
-                "previous", "previous has no delay cells to re-certify the delays from"
-            )
+    if max_delay > 0 and (previous.curvature is None or previous.cover is None):
+        raise ArgumentError("previous", "previous has no delay cells to re-certify the delays from")
+    if max_delay == 0:
         (undelayed,) = worst_case_gains([(shifted.system, horizon, undelayed_options)], n_jobs=1)
         return ShiftedBound(undelayed, undelayed, None, None)
     curvature_options = dict(
