@@ -5,7 +5,7 @@ Layers, each importing only those before it (``tests/test_layers.py`` checks it)
 1. :mod:`lfexplorer.engine` -- systems, IQCs, Riccati equations, worst-case gains;
 2. :mod:`lfexplorer.formation` -- the vehicles, the scenario, its analysis, the simulators;
 3. :mod:`lfexplorer.montecarlo` -- the sampled lower bound and the member search;
-4. services: :mod:`.cache` (results on disk), :mod:`.sweep`, :mod:`.sensitivities`,
+4. services: :mod:`.cache` (results on disk), :mod:`.sweep`, :mod:`.sensitivities`, :mod:`.design`,
    :mod:`.string_stability`, :mod:`.background` (killable child-process jobs);
 5. interfaces: :mod:`.cli`, :mod:`.report`, :mod:`.plots`, :mod:`._records` and
    :mod:`.dashboard` -- the only modules that import Panel, HoloViews or Bokeh.
@@ -16,6 +16,7 @@ This package's namespace re-exports the public names of all of them but the inte
 from ._version import __version__
 from .bounds import analyze
 from .cache import ResultCache  # noqa: I001 (after .scenario, which it uses)
+from .design import DesignIterate, DesignResult, design
 from .engine import PiecewiseSystem
 from .engine.analysis import Status, WorstCaseGainResult, nominal_gain, worst_case_gain
 from .engine.iqc import IQC, block_iqc, delay_cover
@@ -23,6 +24,7 @@ from .engine.riccati import RiccatiData, RiccatiSolution, solve_rde
 from .engine.system import UncertainSystem
 from .engine.uncertainty import DelayUncertainty, DynamicUncertainty
 from .engine.worstcase import WorstCaseDisturbance
+from .formation.actuators import ActuatorPeak, actuator_peak
 from .formation.scenario import FormationAnalysis, Scenario, paper_scenario
 from .montecarlo.extremal_member import extremal_members
 from .montecarlo.member_search import Member, MemberSearch, search_members
@@ -33,6 +35,11 @@ from .sweep import SweepResult, sweep
 
 __all__ = [
     "IQC",
+    "ActuatorPeak",
+    "DesignIterate",
+    "DesignResult",
+    "design",
+    "actuator_peak",
     "Member",
     "MemberSearch",
     "BoundCheck",

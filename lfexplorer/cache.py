@@ -184,15 +184,22 @@ class ResultCache:
         return self._once(("analysis", *args), lambda: self._analysis(*args, n_jobs=n_jobs))
 
     def recertified(
-        self, scenario: Scenario, previous: FormationAnalysis, *, n_jobs: int | None = 1
-    ) -> FormationAnalysis:
+        self,
+        scenario: Scenario,
+        previous: FormationAnalysis,
+        *,
+        n_jobs: int | None = 1,
+        cold: bool = True,
+    ) -> FormationAnalysis | None:
         """The bound of ``scenario`` at the multipliers of ``previous`` (a similar scenario's
         analysis, :func:`lfexplorer.formation.scenario.recertify`), from the cache or computed
         and stored apart from the analyses (the stored analysis of a scenario stays its own).
 
         Where ``previous`` cannot start ``scenario`` (another formation, no bound, the delay
         cover model) or its multipliers certify no bound there, it is :meth:`analysis` (cold,
-        with its fallbacks; ``n_jobs`` processes).
+        with its fallbacks; ``n_jobs`` processes). With ``cold=False`` it is then the
+        re-certification without a bound, or None where ``previous`` cannot start it (a
+        search that moves on rather than wait for a cold analysis, :func:`lfexplorer.design`).
         """
         if start_multipliers(previous, scenario) is not None:
             args = (canonical(scenario), _start_key(previous), self.version)
@@ -202,9 +209,11 @@ class ResultCache:
                 )
             except ValueError:  # previous cannot start it after all: the cold analysis
                 found = None
-            if found is not None and math.isfinite(found.gamma):
+            if found is not None and (math.isfinite(found.gamma) or not cold):
                 return found
-        return self.analysis(scenario, n_jobs=n_jobs)
+        elif not cold:
+            return None
+        return self.analysis(scenario, n_jobs=n_jobs) if cold else None
 
     def nested(self, scenario: Scenario, *, steps: int = 10):
         """The smallest stored bound for ``scenario`` from a containing set (or None).

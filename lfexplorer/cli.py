@@ -47,7 +47,7 @@ from ._validation import integer_in_range, worker_count
 from ._version import __version__
 from .bounds import analyze
 from .engine.analysis import MAX_STARTS, OPTIMIZERS, worst_case_gain
-from .formation.fields import ALL_FIELDS, FORMATION_CHOICES, out_of_range
+from .formation.fields import ALL_FIELDS, FORMATION_CHOICES, field_value, out_of_range
 from .formation.scenario import Scenario, paper_scenario
 from .montecarlo.study import DISTURBANCES, monte_carlo
 from .sensitivities import DEFAULT_STEP
@@ -160,6 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     verify.add_argument("path", type=Path, metavar="PATH", help="the certificate (JSON)")
     _add_sweep(command)
     _add_sensitivity(command)
+    _add_design(command)
     verify.add_argument("--json", action="store_true", help="print one JSON object to stdout")
     for sub in (analyze_, mc, report):
         _add_analysis_options(sub)
@@ -1200,6 +1201,124 @@ def run_sensitivity(args) -> int:
     return EXIT_OK if result.status == "complete" else EXIT_UNBOUNDED
 
 
+def _add_design(command) -> None:
+    design = command(
+        "design",
+        "the gains with the lowest certified drift under actuator and robustness constraints",
+        "Minimize the certified drift over the chosen fields (lf.design: a pattern search, "
+        "every candidate's bound certified at the current design's multipliers) subject to "
+        "the guaranteed rotor-command peak staying within the margin to the rotor limits and "
+        "the bound surviving 1.25 x b and 1.25 x tau_max; then a worst-case Monte-Carlo of the "
+        "design on the nonlinear simulator with rotor saturation. Prints the design and every "
+        "poll; exit 0 with a feasible design, 1 if the start has no bound or is infeasible.",
+    )
+    _add_scenario_options(design)
+    design.add_argument(
+        "--over",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="the fields to design (default: k_v k_omega controller.velocity "
+        "controller.velocity_integral)",
+    )
+    design.add_argument(
+        "--margin-share",
+        type=float,
+        default=1.0,
+        help="largest guaranteed rotor-command peak as a share of the margin, in (0, 1]",
+    )
+    design.add_argument(
+        "--robustness",
+        type=float,
+        default=1.25,
+        help="the design must keep a bound at this times b and tau_max, in [1, 2] (default 1.25)",
+    )
+    design.add_argument(
+        "--time-budget",
+        type=float,
+        default=120.0,
+        help="seconds after which no new poll starts (default 120)",
+    )
+    design.add_argument(
+        "--runs", type=int, default=400, help="worst-case Monte-Carlo runs of the design (0: none)"
+    )
+    design.add_argument(
+        "--polish", action="store_true", help="also analyse the design cold (proves the gap)"
+    )
+    _add_batch_options(design, "candidates")
+
+
+def run_design(args) -> int:
+    from .cache import ResultCache  # noqa: PLC0415
+    from .design import DEFAULT_OVER, design  # noqa: PLC0415
+
+    scenario = checked_scenario(args)
+    try:
+        worker_count(args.n_jobs, name="--n-jobs")
+    except ValueError as error:
+        raise BadInput(f"argument {error}") from error
+    cache = ResultCache(args.cache) if args.cache is not None else None
+
+    def progress(iteration, drift, message):
+        if not args.json:
+            print(f"  {message} (certified drift {drift:.4f} m)", file=sys.stderr, flush=True)
+
+    try:
+        result = design(
+            scenario,
+            DEFAULT_OVER if args.over is None else tuple(args.over),
+            margin_share=args.margin_share,
+            robustness=args.robustness,
+            time_budget=args.time_budget,
+            runs=args.runs,
+            n_jobs=args.n_jobs,
+            backend=args.backend,
+            scheduler=args.scheduler,
+            cache=cache,
+            progress=progress,
+            polish=args.polish,
+        )
+    except (TypeError, ValueError) as error:
+        name = getattr(error, "argument", None)
+        options = ("over", "margin_share", "robustness", "time_budget", "runs")
+        option = f"--{name.replace('_', '-')}" if name in options else "input"
+        raise BadInput(f"argument {option}: {error}") from error
+    peak = result.peak
+    if args.json:
+        _emit(
+            {
+                "command": "design",
+                "status": result.status,
+                "message": result.message,
+                "elapsed_s": result.elapsed,
+                "start_drift_m": _finite_or_none(result.start_drift),
+                "drift_m": _finite_or_none(result.drift),
+                "improvement": None if math.isnan(result.improvement) else result.improvement,
+                "feasible": result.feasible,
+                "values": result.values,
+                "actuators": None if peak is None else peak.rows()[0],
+                "robust_drift_m": None
+                if result.robust is None
+                else _finite_or_none(result.robust.gamma),
+                "monte_carlo": None
+                if result.monte_carlo is None
+                else monte_carlo_record(result.monte_carlo),
+                "iterates": result.rows(),
+            }
+        )
+    else:
+        print(result.message)
+        width = max(len(name) for name in result.over)
+        for name in result.over:
+            before, after = float(field_value(scenario, name)), result.values[name]
+            print(f"  {name:<{width}}  {before:>8.4g} -> {after:<8.4g}")
+        if peak is not None:
+            print(f"actuators     {peak.message}")
+    if result.status in ("no bound", "infeasible start"):
+        return EXIT_UNBOUNDED
+    return EXIT_OK
+
+
 def _finite_or_none(value: float):
     return value if math.isfinite(value) else None
 
@@ -1211,6 +1330,7 @@ def _metres_text(value: float) -> str:
 
 
 COMMANDS = {
+    "design": run_design,
     "sensitivity": run_sensitivity,
     "sweep": run_sweep,
     "analyze": run_analyze,

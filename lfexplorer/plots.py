@@ -484,3 +484,31 @@ class LiveFigure:
     def show(self, *args):
         """Draw the figure of ``function(*args)``."""
         self._pipe.send(args)
+
+
+def design_progress(history, *, height: int = 220):
+    """The certified drift of a design after each poll (:func:`lfexplorer.design`).
+
+    Parameters
+    ----------
+    history : sequence of (int, float)
+        ``(poll, certified drift [m])``, poll 0 the start (e.g. the dashboard state's
+        ``design_history``, or ``enumerate(result.history())``); empty draws an empty frame.
+    height : int
+        Minimum plot height [px].
+    """
+    rows = [(int(i), float(g)) for i, g in history if math.isfinite(g)] or np.zeros((0, 2))
+    kdim, vdim = hv.Dimension("poll", label="poll"), "certified drift [m]"
+    layers = [
+        hv.Curve(rows, kdim, vdim, label="design").opts(color=UPPER_COLOR),
+        hv.Scatter(rows, kdim, vdim, label="polls").opts(color=UPPER_COLOR, size=6),
+    ]
+    return _framed(layers).opts(
+        hooks=[_legend({"design": "certified drift of the design", "polls": None})],
+        backend_opts=CANVAS,
+        title="design: certified drift after each poll",
+        responsive=True,
+        min_height=height,
+        legend_position="top_right",
+        show_grid=True,
+    )

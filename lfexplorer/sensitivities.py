@@ -28,7 +28,7 @@ from joblib import Parallel, delayed, parallel_config
 
 from ._validation import ArgumentError, ArgumentTypeError, real_in_range, worker_count
 from .cache import ResultCache, shared_cache
-from .formation.fields import ALL_FIELDS, MEANINGS, field_value, replace_fields
+from .formation.fields import ALL_FIELDS, LIMIT_FIELDS, MEANINGS, field_value, replace_fields
 from .formation.scenario import FormationAnalysis, Scenario
 from .sweep import BACKENDS
 
@@ -164,7 +164,9 @@ def sensitivity(
     fields : sequence of str, optional
         Field names (plain or dotted, see :data:`lfexplorer.formation.fields.MEANINGS`); None:
         every field of :data:`~lfexplorer.formation.fields.ALL_FIELDS` whose value is not 0
-        (a relative step of 0 is no step; name such a field to move it by its slider step).
+        (a relative step of 0 is no step; name such a field to move it by its slider step),
+        but the rotor limits (:data:`~lfexplorer.formation.fields.LIMIT_FIELDS`: they never
+        move the drift).
     step : float
         Relative step, in (0, 0.5]: the values ``p (1 - step)`` and ``p (1 + step)`` (a field
         at 0 moves by its slider step instead).
@@ -256,7 +258,11 @@ def sensitivity(
 
 def _checked_fields(scenario: Scenario, fields) -> tuple[str, ...]:
     if fields is None:
-        return tuple(name for name in ALL_FIELDS if field_value(scenario, name) != 0)
+        return tuple(
+            name
+            for name in ALL_FIELDS
+            if field_value(scenario, name) != 0 and name not in LIMIT_FIELDS
+        )
     if isinstance(fields, str):
         fields = (fields,)
     try:

@@ -440,3 +440,42 @@ def test_sensitivities_on_demand_belong_to_the_values_shown(state, monkeypatch):
     assert finished.wait(120)  # the superseded computation has returned ...
     time.sleep(0.5)  # ... and had the time to publish
     assert s.sensitivities is None and s.sensitivity_state == "idle"
+
+
+def _one_field_design(monkeypatch, max_iterations):
+    real = state_module.design
+
+    def velocity_only(scenario, over, **options):  # the real design, on one field
+        options.update(max_iterations=max_iterations, runs=0)
+        return real(scenario, ("controller.velocity",), **options)
+
+    monkeypatch.setattr(state_module, "design", velocity_only)
+
+
+def test_the_design_moves_the_sliders_to_its_result(state, monkeypatch):
+    _one_field_design(monkeypatch, 1)
+    s = state(runs=20)
+    assert s.wait(240)
+    assert _wait_for(lambda: s.actuators is not None, 120)  # the peak follows the bound
+    assert "of the 2.5 N margin" in s.summary()["actuators"]
+    assert s.actuators.scenario == s.scenario()
+    generation = s.generation
+    s.compute_design()
+    assert s.design_state == "running"
+    assert _wait_for(lambda: s.design_state != "running")
+    assert s.design_state == "finished", s.design_message
+    assert [i for i, _ in s.design_history] == [0, 1]
+    assert s.controller_velocity == pytest.approx(0.31) and s.generation == generation + 1
+    assert s.design.drift < s.design.start_drift
+
+
+def test_moving_a_slider_cancels_the_design(state, monkeypatch):
+    _one_field_design(monkeypatch, 5)
+    s = state(runs=20)
+    assert s.wait(240)
+    s.compute_design()
+    assert _wait_for(lambda: len(s.design_history) >= 1)  # the start is certified
+    s.k_v = 0.45
+    assert _wait_for(lambda: s.design_state != "running")
+    assert s.design_state == "cancelled", s.design_message
+    assert s.k_v == 0.45 and s.controller_velocity == 0.25  # the user's values stay

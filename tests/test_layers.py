@@ -12,7 +12,10 @@ LAYERS = (
     ("engine", ("engine",)),
     ("formation", ("formation",)),
     ("montecarlo", ("montecarlo",)),
-    ("services", ("bounds", "cache", "sweep", "sensitivities", "string_stability", "background")),
+    (
+        "services",
+        ("bounds", "cache", "sweep", "sensitivities", "design", "string_stability", "background"),
+    ),
     ("interfaces", ("cli", "report", "plots", "_records", "dashboard", "__main__")),
 )
 

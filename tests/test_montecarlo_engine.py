@@ -93,7 +93,7 @@ def test_batched_right_hand_side_is_the_reference_dynamics(scenario):
     z += rng.normal(size=z.shape) * np.r_[[1.0] * 6, [0.3] * 6, [0.5] * 6, [0.1] * 3][:, None, None]
     push = rng.normal(size=(2, runs))
     model, systems = model_arrays(scenario), _systems(deltas)
-    scratch = (np.empty((N, 4)), np.empty((N, 6)), np.empty(7))
+    scratch = (np.empty((N, 4)), np.empty((N, 6)), np.empty(7), np.empty((N, 4)))
     got = np.empty_like(z)
     for run in range(runs):  # the compiled right-hand side takes one run: (N, WIDTH)
         state = np.ascontiguousarray(z[:, :, run].T)

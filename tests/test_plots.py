@@ -323,3 +323,12 @@ def test_the_tornado_ranks_the_fields_and_marks_a_lost_bound(bokeh_log):
     labels = next(r for r in figure.renderers if "text" in getattr(r, "data_source", {}).data)
     assert list(labels.data_source.data["text"]) == ["no bound"]
     assert list(labels.data_source.data["y0"]) == [pytest.approx(1.82)]
+
+
+def test_the_design_progress_draws_the_certified_drifts_of_the_polls():
+    figure = plots.design_progress([(0, 0.4509), (1, 0.3782), (2, math.inf)])
+    curve, points = figure.values()
+    assert list(curve.dimension_values(0)) == [0, 1]  # a poll without a bound is left out
+    assert list(points.dimension_values(1)) == [0.4509, 0.3782]
+    hv.render(figure)  # draws, empty or not
+    hv.render(plots.design_progress(()))

@@ -35,6 +35,8 @@ import param
 from .._validation import worker_count
 from ..background import JobCancelled, JobFailed
 from ..cache import ResultCache, canonical, shared_cache
+from ..design import design
+from ..formation.actuators import actuator_peak
 from ..formation.fields import (
     ADVANCED_FIELDS,
     ALL_FIELDS,
@@ -65,6 +67,9 @@ TREND_STEPS = 10
 #: What the status fields can say.
 ANALYSIS_STATES = ("idle", "running", "finished", "failed")
 MC_STATES = ("idle", "running", "finished", "cancelled", "failed")
+DESIGN_STATES = ("idle", "running", "finished", "cancelled", "failed")
+#: The fields the dashboard's design moves (its sliders and advanced sliders).
+DESIGN_FIELDS = ("k_v", "k_omega", "controller.velocity", "controller.velocity_integral")
 
 
 LOG = logging.getLogger("lfexplorer.dashboard")
@@ -165,6 +170,7 @@ class DashboardState(param.Parameterized):
     vehicle_yaw_moment = _advanced("vehicle.yaw_moment")
     vehicle_motor_time_constant = _advanced("vehicle.motor_time_constant")
     vehicle_drag = _advanced("vehicle.drag")
+    vehicle_thrust_to_weight = _advanced("vehicle.thrust_to_weight")
     vehicles = param.Integer(2, bounds=FORMATION_CHOICES["vehicles"], doc="N, leader included")
     topology = param.Selector(default="chain", objects=list(FORMATION_CHOICES["topology"]))
     observed = param.Integer(
@@ -202,6 +208,13 @@ class DashboardState(param.Parameterized):
     )
     sensitivity_state = param.Selector(default="idle", objects=list(ANALYSIS_STATES))
     sensitivity_message = param.String("")
+    actuators = param.Parameter(
+        None, doc="ActuatorPeak of the current values (None: not computed yet)"
+    )
+    design = param.Parameter(None, doc="DesignResult of the last design (None: none)")
+    design_state = param.Selector(default="idle", objects=list(DESIGN_STATES))
+    design_message = param.String("")
+    design_history = param.List([], doc="(iteration, certified drift [m]) of the running design")
 
     def __init__(
         self,
@@ -228,6 +241,8 @@ class DashboardState(param.Parameterized):
         self._last_exact = None  # the last exact analysis shown (a warm start's source)
         self._provisional_kind = "from a warm start"  # how the provisional bound was found
         self._stale: list = []  # held by superseded generations, released once superseded
+        self._design_cancel = threading.Event()
+        self._design_moving = False  # the design sets the sliders to its result
         self._key = None
         self._started = time.perf_counter()
         self._closed = False
@@ -251,6 +266,7 @@ class DashboardState(param.Parameterized):
             sensitivities=None,
             sensitivity_state="idle",
             sensitivity_message="",
+            actuators=None,
             analysis_running=True,
             mc_running=True,
             analysis_state="running",
@@ -291,6 +307,8 @@ class DashboardState(param.Parameterized):
             changes = _changes(self._key, key)
             LOG.info("values changed: %s (generation %d)", changes, self.generation + 1)
         self._key = key
+        if self.design_state == "running" and not self._design_moving:
+            self._design_cancel.set()  # the values it started from are gone
         with self._lock:
             self._cancel.set()
             self._cancel = cancel = threading.Event()
@@ -423,6 +441,92 @@ class DashboardState(param.Parameterized):
             sensitivity_state="finished" if found.status == "complete" else "failed",
             sensitivity_message=found.message,
         )
+
+    # Rotor commands --------------------------------------------------------------------------
+    def _run_actuators(self, analysis: FormationAnalysis, generation: int):
+        """The guaranteed rotor-command peak of the shown analysis (one process, seconds)."""
+        if not self._current(generation):
+            return
+        try:
+            found = actuator_peak(analysis.scenario, analysis=analysis, n_jobs=1)
+        except Exception:  # noqa: BLE001 (the bound stays on show; the log has the trace)
+            LOG.exception("the rotor-command peak failed")
+            return
+        self._publish(generation, actuators=found)
+
+    # Design ----------------------------------------------------------------------------------
+    def compute_design(self, *, time_budget: float = 120.0, runs: int = 200):
+        """Find the gains of :data:`DESIGN_FIELDS` with the lowest certified drift under the
+        actuator and robustness constraints (:func:`lfexplorer.design`), in the background;
+        progress in ``design_history`` and ``design_message``; when it ends the sliders move
+        to the design (a new generation). Moving a slider meanwhile cancels it."""
+        try:
+            scenario = self.scenario()
+        except (TypeError, ValueError) as error:
+            self.param.update(design_state="failed", design_message=str(error))
+            return
+        with self._lock:
+            if self.design_state == "running":
+                return
+            self._design_cancel = cancel = threading.Event()
+            self.param.update(
+                design=None,
+                design_state="running",
+                design_history=[],
+                design_message="certifying the start and its constraints ...",
+            )
+        self._background(self._run_design, scenario, cancel, time_budget, runs)
+
+    def cancel_design(self):
+        """Stop the running design after its current poll (the best design so far is kept)."""
+        self._design_cancel.set()
+
+    def _run_design(self, scenario, cancel, time_budget, runs):
+        started = time.perf_counter()
+        history = []
+
+        def progress(iteration, drift, message):
+            history.append((iteration, drift))
+            self.param.update(
+                design_history=list(history),
+                design_message=f"{message}: certified drift {drift:.4f} m "
+                f"({time.perf_counter() - started:.0f} s)",
+            )
+
+        try:
+            found = design(
+                scenario,
+                DESIGN_FIELDS,
+                time_budget=time_budget,
+                runs=runs,
+                n_jobs=self.n_jobs,
+                cache=self.cache,
+                progress=progress,
+                cancel=cancel,
+            )
+        except Exception as error:  # noqa: BLE001 (shown, never a trace in the UI)
+            LOG.exception("the design failed")
+            self.param.update(
+                design_state="failed",
+                design_message=f"the design failed: {type(error).__name__}: {error}",
+            )
+            return
+        if self._closed:
+            return
+        state = "cancelled" if found.status == "cancelled" else "finished"
+        if found.status in ("no bound", "infeasible start"):
+            state = "failed"
+        self.param.update(design=found, design_state=state, design_message=found.message)
+        if state == "finished" and found.scenario != scenario:
+            with self._lock:  # the new values' first bound: the design's own certificate
+                self._last_exact = found.analysis
+            self._design_moving = True
+            try:  # one update: one new generation
+                self.param.update(
+                    **{ALL_FIELDS[name].parameter: value for name, value in found.values.items()}
+                )
+            finally:
+                self._design_moving = False
 
     # The bound -------------------------------------------------------------------------------
     def _run_analysis(self, scenario: Scenario, generation: int):
@@ -582,6 +686,8 @@ class DashboardState(param.Parameterized):
         ):
             return
         self._last_exact = result
+        if math.isfinite(result.gamma):
+            self._background(self._run_actuators, result, generation)
         self._refresh_followers()
         LOG.info(
             "generation %d: bound %.6g m shown after %.2f s %s",
@@ -777,6 +883,9 @@ class DashboardState(param.Parameterized):
         for scenario in followers + self.neighbours():
             if not self._current(generation):
                 return
+            if self.design_state == "running":  # the design has the cores; it moves on after
+                self.prefetching = ""
+                return
             if self.cache.has_analysis(scenario):
                 continue
             if scenario in followers:
@@ -916,7 +1025,21 @@ class DashboardState(param.Parameterized):
             "consistent": not check.exceeded,
             "check": check.status,
             "check_message": check.message,
+            "actuators": _actuators_text(self.actuators, analysis),
         }
+
+
+def _actuators_text(peak, analysis) -> str:
+    """The guaranteed rotor-command peak against the margin, for the summary's table."""
+    if peak is None:
+        return "computing ..." if analysis is not None and math.isfinite(analysis.gamma) else "-"
+    if not math.isfinite(peak.peak):
+        return "no bound certified"
+    verdict = "within the margin" if peak.within_margin else "**may saturate**"
+    return (
+        f"≤ {peak.peak:.3g} N of the {peak.margin:.3g} N margin "
+        f"({100 * peak.utilization:.0f} %, {verdict})"
+    )
 
 
 def _changes(old: tuple, new: tuple) -> str:

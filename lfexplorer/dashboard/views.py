@@ -212,6 +212,7 @@ class Summary(pn.viewable.Viewer):
                 "provisional",
                 "prefetching",
                 "waited_seconds",
+                "actuators",
             ],
         )
         self._refresh()
@@ -234,7 +235,8 @@ class Summary(pn.viewable.Viewer):
             f"| best bound this IQC class can prove, at least | {numbers['class_lower']} |\n"
             f"| IQC analysis | {numbers['analysis_state']}, {numbers['iqc_time']} |\n"
             f"| Monte-Carlo | {numbers['mc_state']}, {numbers['mc_time']} |\n"
-            f"| runs | {numbers['runs']} |\n\n"
+            f"| runs | {numbers['runs']} |\n"
+            f"| rotor commands (guaranteed peak) | {numbers['actuators']} |\n\n"
             f"**IQC:** {state.analysis_message}\n\n**Monte-Carlo:** {state.mc_message}"
             f"{warning}{background}"
         )
@@ -321,6 +323,61 @@ class Sensitivities(pn.viewable.Viewer):
 
     def __panel__(self):
         return pn.Column(self._button, self._text, self._figure, sizing_mode="stretch_width")
+
+
+class Design(pn.viewable.Viewer):
+    """The design action: a button, a cancel button, the progress (certified drift per poll)
+    and the result; when it ends the sliders move to the design."""
+
+    def __init__(self, state: DashboardState, **params):
+        super().__init__(**params)
+        self.state = state
+        self._button = pn.widgets.Button(
+            name="Find the best gains (certified, within the rotor limits)",
+            button_type="default",
+            css_classes=["lf-design-button"],
+        )
+        self._button.on_click(lambda _event: state.compute_design())
+        self._cancel = pn.widgets.Button(
+            name="Stop the design", button_type="light", css_classes=["lf-design-cancel"]
+        )
+        self._cancel.on_click(lambda _event: state.cancel_design())
+        self._text = pn.pane.Markdown(sizing_mode="stretch_width", css_classes=["lf-design"])
+        self._pane = pn.pane.HoloViews(
+            plots.design_progress(()), sizing_mode="stretch_width", height=220
+        )
+        self._figure = pn.Column(self._pane, visible=False, sizing_mode="stretch_width")
+        state.param.watch(
+            _watcher(self._refresh), ["design", "design_state", "design_message", "design_history"]
+        )
+        self._refresh()
+
+    def _refresh(self, *_):
+        state = self.state
+        running = state.design_state == "running"
+        self._button.disabled = running
+        self._cancel.visible = running
+        if state.design_state == "idle":
+            self._text.object = (
+                "*Design: the formation gains and the inner velocity loop (K_v, K_omega, "
+                "velocity, velocity integral) with the lowest certified drift, keeping the "
+                "guaranteed rotor commands within their limits and a bound at 1.25 b and 1.25 "
+                "tau_max (about 2 min on 2 cores); the sliders then move to the design.*"
+            )
+        else:
+            self._text.object = f"**Design ({state.design_state}):** {state.design_message}"
+        history = state.design_history
+        self._figure.visible = bool(history)
+        if history:
+            self._pane.object = plots.design_progress(history)
+
+    def __panel__(self):
+        return pn.Column(
+            pn.Row(self._button, self._cancel, sizing_mode="stretch_width"),
+            self._text,
+            self._figure,
+            sizing_mode="stretch_width",
+        )
 
 
 def followers_text(state: DashboardState) -> str:
@@ -458,6 +515,7 @@ class Dashboard(pn.viewable.Viewer):
         self.followers = Followers(self.state)
         self.plots = Plots(self.state)
         self.sensitivities = Sensitivities(self.state)
+        self.design = Design(self.state)
 
     def _report(self):
         return io.BytesIO(report_html(self.state).encode("utf-8"))
@@ -471,6 +529,7 @@ class Dashboard(pn.viewable.Viewer):
             self.followers,
             self.plots,
             self.sensitivities,
+            self.design,
             sizing_mode="stretch_width",
         )
 

@@ -196,6 +196,14 @@ PARAMETER_MEANINGS = {
         "N/(m/s)^2", "quadratic drag coefficient (force -drag |v| v), >= 0", low=0.0
     ),
     "vehicle.gravity": Meaning("m/s^2", "gravitational acceleration, > 0", **_POSITIVE),
+    "vehicle.thrust_to_weight": Meaning(
+        "",
+        "the rotors' largest total thrust over the weight (each rotor 0 .. ratio m g / 4 N; "
+        "the commands saturate there), in (1, 100]",
+        low=1.0,
+        low_open=True,
+        high=100.0,
+    ),
     "controller.attitude_bandwidth": Meaning(
         "rad/s", "natural frequency of the roll and pitch loops, > 0", **_POSITIVE
     ),
@@ -378,8 +386,13 @@ ADVANCED_FIELDS = {
         Field("vehicle.yaw_moment", 0.005, 0.05, 0.0005, "rotor yaw moment"),
         Field("vehicle.motor_time_constant", 0.005, 0.1, 0.005, "motor time constant"),
         Field("vehicle.drag", 0.0, 0.03, 0.0001, "drag coefficient"),
+        Field("vehicle.thrust_to_weight", 1.05, 4.0, 0.05, "thrust-to-weight ratio"),
     )
 }
+
+#: Fields that do not enter the linear model (the rotor limits): they move the guaranteed
+#: actuator peak's margin and the nonlinear simulator, never the certified drift.
+LIMIT_FIELDS = ("vehicle.thrust_to_weight",)
 
 #: Every numeric field an interface offers: the sliders, then the advanced ones.
 ALL_FIELDS = {**FIELDS, **ADVANCED_FIELDS}

@@ -162,6 +162,17 @@ class Scenario:
         self._normalize_tree()
         if self.observed is not None:  # the follower must exist
             integer_in_range("observed", self.observed, low=1, high=self.vehicles - 1)
+        hover = math.hypot(
+            self.vehicle.mass * self.vehicle.gravity, self.vehicle.drag * self.speed**2
+        )
+        if hover / ROTORS >= self.vehicle.max_rotor_thrust:  # the rotors can hold the trim
+            raise ArgumentError(
+                "vehicle.thrust_to_weight",
+                f"vehicle.thrust_to_weight = {self.vehicle.thrust_to_weight:g} cannot hold "
+                f"straight flight at {self.speed:g} m/s: each rotor must give "
+                f"{hover / ROTORS:.4g} N, the limit is {self.vehicle.max_rotor_thrust:.4g} N; "
+                f"allowed: above {hover / (self.vehicle.mass * self.vehicle.gravity):.4g}",
+            )
         if self.max_delay > self.horizon:  # a link delay fits in the mission
             raise ArgumentError(
                 "max_delay",

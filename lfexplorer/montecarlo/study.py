@@ -60,7 +60,7 @@ from threadpoolctl import threadpool_limits
 
 from .._validation import choice, integer_in_range, worker_count
 from ..formation.scenario import Scenario, analyze
-from ..formation.uav.batch import MAX_STEP, grid_step, simulate_batch
+from ..formation.uav.batch import MAX_STEP, grid_step, saturation_margin, simulate_batch
 from .linear_worst import member_worst_gusts
 from .sampling import DeltaSamples, draw_delta, realize_deltas, run_generator, sample_gust
 
@@ -258,6 +258,12 @@ class MonteCarloResult:
         attempt at some chunks: the message says how many runs are missing and why).
     message : str
         A readable summary.
+    command_peaks : (runs, N) ndarray
+        Each run's and vehicle's largest rotor command deviation from trim the cascade
+        demanded, ``max_t max_j |v_j(t)|`` [N] (before the saturation).
+    saturation_margin : float
+        The rotor commands' margin to their limits at trim [N]; a run whose peak reaches it
+        saturated (the simulator clips the commands there).
     """
 
     scenario: object = field(repr=False)
@@ -282,6 +288,23 @@ class MonteCarloResult:
     partial: bool
     status: StudyStatus
     message: str
+    command_peaks: np.ndarray = field(default=None, repr=False)
+    saturation_margin: float = math.inf
+
+    @property
+    def command_peak(self) -> float:
+        """``max command_peaks`` [N]: a lower bound on the guaranteed rotor-command peak
+        (:func:`lfexplorer.actuator_peak`) while no run saturated (nan without runs)."""
+        peaks = self.command_peaks
+        return float(peaks.max()) if peaks is not None and peaks.size else math.nan
+
+    @property
+    def saturated_runs(self) -> int:
+        """How many runs drove a rotor command to its limit."""
+        peaks = self.command_peaks
+        if peaks is None or not peaks.size:
+            return 0
+        return int((peaks.max(axis=1) >= self.saturation_margin).sum())
 
     @property
     def runs(self) -> int:
@@ -757,6 +780,8 @@ def _simulate_chunk(scenario, seed, start, stop, *, total, disturbance, iqc_sign
         "gusts": gusts,
         "kind": kind,
         "prediction": prediction,
+        "peaks": simulated.command_peaks,
+        "margin": simulated.margin,
         "elapsed": time.perf_counter() - began,
     }
 
@@ -799,6 +824,7 @@ def _assemble(
             observed,
         )
         prediction = np.concatenate([p["prediction"] for p in parts])
+        peaks = np.concatenate([p["peaks"] for p in parts])
     else:
         index = np.zeros(0, dtype=int)
         deviation, times, history = np.zeros((0, 2)), np.zeros(0), np.zeros((0, 0))
@@ -809,6 +835,8 @@ def _assemble(
             np.zeros((0, N - 1)), empty, nothing, nothing, nothing, nothing.astype(int), observed
         )
         prediction = nothing
+        peaks = np.zeros((0, N))
+    margin = saturation_margin(scenario)
     norms = np.linalg.norm(deviation, axis=1)
     if norms.size:
         worst = int(np.argmax(norms))
@@ -843,6 +871,12 @@ def _assemble(
         message = f"cancelled before any of the {runs} runs finished"
     if rerun:
         message += f"; {rerun} chunks run again after worker processes died"
+    saturated = int((peaks.max(axis=1) >= margin).sum()) if peaks.size else 0
+    if saturated:
+        message += (
+            f"; {saturated} runs drove a rotor command to its limit (margin {margin:.3g} N): "
+            "there the nonlinear vehicle saturates and the linear guarantee does not describe it"
+        )
     return MonteCarloResult(
         scenario=scenario,
         seed=seed,
@@ -866,4 +900,6 @@ def _assemble(
         partial=partial,
         status=status,
         message=message,
+        command_peaks=peaks,
+        saturation_margin=margin,
     )

@@ -71,11 +71,27 @@ class BatchRun:
         at ``times``.
     observed : int
         The scenario's observed follower.
+    command_peaks : (runs, N) ndarray or None
+        Each vehicle's largest rotor command deviation from trim the cascade demanded over
+        the run, ``max_t max_j |v_j(t)|`` [N] at the step times, before the saturation (a
+        peak above the vehicle's margin to its rotor limits means the run saturated).
+    margin : float
+        The rotor commands' margin to saturation at trim [N]: ``min(max_rotor_thrust - trim,
+        trim - min_rotor_thrust)``.
     """
 
     times: np.ndarray
     deviations: np.ndarray
     observed: int = 1
+    command_peaks: np.ndarray | None = None
+    margin: float = math.inf
+
+    @property
+    def saturated(self) -> np.ndarray:
+        """(runs,) bool: a rotor command of some vehicle reached its limit during the run."""
+        if self.command_peaks is None:
+            return np.zeros(self.deviations.shape[0], dtype=bool)
+        return (self.command_peaks >= self.margin).any(axis=1)
 
     @property
     def deviation(self) -> np.ndarray:
@@ -156,6 +172,7 @@ def simulate_batch(
     start = np.zeros((N, WIDTH))
     start[:, :STATES] = trim.vehicles
     values = np.empty((runs, N, len(recorded), len(READ)))
+    peaks = np.empty((runs, N))
     integrate(
         start,
         np.ascontiguousarray(forces / scenario.vehicle.mass),
@@ -166,6 +183,7 @@ def simulate_batch(
         np.array(recorded),
         np.ascontiguousarray(trim.vehicles[:, READ]),
         values,
+        peaks,
     )
     read = values.transpose(1, 0, 2, 3)  # (N, runs, M, 3)
     deviations = np.empty((runs, N - 1, len(recorded), 2))
@@ -174,7 +192,17 @@ def simulate_batch(
         point = formation_point(read[form.parent(k)], separation, bearing)
         nominal = scenario.deviation(trim.vehicles[form.parent(k)], trim.vehicles[k], follower=k)
         deviations[:, k - 1] = read[k][..., :2] - point - nominal
-    return BatchRun(times, deviations, scenario.observed_follower)
+    return BatchRun(
+        times, deviations, scenario.observed_follower, peaks, saturation_margin(scenario)
+    )
+
+
+def saturation_margin(scenario) -> float:
+    """How far a rotor command may move from trim before it saturates [N]:
+    ``min(max_rotor_thrust - trim, trim - min_rotor_thrust)`` (the same for every vehicle)."""
+    trim = float(scenario.trim().commands[0])
+    vehicle = scenario.vehicle
+    return min(vehicle.max_rotor_thrust - trim, trim - vehicle.min_rotor_thrust)
 
 
 def _systems(deltas) -> np.ndarray:

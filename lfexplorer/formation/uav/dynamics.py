@@ -85,7 +85,8 @@ def thrust_axis(angles: np.ndarray) -> np.ndarray:
 def rotor_commands(
     x: np.ndarray, reference: np.ndarray, params: QuadcopterParameters, gains: ControllerGains
 ) -> np.ndarray:
-    """The control cascade: rotor thrust commands (..., 4) [N].
+    """The control cascade: rotor thrust commands (..., 4) [N], saturated at the rotors'
+    limits ``[params.min_rotor_thrust, params.max_rotor_thrust]``.
 
     Parameters
     ----------
@@ -118,7 +119,8 @@ def rotor_commands(
     speed = np.sqrt(vx**2 + vy**2 + vz**2)
     thrust = thrust + params.drag * speed * vz / (np.cos(phi) * np.cos(theta))
     virtual = np.stack([thrust, tau_x, tau_y, tau_z], axis=-1)
-    return virtual @ _inverse_mixer(params).T
+    commands = virtual @ _inverse_mixer(params).T
+    return np.clip(commands, params.min_rotor_thrust, params.max_rotor_thrust)
 
 
 def vehicle_rhs(

@@ -50,8 +50,10 @@ from .dynamics import MAX_ORDER, READ, STATES, WIDTH, _inverse_mixer, mixer, tri
     VELOCITY_INTEGRAL,
     ALTITUDE,
     CLIMB,
-) = range(19)
-CONSTANTS = 19
+    LOW_COMMAND,
+    HIGH_COMMAND,
+) = range(21)
+CONSTANTS = 21
 #: Per-follower geometry columns of ``geometry``: the offset's components along and across
 #: the parent's heading [m], tan(bearing), 1 / (d_ref cos(bearing)) [1/m].
 OFFSET_X, OFFSET_Y, TAN_BEARING, TURN_GAIN = range(4)
@@ -70,10 +72,12 @@ def derivative(z, push_x, push_y, systems, model, scratch, out):
     altitude and pitch feed-forward references, ``mixer`` (4, 4) rotor thrusts to
     ``[thrust, tau_x, tau_y, tau_z]`` and ``inverse_mixer``, ``trim_commands`` (4,) [N] and
     ``constants`` (CONSTANTS,); ``scratch`` the arrays ``(references (N, 4), trig (N, 6),
-    u (7,))``.
+    u (7,), demanded (N, 4))``: ``demanded`` gets each rotor command deviation the cascade
+    asks for, before the saturation at ``[LOW_COMMAND, HIGH_COMMAND]`` (deviations from
+    trim [N]) that the rotors and the uncertainty receive.
     """
     parent, geometry, leader, mixer, inverse_mixer, trim_commands, constants = model
-    references, trig, u = scratch
+    references, trig, u, demanded = scratch
     N = z.shape[0]
     for n in range(N):
         for i in range(3):  # sines and cosines of roll, pitch, yaw
@@ -126,14 +130,16 @@ def derivative(z, push_x, push_y, systems, model, scratch, out):
         thrust /= tilt
         for i in range(MAX_ORDER):
             u[i] = x[STATES + i]
-        for j in range(4):  # the rotor command deviations v
-            u[MAX_ORDER + j] = (
+        for j in range(4):  # the rotor command deviations v, saturated
+            v = (
                 inverse_mixer[j, 0] * thrust
                 + inverse_mixer[j, 1] * tau_x
                 + inverse_mixer[j, 2] * tau_y
                 + inverse_mixer[j, 3] * tau_z
                 - trim_commands[j]
             )
+            demanded[n, j] = v
+            u[MAX_ORDER + j] = min(max(v, constants[LOW_COMMAND]), constants[HIGH_COMMAND])
         # The uncertainty: [xi'; w] = [[A, B], [C, D]] [xi; v]; rotor lags behind v + w + trim.
         system = systems[n]
         for i in range(MAX_ORDER):
@@ -191,9 +197,9 @@ def _shifted(z, h, slope, out):
 
 
 @_jit
-def integrate(start, pushes, step, systems, model, lags, recorded, rest, values):
+def integrate(start, pushes, step, systems, model, lags, recorded, rest, values, peaks):
     """RK4 of every run from ``start`` (N, WIDTH) over ``pushes.shape[1]`` steps of ``step``
-    [s], and the delayed reads.
+    [s], the delayed reads and the command peaks.
 
     ``pushes`` (runs, S, 2) is the wind force on the leader over its mass during each step;
     ``systems`` (runs, N, 7, 7); ``lags`` (runs, N) each vehicle's cumulative delay [s]
@@ -202,7 +208,9 @@ def integrate(start, pushes, step, systems, model, lags, recorded, rest, values)
     :func:`derivative`. ``values`` (runs, N, M, 3) gets
     X, Y and heading of vehicle n at ``recorded * step - lags[:, n]``: the leader's at the recorded
     steps, a follower's by cubic Hermite interpolation on the step holding the instant (from
-    the states and derivatives at its ends), its trim before ``t = 0``.
+    the states and derivatives at its ends), its trim before ``t = 0``. ``peaks`` (runs, N)
+    gets each vehicle's largest demanded rotor command deviation ``max_t max_j |v_j|`` [N]
+    over the step times (before the saturation: above the margin means it saturated).
     """
     runs, steps = pushes.shape[0], pushes.shape[1]
     N = start.shape[0]
@@ -212,7 +220,8 @@ def integrate(start, pushes, step, systems, model, lags, recorded, rest, values)
     k2 = np.empty_like(start)
     k3 = np.empty_like(start)
     k4 = np.empty_like(start)
-    scratch = (np.empty((N, 4)), np.empty((N, 6)), np.empty(MAX_ORDER + 4))
+    demanded = np.empty((N, 4))
+    scratch = (np.empty((N, 4)), np.empty((N, 6)), np.empty(MAX_ORDER + 4), demanded)
     read_x = np.empty((steps + 1, N, 3))
     read_f = np.empty((steps + 1, N, 3))
     half, sixth = 0.5 * step, step / 6.0
@@ -221,11 +230,15 @@ def integrate(start, pushes, step, systems, model, lags, recorded, rest, values)
         system = systems[run]
         push = pushes[run]
         derivative(z, push[0, 0], push[0, 1], system, model, scratch, f)
+        for n in range(N):
+            peaks[run, n] = 0.0
         for k in range(steps + 1):
             for n in range(N):
                 for c in range(3):
                     read_x[k, n, c] = z[n, READ[c]]
                     read_f[k, n, c] = f[n, READ[c]]
+                for j in range(4):
+                    peaks[run, n] = max(peaks[run, n], abs(demanded[n, j]))
             if k == steps:
                 break
             px, py = push[k, 0], push[k, 1]
@@ -288,6 +301,9 @@ def model_arrays(scenario) -> tuple:
     constants[YAW_RATE], constants[ALTITUDE] = gains.yaw_rate, gains.altitude
     constants[VELOCITY], constants[VELOCITY_INTEGRAL] = gains.velocity, gains.velocity_integral
     constants[CLIMB] = gains.climb
+    trim = scenario.trim().commands[0]
+    constants[LOW_COMMAND] = vehicle.min_rotor_thrust - trim
+    constants[HIGH_COMMAND] = vehicle.max_rotor_thrust - trim
     arrays = (
         geometry,
         leader,

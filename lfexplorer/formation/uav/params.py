@@ -34,6 +34,13 @@ class QuadcopterParameters:
     drag : float [N / (m/s)^2]
         Quadratic drag: force ``-drag * |v| v``.
     gravity : float [m/s^2]
+    thrust_to_weight : float [-]
+        The rotors' largest total thrust over the weight, in (1, 100]. Each
+        rotor delivers ``0 .. thrust_to_weight m g / 4`` N (:attr:`max_rotor_thrust`; rotors do
+        not reverse): the default 2.0 is a common ratio of small research quadrotors and gives
+        the 1.023 kg vehicle 5.02 N per rotor, twice its hover share (2.52 N at 10 m/s). The
+        cascade's rotor commands saturate at these limits
+        (:func:`lfexplorer.formation.uav.dynamics.rotor_commands`).
     """
 
     mass: float = 1.023
@@ -45,6 +52,7 @@ class QuadcopterParameters:
     motor_time_constant: float = 0.03
     drag: float = 0.0069
     gravity: float = 9.81
+    thrust_to_weight: float = 2.0
 
     def __post_init__(self):
         _require_positive(
@@ -61,6 +69,17 @@ class QuadcopterParameters:
             ),
         )
         real_in_range("drag", self.drag, low=0.0)
+        real_in_range("thrust_to_weight", self.thrust_to_weight, low=1.0, high=100.0, low_open=True)
+
+    @property
+    def max_rotor_thrust(self) -> float:
+        """Largest thrust of one rotor [N]: ``thrust_to_weight m g / 4``."""
+        return self.thrust_to_weight * self.mass * self.gravity / 4.0
+
+    @property
+    def min_rotor_thrust(self) -> float:
+        """Smallest thrust of one rotor [N]: 0 (the rotors do not reverse)."""
+        return 0.0
 
 
 @dataclass(frozen=True)
