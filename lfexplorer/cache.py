@@ -92,6 +92,12 @@ def _recertified(scenario: Scenario, start: str, version: str, previous=None):
     return recertify(previous, scenario)
 
 
+def _actuator_peak(scenario: Scenario, version: str, analysis=None):
+    from .formation.actuators import actuator_peak  # noqa: PLC0415
+
+    return actuator_peak(scenario, analysis=analysis, n_jobs=1)
+
+
 def _start_key(previous: FormationAnalysis) -> str:
     """A digest of the multipliers ``previous`` certifies with (all a re-certification uses)."""
     parts = [getattr(previous.undelayed, "multipliers", None)]
@@ -152,6 +158,7 @@ class ResultCache:
         self._analysis = self._memory.cache(_analysis, ignore=["n_jobs"])
         self._study = self._memory.cache(_study, ignore=["n_jobs", "progress", "cancel", "extra"])
         self._recertified = self._memory.cache(_recertified, ignore=["previous"])
+        self._actuator_peak = self._memory.cache(_actuator_peak, ignore=["analysis"])
         self._lock = threading.Lock()
         self._running: dict = {}
 
@@ -182,6 +189,22 @@ class ResultCache:
         """
         args = (canonical(scenario), self.version)
         return self._once(("analysis", *args), lambda: self._analysis(*args, n_jobs=n_jobs))
+
+    def actuator_peak(self, scenario: Scenario, *, analysis: FormationAnalysis | None = None):
+        """:func:`lfexplorer.actuator_peak` of ``scenario`` (one process), from the cache or
+        computed and stored; ``analysis`` (its drift's, to start from) does not change the
+        stored result's key."""
+        args = (canonical(scenario), self.version)
+        return self._once(
+            ("actuators", *args), lambda: self._actuator_peak(*args, analysis=analysis)
+        )
+
+    def cached_actuator_peak(self, scenario: Scenario):
+        """The stored :meth:`actuator_peak` of ``scenario``, or None (never computes)."""
+        args = (canonical(scenario), self.version)
+        if not self._actuator_peak.check_call_in_cache(*args):
+            return None
+        return self._actuator_peak(*args)
 
     def recertified(
         self,

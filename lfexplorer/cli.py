@@ -915,6 +915,11 @@ def run_report(args) -> int:
         finally:
             if bar is not None:
                 bar.close()
+    actuators = None
+    if math.isfinite(analysis.gamma) and analysis.delay_model == "shift":
+        from .formation.actuators import actuator_peak  # noqa: PLC0415
+
+        actuators = actuator_peak(scenario, analysis=analysis)
     try:
         report.save_report(
             args.output,
@@ -923,6 +928,7 @@ def run_report(args) -> int:
             studies=studies,
             advice=cli_advice,
             sensitivities=sensitivities,
+            actuators=actuators,
         )
     except OSError as error:  # the results are printed all the same
         problems.append(f"failed: --output {args.output}: {error}")
@@ -938,6 +944,8 @@ def run_report(args) -> int:
             "monte_carlo": [monte_carlo_record(s) for s in studies],
             "gap": [finite(gap(upper, s.lower_bound)) for s in studies],
         }
+        if actuators is not None:
+            record["actuators"] = actuators.rows()[0]
         if sensitivities is not None:
             record["sensitivity"] = {
                 "status": sensitivities.status,
@@ -952,6 +960,8 @@ def run_report(args) -> int:
         _print_analysis(analysis)
         for study in studies:
             _print_study(study, upper)
+        if actuators is not None:
+            print(f"actuators     {actuators.message}")
         if args.certificate is not None and problem is None:
             print(f"certificate   written to {args.certificate} (lfexplorer verify PATH)")
         print(f"report        {args.output}" if written else "report        not written")
@@ -1210,7 +1220,7 @@ def _add_design(command) -> None:
         "the guaranteed rotor-command peak staying within the margin to the rotor limits and "
         "the bound surviving 1.25 x b and 1.25 x tau_max; then a worst-case Monte-Carlo of the "
         "design on the nonlinear simulator with rotor saturation. Prints the design and every "
-        "poll; exit 0 with a feasible design, 1 if the start has no bound or is infeasible.",
+        "poll; exit 0 with a design, 3 if the start has no bound or breaks a constraint.",
     )
     _add_scenario_options(design)
     design.add_argument(

@@ -280,6 +280,18 @@ def _sensitivities(result) -> str:
     )
 
 
+def _actuators_row(peak) -> str:
+    """The guaranteed rotor-command peak against the margin (:func:`lfexplorer.actuator_peak`)."""
+    if not math.isfinite(peak.peak):
+        return "| rotor commands (guaranteed peak) | no bound certified |"
+    verdict = "within the margin" if peak.within_margin else "**beyond the margin: may saturate**"
+    return (
+        f"| rotor commands (guaranteed peak, every vehicle and time) | {peak.peak:.3g} N of the "
+        f"{peak.margin:.3g} N margin to the rotor limits ({100 * peak.utilization:.0f} %, "
+        f"{verdict}) |"
+    )
+
+
 def _side(value, bound: float) -> str:
     if value is None:
         return "outside the model's range"
@@ -351,6 +363,7 @@ def report_markdown(
     advice=None,
     string=None,
     sensitivities=None,
+    actuators=None,
 ) -> str:
     """The report's text (Markdown) without the figures; see :func:`report_html`."""
     advice = _as_is if advice is None else advice
@@ -379,8 +392,11 @@ def report_markdown(
         f"| gap (upper - lower) / upper | {_percent(gap(upper, best))} |",
         f"| status | {analysis.status.value if analysis is not None else 'not computed'} |",
         f"| Monte-Carlo seed(s) | {seeds} |",
+        *([_actuators_row(actuators)] if actuators is not None else []),
         "",
     ]
+    if actuators is not None and not actuators.within_margin:
+        warnings.append(f"Rotor commands: {actuators.message}.")
     head += [f"**Note:** {w}\n" for w in warnings]
     parts = [
         "\n".join(head),
@@ -407,6 +423,7 @@ def report_layout(
     advice=None,
     string=None,
     sensitivities=None,
+    actuators=None,
 ):
     """The widget-free Panel layout of the report (figures of the first study)."""
     studies = list(studies)
@@ -431,6 +448,7 @@ def report_layout(
                 advice=advice,
                 string=string,
                 sensitivities=sensitivities,
+                actuators=actuators,
             ),
             width=width,
         ),
@@ -474,6 +492,7 @@ def report_html(
     advice=None,
     string=None,
     sensitivities=None,
+    actuators=None,
 ) -> str:
     """The standalone HTML report (all JavaScript and CSS inline: it opens offline).
 
@@ -499,6 +518,10 @@ def report_html(
     sensitivities : SensitivityResult, optional
         :func:`lfexplorer.sensitivity` of the scenario: the table of the fields ranked by
         elasticity and the tornado chart.
+    actuators : ActuatorPeak, optional
+        :func:`lfexplorer.actuator_peak` of the scenario: the guaranteed rotor-command peak
+        against the margin to the rotor limits (a row of the result table; a note when it is
+        beyond the margin).
     """
     layout = report_layout(
         scenario,
@@ -508,6 +531,7 @@ def report_html(
         advice=advice,
         string=string,
         sensitivities=sensitivities,
+        actuators=actuators,
     )
     buffer = io.StringIO()
     with set_resource_mode("inline"):
@@ -525,6 +549,7 @@ def save_report(
     advice=None,
     string=None,
     sensitivities=None,
+    actuators=None,
 ) -> Path:
     """Write :func:`report_html` to ``path`` (UTF-8) and return the path.
 
@@ -541,6 +566,7 @@ def save_report(
         advice=advice,
         string=string,
         sensitivities=sensitivities,
+        actuators=actuators,
     )
     temporary = _new_temporary(path)
     try:

@@ -166,3 +166,31 @@ def test_the_report_ranks_the_certified_sensitivities():
     assert "| -0.820 | bounded |" in rows[1]
     assert "outside the model's range" in rows[3]  # b = 0.99: no step above
     assert "a 5 % step either side" in section
+
+
+@pytest.mark.parametrize(
+    ("peak", "expected", "noted"),
+    [(0.367, "0.367 N of the 2.5 N margin", False), (3.0, "beyond the margin", True)],
+)
+def test_the_report_says_where_the_rotor_commands_stand(peak, expected, noted):
+    from lfexplorer.formation.actuators import ActuatorPeak  # noqa: PLC0415
+
+    scenario = lf.paper_scenario()
+    found = ActuatorPeak(
+        peak,
+        0.297,
+        2.503,
+        2.515,
+        5.02,
+        peak < 2.503,
+        lf.Status.BOUNDED,
+        "the message",
+        1.0,
+        None,
+        scenario,
+        scenario,
+    )
+    text = report.report_markdown(scenario, actuators=found)
+    (row,) = [line for line in text.splitlines() if line.startswith("| rotor commands")]
+    assert expected in row
+    assert ("**Note:** Rotor commands: the message." in text) is noted

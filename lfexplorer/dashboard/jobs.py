@@ -23,6 +23,13 @@ NICENESS = 10
 #: nothing stored), the guaranteed bound takes about three quarters of the core it shares
 #: with a worker (Linux weights nice 10 against 15 about 3:1), the study the rest.
 STUDY_NICENESS = 15
+#: Optimizer evaluations of a warm start's re-certification (0: one gamma search at the
+#: previous multipliers; a slider step away they certify as tight as after five evaluations,
+#: measured on the paper's pair: K_v, d_ref and T steps to 1e-9).
+WARM_EVALUATIONS = 0
+#: Relative accuracy of its gamma searches: the analysis's (a bound 2e-5 m looser than at
+#: 1e-4 after a step on the paper's pair, 0.13 s sooner; the exact bound replaces it).
+WARM_TOLERANCE = 1e-3
 
 
 def _analyse_into(cache: ResultCache, scenario, n_jobs):
@@ -37,7 +44,9 @@ def _warm_analysis(scenario, previous):
     # multipliers re-certified for these values (about a second on the paper's pair), or,
     # where they certify nothing here, an analysis started from them (its gap not proven).
     try:
-        found = recertify(previous, scenario)
+        found = recertify(
+            previous, scenario, tolerance=WARM_TOLERANCE, evaluations=WARM_EVALUATIONS
+        )
     except ValueError:
         found = None
     if found is not None and math.isfinite(found.gamma):
@@ -66,6 +75,18 @@ def start_quick(scenario) -> background.Job:
     against 3.6943 m in 314 s). Not stored, like a warm start."""
     return background.start(
         _quick_analysis, scenario, name="lfexplorer quick analysis", niceness=NICENESS
+    )
+
+
+def _actuators(cache: ResultCache, analysis):
+    return cache.actuator_peak(analysis.scenario, analysis=analysis)
+
+
+def start_actuators(cache: ResultCache, analysis) -> background.Job:
+    """A job computing the guaranteed rotor-command peak of ``analysis``'s scenario into the
+    cache (:meth:`lfexplorer.ResultCache.actuator_peak`), niced like the analyses."""
+    return background.start(
+        _actuators, cache, analysis, name="lfexplorer rotor commands", niceness=NICENESS
     )
 
 

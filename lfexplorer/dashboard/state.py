@@ -36,7 +36,6 @@ from .._validation import worker_count
 from ..background import JobCancelled, JobFailed
 from ..cache import ResultCache, canonical, shared_cache
 from ..design import design
-from ..formation.actuators import actuator_peak
 from ..formation.fields import (
     ADVANCED_FIELDS,
     ALL_FIELDS,
@@ -57,6 +56,7 @@ from .jobs import (
     QUICK_VEHICLES,
     STUDY_NICENESS,
     shared_board,
+    start_actuators,
     start_quick,
     start_warm,
     warm_source,
@@ -443,14 +443,24 @@ class DashboardState(param.Parameterized):
         )
 
     # Rotor commands --------------------------------------------------------------------------
-    def _run_actuators(self, analysis: FormationAnalysis, generation: int):
-        """The guaranteed rotor-command peak of the shown analysis (one process, seconds)."""
-        if not self._current(generation):
+    def _run_actuators(self, generation: int):
+        """The guaranteed rotor-command peak of the shown analysis, once the bound and the
+        study are done (seconds in a niced child process, stored in the cache: a value seen
+        before is shown at once by :meth:`_finish_analysis`)."""
+        analysis = self.analysis
+        if self.actuators is not None or analysis is None or not math.isfinite(analysis.gamma):
             return
+        if analysis.delay_model != "shift":
+            return
+        job = start_actuators(self.cache, analysis)
+        with self._lock:
+            if not self._current(generation):
+                job.cancel()
+                return
+            self._warm_jobs.append(job)  # cancelled with the generation
         try:
-            found = actuator_peak(analysis.scenario, analysis=analysis, n_jobs=1)
-        except Exception:  # noqa: BLE001 (the bound stays on show; the log has the trace)
-            LOG.exception("the rotor-command peak failed")
+            found = job.result()
+        except (JobCancelled, JobFailed):
             return
         self._publish(generation, actuators=found)
 
@@ -536,20 +546,26 @@ class DashboardState(param.Parameterized):
                 self._release_stale()
                 self._finish_analysis(stored, generation, note="(stored result)")
                 return
+            running = self._board.running(scenario)
+            # The warm start first: the stored containing sets are looked up (0.16 s) while
+            # it runs; whichever bound is lower is shown.
+            warm = None if running else self._start_warm(scenario, generation)
             nested = self.cache.nested(scenario)
             if not self._current(generation):
                 return
             if nested is not None and nested.bounded:
-                self.param.update(
-                    provisional=nested,
-                    first_bound_seconds=self._elapsed(),
-                    analysis_message=(
-                        f"{nested.message}; the exact bound of these values is being computed"
-                    ),
-                )
-            elif not self._board.running(scenario):
+                if warm is not None:  # the containing set's bound is there at once
+                    warm.cancel()
+                with self._lock:
+                    if self.provisional is None or nested.gamma < self.provisional.gamma:
+                        self.param.update(
+                            provisional=nested,
+                            first_bound_seconds=self._elapsed(),
+                            analysis_message=f"{nested.message}; the exact bound of these "
+                            "values is being computed",
+                        )
+            elif not running:
                 self.analysis_message = running_message(scenario)
-                warm = self._start_warm(scenario, generation)
                 if warm is not None:
                     self.analysis_message = (
                         "running: a bound of these values from the previous values' "
@@ -686,8 +702,9 @@ class DashboardState(param.Parameterized):
         ):
             return
         self._last_exact = result
-        if math.isfinite(result.gamma):
-            self._background(self._run_actuators, result, generation)
+        stored = self.cache.cached_actuator_peak(result.scenario)
+        if stored is not None:
+            self._publish(generation, actuators=stored)
         self._refresh_followers()
         LOG.info(
             "generation %d: bound %.6g m shown after %.2f s %s",
@@ -824,9 +841,15 @@ class DashboardState(param.Parameterized):
 
     # Idle work -------------------------------------------------------------------------------
     def _maybe_idle(self, generation: int):
-        if self._prefetch_enabled and self._current(generation):
-            if not (self.analysis_running or self.mc_running):
-                self._background(self._prefetch, generation)
+        if self._current(generation) and not (self.analysis_running or self.mc_running):
+            self._background(self._idle, generation)
+
+    def _idle(self, generation: int):
+        """Once the bound and the study are done: the rotor-command peak, then (if enabled)
+        the neighbours."""
+        self._run_actuators(generation)
+        if self._prefetch_enabled:
+            self._prefetch(generation)
 
     def neighbours(self) -> list[Scenario]:
         """The scenarios one slider step from the current values, nested fields first."""

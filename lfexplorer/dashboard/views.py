@@ -495,6 +495,7 @@ def report_html(state: DashboardState) -> str:
         notes=[n for n in notes if n.split(": ", 1)[-1]],
         string=state.follower_bounds or None,
         sensitivities=state.sensitivities,
+        actuators=state.actuators,
     )
 
 

@@ -43,7 +43,12 @@ from .cells import DelayCell, DelayCover
 from .fields import MEANINGS, differs_in_numbers_only, field_value, replace_fields
 from .ladder import LADDER_VEHICLES, ladder_start
 from .shift import ShiftNotExact, shifted_formation
-from .shifted_bound import checked_options, recertified_bound, shifted_bound
+from .shifted_bound import (
+    RECERTIFY_EVALUATIONS,
+    checked_options,
+    recertified_bound,
+    shifted_bound,
+)
 from .uav.dynamics import STATE_NAMES, STATES, trim_state, vehicle_rhs
 from .uav.formation import (
     LINK_NAMES,
@@ -720,7 +725,11 @@ RECERTIFY_TOLERANCE = 1e-4
 
 
 def recertify(
-    previous: FormationAnalysis, scenario: Scenario, *, tolerance: float = RECERTIFY_TOLERANCE
+    previous: FormationAnalysis,
+    scenario: Scenario,
+    *,
+    tolerance: float = RECERTIFY_TOLERANCE,
+    evaluations: int = RECERTIFY_EVALUATIONS,
 ) -> FormationAnalysis:
     """The bound of ``scenario`` at the multipliers of ``previous``, a similar scenario's
     analysis: no optimizer, about one gamma search per claim.
@@ -733,7 +742,10 @@ def recertify(
     large one. The status is that of a bound whose gap is not proven (usually "optimizer
     stopped early"). ``tolerance`` is the relative accuracy of each gamma search (default
     :data:`RECERTIFY_TOLERANCE`, finer than :func:`analyze`'s 1e-3: differences of nearby
-    bounds, e.g. :func:`lfexplorer.sensitivity`'s, stay above it).
+    bounds, e.g. :func:`lfexplorer.sensitivity`'s, stay above it). ``evaluations`` (default
+    :data:`~lfexplorer.formation.shifted_bound.RECERTIFY_EVALUATIONS`) is the number of
+    optimizer evaluations that move the undelayed multipliers first (0: one gamma search at
+    ``previous``'s; as tight after a slider step, and about 0.15 s faster on the paper's pair).
 
     Raises
     ------
@@ -764,7 +776,11 @@ def recertify(
     analysed = scenario.reduced()
     tolerance = real_in_range("tolerance", tolerance, low=0.0, high=0.5, low_open=True)
     found = recertified_bound(
-        shifted_formation(analysed), analysed.max_delay, previous, tolerance=tolerance
+        shifted_formation(analysed),
+        analysed.max_delay,
+        previous,
+        tolerance=tolerance,
+        evaluations=evaluations,
     )
     return _shift_analysis(found, scenario, analysed, start)
 
