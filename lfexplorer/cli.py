@@ -1147,16 +1147,23 @@ def _add_sensitivity(command) -> None:
     _add_batch_options(sensitivity, "analyses")
 
 
-def run_sensitivity(args) -> int:
+def _batch_inputs(args):
+    """``(scenario, cache)`` of a command with :func:`_add_batch_options`, its ``--n-jobs``
+    checked (the shared cache: None)."""
     from .cache import ResultCache  # noqa: PLC0415
-    from .sensitivities import sensitivity  # noqa: PLC0415
 
     scenario = checked_scenario(args)
     try:
         worker_count(args.n_jobs, name="--n-jobs")
     except ValueError as error:
         raise BadInput(f"argument {error}") from error
-    cache = ResultCache(args.cache) if args.cache is not None else None
+    return scenario, (ResultCache(args.cache) if args.cache is not None else None)
+
+
+def run_sensitivity(args) -> int:
+    from .sensitivities import sensitivity  # noqa: PLC0415
+
+    scenario, cache = _batch_inputs(args)
     bar = None if args.json else ProgressBar(sys.stderr, "sensitivity")
     try:
         result = sensitivity(
@@ -1259,15 +1266,9 @@ def _add_design(command) -> None:
 
 
 def run_design(args) -> int:
-    from .cache import ResultCache  # noqa: PLC0415
     from .design import DEFAULT_OVER, design  # noqa: PLC0415
 
-    scenario = checked_scenario(args)
-    try:
-        worker_count(args.n_jobs, name="--n-jobs")
-    except ValueError as error:
-        raise BadInput(f"argument {error}") from error
-    cache = ResultCache(args.cache) if args.cache is not None else None
+    scenario, cache = _batch_inputs(args)
 
     def progress(iteration, drift, message):
         if not args.json:

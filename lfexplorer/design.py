@@ -62,6 +62,8 @@ FIXED_FIELDS = ("bound", "max_delay", "horizon", *LIMIT_FIELDS)
 FIRST_STEP, LARGEST_STEP = 0.25, 0.6
 #: Seconds kept free at the end of ``time_budget`` (plus 10 ms per Monte-Carlo run).
 FINAL_RESERVE = 5.0
+#: The search ends when every field's relative step is below this (2 %).
+SMALLEST_STEP = 0.02
 #: Smallest relative improvement of the drift that counts (below the bounds' tolerance).
 IMPROVEMENT = 1e-3
 
@@ -122,7 +124,7 @@ class DesignResult:
         Every candidate evaluated, in order.
     monte_carlo : MonteCarloResult or None
         Worst-case study of the design on the nonlinear simulator with saturation (None with
-        ``runs=0`` or without a bound).
+        ``runs=0``, without a bound, or cancelled).
     status : {"complete", "cancelled", "budget", "no bound", "infeasible start"}
         "budget": stopped by ``time_budget`` or ``max_iterations`` before the steps reached
         the grids (the design is the best found so far, still certified).
@@ -167,10 +169,10 @@ class DesignResult:
 
     @property
     def feasible(self) -> bool:
-        """The design meets both constraints by its cold checks."""
+        """The design meets both constraints (by the certified bounds it was accepted with)."""
         return bool(
             self.peak is not None
-            and self.peak.peak <= self.margin_share * self.peak.margin
+            and self.peak.peak < self.margin_share * self.peak.margin
             and self.robust is not None
             and math.isfinite(self.robust.gamma)
         )
@@ -289,6 +291,12 @@ def design(
         raise ArgumentError(
             "backend", f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}"
         )
+    if scenario.delay_model != "shift":
+        raise ArgumentError(
+            "scenario",
+            "design needs delay_model='shift' (its candidates start from the time-shift "
+            f"analysis's multipliers); got {scenario.delay_model!r}",
+        )
     robust_of = _robust_scenario(scenario, robustness)  # checks b * robustness < 1
     workers = worker_count(n_jobs)
     cache = shared_cache() if cache is None else cache
@@ -307,19 +315,15 @@ def design(
         )
         base = cache.analysis(scenario, n_jobs=n_jobs)
         if not math.isfinite(base.gamma):
-            return _finish(
+            return _unsearched(
                 begin,
                 scenario,
-                None,
                 names,
                 base,
-                base.gamma,
                 iterates,
                 "no bound",
                 f"no design: the starting scenario has no bound ({base.message})",
                 settings,
-                0,
-                seed,
             )
         peak, robust = parallel(
             [
@@ -341,19 +345,17 @@ def design(
         report(0, base.gamma, f"start: {base.gamma:.4f} m")
         problem = _feasibility(peak, robust, margin_share)
         if problem:
-            return _finish(
+            return _unsearched(
                 begin,
                 scenario,
-                None,
                 names,
                 base,
-                base.gamma,
                 iterates,
                 "infeasible start",
                 f"no design: the starting scenario does not meet the constraints ({problem})",
                 settings,
-                0,
-                seed,
+                peak,
+                robust,
             )
         current = _Point(scenario, base, peak, robust)
         steps = dict.fromkeys(names, math.log1p(FIRST_STEP))
@@ -398,19 +400,17 @@ def design(
                 message = f"poll {iteration}: {name} -> {field_value(current.scenario, name):g}"
             last_poll = time.perf_counter() - poll_began
             report(iteration, current.analysis.gamma, message)
-    return _finish(
+    return _designed(
         begin,
         scenario,
         current,
         names,
         base,
-        base.gamma,
         iterates,
         status,
-        "",
         settings,
-        runs,
-        seed,
+        runs=runs,
+        seed=seed,
         cache=cache,
         n_jobs=n_jobs,
         polish=polish,
@@ -487,9 +487,16 @@ def _checked_limits(scenario, names, limits) -> dict:
     ranges = {}
     for name in names:
         field_ = ALL_FIELDS[name]
-        low, high = limits.get(name, (field_.low, field_.high))
-        low = real_in_range(f"limits[{name!r}][0]", low)
-        high = real_in_range(f"limits[{name!r}][1]", high, low=low)
+        pair = limits.get(name, (field_.low, field_.high))
+        try:
+            low, high = (float(real_in_range("limits", end)) for end in pair)
+        except (TypeError, ValueError):
+            raise ArgumentError(
+                "limits",
+                f"limits[{name!r}] must be a pair (low, high) of numbers; got {pair!r}",
+            ) from None
+        if low > high:
+            raise ArgumentError("limits", f"limits[{name!r}] = {pair!r}: low is above high")
         value = float(field_value(scenario, name))
         if not low <= value <= high:
             raise ArgumentError(
@@ -530,19 +537,25 @@ def _on_grid(name: str, value: float, low: float, high: float) -> float:
 
 
 def _poll(scenario, names, steps, ranges) -> list:
-    """``(name, direction, candidate)`` a step up and down each field (on its grid, in its
-    range; none that equals the current value or that the model refuses)."""
+    """``(name, direction, candidate)`` a step up and down each field whose step is still at
+    least :data:`SMALLEST_STEP` (relative; a field at 0 moves by its grid), on its grid and at
+    least one grid step away, in its range; none the model refuses."""
     candidates = []
     for name in names:
+        if steps[name] < math.log1p(SMALLEST_STEP):
+            continue
         value = float(field_value(scenario, name))
         low, high = ranges[name]
+        grid = ALL_FIELDS[name].step
         for direction in (+1, -1):
-            if value > 0:
+            if value != 0:  # relative: a negative value moves away from 0 and back alike
                 moved = value * math.exp(direction * steps[name])
             else:
-                moved = direction * ALL_FIELDS[name].step * math.exp(steps[name])
+                moved = direction * grid
             moved = _on_grid(name, moved, low, high)
-            if moved == value:
+            if moved == value:  # the step is below the grid here: one grid step
+                moved = _on_grid(name, value + direction * grid, low, high)
+            if moved == value:  # at the end of the range
                 continue
             try:
                 point = replace_fields(scenario, {name: moved})
@@ -554,9 +567,9 @@ def _poll(scenario, names, steps, ranges) -> list:
 
 def _feasibility(peak: ActuatorPeak, robust: FormationAnalysis, margin_share: float) -> str:
     """'' if both constraints hold, else what fails."""
-    if not peak.peak <= margin_share * peak.margin:
+    if not peak.peak < margin_share * peak.margin:
         return (
-            f"guaranteed rotor-command peak {peak.peak:.4g} N above {margin_share:g} x the "
+            f"guaranteed rotor-command peak {peak.peak:.4g} N not below {margin_share:g} x the "
             f"{peak.margin:.4g} N margin"
         )
     if not math.isfinite(robust.gamma):
@@ -578,7 +591,7 @@ def _constraints(cache, point, current: _Point, margin_share, robust_of):
     peak = actuator_peak(
         point, initial_multipliers=current.peak.result.multipliers, max_evaluations=0, n_jobs=1
     )
-    if not peak.peak <= margin_share * peak.margin:
+    if not peak.peak < margin_share * peak.margin:
         # The fixed multipliers may be poor this far away: let the optimizer move them a bit.
         peak = actuator_peak(
             point,
@@ -592,51 +605,58 @@ def _constraints(cache, point, current: _Point, margin_share, robust_of):
     return peak, robust, _feasibility(peak, robust, margin_share)
 
 
-def _finish(
+def _unsearched(
+    begin, start, names, base, iterates, status, message, settings, peak=None, robust=None
+):
+    """The DesignResult of a start that could not be searched from (no bound, infeasible)."""
+    margin_share, robustness, _ = settings
+    return DesignResult(
+        start=start,
+        scenario=start,
+        over=names,
+        analysis=base,
+        start_drift=base.gamma,
+        peak=peak,
+        robust=robust,
+        iterates=tuple(iterates),
+        monte_carlo=None,
+        status=status,
+        message=message,
+        elapsed=time.perf_counter() - begin,
+        margin_share=margin_share,
+        robustness=robustness,
+    )
+
+
+def _designed(
     begin,
     start,
     current,
     names,
     base,
-    start_drift,
     iterates,
     status,
-    message,
     settings,
+    *,
     runs,
     seed,
-    *,
-    cache=None,
-    n_jobs=None,
-    polish=False,
+    cache,
+    n_jobs,
+    polish,
 ):
-    margin_share, robustness, robust_of = settings
-    if current is None:  # no search ran
-        return DesignResult(
-            start,
-            start,
-            names,
-            base,
-            start_drift,
-            None,
-            None,
-            tuple(iterates),
-            None,
-            status,
-            message,
-            time.perf_counter() - begin,
-            margin_share,
-            robustness,
-        )
+    """The DesignResult of a search that ended at ``current`` (a _Point): the optional cold
+    analysis, the design's Monte-Carlo and the summary."""
+    margin_share, robustness, _ = settings
+    start_drift = base.gamma
     designed = current.scenario
     analysis = current.analysis
-    if polish:  # the design's own optimizer, with its gap (seconds to a minute)
+    if polish and status != "cancelled":  # its own optimizer, with its gap (up to a minute)
         cold = cache.analysis(designed, n_jobs=n_jobs)
         if cold.gamma <= analysis.gamma:
             analysis = cold
     peak, robust = current.peak, current.robust  # certified for the design already
     study = None
-    if runs and math.isfinite(analysis.gamma):
+    if runs and math.isfinite(analysis.gamma) and status != "cancelled":
         from .montecarlo.study import monte_carlo  # noqa: PLC0415
 
         study = monte_carlo(
@@ -671,18 +691,18 @@ def _finish(
     elif status == "budget":
         text = "stopped by the budget: " + text
     return DesignResult(
-        start,
-        designed,
-        names,
-        analysis,
-        start_drift,
-        peak,
-        robust,
-        tuple(iterates),
-        study,
-        status,
-        text,
-        elapsed,
-        margin_share,
-        robustness,
+        start=start,
+        scenario=designed,
+        over=names,
+        analysis=analysis,
+        start_drift=start_drift,
+        peak=peak,
+        robust=robust,
+        iterates=tuple(iterates),
+        monte_carlo=study,
+        status=status,
+        message=text,
+        elapsed=elapsed,
+        margin_share=margin_share,
+        robustness=robustness,
     )

@@ -282,14 +282,7 @@ def _sensitivities(result) -> str:
 
 def _actuators_row(peak) -> str:
     """The guaranteed rotor-command peak against the margin (:func:`lfexplorer.actuator_peak`)."""
-    if not math.isfinite(peak.peak):
-        return "| rotor commands (guaranteed peak) | no bound certified |"
-    verdict = "within the margin" if peak.within_margin else "**beyond the margin: may saturate**"
-    return (
-        f"| rotor commands (guaranteed peak, every vehicle and time) | {peak.peak:.3g} N of the "
-        f"{peak.margin:.3g} N margin to the rotor limits ({100 * peak.utilization:.0f} %, "
-        f"{verdict}) |"
-    )
+    return f"| rotor commands (guaranteed peak, every vehicle and time) | {peak.summary()} |"
 
 
 def _side(value, bound: float) -> str:

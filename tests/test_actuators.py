@@ -128,3 +128,17 @@ def test_bad_arguments_name_themselves():
         lf.actuator_peak("paper")
     with pytest.raises(TypeError, match="analysis"):
         lf.actuator_peak(PAIR, analysis=1.0)
+
+
+def test_the_peak_reads_every_vehicle_of_the_formation():
+    """A star's followers are each other's mirror images off the observed path: the command
+    output stacks all three vehicles' rotors (12 rows), not the reduced pair's 8."""
+    from lfexplorer.formation.actuators import command_system  # noqa: PLC0415
+    from lfexplorer.formation.shift import shifted_formation  # noqa: PLC0415
+
+    star = lf.Scenario(vehicles=3, topology="star")
+    assert star.reduced().vehicles == 2
+    system = command_system(shifted_formation(star))
+    assert system.C_e.shape[0] == 12
+    np.testing.assert_array_equal(system.C_e, system.C_v)
+    assert not np.any(system.D[-12:])  # no feedthrough: the terminal measure applies

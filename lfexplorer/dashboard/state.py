@@ -242,6 +242,7 @@ class DashboardState(param.Parameterized):
         self._provisional_kind = "from a warm start"  # how the provisional bound was found
         self._stale: list = []  # held by superseded generations, released once superseded
         self._design_cancel = threading.Event()
+        self._design_key = None  # the restart key of the values the design started from
         self._design_moving = False  # the design sets the sliders to its result
         self._key = None
         self._started = time.perf_counter()
@@ -306,10 +307,10 @@ class DashboardState(param.Parameterized):
                 self.moved = changed[0]
             changes = _changes(self._key, key)
             LOG.info("values changed: %s (generation %d)", changes, self.generation + 1)
-        self._key = key
-        if self.design_state == "running" and not self._design_moving:
-            self._design_cancel.set()  # the values it started from are gone
         with self._lock:
+            self._key = key
+            if self.design_state == "running" and not self._design_moving:
+                self._design_cancel.set()  # the values it started from are gone
             self._cancel.set()
             self._cancel = cancel = threading.Event()
             self.generation += 1
@@ -470,14 +471,15 @@ class DashboardState(param.Parameterized):
         actuator and robustness constraints (:func:`lfexplorer.design`), in the background;
         progress in ``design_history`` and ``design_message``; when it ends the sliders move
         to the design (a new generation). Moving a slider meanwhile cancels it."""
-        try:
-            scenario = self.scenario()
-        except (TypeError, ValueError) as error:
-            self.param.update(design_state="failed", design_message=str(error))
-            return
-        with self._lock:
+        with self._lock:  # the values and their key together: a move meanwhile cancels it
+            try:
+                scenario = self.scenario()
+            except (TypeError, ValueError) as error:
+                self.param.update(design_state="failed", design_message=str(error))
+                return
             if self.design_state == "running":
                 return
+            self._design_key = self._key
             self._design_cancel = cancel = threading.Event()
             self.param.update(
                 design=None,
@@ -523,14 +525,20 @@ class DashboardState(param.Parameterized):
             return
         if self._closed:
             return
-        state = "cancelled" if found.status == "cancelled" else "finished"
+        state = "cancelled" if found.status == "cancelled" or cancel.is_set() else "finished"
         if found.status in ("no bound", "infeasible start"):
             state = "failed"
-        self.param.update(design=found, design_state=state, design_message=found.message)
-        if state == "finished" and found.scenario != scenario:
-            with self._lock:  # the new values' first bound: the design's own certificate
+        message = found.message
+        if state == "cancelled" and found.status != "cancelled":  # cancelled at its very end
+            message = f"cancelled (the values changed): {message}"
+        with self._lock:
+            unchanged = self._key == self._design_key and not cancel.is_set()
+            move = state == "finished" and unchanged and found.scenario != scenario
+            if move:  # the new values' first bound: the design's own certificate
                 self._last_exact = found.analysis
-            self._design_moving = True
+                self._design_moving = True
+            self.param.update(design=found, design_state=state, design_message=message)
+        if move:
             try:  # one update: one new generation
                 self.param.update(
                     **{ALL_FIELDS[name].parameter: value for name, value in found.values.items()}
@@ -847,8 +855,8 @@ class DashboardState(param.Parameterized):
     def _idle(self, generation: int):
         """Once the bound and the study are done: the rotor-command peak, then (if enabled)
         the neighbours."""
-        self._run_actuators(generation)
-        if self._prefetch_enabled:
+        self._background(self._run_actuators, generation)  # beside the prefetch: it can take
+        if self._prefetch_enabled:  # minutes on a long chain
             self._prefetch(generation)
 
     def neighbours(self) -> list[Scenario]:
@@ -989,6 +997,7 @@ class DashboardState(param.Parameterized):
         """Stop running work (the session ended): cancel the study, release the analyses."""
         self._closed = True
         self._cancel.set()
+        self._design_cancel.set()
         with self._lock:
             self._stale.extend(self._held)
             self._held = []
@@ -1056,13 +1065,7 @@ def _actuators_text(peak, analysis) -> str:
     """The guaranteed rotor-command peak against the margin, for the summary's table."""
     if peak is None:
         return "computing ..." if analysis is not None and math.isfinite(analysis.gamma) else "-"
-    if not math.isfinite(peak.peak):
-        return "no bound certified"
-    verdict = "within the margin" if peak.within_margin else "**may saturate**"
-    return (
-        f"≤ {peak.peak:.3g} N of the {peak.margin:.3g} N margin "
-        f"({100 * peak.utilization:.0f} %, {verdict})"
-    )
+    return peak.summary() if math.isfinite(peak.peak) else "no bound certified"
 
 
 def _changes(old: tuple, new: tuple) -> str:

@@ -70,8 +70,8 @@ class ActuatorPeak:
     result : WorstCaseGainResult or None
         The engine's result (multipliers, certificate data); None where no analysis ran.
     scenario, analysed : Scenario
-        The scenario asked about and the one analysed (the vehicles on the path from the leader
-        to the observed follower, :meth:`~lfexplorer.Scenario.reduced`).
+        The scenario asked about and the one analysed (the same: every vehicle of the
+        formation, not only those on the observed follower's path).
     """
 
     peak: float
@@ -97,6 +97,16 @@ class ActuatorPeak:
         """``margin / peak`` [N s^0.5]: the guarantee describes the real vehicle (no rotor
         saturates) for every gust with ``||d||_2`` up to this; the bounds scale with it."""
         return self.margin / self.peak if self.peak > 0 else math.inf
+
+    def summary(self) -> str:
+        """``"0.367 N of the 2.5 N margin (15 %, within the margin)"``: for tables."""
+        if not math.isfinite(self.peak):
+            return "no bound certified"
+        verdict = "within the margin" if self.within_margin else "beyond the margin: may saturate"
+        return (
+            f"{self.peak:.3g} N of the {self.margin:.3g} N margin "
+            f"({100 * self.utilization:.0f} %, {verdict})"
+        )
 
     def rows(self) -> list[dict]:
         """One row for a table or JSON: the figures with their units."""
@@ -173,7 +183,7 @@ def actuator_peak(
             "analysis", f"analysis must be a FormationAnalysis; got {type(analysis).__name__}"
         )
     begin = time.perf_counter()
-    analysed = scenario.reduced()
+    analysed = scenario  # every vehicle: those off the observed follower's path too
     trim = float(scenario.trim().commands[0])
     margin = saturation_margin(scenario)
     common = dict(
@@ -207,7 +217,7 @@ def actuator_peak(
         message = (
             f"rotor commands move at most {peak:.4g} N from trim ({trim:.4g} N), {share:.0f} % "
             f"of the {margin:.4g} N margin to the rotor limits: {verdict} (guarantee without "
-            f"saturation for gusts up to ||d||_2 = {margin / peak:.3g})"
+            f"saturation for gusts up to ||d||_2 = {margin / peak if peak > 0 else math.inf:.3g})"
         )
     return ActuatorPeak(
         peak,
