@@ -369,8 +369,9 @@ def recertified_bound(
         hints=previous.cover,
         # The undelayed optimizer's new multipliers may suit the delays better than the
         # previous cells' (they do where the optimum moves fast with the values: measured at
-        # T = 2 s, 5 % of the velocity gain, 0.3566 m with them against 0.3622 m).
-        alternative=moved,
+        # T = 2 s, 5 % of the velocity gain, 0.3566 m with them against 0.3622 m); without
+        # evaluations they are the previous ones rescaled, not worth a second try.
+        alternative=moved if evaluations > 0 else None,
     )
     if cover.multipliers is None:  # the matrices given certify the cells: say which they are
         cover = dataclasses.replace(cover, multipliers=tuple(np.asarray(X) for X in matrices))
