@@ -224,19 +224,18 @@ class ResultCache:
         re-certification without a bound, or None where ``previous`` cannot start it (a
         search that moves on rather than wait for a cold analysis, :func:`lfexplorer.design`).
         """
+        found = None
         if start_multipliers(previous, scenario) is not None:
             args = (canonical(scenario), _start_key(previous), self.version)
             try:
                 found = self._once(
                     ("recertified", *args), lambda: self._recertified(*args, previous=previous)
                 )
-            except ValueError:  # previous cannot start it after all: the cold analysis
+            except ValueError:  # previous cannot start it after all
                 found = None
-            if found is not None and (math.isfinite(found.gamma) or not cold):
-                return found
-        elif not cold:
-            return None
-        return self.analysis(scenario, n_jobs=n_jobs) if cold else None
+        if not cold or (found is not None and math.isfinite(found.gamma)):
+            return found
+        return self.analysis(scenario, n_jobs=n_jobs)
 
     def nested(self, scenario: Scenario, *, steps: int = 10):
         """The smallest stored bound for ``scenario`` from a containing set (or None).

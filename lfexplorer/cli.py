@@ -1254,7 +1254,7 @@ def _add_design(command) -> None:
         "--time-budget",
         type=float,
         default=120.0,
-        help="seconds after which no new poll starts (default 120)",
+        help="wall time of the whole design [s] (default 120)",
     )
     design.add_argument(
         "--runs", type=int, default=400, help="worst-case Monte-Carlo runs of the design (0: none)"

@@ -32,14 +32,13 @@ nonlinear simulator with rotor saturation compares the lower bound with the boun
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 import threading
 import time
 from dataclasses import dataclass, field
 
-from joblib import Parallel, delayed, parallel_config
+from joblib import Parallel, delayed
 
 from ._validation import (
     ArgumentError,
@@ -52,7 +51,8 @@ from .cache import ResultCache, shared_cache
 from .formation.actuators import ActuatorPeak, actuator_peak
 from .formation.fields import ALL_FIELDS, LIMIT_FIELDS, field_value, replace_fields
 from .formation.scenario import FormationAnalysis, Scenario
-from .sweep import BACKENDS
+from .montecarlo.study import monte_carlo
+from .sweep import BACKENDS, backend_context
 
 #: The default fields of :func:`design`: the formation gains and the inner velocity loop.
 DEFAULT_OVER = ("k_v", "k_omega", "controller.velocity", "controller.velocity_integral")
@@ -248,7 +248,8 @@ def design(
     max_iterations : int
         Polls at most.
     time_budget : float
-        Seconds after which no new poll starts [s] (the cold checks of the design follow).
+        Wall time [s] of the whole design: no poll starts that would end, by the last poll's
+        duration, less than the study of the design needs before it.
     runs : int
         Worst-case Monte-Carlo runs of the design (0: none).
     seed : int
@@ -304,15 +305,10 @@ def design(
     iterates: list[DesignIterate] = []
 
     report = progress or (lambda *_: None)
-    with contextlib.ExitStack() as stack:
-        if backend == "dask":
-            from .montecarlo.study import enter_dask_client  # noqa: PLC0415
-
-            enter_dask_client(stack, scheduler)
-        stack.enter_context(parallel_config(backend=backend))
-        parallel = stack.enter_context(
-            Parallel(n_jobs=-1 if n_jobs is None else n_jobs, return_as="list")
-        )
+    with (
+        backend_context(backend, scheduler),
+        Parallel(n_jobs=-1 if n_jobs is None else n_jobs, return_as="list") as parallel,
+    ):
         base = cache.analysis(scenario, n_jobs=n_jobs)
         if not math.isfinite(base.gamma):
             return _unsearched(
@@ -375,21 +371,10 @@ def design(
                 break
             iteration += 1
             poll_began = time.perf_counter()
-            accepted, rows = _one_poll(parallel, workers, cache, candidates, current, settings)
-            chosen = accepted[1].scenario if accepted else None
-            for point, row in rows:
-                drift, peak_, robust_drift, reason = row
-                iterates.append(
-                    DesignIterate(
-                        iteration,
-                        _values(point, names),
-                        drift,
-                        peak_,
-                        robust_drift,
-                        point is chosen,
-                        reason,
-                    )
-                )
+            accepted, evaluated = _one_poll(
+                parallel, workers, cache, candidates, current, settings, iteration, names
+            )
+            iterates.extend(evaluated)
             if accepted is None:
                 for name in steps:
                     steps[name] /= 2
@@ -417,12 +402,12 @@ def design(
     )
 
 
-def _one_poll(parallel, workers, cache, candidates, current, settings):
-    """Evaluate one poll: every candidate's drift side by side, then the constraints of the
-    improving ones, best first, ``workers`` at a time, until one is feasible.
+def _one_poll(parallel, workers, cache, candidates, current, settings, iteration, names):
+    """Evaluate poll ``iteration``: every candidate's drift side by side, then the constraints
+    of the improving ones, best first, ``workers`` at a time, until one is feasible.
 
-    Returns ``(accepted, rows)``: ``(name, _Point)`` of the accepted candidate or None, and
-    per candidate ``(scenario, (drift, peak, robust_drift, reason))``.
+    Returns ``(accepted, iterates)``: ``(name, _Point)`` of the accepted candidate or None,
+    and a DesignIterate per candidate, in order.
     """
     margin_share, _, robust_of = settings
     drifts = parallel(delayed(_drift)(cache, point, current) for _, _, point in candidates)
@@ -452,7 +437,11 @@ def _one_poll(parallel, workers, cache, candidates, current, settings):
             rows[k] = (drift, peak.peak, robust.gamma, reason)
         if accepted is not None:
             break
-    return accepted, [(candidates[k][2], rows[k]) for k in range(len(candidates))]
+    chosen = None if accepted is None else accepted[1].scenario
+    return accepted, [
+        DesignIterate(iteration, _values(point, names), *rows[k][:3], point is chosen, rows[k][3])
+        for k, (_, _, point) in enumerate(candidates)
+    ]
 
 
 def _checked_over(over) -> tuple[str, ...]:
@@ -657,8 +646,6 @@ def _designed(
     peak, robust = current.peak, current.robust  # certified for the design already
     study = None
     if runs and math.isfinite(analysis.gamma) and status != "cancelled":
-        from .montecarlo.study import monte_carlo  # noqa: PLC0415
-
         study = monte_carlo(
             designed,
             runs=runs,

@@ -18,19 +18,18 @@ stored in the shared cache.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
-from joblib import Parallel, delayed, parallel_config
+from joblib import Parallel, delayed
 
 from ._validation import ArgumentError, ArgumentTypeError, real_in_range, worker_count
 from .cache import ResultCache, shared_cache
 from .formation.fields import ALL_FIELDS, LIMIT_FIELDS, MEANINGS, field_value, replace_fields
 from .formation.scenario import FormationAnalysis, Scenario
-from .sweep import BACKENDS
+from .sweep import BACKENDS, backend_context
 
 #: Relative step of each field (5 %: small enough for the envelope theorem, large enough that
 #: the bounds' bisection tolerance, 1e-3, stays below the difference measured).
@@ -224,12 +223,7 @@ def sensitivity(
                 tasks.append((name, side, replace_fields(scenario, {name: value})))
     bounds: dict = {}
     errors: list[str] = []
-    with contextlib.ExitStack() as stack:
-        if backend == "dask":
-            from .montecarlo.study import enter_dask_client  # noqa: PLC0415
-
-            enter_dask_client(stack, scheduler)
-        stack.enter_context(parallel_config(backend=backend))
+    with backend_context(backend, scheduler):
         outputs = Parallel(n_jobs=-1 if n_jobs is None else n_jobs, return_as="generator")(
             delayed(_neighbour_bound)(cache, neighbour, base) for _, _, neighbour in tasks
         )

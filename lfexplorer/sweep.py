@@ -26,6 +26,21 @@ from .formation.scenario import Scenario
 BACKENDS = ("loky", "threading", "dask")
 
 
+@contextlib.contextmanager
+def backend_context(backend: str, scheduler=None):
+    """joblib's ``Parallel`` runs on ``backend`` within this context; for ``"dask"`` the
+    Client of ``scheduler`` (an address, a Client, or None: a local cluster) is made current
+    and closed after if it was opened here (shared by the sweep, the sensitivities and the
+    design)."""
+    with contextlib.ExitStack() as stack:
+        if backend == "dask":
+            from .montecarlo.study import enter_dask_client  # noqa: PLC0415
+
+            enter_dask_client(stack, scheduler)
+        stack.enter_context(parallel_config(backend=backend))
+        yield
+
+
 @dataclass(frozen=True, eq=False)
 class SweepResult:
     """The analyses of a sweep, in the order of its scenarios.
@@ -167,12 +182,7 @@ def sweep(
     if todo:
         # One process per analysis when several run at once; all CPUs for a single one.
         inner = None if len(todo) == 1 else 1
-        with contextlib.ExitStack() as stack:
-            if backend == "dask":
-                from .montecarlo.study import enter_dask_client  # noqa: PLC0415
-
-                enter_dask_client(stack, scheduler)
-            stack.enter_context(parallel_config(backend=backend))
+        with backend_context(backend, scheduler):
             jobs = 1 if len(todo) == 1 else n_jobs if n_jobs is not None else -1
             outputs = Parallel(n_jobs=jobs, return_as="generator")(
                 delayed(_one)(cache, scenarios[i], inner) for i in todo

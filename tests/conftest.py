@@ -1,4 +1,5 @@
-"""Shared fixtures: the paper scenario's analyses are computed once per test process."""
+"""Shared fixtures: the paper scenario's analyses are computed once per test process; a local
+Dask cluster for the tests of the Dask backend."""
 
 import pytest
 
@@ -16,3 +17,21 @@ def paper_cover_analysis():
     an 8 s horizon: the tests that use it need a cover certificate, not the 20 s figure, and
     it takes a third of the time."""
     return lf.analyze(lf.Scenario(delay_model="cover", horizon=8.0))
+
+
+@pytest.fixture
+def dask_client():
+    """A Client of a local Dask cluster of two one-thread worker processes (closed after)."""
+    import distributed  # noqa: PLC0415 (in the test extras)
+
+    with (
+        distributed.LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        yield client

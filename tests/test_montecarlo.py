@@ -204,31 +204,19 @@ def test_lower_bounds_never_exceed_the_upper_bound(paper_analysis):
     assert np.all(np.isnan(worst.samples.gust_start))
 
 
-def test_dask_local_cluster_gives_the_local_result():
-    import distributed  # noqa: PLC0415 (in the test extras)
-
+def test_dask_local_cluster_gives_the_local_result(dask_client):
     local = lf.monte_carlo(SCENARIO, runs=40, seed=3, n_jobs=1, chunk_size=20)
-    with (
-        distributed.LocalCluster(
-            n_workers=2,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-        ) as cluster,
-        distributed.Client(cluster) as client,
-    ):
-        remote = lf.monte_carlo(
-            SCENARIO, runs=40, seed=3, chunk_size=20, backend="dask", scheduler=client
-        )
-        by_address = lf.monte_carlo(
-            SCENARIO,
-            runs=40,
-            seed=3,
-            chunk_size=20,
-            backend="dask",
-            scheduler=cluster.scheduler_address,
-        )
+    remote = lf.monte_carlo(
+        SCENARIO, runs=40, seed=3, chunk_size=20, backend="dask", scheduler=dask_client
+    )
+    by_address = lf.monte_carlo(
+        SCENARIO,
+        runs=40,
+        seed=3,
+        chunk_size=20,
+        backend="dask",
+        scheduler=dask_client.scheduler.address,
+    )
     np.testing.assert_allclose(remote.deviation, local.deviation, rtol=0, atol=1e-12)
     np.testing.assert_allclose(by_address.deviation, local.deviation, rtol=0, atol=1e-12)
     assert remote.backend == "dask"

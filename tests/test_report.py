@@ -188,7 +188,6 @@ def test_the_report_says_where_the_rotor_commands_stand(peak, expected, noted):
         1.0,
         None,
         scenario,
-        scenario,
     )
     text = report.report_markdown(scenario, actuators=found)
     (row,) = [line for line in text.splitlines() if line.startswith("| rotor commands")]

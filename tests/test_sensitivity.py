@@ -125,29 +125,17 @@ def test_the_command_line_prints_the_ranked_fields_as_json(tmp_path, capsys):
     assert "argument --fields: fields must name numeric" in capsys.readouterr().err
 
 
-def test_a_dask_cluster_gives_the_local_sensitivities(short, tmp_path):
-    import distributed  # noqa: PLC0415 (in the test extras)
-
+def test_a_dask_cluster_gives_the_local_sensitivities(short, tmp_path, dask_client):
     local = lf.sensitivity(short, ("k_v",), n_jobs=1, cache=ResultCache(tmp_path / "local"))
     base = local.base  # the same base certificate for both: the neighbours then agree exactly
-    with (
-        distributed.LocalCluster(
-            n_workers=2,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-        ) as cluster,
-        distributed.Client(cluster) as client,
-    ):
-        remote = lf.sensitivity(
-            short,
-            ("k_v",),
-            backend="dask",
-            scheduler=client,
-            cache=ResultCache(tmp_path / "remote"),
-            base=base,
-        )
+    remote = lf.sensitivity(
+        short,
+        ("k_v",),
+        backend="dask",
+        scheduler=dask_client,
+        cache=ResultCache(tmp_path / "remote"),
+        base=base,
+    )
     assert remote.status == "complete", remote.message
     (mine,), (theirs,) = local.fields, remote.fields
     assert theirs.bound_below == pytest.approx(mine.bound_below, rel=1e-9)

@@ -48,7 +48,7 @@ class ActuatorPeak:
     Attributes
     ----------
     peak : float
-        Guaranteed ``sup ||v_k(t)||`` [N] over every vehicle analysed, every time in [0, T],
+        Guaranteed ``sup ||v_k(t)||`` [N] over every vehicle, every time in [0, T],
         every member of the set and every gust with ``||d||_2 <= 1`` (inf: none certified). A
         bound on every single rotor's deviation too.
     nominal : float
@@ -69,9 +69,9 @@ class ActuatorPeak:
         Wall time [s].
     result : WorstCaseGainResult or None
         The engine's result (multipliers, certificate data); None where no analysis ran.
-    scenario, analysed : Scenario
-        The scenario asked about and the one analysed (the same: every vehicle of the
-        formation, not only those on the observed follower's path).
+    scenario : Scenario
+        The scenario analysed: every vehicle of the formation, not only those on the observed
+        follower's path.
     """
 
     peak: float
@@ -85,7 +85,6 @@ class ActuatorPeak:
     elapsed: float
     result: WorstCaseGainResult | None = field(repr=False)
     scenario: object = field(repr=False)
-    analysed: object = field(repr=False)
 
     @property
     def utilization(self) -> float:
@@ -183,17 +182,10 @@ def actuator_peak(
             "analysis", f"analysis must be a FormationAnalysis; got {type(analysis).__name__}"
         )
     begin = time.perf_counter()
-    analysed = scenario  # every vehicle: those off the observed follower's path too
     trim = float(scenario.trim().commands[0])
     margin = saturation_margin(scenario)
-    common = dict(
-        margin=margin,
-        trim_thrust=trim,
-        max_rotor_thrust=scenario.vehicle.max_rotor_thrust,
-        scenario=scenario,
-        analysed=analysed,
-    )
-    shifted = shifted_formation(analysed)
+    # Every vehicle: those off the observed follower's path too (not scenario.reduced()).
+    shifted = shifted_formation(scenario)
     options = {"tolerance": tolerance, "n_jobs": n_jobs}
     if initial_multipliers is None and analysis is not None and analysis.undelayed is not None:
         initial_multipliers = analysis.undelayed.multipliers
@@ -220,12 +212,15 @@ def actuator_peak(
             f"saturation for gusts up to ||d||_2 = {margin / peak if peak > 0 else math.inf:.3g})"
         )
     return ActuatorPeak(
-        peak,
-        float(result.nominal_gamma),
+        peak=peak,
+        nominal=float(result.nominal_gamma),
+        margin=margin,
+        trim_thrust=trim,
+        max_rotor_thrust=scenario.vehicle.max_rotor_thrust,
         within_margin=within,
         status=result.status,
         message=message,
         elapsed=time.perf_counter() - begin,
         result=result,
-        **common,
+        scenario=scenario,
     )

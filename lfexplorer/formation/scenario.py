@@ -49,7 +49,7 @@ from .shifted_bound import (
     recertified_bound,
     shifted_bound,
 )
-from .uav.dynamics import STATE_NAMES, STATES, trim_state, vehicle_rhs
+from .uav.dynamics import STATE_NAMES, STATES, level_thrust, trim_state, vehicle_rhs
 from .uav.formation import (
     LINK_NAMES,
     formation_deviation,
@@ -167,9 +167,7 @@ class Scenario:
         self._normalize_tree()
         if self.observed is not None:  # the follower must exist
             integer_in_range("observed", self.observed, low=1, high=self.vehicles - 1)
-        hover = math.hypot(
-            self.vehicle.mass * self.vehicle.gravity, self.vehicle.drag * self.speed**2
-        )
+        hover = level_thrust(self.speed, self.vehicle)
         if hover / ROTORS >= self.vehicle.max_rotor_thrust:  # the rotors can hold the trim
             raise ArgumentError(
                 "vehicle.thrust_to_weight",

@@ -60,7 +60,13 @@ from threadpoolctl import threadpool_limits
 
 from .._validation import choice, integer_in_range, worker_count
 from ..formation.scenario import Scenario, analyze
-from ..formation.uav.batch import MAX_STEP, grid_step, saturation_margin, simulate_batch
+from ..formation.uav.batch import (
+    MAX_STEP,
+    grid_step,
+    saturated,
+    saturation_margin,
+    simulate_batch,
+)
 from .linear_worst import member_worst_gusts
 from .sampling import DeltaSamples, draw_delta, realize_deltas, run_generator, sample_gust
 
@@ -301,10 +307,9 @@ class MonteCarloResult:
     @property
     def saturated_runs(self) -> int:
         """How many runs drove a rotor command to its limit."""
-        peaks = self.command_peaks
-        if peaks is None or not peaks.size:
+        if self.command_peaks is None:
             return 0
-        return int((peaks.max(axis=1) >= self.saturation_margin).sum())
+        return int(saturated(self.command_peaks, self.saturation_margin).sum())
 
     @property
     def runs(self) -> int:
@@ -871,10 +876,10 @@ def _assemble(
         message = f"cancelled before any of the {runs} runs finished"
     if rerun:
         message += f"; {rerun} chunks run again after worker processes died"
-    saturated = int((peaks.max(axis=1) >= margin).sum()) if peaks.size else 0
-    if saturated:
+    count = int(saturated(peaks, margin).sum())
+    if count:
         message += (
-            f"; {saturated} runs drove a rotor command to its limit (margin {margin:.3g} N): "
+            f"; {count} runs drove a rotor command to its limit (margin {margin:.3g} N): "
             "there the nonlinear vehicle saturates and the linear guarantee does not describe it"
         )
     return MonteCarloResult(

@@ -91,7 +91,7 @@ class BatchRun:
         """(runs,) bool: a rotor command of some vehicle reached its limit during the run."""
         if self.command_peaks is None:
             return np.zeros(self.deviations.shape[0], dtype=bool)
-        return (self.command_peaks >= self.margin).any(axis=1)
+        return saturated(self.command_peaks, self.margin)
 
     @property
     def deviation(self) -> np.ndarray:
@@ -102,6 +102,12 @@ class BatchRun:
     def final(self) -> np.ndarray:
         """``delta_E(T)`` (runs, 2) [m] of the observed follower."""
         return self.deviation[:, -1]
+
+
+def saturated(command_peaks: np.ndarray, margin: float) -> np.ndarray:
+    """(runs,) bool from each run's and vehicle's demanded command peaks (runs, N) [N]: some
+    rotor command reached the ``margin`` [N] to its limits."""
+    return (command_peaks >= margin).any(axis=1)
 
 
 def grid_step(horizon: float, max_step: float = MAX_STEP) -> float:

@@ -194,12 +194,17 @@ def vehicle_rhs(
     return xdot, commands
 
 
+def level_thrust(speed: float, params: QuadcopterParameters) -> float:
+    """Total rotor thrust [N] of straight level flight at ``speed`` [m/s]: weight and drag."""
+    return float(np.hypot(params.mass * params.gravity, params.drag * speed**2))
+
+
 def trim_state(
     speed: float, altitude: float, params: QuadcopterParameters, position=(0.0, 0.0)
 ) -> np.ndarray:
     """The (18,) state of straight level flight at ``speed`` along x at ``altitude``."""
     theta = float(trim_pitch(speed, params))
-    thrust = float(np.hypot(params.mass * params.gravity, params.drag * speed**2))
+    thrust = level_thrust(speed, params)
     x = np.zeros(STATES)
     x[0], x[1], x[2] = position[0], position[1], altitude
     x[3] = speed

@@ -301,15 +301,15 @@ def model_arrays(scenario) -> tuple:
     constants[YAW_RATE], constants[ALTITUDE] = gains.yaw_rate, gains.altitude
     constants[VELOCITY], constants[VELOCITY_INTEGRAL] = gains.velocity, gains.velocity_integral
     constants[CLIMB] = gains.climb
-    trim = scenario.trim().commands[0]
-    constants[LOW_COMMAND] = vehicle.min_rotor_thrust - trim
-    constants[HIGH_COMMAND] = vehicle.max_rotor_thrust - trim
+    trim_commands = scenario.trim().commands
+    constants[LOW_COMMAND] = vehicle.min_rotor_thrust - trim_commands[0]
+    constants[HIGH_COMMAND] = vehicle.max_rotor_thrust - trim_commands[0]
     arrays = (
         geometry,
         leader,
         mixer(vehicle),
         _inverse_mixer(vehicle),
-        scenario.trim().commands,
+        trim_commands,
         constants,
     )
     return (parent, *(np.ascontiguousarray(a, dtype=float) for a in arrays))
