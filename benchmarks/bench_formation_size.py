@@ -72,7 +72,7 @@ def main():
             scenario = lf.Scenario(vehicles=N, topology=topology, horizon=args.horizon)
             load = os.getloadavg()[0]
             started = time.perf_counter()
-            study = lf.monte_carlo(scenario, runs=args.runs, seed=0, n_jobs=1)
+            study = lf.monte_carlo(scenario, runs=args.runs, seed=0, n_jobs=1, disturbance="random")
             mc = time.perf_counter() - started
             if N <= args.max_analysed:
                 analysis = lf.analyze(scenario)

@@ -140,8 +140,9 @@ def throughput(runs: int, single_runs: int) -> None:
     import lfexplorer as lf  # noqa: PLC0415
 
     scenario = lf.paper_scenario()
-    lf.monte_carlo(scenario, runs=50, n_jobs=2, chunk_size=25)  # start the worker processes
-    two = lf.monte_carlo(scenario, runs=runs, seed=0, n_jobs=2)
+    # Start the worker processes.
+    lf.monte_carlo(scenario, runs=50, n_jobs=2, chunk_size=25, disturbance="random")
+    two = lf.monte_carlo(scenario, runs=runs, seed=0, n_jobs=2, disturbance="random")
     paper_rate = PAPER_RUNS / PAPER_SECONDS
     print(
         f"random gusts, n_jobs=2: {two.runs} runs in {two.elapsed:.1f} s, "
@@ -149,7 +150,7 @@ def throughput(runs: int, single_runs: int) -> None:
         f"{'ok' if two.elapsed * 8000 / two.runs <= 30 else 'MISSED'}; "
         f"paper {paper_rate:.2f} runs/s, ratio {two.runs_per_second / paper_rate:.0f}x"
     )
-    one = lf.monte_carlo(scenario, runs=single_runs, seed=0, n_jobs=1)
+    one = lf.monte_carlo(scenario, runs=single_runs, seed=0, n_jobs=1, disturbance="random")
     print(
         f"random gusts, n_jobs=1: {one.runs} runs in {one.elapsed:.1f} s, "
         f"{one.runs_per_second:.0f} runs/s; speed-up 1 -> 2 jobs: "

@@ -7,7 +7,7 @@ Layers, each importing only those before it (``tests/test_layers.py`` checks it)
 3. :mod:`lfexplorer.montecarlo` -- the sampled lower bound and the member search;
 4. services: :mod:`.cache` (results on disk), :mod:`.sweep`, :mod:`.sensitivities`, :mod:`.design`,
    :mod:`.string_stability`, :mod:`.background` (killable child-process jobs);
-5. interfaces: :mod:`.cli`, :mod:`.report`, :mod:`.plots`, :mod:`._records` and
+5. interfaces: :mod:`.cli`, :mod:`.report`, :mod:`.plots`, :mod:`.animation`, :mod:`._records` and
    :mod:`.dashboard` -- the only modules that import Panel, HoloViews or Bokeh.
 
 This package's namespace re-exports the public names of all of them but the interfaces.
@@ -28,7 +28,9 @@ from .formation.actuators import ActuatorPeak, actuator_peak
 from .formation.scenario import FormationAnalysis, Scenario, paper_scenario
 from .montecarlo.extremal_member import extremal_members
 from .montecarlo.member_search import Member, MemberSearch, search_members
+from .montecarlo.replay import Replay, replay
 from .montecarlo.study import BoundCheck, MonteCarloResult, RunSamples, monte_carlo
+from .montecarlo.worst_case import WorstCase, WorstCaseStatus, worst_case
 from .sensitivities import FieldSensitivity, SensitivityResult, sensitivity
 from .string_stability import StringStabilityReport, string_stability
 from .sweep import SweepResult, sweep
@@ -46,7 +48,10 @@ __all__ = [
     "MonteCarloResult",
     "PiecewiseSystem",
     "ResultCache",
+    "Replay",
     "RunSamples",
+    "WorstCase",
+    "WorstCaseStatus",
     "SweepResult",
     "FieldSensitivity",
     "SensitivityResult",
@@ -67,6 +72,7 @@ __all__ = [
     "delay_cover",
     "extremal_members",
     "monte_carlo",
+    "replay",
     "nominal_gain",
     "solve_rde",
     "search_members",
@@ -74,5 +80,6 @@ __all__ = [
     "string_stability",
     "sweep",
     "StringStabilityReport",
+    "worst_case",
     "worst_case_gain",
 ]

@@ -164,6 +164,7 @@ def monte_carlo_record(study) -> dict:
     """A :class:`~lfexplorer.MonteCarloResult` as a JSON-ready dict (lengths in m)."""
     return {
         "disturbance": study.disturbance,
+        "gusts": study.gusts,
         "runs": study.runs,
         "requested_runs": study.requested_runs,
         "seed": study.seed,

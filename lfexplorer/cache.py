@@ -36,6 +36,7 @@ from .formation.fields import (
     replace_fields,
 )
 from .formation.scenario import FormationAnalysis, Scenario, recertify
+from .montecarlo.study import DEFAULT_DISTURBANCE
 
 #: Environment variable naming the cache folder.
 CACHE_ENV = "LFEXPLORER_CACHE"
@@ -96,6 +97,12 @@ def _actuator_peak(scenario: Scenario, version: str, analysis=None):
     from .formation.actuators import actuator_peak  # noqa: PLC0415
 
     return actuator_peak(scenario, analysis=analysis, n_jobs=1)
+
+
+def _worst_case(scenario: Scenario, version: str, analysis=None):
+    from .montecarlo.worst_case import worst_case  # noqa: PLC0415
+
+    return worst_case(scenario, analysis=analysis)
 
 
 def _start_key(previous: FormationAnalysis) -> str:
@@ -159,6 +166,7 @@ class ResultCache:
         self._study = self._memory.cache(_study, ignore=["n_jobs", "progress", "cancel", "extra"])
         self._recertified = self._memory.cache(_recertified, ignore=["previous"])
         self._actuator_peak = self._memory.cache(_actuator_peak, ignore=["analysis"])
+        self._worst_case = self._memory.cache(_worst_case, ignore=["analysis"])
         self._lock = threading.Lock()
         self._running: dict = {}
 
@@ -205,6 +213,19 @@ class ResultCache:
         if not self._actuator_peak.check_call_in_cache(*args):
             return None
         return self._actuator_peak(*args)
+
+    def worst_case(self, scenario: Scenario, *, analysis: FormationAnalysis | None = None):
+        """:func:`lfexplorer.worst_case` of ``scenario``, from the cache or computed and
+        stored; ``analysis`` (the scenario's own, which it starts from) is not in the key."""
+        args = (canonical(scenario), self.version)
+        return self._once(("worst case", *args), lambda: self._worst_case(*args, analysis=analysis))
+
+    def cached_worst_case(self, scenario: Scenario):
+        """The stored :meth:`worst_case` of ``scenario``, or None (never computes)."""
+        args = (canonical(scenario), self.version)
+        if not self._worst_case.check_call_in_cache(*args):
+            return None
+        return self._worst_case(*args)
 
     def recertified(
         self,
@@ -265,12 +286,12 @@ class ResultCache:
     def _study_args(self, scenario, runs, seed, disturbance):
         return (canonical(scenario), int(runs), int(seed), disturbance, self.version)
 
-    def has_study(self, scenario, *, runs, seed, disturbance="worst-case") -> bool:
+    def has_study(self, scenario, *, runs, seed, disturbance=DEFAULT_DISTURBANCE) -> bool:
         """Whether the complete study is stored."""
         args = self._study_args(scenario, runs, seed, disturbance)
         return self._study.check_call_in_cache(*args)
 
-    def cached_study(self, scenario, *, runs, seed, disturbance="worst-case"):
+    def cached_study(self, scenario, *, runs, seed, disturbance=DEFAULT_DISTURBANCE):
         """The stored complete study, or None (never computes)."""
         if not self.has_study(scenario, runs=runs, seed=seed, disturbance=disturbance):
             return None
@@ -282,7 +303,7 @@ class ResultCache:
         *,
         runs: int,
         seed: int,
-        disturbance: str = "worst-case",
+        disturbance: str = DEFAULT_DISTURBANCE,
         n_jobs: int | None = None,
         progress=None,
         cancel=None,
@@ -306,7 +327,7 @@ class ResultCache:
 
         return self._once(("study", *args), compute)
 
-    def study_in_progress(self, scenario, *, runs, seed, disturbance="worst-case") -> bool:
+    def study_in_progress(self, scenario, *, runs, seed, disturbance=DEFAULT_DISTURBANCE) -> bool:
         """Whether another thread of this process is computing that study right now."""
         token = joblib.hash(("study", *self._study_args(scenario, runs, seed, disturbance)))
         with self._lock:

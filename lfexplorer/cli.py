@@ -49,7 +49,7 @@ from .bounds import analyze
 from .engine.analysis import MAX_STARTS, OPTIMIZERS, worst_case_gain
 from .formation.fields import ALL_FIELDS, FORMATION_CHOICES, field_value, out_of_range
 from .formation.scenario import Scenario, paper_scenario
-from .montecarlo.study import DISTURBANCES, monte_carlo
+from .montecarlo.study import DEFAULT_DISTURBANCE, DISTURBANCES, monte_carlo
 from .sensitivities import DEFAULT_STEP
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_UNBOUNDED = 0, 1, 2, 3
@@ -73,6 +73,10 @@ ANALYSIS_DEFAULTS = {
     name: inspect.signature(worst_case_gain).parameters[name].default
     for name in ("max_evaluations", "optimality", "optimizer")
 }
+
+
+#: The studies of ``report --disturbance both``.
+BOTH = ("worst-case", "random")
 
 
 class BadInput(Exception):
@@ -111,8 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
         "montecarlo",
         "Monte-Carlo lower bound on ||delta_E(T)|| [m] (nonlinear simulations)",
         "Simulate sampled members of the uncertainty set with unit-energy gusts; the largest "
-        "||delta_E(T)|| [m] is a lower bound on the worst case. With --disturbance worst-case "
-        "the IQC analysis runs first and its upper bound is printed too.",
+        "||delta_E(T)|| [m] is a lower bound on the worst case. With worst-case gusts (the "
+        "default) or --disturbance search the IQC analysis runs first and its upper bound is "
+        "printed too.",
     )
     report = command(
         "report",
@@ -120,7 +125,25 @@ def build_parser() -> argparse.ArgumentParser:
         "Run the IQC analysis and the Monte-Carlo study and write one HTML file that opens "
         "offline (all JavaScript and CSS inline).",
     )
-    for sub in (analyze_, mc, report):
+    worst = command(
+        "worst-case",
+        "the worst member found, replayed on the nonlinear vehicles and animated (HTML)",
+        "Run the IQC analysis, start the member search from its extremal signal, and replay "
+        "the member whose nonlinear deviation at T is the largest found, with its own "
+        "worst-case gust. -o writes the animation (plan view, gust, ||delta_E(t)|| against "
+        "the bound) as one HTML file that plays offline.",
+    )
+    worst.add_argument(
+        "--seed", type=int, default=0, help="seed of the member search, >= 0 (default 0)"
+    )
+    worst.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        default=None,
+        help="the HTML file of the animation to write (default: none, print only)",
+    )
+    for sub in (analyze_, mc, report, worst):
         _add_scenario_options(sub)
     _add_monte_carlo_options(mc, runs=8000, disturbances=DISTURBANCES)
     _add_monte_carlo_options(report, runs=1000, disturbances=(*DISTURBANCES, "both"))
@@ -162,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sensitivity(command)
     _add_design(command)
     verify.add_argument("--json", action="store_true", help="print one JSON object to stdout")
-    for sub in (analyze_, mc, report):
+    for sub in (analyze_, mc, report, worst):
         _add_analysis_options(sub)
         sub.add_argument("--json", action="store_true", help="print one JSON object to stdout")
         sub.add_argument(
@@ -370,11 +393,12 @@ def _add_monte_carlo_options(parser, *, runs: int, disturbances: tuple[str, ...]
     group.add_argument(
         "--disturbance",
         choices=disturbances,
-        default="random",
-        help="random: step gusts of random start, duration and direction (the paper's); "
-        "worst-case: each member's own worst-case gust and the IQC worst case "
-        + ("; both: one study of each " if "both" in disturbances else "")
-        + "(default random)",
+        default=DEFAULT_DISTURBANCE,
+        help="worst-case: each member's own worst-case gust and, for a tenth of the runs, the "
+        "IQC worst case (default: the lower bound that makes the gap meaningful); random: step "
+        "gusts of random start, duration and direction (the paper's); search: the member "
+        "search's best members, each with its own worst-case gust"
+        + ("; both: a worst-case and a random study" if "both" in disturbances else ""),
     )
     group.add_argument(
         "--scheduler",
@@ -698,8 +722,9 @@ def _delay_lines(analysis) -> list[str]:
 def _print_study(study, upper: float) -> None:
     print(
         f"lower bound   {study.lower_bound:.4f} m (largest of {study.runs} runs, run "
-        f"{study.worst_run}; {study.disturbance} gusts)"
+        f"{study.worst_run})"
     )
+    print(f"gusts         {study.gusts}")
     if len(study.lower_bound_by_kind) > 1:
         kinds = ", ".join(f"{k} {v:.4f} m" for k, v in study.lower_bound_by_kind.items())
         print(f"by gust kind  {kinds}")
@@ -868,7 +893,7 @@ def run_montecarlo(args) -> int:
     scenario = checked_scenario(args)
     options = _study_options(args)
     analysis = None
-    if args.disturbance == "worst-case":
+    if args.disturbance in ("worst-case", "search"):
         analysis = _run_analysis(scenario, args)
     study = _run_study(scenario, options, args.disturbance, analysis, args)
     upper = analysis.gamma if analysis is not None else math.nan
@@ -903,7 +928,7 @@ def run_report(args) -> int:
     problem = _write_certificate(analysis, args.certificate)
     if problem is not None:
         problems.append(problem)
-    kinds = DISTURBANCES if args.disturbance == "both" else (args.disturbance,)
+    kinds = BOTH if args.disturbance == "both" else (args.disturbance,)
     studies = [_run_study(scenario, options, kind, analysis, args) for kind in kinds]
     sensitivities = None
     if args.sensitivity:
@@ -920,6 +945,8 @@ def run_report(args) -> int:
         from .formation.actuators import actuator_peak  # noqa: PLC0415
 
         actuators = actuator_peak(scenario, analysis=analysis)
+    first = studies[0]
+    replay = first.replay(first.worst_run, bound=analysis.gamma) if first.runs else None
     try:
         report.save_report(
             args.output,
@@ -929,6 +956,7 @@ def run_report(args) -> int:
             advice=cli_advice,
             sensitivities=sensitivities,
             actuators=actuators,
+            replay=replay,
         )
     except OSError as error:  # the results are printed all the same
         problems.append(f"failed: --output {args.output}: {error}")
@@ -1340,7 +1368,65 @@ def _metres_text(value: float) -> str:
     return f"{'none':>9}" if math.isinf(value) else f"{value:>9.4f}"
 
 
+def run_worst_case(args) -> int:
+    from .montecarlo.worst_case import worst_case  # noqa: PLC0415
+
+    scenario = checked_scenario(args)
+    try:
+        seed = integer_in_range("--seed", args.seed, low=0)
+    except ValueError as error:
+        raise BadInput(f"argument {error}") from error
+    check_output(args.output, "--output")
+    analysis = _run_analysis(scenario, args)
+    if _show_progress(args):
+        with Ticker(sys.stderr, "member search"):
+            found = worst_case(scenario, analysis=analysis, seed=seed)
+    else:
+        found = worst_case(scenario, analysis=analysis, seed=seed)
+    problem = None
+    if args.output is not None:
+        from . import report  # noqa: PLC0415 (Panel is imported only for HTML)
+
+        try:
+            report.save_replay(args.output, found.replay, title=found.message)
+        except OSError as error:
+            problem = f"failed: --output {args.output}: {error}"
+    if args.json:
+        _emit(
+            {
+                "command": "worst-case",
+                "scenario": dataclasses.asdict(scenario),
+                "analysis": _analysis_record(analysis),
+                "worst_case": found.rows(),
+                "output": None if args.output is None or problem else str(args.output),
+            }
+        )
+    else:
+        print(f"scenario      {_scenario_line(scenario)}")
+        _print_analysis(analysis)
+        replay = found.replay
+        print(
+            f"worst member  ||delta_E(T)|| = {replay.final:.4f} m nonlinear, "
+            f"{found.linear:.4f} m linearized"
+            + (
+                f" ({100 * found.of_bound:.1f} % of the bound)"
+                if found.of_bound == found.of_bound
+                else ""
+            )
+        )
+        print(f"delays        {', '.join(f'{tau:.4f}' for tau in replay.delays)} s")
+        print(f"check         {found.check.status}: {found.check.message}")
+        print(f"search        {found.search.evaluations} members scored in {found.elapsed:.1f} s")
+        if args.output is not None and problem is None:
+            print(f"animation     {args.output}")
+    if problem is not None:
+        print(f"lfexplorer worst-case: {problem}", file=sys.stderr)
+        return EXIT_FAILED
+    return _exit_code(analysis)
+
+
 COMMANDS = {
+    "worst-case": run_worst_case,
     "design": run_design,
     "sensitivity": run_sensitivity,
     "sweep": run_sweep,

@@ -475,11 +475,18 @@ class LiveFigure:
         :func:`bound_trend`.
     *args
         Its first arguments.
+    streams : sequence of Stream
+        Streams of the figure's events (a click: ``hv.streams.Tap``); their values do not
+        change the figure.
     """
 
-    def __init__(self, function, *args):
+    def __init__(self, function, *args, streams=()):
         self._pipe = hv.streams.Pipe(data=args)
-        self.figure = hv.DynamicMap(lambda data: function(*data), streams=[self._pipe])
+        # Other streams (e.g. a Tap) are the DynamicMap's own: HoloViews attaches a stream
+        # whose source is a DynamicMap of an overlay to no plot.
+        self.figure = hv.DynamicMap(
+            lambda data, **_: function(*data), streams=[self._pipe, *streams]
+        )
 
     def show(self, *args):
         """Draw the figure of ``function(*args)``."""

@@ -32,6 +32,7 @@ from panel.io.resources import set_resource_mode
 from . import plots
 from ._records import accuracy, gap, label, multiplier_summaries
 from ._validation import ArgumentError
+from .animation import replay_figure
 from .formation.fields import MEANINGS, field_value
 from .formation.scenario import Scenario
 
@@ -319,7 +320,8 @@ def _studies_table(studies, upper: float) -> str:
         for s in studies
         for kind, value in s.lower_bound_by_kind.items()
     ]
-    text = "\n".join(rows) + "\n"
+    text = "\n".join(rows) + "\n\n" + "\n".join(f"*{s.disturbance}:* {s.gusts}.  " for s in studies)
+    text += "\n"
     if any(len(s.lower_bound_by_kind) > 1 for s in studies):
         text += "\nBy gust kind:\n\n| study | gust kind | lower bound |\n|---|---|---|\n"
         text += "\n".join(kinds) + "\n"
@@ -417,6 +419,7 @@ def report_layout(
     string=None,
     sensitivities=None,
     actuators=None,
+    replay=None,
 ):
     """The widget-free Panel layout of the report (figures of the first study)."""
     studies = list(studies)
@@ -470,10 +473,23 @@ def report_layout(
             if sensitivities is not None and sensitivities.fields
             else []
         ),
+        *(_replay_section(replay, width) if replay is not None else []),
         pn.pane.Markdown(
             _timings(analysis, studies) + "\n" + _versions() + "\n" + EXPLANATION, width=width
         ),
     )
+
+
+def _replay_section(replay, width: int) -> list:
+    """The animated replay (it plays in the browser, offline) under its heading."""
+    text = (
+        "### The worst run, replayed\n\n"
+        "Press Play, or drag the slider. Every vehicle in the frame of the mission plan (the "
+        "leader's nominal position at 0), the observed follower's formation point with the "
+        "circle of the guaranteed bound, the gust on the leader as an arrow; right, the gust "
+        "and ||δE(t)|| with the bound at T."
+    )
+    return [pn.pane.Markdown(text, width=width), pn.pane.Bokeh(replay_figure(replay, width=width))]
 
 
 def report_html(
@@ -486,6 +502,7 @@ def report_html(
     string=None,
     sensitivities=None,
     actuators=None,
+    replay=None,
 ) -> str:
     """The standalone HTML report (all JavaScript and CSS inline: it opens offline).
 
@@ -515,6 +532,9 @@ def report_html(
         :func:`lfexplorer.actuator_peak` of the scenario: the guaranteed rotor-command peak
         against the margin to the rotor limits (a row of the result table; a note when it is
         beyond the margin).
+    replay : Replay, optional
+        A run replayed (:meth:`lfexplorer.MonteCarloResult.replay`,
+        :func:`lfexplorer.worst_case`): its animation, which plays offline.
     """
     layout = report_layout(
         scenario,
@@ -525,10 +545,16 @@ def report_html(
         string=string,
         sensitivities=sensitivities,
         actuators=actuators,
+        replay=replay,
     )
+    return _standalone(layout, "lfexplorer report")
+
+
+def _standalone(layout, title: str) -> str:
+    """``layout`` as one HTML document with every script and stylesheet inline."""
     buffer = io.StringIO()
     with set_resource_mode("inline"):
-        layout.save(buffer, resources=INLINE, title="lfexplorer report")
+        layout.save(buffer, resources=INLINE, title=title)
     return _inline_panel_stylesheets(buffer.getvalue())
 
 
@@ -543,6 +569,7 @@ def save_report(
     string=None,
     sensitivities=None,
     actuators=None,
+    replay=None,
 ) -> Path:
     """Write :func:`report_html` to ``path`` (UTF-8) and return the path.
 
@@ -550,7 +577,6 @@ def save_report(
     file in the same folder and moved to ``path`` by :func:`os.replace`, so a failure leaves
     ``path`` as it was (no partial file). Raises OSError when it cannot be written.
     """
-    path = Path(path)
     html = report_html(
         scenario,
         analysis=analysis,
@@ -560,7 +586,25 @@ def save_report(
         string=string,
         sensitivities=sensitivities,
         actuators=actuators,
+        replay=replay,
     )
+    return _write_atomically(Path(path), html)
+
+
+def replay_html(replay, *, title: str | None = None) -> str:
+    """A standalone HTML page of the animated ``replay`` (Bokeh's scripts inline: it plays
+    offline)."""
+    figure = pn.pane.Bokeh(replay_figure(replay, title=title))
+    return _standalone(pn.Column(figure), "lfexplorer worst case")
+
+
+def save_replay(path, replay, *, title: str | None = None) -> Path:
+    """Write :func:`replay_html` to ``path`` atomically (as :func:`save_report`)."""
+    return _write_atomically(Path(path), replay_html(replay, title=title))
+
+
+def _write_atomically(path: Path, html: str) -> Path:
+    """Write ``html`` to a temporary file beside ``path`` and move it there."""
     temporary = _new_temporary(path)
     try:
         temporary.write_text(html, encoding="utf-8")

@@ -132,7 +132,7 @@ def string_stability(
                     f"({target.reduced().vehicles} vehicles)"
                 )
     if study is None:
-        study = monte_carlo(scenario, runs=runs, seed=seed, n_jobs=n_jobs)
+        study = monte_carlo(scenario, runs=runs, seed=seed, n_jobs=n_jobs, disturbance="random")
     elif not isinstance(study, MonteCarloResult) or study.scenario != scenario:
         raise ValueError("study must be a MonteCarloResult of this scenario")
     upper = np.array([a.gamma for a in analyses])

@@ -168,3 +168,79 @@ def drawn_runs(page) -> int:
     """How many runs the plots draw (0 before a study has any)."""
     counts = [int(found.group(1)) for text in legend_texts(page) if (found := DRAWN.search(text))]
     return max(counts, default=0)
+
+
+#: The drawn replay's models: its slider (the one whose view is on the page: a replaced
+#: figure's models and views may stay in memory) and the vehicles' source sharing its tag.
+_MODELS_JS = """() => {
+  for (const doc of Bokeh.documents) {
+    for (const slider of doc.all_models) {
+      if (slider.name !== 'lf-replay-slider') continue;
+      const view = Bokeh.index.find_one(slider);
+      if (!view || !view.el.isConnected) continue;
+      for (const now of doc.all_models) {
+        if (now.name === 'lf-replay-now' && now.tags[0] === slider.tags[0]) return [slider, now];
+      }
+    }
+  }
+  return [null, null];
+}"""
+
+REPLAY_JS = (
+    "() => { const [slider, now] = ("
+    + _MODELS_JS
+    + """)();
+  if (!now || !slider) return null;
+  return {x: Array.from(now.data.x), y: Array.from(now.data.y), frame: slider.value,
+          last: slider.end};
+}"""
+)
+
+SCREEN_POINT_JS = """([title, x, y]) => {
+  for (const doc of Bokeh.documents) {
+    for (const model of doc.all_models) {
+      if (!model.title || model.title.text !== title || !model.x_range) continue;
+      const view = Bokeh.index.find_one(model);
+      if (!view) continue;
+      view.canvas_view.el.scrollIntoView({block: 'center'});
+      const rect = view.canvas_view.el.getBoundingClientRect();
+      return {x: rect.left + view.frame.x_scale.compute(x),
+              y: rect.top + view.frame.y_scale.compute(y)};
+    }
+  }
+  return null;
+}"""
+
+
+def replay_state(page):
+    """The animated replay's drawn vehicle positions and its slider: ``{"x", "y", "frame",
+    "last"}`` (None if the page has no replay)."""
+    return page.evaluate(REPLAY_JS)
+
+
+def play_replay(page, *, seconds: float = 6.0) -> list:
+    """Press the replay's Play button and record :func:`replay_state` twice a second for
+    ``seconds`` (or until the last frame), then press Pause."""
+    seen = [replay_state(page)]
+    page.get_by_role("button", name="▶ Play").first.click()
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and seen[-1]["frame"] < seen[-1]["last"]:
+        time.sleep(0.5)
+        seen.append(replay_state(page))
+    if seen[-1]["frame"] < seen[-1]["last"]:
+        page.get_by_role("button", name="❚❚ Pause").first.click()
+    return seen
+
+
+def scrub_replay(page, frame: int):
+    """Move the replay's slider to ``frame`` (as a drag would) and return :func:`replay_state`."""
+    page.evaluate(
+        "(frame) => { const [slider] = (" + _MODELS_JS + ")(); slider.value = frame; }", frame
+    )
+    return replay_state(page)
+
+
+def screen_point(page, title: str, x: float, y: float):
+    """Where the data point ``(x, y)`` of the Bokeh figure titled ``title`` is on the page
+    (scrolled into view first): ``{"x", "y"}`` in CSS pixels, or None."""
+    return page.evaluate(SCREEN_POINT_JS, [title, x, y])

@@ -98,13 +98,13 @@ def test_montecarlo_json_is_the_library_result(capsys):
     code, out, err = run(
         capsys,
         *("montecarlo", "--runs", "40", "--seed", "3", "--jobs", "1", "--json"),
-        *("--max-delay", "0.3", "--k-v", "0.6", "--no-nonexpansive"),
+        *("--max-delay", "0.3", "--k-v", "0.6", "--no-nonexpansive", "--disturbance", "random"),
     )
     assert code == cli.EXIT_OK, err
     record = json.loads(out)
     scenario = lf.Scenario(max_delay=0.3, k_v=0.6, nonexpansive=False)
     assert record["scenario"] == dataclasses.asdict(scenario)
-    reference = lf.monte_carlo(scenario, runs=40, seed=3, n_jobs=1)
+    reference = lf.monte_carlo(scenario, runs=40, seed=3, n_jobs=1, disturbance="random")
     study = record["monte_carlo"]
     assert (study["runs"], study["seed"], study["disturbance"]) == (40, 3, "random")
     assert study["lower_bound_m"] == pytest.approx(reference.lower_bound, rel=1e-12)
@@ -117,9 +117,10 @@ def test_montecarlo_worst_case_runs_the_analysis_first(capsys, cached_analysis, 
     code, out, err = run(
         capsys,
         "montecarlo",
-        *("--runs", "40", "--jobs", "1", "--disturbance", "worst-case", "--starts", "3"),
+        *("--runs", "40", "--jobs", "1", "--starts", "3"),  # worst-case gusts: the default
     )
     assert code == cli.EXIT_OK, err
+    assert "gusts         worst-case gusts (each member's own" in out
     assert [starts for _, starts, _ in cached_analysis] == [3]
     assert f"upper bound   {paper_analysis.gamma:.4f} m" in out
     reference = lf.monte_carlo(
@@ -131,17 +132,29 @@ def test_montecarlo_worst_case_runs_the_analysis_first(capsys, cached_analysis, 
     assert f"gap           {100 * gap:.1f} %" in out
 
 
+def test_montecarlo_search_is_the_member_search_as_a_study(capsys, cached_analysis, paper_analysis):
+    code, out, err = run(
+        capsys, "montecarlo", *("--runs", "20", "--jobs", "1", "--disturbance", "search", "--json")
+    )
+    assert code == cli.EXIT_OK, err
+    study = json.loads(out)["monte_carlo"]
+    assert study["disturbance"] == "search" and study["runs"] == 20
+    assert "searched worst members" in study["gusts"]
+    assert study["linear_lower_bound_m"] <= paper_analysis.gamma
+
+
 def test_progress_bar_on_a_terminal(capsys, monkeypatch):
     terminal = Terminal()
     monkeypatch.setattr(sys, "stderr", terminal)
-    assert main(["montecarlo", "--runs", "60", "--jobs", "1"]) == cli.EXIT_OK
+    assert main(["montecarlo", "--runs", "60", "--jobs", "1", "--disturbance", "random"]) == 0
     drawn = terminal.getvalue()
     assert "\rMonte-Carlo (random) [" in drawn and "60/60 100 %" in drawn
     assert drawn.endswith("\n")
     capsys.readouterr()
     quiet = Terminal()
     monkeypatch.setattr(sys, "stderr", quiet)
-    assert main(["montecarlo", "--runs", "10", "--jobs", "1", "--json"]) == cli.EXIT_OK
+    argv = ["montecarlo", "--runs", "10", "--jobs", "1", "--json", "--disturbance", "random"]
+    assert main(argv) == cli.EXIT_OK
     assert quiet.getvalue() == ""
 
 
@@ -165,13 +178,13 @@ def test_montecarlo_on_a_dask_scheduler(capsys):
     ) as cluster:
         code, out, err = run(
             capsys,
-            *("montecarlo", "--runs", "30", "--seed", "5", "--json"),
+            *("montecarlo", "--runs", "30", "--seed", "5", "--json", "--disturbance", "random"),
             *("--scheduler", cluster.scheduler_address),
         )
     assert code == cli.EXIT_OK, err
     study = json.loads(out)["monte_carlo"]
     assert study["backend"] == "dask"
-    reference = lf.monte_carlo(lf.paper_scenario(), runs=30, seed=5, n_jobs=1)
+    reference = lf.monte_carlo(lf.paper_scenario(), runs=30, seed=5, n_jobs=1, disturbance="random")
     assert study["lower_bound_m"] == pytest.approx(reference.lower_bound, rel=1e-12)
 
 
@@ -358,7 +371,7 @@ def test_help_lists_choices_and_ranges(capsys):
     assert "offered [-80, 80] deg" in text and "offered [2, 10]" in text
     assert "--strict" in text and "--max-evaluations INT" in text and "(default 600)" in text
     _, out, _ = run(capsys, "report", "--help")
-    assert "--disturbance {random,worst-case,both}" in " ".join(out.split())
+    assert "--disturbance {random,worst-case,search,both}" in " ".join(out.split())
     _, out, _ = run(capsys, "example", "--help")
     assert "--measure {terminal,energy}" in " ".join(out.split())
 
@@ -556,13 +569,14 @@ def test_write_atomically_replaces_in_one_step(tmp_path):
 # report -----------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def small_study():
-    return lf.monte_carlo(lf.paper_scenario(), runs=10, seed=0, n_jobs=1)
+    return lf.monte_carlo(lf.paper_scenario(), runs=10, seed=0, n_jobs=1, disturbance="random")
 
 
 @pytest.fixture
 def cached_study(monkeypatch, small_study):
     def monte_carlo(scenario, *, runs, seed, n_jobs, disturbance, analysis, progress):
-        assert scenario == small_study.scenario and disturbance == "random"
+        # The report's study: worst-case gusts by default; any study stands in for it here.
+        assert scenario == small_study.scenario and disturbance == "worst-case"
         return small_study
 
     monkeypatch.setattr(cli, "monte_carlo", monte_carlo)

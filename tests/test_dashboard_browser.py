@@ -14,6 +14,7 @@ import re
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from _browser import (
     CHROMIUM,
@@ -24,6 +25,9 @@ from _browser import (
     launch,
     log_text,
     open_offline,
+    play_replay,
+    screen_point,
+    scrub_replay,
     start_server,
     watch_until,
 )
@@ -155,4 +159,52 @@ def test_downloaded_report_opens_offline(tmp_path):
         page.screenshot(path=str(ARTIFACTS / "report.png"), full_page=True, timeout=120_000)
         browser.close()
     assert not requests, requests
+    assert not errors, errors
+
+
+def test_the_worst_case_plays_and_a_click_in_fig_7_replays_that_run(server):
+    """The worst-case view shows the worst member found, its animation plays (the drawn
+    vehicles move, frame after frame), and a click on a run in Fig. 7 replays that run."""
+    url, cache = server
+    # Stored beforehand (the state's own search in its child process is tested without a
+    # browser): the page shows it once the study has finished.
+    paper = paper_scenario()
+    cache.worst_case(paper, analysis=cache.analysis(paper))
+    with sync_playwright() as playwright:
+        browser = launch(playwright)
+        page = browser.new_page(viewport={"width": 1500, "height": 1000})
+        errors = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(url, timeout=60_000)
+        page.locator(".lf-summary table").first.wait_for(timeout=60_000)
+        watch_until(page, finished, 300, "bound and study", check=_never_cancelled)
+        text = page.locator(".lf-replay-text p").first
+        deadline = time.monotonic() + 240
+        while "worst member found by" not in text.inner_text() and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert "worst member found by" in text.inner_text()
+        seen = play_replay(page)
+        frames = [s["frame"] for s in seen]
+        assert frames == sorted(frames) and len(set(frames)) >= 4, frames  # frame by frame
+        start, end = seen[0], scrub_replay(page, seen[0]["last"])
+        assert end["frame"] == end["last"]
+        moved = np.abs(np.subtract(start["x"] + start["y"], end["x"] + end["y"])).max()
+        assert moved > 0.05, (start, end)  # metres: the vehicles were drawn elsewhere
+        page.screenshot(path=str(ARTIFACTS / "dashboard-worst-case.png"), full_page=True)
+
+        # A click on an isolated run of Fig. 7 replays that run.
+        study = cache.cached_study(paper, runs=1000, seed=0)
+        points = study.deviation
+        gaps = np.linalg.norm(points[:, None] - points[None], axis=2)
+        np.fill_diagonal(gaps, np.inf)
+        pick = int(np.argmax(gaps.min(axis=1)))
+        run = int(study.run_index[pick])
+        where = screen_point(page, "Deviation from the formation point at T", *points[pick])
+        assert where is not None
+        page.mouse.click(where["x"], where["y"])
+        deadline = time.monotonic() + 30
+        while f"Run {run} of the study" not in text.inner_text() and time.monotonic() < deadline:
+            time.sleep(0.3)
+        assert f"Run {run} of the study" in text.inner_text(), text.inner_text()
+        browser.close()
     assert not errors, errors

@@ -10,6 +10,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 
 import lfexplorer as lf
@@ -479,3 +480,31 @@ def test_moving_a_slider_cancels_the_design(state, monkeypatch):
     assert _wait_for(lambda: s.design_state != "running")
     assert s.design_state == "cancelled", s.design_message
     assert s.k_v == 0.45 and s.controller_velocity == 0.25  # the user's values stay
+
+
+def test_the_worst_case_view_follows_the_values_and_a_picked_run(state):
+    """After the study the view replays its worst run, then the worst member found (from the
+    cache for a second session); a picked run replaces it until the values change."""
+    s = state()
+    assert s.wait(240)
+    assert _wait_for(lambda: s.worst_case is not None, 240)
+    found = s.worst_case
+    assert s.replay is found.replay and "worst member found" in s.replay_message
+    assert found.scenario == s.scenario()
+    assert found.linear <= s.analysis.gamma
+    run = int(s.study.run_index[3])
+    assert s.replay_run(run)
+    assert _wait_for(lambda: s.replay is not found.replay, 30)
+    at = int(np.flatnonzero(s.study.run_index == run)[0])
+    assert s.replay.final == pytest.approx(np.linalg.norm(s.study.deviation[at]), rel=1e-10)
+    assert f"Run {run} of the study" in s.replay_message
+    assert not s.replay_run(10**6)  # no such run: nothing changes
+    s.show_worst_case()
+    assert s.replay is found.replay
+    s.k_v = 0.55
+    assert s.replay is None and s.worst_case is None  # nothing of the old values stays shown
+    s.close()
+    again = state()
+    assert again.wait(240)
+    assert _wait_for(lambda: again.worst_case is not None, 60)  # the stored one
+    assert again.worst_case.nonlinear == found.nonlinear

@@ -109,7 +109,7 @@ def test_a_path_of_a_tree_is_reduced_to_the_chain_with_its_links():
 
 def test_monte_carlo_simulates_the_whole_tree():
     scenario = lf.Scenario(vehicles=5, topology="V", horizon=4.0)
-    study = lf.monte_carlo(scenario, runs=6, seed=1, n_jobs=1)
+    study = lf.monte_carlo(scenario, runs=6, seed=1, n_jobs=1, disturbance="random")
     assert study.follower_deviation.shape[:2] == (6, 4)  # every run, every follower
     assert np.all(np.isfinite(study.follower_deviation)) and study.lower_bound > 0
 
@@ -166,8 +166,8 @@ def test_a_star_of_two_is_the_pair():
     model, pair = star.linearize(), PAIR.linearize()
     for name in "ABCD":
         np.testing.assert_array_equal(getattr(model, name), getattr(pair, name))
-    a = lf.monte_carlo(PAIR, runs=20, seed=11, n_jobs=1)
-    b = lf.monte_carlo(star, runs=20, seed=11, n_jobs=1)
+    a = lf.monte_carlo(PAIR, runs=20, seed=11, n_jobs=1, disturbance="random")
+    b = lf.monte_carlo(star, runs=20, seed=11, n_jobs=1, disturbance="random")
     np.testing.assert_array_equal(a.deviation, b.deviation)
     assert star.reduced() is star and PAIR.reduced() is PAIR
 
@@ -192,8 +192,8 @@ def test_the_first_follower_of_three_is_the_pair(topology):
     assert io2.size == 15 and io.size == 24  # 4 N + 5 (N - 1) + 2
     gain = lf.nominal_gain(three.uncertain_system(), three.horizon)
     assert gain == pytest.approx(lf.nominal_gain(PAIR.uncertain_system(), PAIR.horizon), rel=1e-9)
-    a = lf.monte_carlo(PAIR, runs=30, seed=4, n_jobs=1)
-    b = lf.monte_carlo(three, runs=30, seed=4, n_jobs=1)
+    a = lf.monte_carlo(PAIR, runs=30, seed=4, n_jobs=1, disturbance="random")
+    b = lf.monte_carlo(three, runs=30, seed=4, n_jobs=1, disturbance="random")
     np.testing.assert_array_equal(a.deviation, b.deviation)
     np.testing.assert_array_equal(a.history, b.history)
     np.testing.assert_array_equal(a.samples.delay, b.samples.delays[:, 0])
@@ -318,7 +318,10 @@ def formation_analyses(paper_analysis):
 
 @pytest.fixture(scope="session")
 def formation_studies():
-    return {key: lf.monte_carlo(s, runs=RUNS, seed=0, n_jobs=1) for key, s in SCENARIOS.items()}
+    return {
+        key: lf.monte_carlo(s, runs=RUNS, seed=0, n_jobs=1, disturbance="random")
+        for key, s in SCENARIOS.items()
+    }
 
 
 #: Formations whose analysis certifies a finite bound with the default settings: all four.

@@ -132,7 +132,7 @@ def test_member_worst_gust_is_unit_energy_and_predicts_the_nonlinear_run():
 # The study ---------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def study():
-    return lf.monte_carlo(SCENARIO, runs=120, seed=5, n_jobs=2, chunk_size=40)
+    return lf.monte_carlo(SCENARIO, runs=120, seed=5, n_jobs=2, chunk_size=40, disturbance="random")
 
 
 def test_result_is_complete_and_consistent(study):
@@ -151,10 +151,14 @@ def test_result_is_complete_and_consistent(study):
 
 
 def test_same_seed_same_result_whatever_jobs_and_chunks(study):
-    again = lf.monte_carlo(SCENARIO, runs=120, seed=5, n_jobs=1, chunk_size=33)
+    again = lf.monte_carlo(
+        SCENARIO, runs=120, seed=5, n_jobs=1, chunk_size=33, disturbance="random"
+    )
     np.testing.assert_allclose(again.deviation, study.deviation, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(again.samples.delay, study.samples.delay)
-    threads = lf.monte_carlo(SCENARIO, runs=120, seed=5, n_jobs=2, backend="threading")
+    threads = lf.monte_carlo(
+        SCENARIO, runs=120, seed=5, n_jobs=2, backend="threading", disturbance="random"
+    )
     np.testing.assert_allclose(threads.deviation, study.deviation, rtol=0, atol=1e-12)
 
 
@@ -168,6 +172,7 @@ def test_progress_and_partial_results_are_reported_as_chunks_finish():
         chunk_size=10,
         progress=lambda d, t: calls.append((d, t)),
         on_partial=partial.append,
+        disturbance="random",
     )
     assert calls == [(10, 30), (20, 30), (30, 30)]
     assert [p.runs for p in partial] == [10, 20, 30]
@@ -182,7 +187,14 @@ def test_cancel_returns_the_partial_result():
         cancel.set()
 
     result = lf.monte_carlo(
-        SCENARIO, runs=60, seed=1, n_jobs=1, chunk_size=10, progress=progress, cancel=cancel
+        SCENARIO,
+        runs=60,
+        seed=1,
+        n_jobs=1,
+        chunk_size=10,
+        progress=progress,
+        cancel=cancel,
+        disturbance="random",
     )
     assert result.partial and result.status is StudyStatus.CANCELLED
     assert result.runs == 10 and result.requested_runs == 60
@@ -191,7 +203,7 @@ def test_cancel_returns_the_partial_result():
 
 
 def test_lower_bounds_never_exceed_the_upper_bound(paper_analysis):
-    random = lf.monte_carlo(SCENARIO, runs=100, seed=0, n_jobs=2)
+    random = lf.monte_carlo(SCENARIO, runs=100, seed=0, n_jobs=2, disturbance="random")
     worst = lf.monte_carlo(
         SCENARIO, runs=100, seed=0, n_jobs=2, disturbance="worst-case", analysis=paper_analysis
     )
@@ -205,9 +217,15 @@ def test_lower_bounds_never_exceed_the_upper_bound(paper_analysis):
 
 
 def test_dask_local_cluster_gives_the_local_result(dask_client):
-    local = lf.monte_carlo(SCENARIO, runs=40, seed=3, n_jobs=1, chunk_size=20)
+    local = lf.monte_carlo(SCENARIO, runs=40, seed=3, n_jobs=1, chunk_size=20, disturbance="random")
     remote = lf.monte_carlo(
-        SCENARIO, runs=40, seed=3, chunk_size=20, backend="dask", scheduler=dask_client
+        SCENARIO,
+        runs=40,
+        seed=3,
+        chunk_size=20,
+        backend="dask",
+        scheduler=dask_client,
+        disturbance="random",
     )
     by_address = lf.monte_carlo(
         SCENARIO,
@@ -216,6 +234,7 @@ def test_dask_local_cluster_gives_the_local_result(dask_client):
         chunk_size=20,
         backend="dask",
         scheduler=dask_client.scheduler.address,
+        disturbance="random",
     )
     np.testing.assert_allclose(remote.deviation, local.deviation, rtol=0, atol=1e-12)
     np.testing.assert_allclose(by_address.deviation, local.deviation, rtol=0, atol=1e-12)
@@ -244,15 +263,17 @@ def test_bad_input_is_named(options, error, match):
 def test_unreachable_scheduler_fails_fast_with_a_clear_error():
     began = time.perf_counter()
     with pytest.raises(ConnectionError, match="could not reach the Dask scheduler at"):
-        lf.monte_carlo(SCENARIO, runs=10, backend="dask", scheduler="tcp://127.0.0.1:9")
+        lf.monte_carlo(
+            SCENARIO, runs=10, backend="dask", scheduler="tcp://127.0.0.1:9", disturbance="random"
+        )
     assert time.perf_counter() - began < 30
 
 
 def test_dask_without_a_scheduler_says_what_is_missing():
     with pytest.raises(ValueError, match="backend='dask' needs scheduler="):
-        lf.monte_carlo(SCENARIO, runs=10, backend="dask")
+        lf.monte_carlo(SCENARIO, runs=10, backend="dask", disturbance="random")
 
 
 def test_not_a_scenario_is_a_type_error():
     with pytest.raises(TypeError, match="scenario must be an lfexplorer.Scenario"):
-        lf.monte_carlo("paper", runs=10)
+        lf.monte_carlo("paper", runs=10, disturbance="random")

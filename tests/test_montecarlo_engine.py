@@ -170,8 +170,8 @@ def test_the_grid_step_divides_the_horizon_into_whole_steps(horizon, max_step):
 
 def test_the_first_chunks_do_not_change_the_runs():
     scenario = lf.Scenario(horizon=1.0)
-    small = lf.monte_carlo(scenario, runs=30, seed=2, n_jobs=1, chunk_size=7)
-    whole = lf.monte_carlo(scenario, runs=30, seed=2, n_jobs=1, chunk_size=30)
+    small = lf.monte_carlo(scenario, runs=30, seed=2, n_jobs=1, chunk_size=7, disturbance="random")
+    whole = lf.monte_carlo(scenario, runs=30, seed=2, n_jobs=1, chunk_size=30, disturbance="random")
     assert len(small.chunk_elapsed) == 5 and len(whole.chunk_elapsed) == 1
     np.testing.assert_array_equal(small.samples.delay, whole.samples.delay)
     np.testing.assert_allclose(small.deviation, whole.deviation, rtol=0, atol=1e-13)
@@ -211,7 +211,9 @@ def test_worst_case_runs_take_an_analysis_given_as_a_function():
 
 def test_worker_niceness_lowers_the_workers_priority_only():
     scenario = lf.Scenario(horizon=1.0)
-    result = lf.monte_carlo(scenario, runs=20, seed=1, n_jobs=2, worker_niceness=7)
+    result = lf.monte_carlo(
+        scenario, runs=20, seed=1, n_jobs=2, worker_niceness=7, disturbance="random"
+    )
     assert result.status == "complete"
     workers = [
         child
@@ -222,7 +224,7 @@ def test_worker_niceness_lowers_the_workers_priority_only():
     assert any(worker.nice() >= 7 for worker in workers)
     assert psutil.Process().nice() < 7
     with pytest.raises(ValueError, match="worker_niceness"):
-        lf.monte_carlo(scenario, runs=20, seed=1, worker_niceness=20)
+        lf.monte_carlo(scenario, runs=20, seed=1, worker_niceness=20, disturbance="random")
 
 
 @pytest.mark.parametrize(

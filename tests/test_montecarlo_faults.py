@@ -23,7 +23,9 @@ RUNS, CHUNK = 60, 10
 @pytest.fixture(scope="module")
 def calm():
     """The undisturbed study (in this process)."""
-    return lf.monte_carlo(SCENARIO, runs=RUNS, seed=4, n_jobs=1, chunk_size=CHUNK)
+    return lf.monte_carlo(
+        SCENARIO, runs=RUNS, seed=4, n_jobs=1, chunk_size=CHUNK, disturbance="random"
+    )
 
 
 def _loky_workers() -> list[psutil.Process]:
@@ -44,7 +46,13 @@ def test_a_killed_worker_costs_only_its_chunk(calm):
             killed.append(victim.pid)
 
     result = lf.monte_carlo(
-        SCENARIO, runs=RUNS, seed=4, n_jobs=2, chunk_size=CHUNK, progress=progress
+        SCENARIO,
+        runs=RUNS,
+        seed=4,
+        n_jobs=2,
+        chunk_size=CHUNK,
+        progress=progress,
+        disturbance="random",
     )
     assert killed
     assert result.status == "complete" and not result.partial

@@ -20,7 +20,7 @@ from lfexplorer.formation.uav.params import QuadcopterParameters
 
 @pytest.fixture(scope="module")
 def study():
-    return lf.monte_carlo(lf.paper_scenario(), runs=40, seed=2, n_jobs=1)
+    return lf.monte_carlo(lf.paper_scenario(), runs=40, seed=2, n_jobs=1, disturbance="random")
 
 
 def test_markdown_has_the_results_and_the_certificate(paper_analysis, study):

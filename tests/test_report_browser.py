@@ -9,8 +9,9 @@ import os
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
-from _browser import CHROMIUM, launch, open_offline
+from _browser import CHROMIUM, launch, open_offline, play_replay, scrub_replay
 from playwright.sync_api import sync_playwright
 
 from lfexplorer import cli
@@ -77,11 +78,19 @@ def test_cli_report_opens_offline_with_both_figures(tmp_path, capsys, cached_ana
         canvases = [found.nth(i).evaluate(COLOURS_JS, colours) for i in range(found.count())]
         ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "cli-report.png"), full_page=True, timeout=120_000)
+        # The worst run's replay plays offline: frame after frame, the vehicles drawn elsewhere.
+        seen = play_replay(page)
+        end = scrub_replay(page, seen[0]["last"])
         browser.close()
+    frames = [s["frame"] for s in seen]
+    assert frames == sorted(frames) and len(set(frames)) >= 4, frames
+    start = seen[0]
+    assert end["frame"] == end["last"]
+    assert np.abs(np.subtract(start["x"] + start["y"], end["x"] + end["y"])).max() > 0.02
     assert not requests, requests
     assert not errors, errors
     figures = [c for c in canvases if c and c["width"] > 200 and c["height"] > 200 and c["ink"]]
-    # Three figures draw the upper bound in red beside grey: Fig. 7 (circle), Fig. 8 (line)
-    # and the bound against the delay (its cells).
+    # Four figures draw the upper bound in red beside grey: Fig. 7 (circle), Fig. 8 (line),
+    # the bound against the delay (its cells) and the replay's plan view (its circle).
     drawn = [c for c in figures if c["counts"][0] > 100 and c["counts"][1] > 100]
-    assert len(drawn) == 3, canvases
+    assert len(drawn) == 4, canvases

@@ -208,7 +208,7 @@ def test_n_jobs_refused_with_its_name(n_jobs):
     with pytest.raises(ValueError, match="n_jobs must be a positive number"):
         lf.worst_case_gain(lf.UncertainSystem(**good()), 1.0, n_jobs=n_jobs)
     with pytest.raises(ValueError, match="n_jobs must be a positive number"):
-        lf.monte_carlo(lf.paper_scenario(), runs=2, n_jobs=n_jobs)
+        lf.monte_carlo(lf.paper_scenario(), runs=2, n_jobs=n_jobs, disturbance="random")
     with pytest.raises(ValueError, match="n_jobs must be a positive number"):
         lf.sweep([lf.paper_scenario()], n_jobs=n_jobs)
 

@@ -90,6 +90,18 @@ def start_actuators(cache: ResultCache, analysis) -> background.Job:
     )
 
 
+def _worst_case(cache: ResultCache, analysis):
+    return cache.worst_case(analysis.scenario, analysis=analysis)
+
+
+def start_worst_case(cache: ResultCache, analysis) -> background.Job:
+    """A job finding and replaying the worst member of ``analysis``'s scenario into the cache
+    (:meth:`lfexplorer.ResultCache.worst_case`), niced like the analyses."""
+    return background.start(
+        _worst_case, cache, analysis, name="lfexplorer worst case", niceness=NICENESS
+    )
+
+
 def warm_source(previous, scenario):
     """The multipliers of ``previous`` to start ``scenario``'s analysis from, or None
     (:func:`lfexplorer.cache.start_multipliers`)."""

@@ -49,7 +49,7 @@ from ..formation.fields import (
 )
 from ..formation.nested import NestedBound
 from ..formation.scenario import FormationAnalysis, Scenario, paper_scenario
-from ..montecarlo.study import FIRST_CHUNK, BoundCheck
+from ..montecarlo.study import DEFAULT_DISTURBANCE, FIRST_CHUNK, GUST_WORDS, BoundCheck
 from ..sensitivities import sensitivity
 from .jobs import (
     QUICK_EVALUATIONS,
@@ -59,6 +59,7 @@ from .jobs import (
     start_actuators,
     start_quick,
     start_warm,
+    start_worst_case,
     warm_source,
 )
 
@@ -211,6 +212,9 @@ class DashboardState(param.Parameterized):
     actuators = param.Parameter(
         None, doc="ActuatorPeak of the current values (None: not computed yet)"
     )
+    replay = param.Parameter(None, doc="Replay shown in the worst-case view (None: none yet)")
+    replay_message = param.String("", doc="what the worst-case view shows")
+    worst_case = param.Parameter(None, doc="WorstCase of the current values (None: not yet)")
     design = param.Parameter(None, doc="DesignResult of the last design (None: none)")
     design_state = param.Selector(default="idle", objects=list(DESIGN_STATES))
     design_message = param.String("")
@@ -241,6 +245,7 @@ class DashboardState(param.Parameterized):
         self._last_exact = None  # the last exact analysis shown (a warm start's source)
         self._provisional_kind = "from a warm start"  # how the provisional bound was found
         self._stale: list = []  # held by superseded generations, released once superseded
+        self._replay_chosen = False  # the user picked a run: the worst case does not replace it
         self._design_cancel = threading.Event()
         self._design_key = None  # the restart key of the values the design started from
         self._design_moving = False  # the design sets the sliders to its result
@@ -268,6 +273,9 @@ class DashboardState(param.Parameterized):
             sensitivity_state="idle",
             sensitivity_message="",
             actuators=None,
+            replay=None,
+            replay_message="",
+            worst_case=None,
             analysis_running=True,
             mc_running=True,
             analysis_state="running",
@@ -313,6 +321,7 @@ class DashboardState(param.Parameterized):
                 self._design_cancel.set()  # the values it started from are gone
             self._cancel.set()
             self._cancel = cancel = threading.Event()
+            self._replay_chosen = False
             self.generation += 1
             generation = self.generation
             self._stale.extend(self._held)
@@ -464,6 +473,69 @@ class DashboardState(param.Parameterized):
         except (JobCancelled, JobFailed):
             return
         self._publish(generation, actuators=found)
+
+    # The worst case, replayed -----------------------------------------------------------------
+    def replay_run(self, run: int) -> bool:
+        """Show run ``run`` of the current study in the worst-case view (in a thread: it is
+        simulated again, about 0.1 s). Returns False if the study has no such run."""
+        study = self.study
+        if study is None or run not in set(study.run_index.tolist()):
+            return False
+        self._background(self._show_run, study, int(run), self.generation, True)
+        return True
+
+    def show_worst_case(self):
+        """Show the worst member found again (after a run was picked)."""
+        found = self.worst_case
+        with self._lock:
+            self._replay_chosen = False
+            if found is not None:
+                self.param.update(replay=found.replay, replay_message=_worst_text(found))
+
+    def _show_run(self, study, run: int, generation: int, chosen: bool):
+        try:
+            shown = study.replay(run, bound=_finite_gamma(self.analysis))
+        except Exception as error:  # noqa: BLE001 (shown, never raised into the server)
+            self._publish(generation, replay_message=f"the replay of run {run} failed: {error}")
+            return
+        worst = " (its largest deviation)" if run == study.worst_run else ""
+        text = (
+            f"Run {run} of the study{worst}: {study.gusts}. ||δE(T)|| = {shown.final:.4f} m "
+            "on the nonlinear vehicles."
+        )
+        with self._lock:
+            # The study's worst run is shown only until the worst member found arrives.
+            automatic_late = not chosen and (self._replay_chosen or self.worst_case is not None)
+            if not self._current(generation) or automatic_late:
+                return
+            self._replay_chosen = self._replay_chosen or chosen
+            self.param.update(replay=shown, replay_message=text)
+
+    def _run_worst_case(self, generation: int):
+        """The worst member found by the member search, once the bound and the study are done
+        (seconds in a niced child process, stored in the cache)."""
+        analysis = self.analysis
+        if self.worst_case is not None or analysis is None:
+            return
+        found = self.cache.cached_worst_case(analysis.scenario)
+        if found is None:
+            job = start_worst_case(self.cache, analysis)
+            with self._lock:
+                if not self._current(generation):
+                    job.cancel()
+                    return
+                self._warm_jobs.append(job)  # cancelled with the generation
+            try:
+                found = job.result()
+            except (JobCancelled, JobFailed):
+                return
+        with self._lock:
+            if not self._current(generation):
+                return
+            values = {"worst_case": found}
+            if not self._replay_chosen:
+                values.update(replay=found.replay, replay_message=_worst_text(found))
+            self.param.update(**values)
 
     # Design ----------------------------------------------------------------------------------
     def compute_design(self, *, time_budget: float = 120.0, runs: int = 200):
@@ -838,6 +910,8 @@ class DashboardState(param.Parameterized):
             mc_message=f"{state}: {message}",
         ):
             return
+        if result.runs and self.worst_case is None and not self._replay_chosen:
+            self._show_run(result, result.worst_run, generation, chosen=False)
         self._maybe_idle(generation)
 
     @property
@@ -855,6 +929,7 @@ class DashboardState(param.Parameterized):
     def _idle(self, generation: int):
         """Once the bound and the study are done: the rotor-command peak, then (if enabled)
         the neighbours."""
+        self._background(self._run_worst_case, generation)
         self._background(self._run_actuators, generation)  # beside the prefetch: it can take
         if self._prefetch_enabled:  # minutes on a long chain
             self._prefetch(generation)
@@ -1050,6 +1125,7 @@ class DashboardState(param.Parameterized):
                 )
             ),
             "mc_time": "-" if study is None else f"{study.elapsed:.1f} s",
+            "gusts": GUST_WORDS[DEFAULT_DISTURBANCE if study is None else study.disturbance],
             "runs": f"{self.mc_done} of {self.mc_total}",
             "status": analysis.status.value if analysis is not None else "",
             "analysis_state": self.analysis_state,
@@ -1059,6 +1135,25 @@ class DashboardState(param.Parameterized):
             "check_message": check.message,
             "actuators": _actuators_text(self.actuators, analysis),
         }
+
+
+def _finite_gamma(analysis) -> float:
+    gamma = getattr(analysis, "gamma", math.nan)
+    return gamma if math.isfinite(gamma) else math.nan
+
+
+def _worst_text(found) -> str:
+    """What the worst-case view says of :func:`lfexplorer.worst_case`'s member."""
+    replay = found.replay
+    text = (
+        f"The worst member found by the member search ({found.search.evaluations} members "
+        "scored, started from the bound's extremal signal), with its own worst-case gust: "
+        f"||δE(T)|| = {replay.final:.4f} m on the nonlinear vehicles, {found.linear:.4f} m on "
+        "the linearized loop"
+    )
+    if math.isfinite(found.of_bound):
+        text += f", {100 * found.of_bound:.1f} % of the bound"
+    return f"{text}. {found.check.message[0].upper()}{found.check.message[1:]}."
 
 
 def _actuators_text(peak, analysis) -> str:

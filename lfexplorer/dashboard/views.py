@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import logging
 import math
@@ -9,11 +10,14 @@ import threading
 import time
 import weakref
 
+import holoviews as hv
+import numpy as np
 import panel as pn
 from panel.io.document import hold
 from panel.io.state import set_curdoc
 
 from .. import plots, report
+from ..animation import replay_figure
 from ..formation.fields import ADVANCED_FIELDS, FIELDS
 from .state import ADVANCED_PARAMETERS, FORMATION_FIELDS, DashboardState
 
@@ -231,6 +235,7 @@ class Summary(pn.viewable.Viewer):
             f"| **Upper bound** (guaranteed) | **{numbers['upper']}** |\n"
             f"| the bound holds for | {numbers['valid_for']} |\n"
             f"| **Lower bound** (Monte-Carlo) | {numbers['lower']} |\n"
+            f"| the study's gusts | {numbers['gusts']} |\n"
             f"| gap (upper - lower) / upper | {numbers['gap']} |\n"
             f"| best bound this IQC class can prove, at least | {numbers['class_lower']} |\n"
             f"| IQC analysis | {numbers['analysis_state']}, {numbers['iqc_time']} |\n"
@@ -419,7 +424,12 @@ class Plots(pn.viewable.Viewer):
         self.state = state
         # Updated in place: each change sends the browser new data, not a new figure.
         upper = _upper(state)
-        self._live_scatter = plots.LiveFigure(plots.deviation_scatter, state.study, upper)
+        # A click in Fig. 7 replays the nearest run in the worst-case view.
+        self._tap = hv.streams.Tap(x=None, y=None)
+        self._tap.add_subscriber(self._replay_tapped)
+        self._live_scatter = plots.LiveFigure(
+            plots.deviation_scatter, state.study, upper, streams=[self._tap]
+        )
         self._live_histories = plots.LiveFigure(plots.deviation_histories, state.study, upper)
         self._live_delays = plots.LiveFigure(plots.delay_bounds, self._cover())
         self._scatter = pn.pane.HoloViews(self._live_scatter.figure, min_height=420)
@@ -444,6 +454,11 @@ class Plots(pn.viewable.Viewer):
 
     def _cover(self):
         return getattr(self.state.analysis, "cover", None)
+
+    def _replay_tapped(self, x=None, y=None, **_):
+        run = nearest_run(self.state.study, x, y)
+        if run is not None:
+            self.state.replay_run(run)
 
     def _refresh(self, *_):
         upper = _upper(self.state)
@@ -477,6 +492,80 @@ class Plots(pn.viewable.Viewer):
         )
 
 
+class WorstCase(pn.viewable.Viewer):
+    """The worst case, replayed and animated: the worst member the member search finds for
+    the current values (or the study's worst run until it is found), or the run picked by a
+    click in Fig. 7. It plays in the browser (Play, Pause, the slider)."""
+
+    def __init__(self, state: DashboardState, **params):
+        super().__init__(**params)
+        self.state = state
+        self._text = pn.pane.Markdown(sizing_mode="stretch_width", css_classes=["lf-replay-text"])
+        self._back = pn.widgets.Button(
+            name="Show the worst member found",
+            button_type="light",
+            css_classes=["lf-replay-back"],
+            visible=False,
+        )
+        self._back.on_click(lambda _event: state.show_worst_case())
+        self._pane = pn.pane.Bokeh(sizing_mode="fixed")
+        # Shown and hidden as a column: the pane syncs Bokeh's own properties on every change.
+        self._figure = pn.Column(self._pane, visible=False, css_classes=["lf-replay"])
+        self._shown = None
+        state.param.watch(
+            _watcher(self._refresh), ["replay", "replay_message", "worst_case", "analysis"]
+        )
+        self._refresh()
+
+    def _refresh(self, *_):
+        state = self.state
+        replay = state.replay
+        self._back.visible = state.worst_case is not None and (
+            replay is not state.worst_case.replay
+        )
+        if replay is None:
+            self._text.object = (
+                "### The worst case, replayed\n\n*The replay appears once the study has "
+                "finished (its worst run), then the worst member the member search finds "
+                "(seconds). Click a run in Fig. 7 to replay it.*"
+            )
+            self._figure.visible = False
+            self._shown = None
+            return
+        upper = _upper(state)
+        key = (id(replay), upper)
+        self._text.object = (
+            f"### The worst case, replayed\n\n{state.replay_message} Click a run in Fig. 7 "
+            "to replay it."
+        )
+        if key != self._shown:
+            shown = replay if replay.bound == upper else _with_bound(replay, upper)
+            self._pane.object = replay_figure(shown, width=1100)
+            self._shown = key
+        self._figure.visible = True
+
+    def __panel__(self):
+        return pn.Column(self._text, self._back, self._figure, sizing_mode="stretch_width")
+
+
+def _with_bound(replay, upper: float):
+    """``replay`` shown against the bound valid now."""
+    return dataclasses.replace(replay, bound=upper)
+
+
+def nearest_run(study, x: float, y: float, *, tolerance: float = 0.05) -> int | None:
+    """The run whose deviation at T is nearest the point ``(x, y)`` [m] of Fig. 7, if it lies
+    within ``tolerance`` times the cloud's extent (None otherwise)."""
+    if study is None or not study.runs or x is None or y is None:
+        return None
+    distances = np.hypot(study.deviation[:, 0] - x, study.deviation[:, 1] - y)
+    nearest = int(np.argmin(distances))
+    extent = max(float(np.abs(study.deviation).max()), 1e-6)
+    if distances[nearest] > tolerance * 2 * extent:
+        return None
+    return int(study.run_index[nearest])
+
+
 def report_html(state: DashboardState) -> str:
     """The standalone HTML report of the current state (:func:`lfexplorer.report.report_html`)."""
     try:
@@ -496,6 +585,7 @@ def report_html(state: DashboardState) -> str:
         string=state.follower_bounds or None,
         sensitivities=state.sensitivities,
         actuators=state.actuators,
+        replay=None if state.replay is None else _with_bound(state.replay, _upper(state)),
     )
 
 
@@ -517,6 +607,7 @@ class Dashboard(pn.viewable.Viewer):
         self.plots = Plots(self.state)
         self.sensitivities = Sensitivities(self.state)
         self.design = Design(self.state)
+        self.worst = WorstCase(self.state)
 
     def _report(self):
         return io.BytesIO(report_html(self.state).encode("utf-8"))
@@ -529,6 +620,7 @@ class Dashboard(pn.viewable.Viewer):
             self.summary,
             self.followers,
             self.plots,
+            self.worst,
             self.sensitivities,
             self.design,
             sizing_mode="stretch_width",

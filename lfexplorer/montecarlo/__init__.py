@@ -2,13 +2,16 @@
 simulator (:mod:`.study`, the draws in :mod:`.sampling`), each driven by its own worst-case
 gust on the linearized loop (:mod:`.linear_worst`), and the search for the worst members
 (:mod:`.member_search`), started from members built from a bound's extremal signals
-(:mod:`.extremal_member`). Built on :mod:`lfexplorer.formation`; the engine's analysis is an
-input (the IQC worst-case gust, an analysis' multipliers), never run from here but through
-the scenario."""
+(:mod:`.extremal_member`); one run replayed with every vehicle's trajectory (:mod:`.replay`)
+and the worst member found, replayed (:mod:`.worst_case`). Built on
+:mod:`lfexplorer.formation`; the engine's analysis is an input (the IQC worst-case gust, an
+analysis' multipliers), never run from here but through the scenario."""
 
 from .extremal_member import extremal_members
 from .member_search import Member, MemberSearch, search_members
+from .replay import Replay, replay
 from .study import BoundCheck, Check, MonteCarloResult, RunSamples, StudyStatus, monte_carlo
+from .worst_case import WorstCase, WorstCaseStatus, worst_case
 
 __all__ = [
     "BoundCheck",
@@ -16,9 +19,14 @@ __all__ = [
     "Member",
     "MemberSearch",
     "MonteCarloResult",
+    "Replay",
     "RunSamples",
     "StudyStatus",
+    "WorstCase",
+    "WorstCaseStatus",
     "extremal_members",
     "monte_carlo",
+    "replay",
     "search_members",
+    "worst_case",
 ]

@@ -15,6 +15,7 @@ so whatever they reach is a lower bound.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -23,7 +24,7 @@ from scipy.optimize import least_squares
 from ..engine.piecewise import PiecewiseExtended
 from ..engine.piecewise_search import PiecewiseSearch
 from ..formation.shift import shifted_formation
-from ..formation.uav.dynamics import MAX_ORDER
+from ..formation.uav.dynamics import MAX_ORDER, mixer
 from .member_search import Member
 from .sampling import CHANNELS, DeltaParameters
 
@@ -228,3 +229,60 @@ def _realized(U, V, phases, omega: float, bound: float) -> DeltaParameters:
         gain_zero[k], gain_inf[k] = sign * bound, -sign * bound
     static[MAX_ORDER:] = bound * np.cos(phases[MAX_ORDER:])
     return DeltaParameters(U, V, gain_zero, gain_inf, static, poles)
+
+
+def search_starts(analysis, scenario, *, seed: int = 0) -> tuple[Member, ...]:
+    """:func:`extremal_members` of ``analysis`` as members of ``scenario``'s whole set.
+
+    The analysis is of the path from the leader to the observed follower
+    (:meth:`~lfexplorer.Scenario.reduced`); its members are placed on that path's vehicles and
+    links, the other vehicles without uncertainty and their links without delay (nothing they
+    do reaches the observed follower). A path analysed as its mirror image (a star's follower
+    on the other side) gets the members reflected: the reflection y -> -y acts on the rotors as
+    the orthogonal ``P = M^-1 diag(1, -1, 1, -1) M`` (M the mixer), so ``Delta -> P Delta P^T``
+    (``U -> P U``, ``V -> P V``, the same norm). Empty where the analysis has no bound or its
+    path's geometry is neither the observed path's nor its mirror image.
+    """
+    analysed = getattr(analysis, "analysed", None)
+    if analysed is None:
+        return ()
+    path = scenario.formation.path(scenario.observed_follower)
+    form, reduced = scenario.formation, analysed.formation
+    if analysed.vehicles != len(path):
+        return ()
+    pairs = [(form.geometry(k), reduced.geometry(i)) for i, k in enumerate(path[1:], start=1)]
+    if not all(math.isclose(a[0], b[0]) for a, b in pairs):
+        return ()
+    if all(math.isclose(a[1], b[1], abs_tol=1e-12) for a, b in pairs):
+        reflection = None
+    elif all(math.isclose(a[1], -b[1], abs_tol=1e-12) for a, b in pairs):
+        M = mixer(scenario.vehicle)
+        reflection = np.linalg.solve(M, np.diag([1.0, -1.0, 1.0, -1.0]) @ M)
+    else:
+        return ()
+    members = extremal_members(analysis, seed=seed)
+    if reflection is not None:
+        members = tuple(
+            Member(
+                tuple(
+                    dataclasses.replace(p, U=reflection @ p.U, V=reflection @ p.V) for p in m.deltas
+                ),
+                m.delays,
+            )
+            for m in members
+        )
+    if analysed.vehicles == scenario.vehicles:
+        return members
+    still = DeltaParameters(
+        np.eye(CHANNELS), np.eye(CHANNELS), *np.zeros((3, CHANNELS)), np.zeros(0)
+    )
+    placed = []
+    for member in members:
+        deltas = [still] * scenario.vehicles
+        delays = np.zeros(scenario.vehicles - 1)
+        for i, k in enumerate(path):
+            deltas[k] = member.deltas[i]
+            if i:
+                delays[k - 1] = member.delays[i - 1]
+        placed.append(Member(tuple(deltas), delays))
+    return tuple(placed)

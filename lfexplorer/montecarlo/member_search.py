@@ -22,7 +22,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from .._validation import ArgumentError, ArgumentTypeError, integer_in_range
-from ..formation.uav.batch import grid_step, simulate_batch
+from ..formation.uav.batch import grid_step, simulate_batch, stable_step
 from .linear_worst import HOLD, member_worst_gusts
 from .sampling import POLE_RANGE, DeltaSamples, draw_delta_parameters, run_generator
 
@@ -69,6 +69,9 @@ class MemberSearch:
         The best gain after the random stage and after each generation [m].
     elapsed : float
         Wall time [s].
+    step : float
+        The simulator's step of ``forces`` and of the nonlinear runs [s]
+        (:func:`~lfexplorer.formation.uav.batch.stable_step` of the kept members).
     """
 
     members: tuple
@@ -78,6 +81,7 @@ class MemberSearch:
     evaluations: int
     history: np.ndarray
     elapsed: float
+    step: float = math.nan
 
     @property
     def linear_lower_bound(self) -> float:
@@ -123,13 +127,73 @@ def search_members(
         :func:`lfexplorer.extremal_members` of the scenario's analysis: the search's starts
         from the bound's own worst case.
     """
+    keep = integer_in_range("keep", keep, low=1)
+    begin = time.perf_counter()
+    model = scenario.linearize()
+    members, _, history, evaluations = ranked_members(
+        scenario,
+        candidates=candidates,
+        generations=generations,
+        children=children,
+        elite=elite,
+        keep=keep,
+        seed=seed,
+        starts=starts,
+        model=model,
+    )
+    # The kept members' gusts on the simulator's own grid: closer to each one's true worst
+    # (a fitted member's fast pole may need a shorter step than the studies').
+    delays, deltas = member_samples(members, scenario)
+    step = stable_step(scenario.horizon, deltas)
+    forces, predicted = _gusts(scenario, model, members, step, hold=step)
+    nonlinear = np.full(len(members), np.nan)
+    if simulate:
+        run = simulate_batch(scenario, forces, delays=delays, deltas=deltas, step=step)
+        nonlinear = np.linalg.norm(run.final, axis=1)
+    return MemberSearch(
+        members=members,
+        gains=predicted,
+        nonlinear=nonlinear,
+        forces=forces,
+        evaluations=evaluations,
+        history=history,
+        elapsed=time.perf_counter() - begin,
+        step=step,
+    )
+
+
+def ranked_members(
+    scenario,
+    *,
+    candidates: int = 500,
+    generations: int = 6,
+    children: int = 100,
+    elite: int = 4,
+    keep: int = 8,
+    seed: int = 0,
+    starts=(),
+    model=None,
+) -> tuple[tuple, np.ndarray, np.ndarray, int]:
+    """The search of :func:`search_members` without the final gusts and simulation.
+
+    Returns
+    -------
+    members : tuple of Member
+        The ``keep`` best members scored, best first.
+    gains : (keep,) ndarray
+        Their scores: the linearized loop's ``||delta_E(T)||`` [m] for their own worst gust held
+        over :data:`~lfexplorer.montecarlo.linear_worst.HOLD`.
+    history : (generations + 1,) ndarray
+        The best score after the random stage and after each generation [m].
+    evaluations : int
+        Members scored.
+    """
     candidates = integer_in_range("candidates", candidates, low=1)
     generations = integer_in_range("generations", generations, low=0)
     children = integer_in_range("children", children, low=1)
     elite = integer_in_range("elite", elite, low=1)
     keep = integer_in_range("keep", keep, low=1)
-    begin = time.perf_counter()
-    model = scenario.linearize()
+    model = scenario.linearize() if model is None else model
     step = grid_step(scenario.horizon)
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2**31,)))
     population = _checked_starts(scenario, starts) + [
@@ -149,23 +213,13 @@ def search_members(
         sigma *= 0.7
     order = np.argsort(gains)[::-1][:keep]
     members = tuple(population[i] for i in order)
-    # The kept members' gusts on the simulator's own grid: closer to each one's true worst.
-    forces, predicted = _gusts(scenario, model, members, step, hold=step)
-    nonlinear = np.full(len(members), np.nan)
-    if simulate:
-        run = simulate_batch(
-            scenario, forces, delays=_delays(members), deltas=_deltas(members, scenario), step=step
-        )
-        nonlinear = np.linalg.norm(run.final, axis=1)
-    return MemberSearch(
-        members=members,
-        gains=predicted,
-        nonlinear=nonlinear,
-        forces=forces,
-        evaluations=len(population),
-        history=np.array(history),
-        elapsed=time.perf_counter() - begin,
-    )
+    return members, gains[order], np.array(history), len(population)
+
+
+def member_samples(members, scenario) -> tuple[np.ndarray, tuple]:
+    """``(delays, deltas)`` of ``members`` as the simulators take them: (k, N - 1) link delays
+    [s] and N :class:`~lfexplorer.montecarlo.sampling.DeltaSamples` of k runs."""
+    return _delays(members), tuple(_deltas(members, scenario))
 
 
 def _checked_starts(scenario, starts) -> list[Member]:

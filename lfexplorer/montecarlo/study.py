@@ -12,11 +12,21 @@ Dask cluster through joblib's dask backend. The largest ``||delta_E(T)||`` over 
 bound on the worst case: each run *is* a member of the set with a gust of unit energy. Every
 follower's terminal deviation is kept (for :func:`lfexplorer.string_stability`).
 
-``disturbance="worst-case"`` (beyond the paper) drives each sampled member with its own
-worst-case gust for the linearized loop (:mod:`lfexplorer.montecarlo.linear_worst`), and the first
-tenth of the runs with the IQC analysis's worst-case disturbance; this pulls the lower bound
-towards the upper bound. Those IQC runs are simulated last, so that without a given
-``analysis`` the others start at once while the analysis is computed in a thread.
+``disturbance="worst-case"`` (beyond the paper; the default of every interface, since it makes
+the gap to the guaranteed bound meaningful) drives each sampled member with its own worst-case
+gust for the linearized loop (:mod:`lfexplorer.montecarlo.linear_worst`), and the first tenth of
+the runs with the IQC analysis's worst-case disturbance; this pulls the lower bound towards the
+upper bound. Those IQC runs are simulated last, so that without a given ``analysis`` the others
+start at once while the analysis is computed in a thread.
+
+``disturbance="search"`` makes the member search (:func:`lfexplorer.search_members`, started
+from the analysis's extremal members) the study: it ranks ``max(runs, 500)`` random members and
+its evolution's offspring on the linearized loop, and run r is its r-th best member, driven by
+its own worst gust held over the simulator's step.
+
+**Replays.** :meth:`MonteCarloResult.replay` runs any finished run again from the seed (the
+member and the gust rebuilt, the same simulator and step) and returns every vehicle's
+trajectory (:class:`lfexplorer.Replay`); its deviation at T is the study's.
 
 **Chunks.** Each worker's first chunk is small (:data:`FIRST_CHUNK` runs, so that the first
 results come quickly) and the later ones larger (fewer results to send and assemble). A chunk
@@ -45,6 +55,7 @@ the chunk size, and the chunk schedule gives each worker large chunks after its 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import math
 import os
@@ -58,7 +69,7 @@ import numpy as np
 from joblib import Parallel, delayed, parallel_config
 from threadpoolctl import threadpool_limits
 
-from .._validation import choice, integer_in_range, worker_count
+from .._validation import ArgumentError, choice, integer_in_range, worker_count
 from ..formation.scenario import Scenario, analyze
 from ..formation.uav.batch import (
     MAX_STEP,
@@ -66,11 +77,20 @@ from ..formation.uav.batch import (
     saturated,
     saturation_margin,
     simulate_batch,
+    stable_step,
 )
-from .linear_worst import member_worst_gusts
+from .extremal_member import search_starts
+from .linear_worst import HOLD, member_worst_gusts
+from .member_search import member_samples, ranked_members
+from .replay import Replay, replay
 from .sampling import DeltaSamples, draw_delta, realize_deltas, run_generator, sample_gust
 
-DISTURBANCES = ("random", "worst-case")
+DISTURBANCES = ("random", "worst-case", "search")
+#: The default study of every interface: worst-case gusts (the lower bound that makes the gap
+#: to the guaranteed bound meaningful; random step gusts, the paper's, are a choice).
+DEFAULT_DISTURBANCE = "worst-case"
+#: Random members the search mode starts from, at least (more if the study has more runs).
+SEARCH_CANDIDATES = 500
 BACKENDS = ("loky", "threading", "dask")
 #: Share of the worst-case runs driven by the IQC analysis's worst-case disturbance.
 IQC_SHARE = 0.1
@@ -79,6 +99,12 @@ DASK_WORKERS = 8
 #: Seconds to wait for a Dask scheduler before reporting it unreachable.
 CONNECT_TIMEOUT = 10.0
 GUST_KINDS = ("step", "member worst case", "IQC worst case")
+#: What each mode's gusts are, as the views say it.
+GUST_WORDS = {
+    "random": "random step gusts (the paper's)",
+    "worst-case": "worst-case gusts (each member's own, a tenth the IQC worst case)",
+    "search": "searched worst members, each with its own worst-case gust",
+}
 #: Largest default chunk: about 70 MB of forces and states (larger ones gain nothing per run).
 MAX_CHUNK = 2000
 #: Largest first chunk of each worker: the first results come back after one small chunk's
@@ -164,8 +190,9 @@ class BoundCheck:
             )
         if lower <= upper:
             return cls(Check.CONSISTENT, excess, f"every run is within the bound {upper:.4f} m")
+        where = f" (run {run})" if run >= 0 else ""
         above = (
-            f"the nonlinear simulator reaches {lower:.4f} m (run {run}), {100 * excess:.2f} % "
+            f"the nonlinear simulator reaches {lower:.4f} m{where}, {100 * excess:.2f} % "
             f"above the bound {upper:.4f} m proven for the linearized loop"
         )
         if not math.isfinite(linear):
@@ -296,6 +323,67 @@ class MonteCarloResult:
     message: str
     command_peaks: np.ndarray = field(default=None, repr=False)
     saturation_margin: float = math.inf
+    step: float = math.nan
+    iqc_forces: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def gusts(self) -> str:
+        """Which gusts drove the runs, in words (for every view that shows the study)."""
+        return GUST_WORDS[self.disturbance]
+
+    def replay(self, run: int, *, bound: float = math.nan) -> Replay:
+        """Run ``run`` of this study again with every vehicle's trajectory.
+
+        The member and the gust are rebuilt from the seed (random and worst-case studies: the
+        run's own random stream; search studies: the searched member the study holds) and run
+        on the same simulator with the same step, so the replay's deviation at T is the
+        study's.
+
+        Parameters
+        ----------
+        run : int
+            A run index of this study (one of ``run_index``).
+        bound : float
+            The guaranteed bound [m] the replay is shown against.
+        """
+        positions = (
+            np.flatnonzero(self.run_index == run) if isinstance(run, int | np.integer) else []
+        )
+        if len(positions) == 0:
+            finished = f"0 .. {self.requested_runs - 1}" if not self.partial else "run_index"
+            raise ArgumentError(
+                "run",
+                f"run must be one of the study's finished runs ({finished}); got {run!r}",
+            )
+        at = int(positions[0])
+        scenario, run = self.scenario, int(run)
+        if self.disturbance == "search":
+            delays = self.samples.delays[at : at + 1]
+            deltas = tuple(d.take(slice(at, at + 1)) for d in self.samples.deltas)
+            gusts = None
+        else:
+            delays, deltas, gusts = draw_runs(scenario, self.seed, run, run + 1, step=self.step)
+        kind = int(self.samples.gust_kind[at])
+        linear = math.nan
+        if kind == 0:
+            forces = step_forces(gusts, scenario.horizon, self.step)[0]
+        elif kind == 2:
+            forces = self.iqc_forces
+        else:
+            hold = self.step if self.disturbance == "search" else HOLD
+            forces, gains = _member_gusts(scenario, deltas, delays, self.step, hold)
+            forces, linear = forces[0], float(gains[0])
+        return replay(
+            scenario,
+            forces,
+            delays=delays[0],
+            deltas=deltas,
+            step=self.step,
+            label=f"run {run} of the {self.disturbance} study (seed {self.seed})",
+            gust_kind=GUST_KINDS[kind],
+            bound=bound,
+            linear=linear,
+        )
 
     @property
     def command_peak(self) -> float:
@@ -351,7 +439,7 @@ def monte_carlo(
     progress=None,
     cancel: threading.Event | None = None,
     on_partial=None,
-    disturbance: str = "random",
+    disturbance: str = DEFAULT_DISTURBANCE,
     analysis=None,
     max_step: float = MAX_STEP,
     history_points: int = 201,
@@ -385,13 +473,15 @@ def monte_carlo(
     on_partial : callable, optional
         ``on_partial(result)`` after each chunk with a :class:`MonteCarloResult` of every run
         finished so far (e.g. to draw a growing scatter).
-    disturbance : {"random", "worst-case"}
-        Step gusts, or worst-case gusts (see the module docstring).
+    disturbance : {"worst-case", "random", "search"}
+        Worst-case gusts (the default), random step gusts (the paper's), or the member
+        search's best members (see the module docstring).
     analysis : FormationAnalysis or callable, optional
-        Worst-case mode: the IQC analysis whose worst-case disturbance drives a tenth of the
-        runs (computed with :func:`lfexplorer.analyze` in a thread if not given). Given, those
-        runs are spread over the chunks (the first ones among them); not given, or given as a
-        callable, they run last: ``analysis()`` is called when they start and returns the
+        Search mode: the analysis whose extremal members start the search (computed first if
+        not given). Worst-case mode: the IQC analysis whose worst-case disturbance drives a
+        tenth of the runs (computed with :func:`lfexplorer.analyze` in a thread if not given).
+        Given, those runs are spread over the chunks (the first ones among them); not given, or
+        given as a callable, they run last: ``analysis()`` is called when they start and returns the
         analysis (e.g. waiting for one computed elsewhere), or None to stop the study there
         (status "cancelled"). The runs are the same either way (to rounding: a chunk's
         matrix products may sum in another order).
@@ -417,6 +507,11 @@ def monte_carlo(
     history_points = integer_in_range("history_points", history_points, low=2)
     worker_niceness = integer_in_range("worker_niceness", worker_niceness, low=0, high=19)
     step = grid_step(scenario.horizon, max_step)
+    searched = None
+    if disturbance == "search":
+        searched = _searched(scenario, runs, seed, analysis, cancel)
+        if searched is not None:  # a fitted member's fast pole may need a shorter step
+            step = stable_step(scenario.horizon, searched[1], max_step)
     steps = round(scenario.horizon / step)
     stride = max(1, steps // (history_points - 1))
 
@@ -433,7 +528,15 @@ def monte_carlo(
         stride=stride,
     )
     iqc_runs = math.ceil(IQC_SHARE * runs) if disturbance == "worst-case" else 0
-    if iqc_runs == 0:
+    held = {}  # the IQC runs' gust, once known (the result keeps it for replays)
+    if disturbance == "search":
+        searched_chunk = None
+        if searched is not None:
+            searched_chunk = functools.partial(
+                _search_chunk, scenario, *searched, step=step, stride=stride
+            )
+        phases = [(chunk_bounds(runs, workers, chunk_size), lambda: searched_chunk)]
+    elif iqc_runs == 0:
         phases = [(chunk_bounds(runs, workers, chunk_size), lambda: chunk)]
     else:
         # Without the analysis at hand, the runs driven by its worst case come last, so that the
@@ -450,6 +553,7 @@ def monte_carlo(
             signal = _iqc_forces(found, scenario.horizon, step)
             if signal is not None and _mirrored(scenario, found):
                 signal = signal * np.array([1.0, -1.0])
+            held["iqc"] = signal
             return functools.partial(chunk, iqc_signal=signal)
 
         if analysis is not None and not callable(analysis):
@@ -472,7 +576,8 @@ def monte_carlo(
     def assemble(parts, failure=None, rerun=0):
         elapsed = time.perf_counter() - start
         options = (largest, n_jobs, backend or "loky", failure, rerun)
-        return _assemble(scenario, seed, runs, disturbance, parts, elapsed, *options)
+        result = _assemble(scenario, seed, runs, disturbance, parts, elapsed, *options)
+        return dataclasses.replace(result, step=step, iqc_forces=held.get("iqc"))
 
     def report(parts):
         if on_partial is not None:
@@ -747,6 +852,66 @@ def step_forces(gusts: np.ndarray, horizon: float, step: float) -> np.ndarray:
     return forces
 
 
+def _member_gusts(scenario, deltas, delays, step, hold=HOLD):
+    """``(forces, gains)``: each member's own worst-case gust on the linearized loop."""
+    return member_worst_gusts(
+        _linearized(scenario),
+        deltas,
+        delays,
+        formation=scenario.formation,
+        observed=scenario.observed_follower,
+        horizon=scenario.horizon,
+        step=step,
+        hold=hold,
+    )
+
+
+def _searched(scenario, runs, seed, analysis, cancel):
+    """Search mode's runs: ``(delays, deltas)`` of the member search's ``runs`` best members
+    (started from the analysis's extremal members), best first; None if the study was
+    cancelled before (or while the given callable ``analysis`` waited)."""
+    if callable(analysis):
+        analysis = analysis()
+        if analysis is None:
+            return None
+    elif analysis is None:
+        analysis = analyze(scenario)
+    if cancel is not None and cancel.is_set():
+        return None
+    members, _, _, _ = ranked_members(
+        scenario,
+        candidates=max(runs, SEARCH_CANDIDATES),
+        keep=runs,
+        seed=seed,
+        starts=search_starts(analysis, scenario, seed=seed),
+        model=_linearized(scenario),
+    )
+    return member_samples(members, scenario)
+
+
+def _search_chunk(scenario, delays, deltas, start, stop, *, step, stride):
+    began = time.perf_counter()
+    delays = delays[start:stop]
+    deltas = tuple(d.take(slice(start, stop)) for d in deltas)
+    forces, prediction = _member_gusts(scenario, deltas, delays, step, hold=step)
+    kind = np.ones(stop - start, dtype=int)
+    gusts = np.full((stop - start, 3), np.nan)
+    return _simulated_part(
+        scenario,
+        start,
+        stop,
+        delays,
+        deltas,
+        gusts,
+        forces,
+        kind,
+        prediction,
+        began,
+        step=step,
+        stride=stride,
+    )
+
+
 def _simulate_chunk(scenario, seed, start, stop, *, total, disturbance, iqc_signal, step, stride):
     began = time.perf_counter()
     delays, deltas, gusts = draw_runs(scenario, seed, start, stop, step=step)
@@ -756,21 +921,33 @@ def _simulate_chunk(scenario, seed, start, stop, *, total, disturbance, iqc_sign
     if disturbance == "random":
         forces = step_forces(gusts, scenario.horizon, step)
     else:
-        forces, prediction = member_worst_gusts(
-            _linearized(scenario),
-            deltas,
-            delays,
-            formation=scenario.formation,
-            observed=scenario.observed_follower,
-            horizon=scenario.horizon,
-            step=step,
-        )
+        forces, prediction = _member_gusts(scenario, deltas, delays, step)
         kind[:] = 1
         if iqc_signal is not None:
             iqc_runs = np.arange(start, stop) < math.ceil(IQC_SHARE * total)
             forces[iqc_runs] = iqc_signal
             kind[iqc_runs] = 2
         gusts = np.full_like(gusts, np.nan)
+    return _simulated_part(
+        scenario,
+        start,
+        stop,
+        delays,
+        deltas,
+        gusts,
+        forces,
+        kind,
+        prediction,
+        began,
+        step=step,
+        stride=stride,
+    )
+
+
+def _simulated_part(
+    scenario, start, stop, delays, deltas, gusts, forces, kind, prediction, began, *, step, stride
+):
+    """One chunk's runs on the batched simulator, packed for :func:`_assemble`."""
     simulated = simulate_batch(
         scenario, forces, delays=delays, deltas=deltas, step=step, history_stride=stride
     )
@@ -843,7 +1020,9 @@ def _assemble(
         peaks = np.zeros((0, N))
     margin = saturation_margin(scenario)
     norms = np.linalg.norm(deviation, axis=1)
-    if norms.size:
+    diverged = int(np.count_nonzero(~np.isfinite(norms)))
+    norms = np.where(np.isfinite(norms), norms, -np.inf)  # a diverged run bounds nothing
+    if norms.size and diverged < norms.size:
         worst = int(np.argmax(norms))
         lower, worst_run = float(norms[worst]), int(index[worst])
     else:
@@ -876,6 +1055,11 @@ def _assemble(
         message = f"cancelled before any of the {runs} runs finished"
     if rerun:
         message += f"; {rerun} chunks run again after worker processes died"
+    if diverged:
+        message += (
+            f"; {diverged} runs diverged in the simulator (not counted): a bug to report, or a "
+            "member too fast for the step (max_step)"
+        )
     count = int(saturated(peaks, margin).sum())
     if count:
         message += (

@@ -46,6 +46,7 @@ zero-order hold), so RK4 keeps its fourth order.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -78,6 +79,13 @@ class BatchRun:
     margin : float
         The rotor commands' margin to saturation at trim [N]: ``min(max_rotor_thrust - trim,
         trim - min_rotor_thrust)``.
+    states : (runs, N, M, WIDTH) ndarray or None
+        With ``trajectories=True``: every vehicle's state (the 18 of
+        :mod:`~lfexplorer.formation.uav.dynamics`, then its uncertainty's) at ``times`` in real
+        time (each follower's undelayed trajectory read ``c_k`` earlier, trim before it starts).
+    demands : (runs, N, M, 4) ndarray or None
+        With ``trajectories=True``: the rotor command deviations from trim the cascade demanded
+        [N] at ``times`` (before the saturation), in real time like ``states``.
     """
 
     times: np.ndarray
@@ -85,6 +93,8 @@ class BatchRun:
     observed: int = 1
     command_peaks: np.ndarray | None = None
     margin: float = math.inf
+    states: np.ndarray | None = None
+    demands: np.ndarray | None = None
 
     @property
     def saturated(self) -> np.ndarray:
@@ -110,6 +120,31 @@ def saturated(command_peaks: np.ndarray, margin: float) -> np.ndarray:
     return (command_peaks >= margin).any(axis=1)
 
 
+#: Largest ``step x pole`` of the members' uncertainties [1]: the sampled members' fastest
+#: pole, 50 rad/s, at MAX_STEP (see the module docstring).
+STABLE_STEP_POLE = 1.3
+
+
+def stable_step(horizon: float, deltas, max_step: float = MAX_STEP) -> float:
+    """:func:`grid_step` of the horizon, smaller where a member's uncertainty has a pole above
+    ``STABLE_STEP_POLE / max_step`` (52 rad/s: a fitted member of the search may have one) so
+    that RK4 stays within its stability interval for every run of the batch.
+
+    Parameters
+    ----------
+    horizon : float
+        T [s].
+    deltas : sequence of DeltaSamples
+    max_step : float
+        The step the batch would take otherwise [s].
+    """
+    poles = [d.poles[np.isfinite(d.poles)] for d in deltas]
+    fastest = max((float(p.max()) for p in poles if p.size), default=0.0)
+    if fastest * max_step > STABLE_STEP_POLE:
+        max_step = STABLE_STEP_POLE / fastest
+    return grid_step(horizon, max_step)
+
+
 def grid_step(horizon: float, max_step: float = MAX_STEP) -> float:
     """The largest step <= ``max_step`` that divides ``horizon`` into whole steps [s]."""
     if not (isinstance(max_step, int | float) and math.isfinite(max_step) and max_step > 0):
@@ -125,6 +160,7 @@ def simulate_batch(
     deltas,
     step: float | None = None,
     history_stride: int = 10,
+    trajectories: bool = False,
 ) -> BatchRun:
     """Simulate ``runs`` members of the nonlinear formation from trim over the horizon.
 
@@ -143,6 +179,10 @@ def simulate_batch(
         :func:`grid_step` of the horizon).
     history_stride : int
         Record the deviations every this many steps (and at the end).
+    trajectories : bool
+        Also return every vehicle's full state and demanded commands at the history times
+        (``states``, ``demands``: a replay; a study needs only the deviations). The
+        deviations are the same to the bit either way.
     """
     horizon = scenario.horizon
     step = grid_step(horizon) if step is None else step
@@ -179,6 +219,10 @@ def simulate_batch(
     start[:, :STATES] = trim.vehicles
     values = np.empty((runs, N, len(recorded), len(READ)))
     peaks = np.empty((runs, N))
+    kept = runs if trajectories else 0
+    states = np.empty((kept, steps + 1, N, WIDTH))
+    slopes = np.empty_like(states)
+    demands = np.empty((kept, steps + 1, N, 4))
     integrate(
         start,
         np.ascontiguousarray(forces / scenario.vehicle.mass),
@@ -190,6 +234,9 @@ def simulate_batch(
         np.ascontiguousarray(trim.vehicles[:, READ]),
         values,
         peaks,
+        states,
+        slopes,
+        demands,
     )
     read = values.transpose(1, 0, 2, 3)  # (N, runs, M, 3)
     deviations = np.empty((runs, N - 1, len(recorded), 2))
@@ -198,9 +245,56 @@ def simulate_batch(
         point = formation_point(read[form.parent(k)], separation, bearing)
         nominal = scenario.deviation(trim.vehicles[form.parent(k)], trim.vehicles[k], follower=k)
         deviations[:, k - 1] = read[k][..., :2] - point - nominal
-    return BatchRun(
+    run = BatchRun(
         times, deviations, scenario.observed_follower, peaks, saturation_margin(scenario)
     )
+    if not trajectories:
+        return run
+    lags = form.cumulative_delays(delays)  # (runs, N)
+    rest = start.copy()
+    moments = times[None, :] - lags[:, :, None]  # (runs, N, M) undelayed times [s]
+    return dataclasses.replace(
+        run,
+        states=_hermite(states, slopes, moments, step, rest),
+        demands=_linear(demands, moments, step),
+    )
+
+
+def _hermite(states, slopes, moments, step, rest) -> np.ndarray:
+    """(runs, N, M, WIDTH): the recorded step states (runs, S + 1, N, WIDTH) at ``moments``
+    (runs, N, M) [s] by cubic Hermite interpolation on each step (the kernel's rule for the
+    reads), ``rest`` (N, WIDTH) up to 0."""
+    steps = states.shape[1] - 1
+    position = moments / step
+    interval = np.clip(np.floor(position).astype(int), 0, steps - 1)
+    theta = (position - interval)[..., None]
+    runs, vehicles = np.indices(moments.shape[:2])
+    runs, vehicles = runs[..., None], vehicles[..., None]
+    x0, x1 = states[runs, interval, vehicles], states[runs, interval + 1, vehicles]
+    f0, f1 = slopes[runs, interval, vehicles], slopes[runs, interval + 1, vehicles]
+    t2, t3 = theta * theta, theta * theta * theta
+    value = (
+        (2 * t3 - 3 * t2 + 1) * x0
+        + (t3 - 2 * t2 + theta) * step * f0
+        + (-2 * t3 + 3 * t2) * x1
+        + (t3 - t2) * step * f1
+    )
+    return np.where((moments <= 0.0)[..., None], rest[None, :, None, :], value)
+
+
+def _linear(demands, moments, step) -> np.ndarray:
+    """(runs, N, M, 4): the recorded demands (runs, S + 1, N, 4) at ``moments`` (runs, N, M)
+    [s] by linear interpolation, 0 (trim) before 0."""
+    steps = demands.shape[1] - 1
+    position = np.clip(moments / step, 0.0, steps)
+    interval = np.clip(np.floor(position).astype(int), 0, steps - 1)
+    theta = (position - interval)[..., None]
+    runs, vehicles = np.indices(moments.shape[:2])
+    runs, vehicles = runs[..., None], vehicles[..., None]
+    value = (1 - theta) * demands[runs, interval, vehicles] + theta * demands[
+        runs, interval + 1, vehicles
+    ]
+    return np.where((moments < 0)[..., None], 0.0, value)
 
 
 def saturation_margin(scenario) -> float:

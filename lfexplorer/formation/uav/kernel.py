@@ -197,9 +197,23 @@ def _shifted(z, h, slope, out):
 
 
 @_jit
-def integrate(start, pushes, step, systems, model, lags, recorded, rest, values, peaks):
+def integrate(
+    start,
+    pushes,
+    step,
+    systems,
+    model,
+    lags,
+    recorded,
+    rest,
+    values,
+    peaks,
+    states,
+    slopes,
+    demands,
+):
     """RK4 of every run from ``start`` (N, WIDTH) over ``pushes.shape[1]`` steps of ``step``
-    [s], the delayed reads and the command peaks.
+    [s], the delayed reads and the command peaks (and, for a replay, every state).
 
     ``pushes`` (runs, S, 2) is the wind force on the leader over its mass during each step;
     ``systems`` (runs, N, 7, 7); ``lags`` (runs, N) each vehicle's cumulative delay [s]
@@ -211,6 +225,10 @@ def integrate(start, pushes, step, systems, model, lags, recorded, rest, values,
     the states and derivatives at its ends), its trim before ``t = 0``. ``peaks`` (runs, N)
     gets each vehicle's largest demanded rotor command deviation ``max_t max_j |v_j|`` [N]
     over the step times (before the saturation: above the margin means it saturated).
+    ``states`` and ``slopes`` (runs, S + 1, N, WIDTH) and ``demands`` (runs, S + 1, N, 4) get
+    every undelayed state, its derivative and the demanded rotor command deviations at each
+    step time, when they have ``runs`` rows (pass arrays of 0 rows to skip: a study needs only
+    the reads).
     """
     runs, steps = pushes.shape[0], pushes.shape[1]
     N = start.shape[0]
@@ -225,6 +243,7 @@ def integrate(start, pushes, step, systems, model, lags, recorded, rest, values,
     read_x = np.empty((steps + 1, N, 3))
     read_f = np.empty((steps + 1, N, 3))
     half, sixth = 0.5 * step, step / 6.0
+    record = states.shape[0] > 0
     for run in range(runs):
         z[:] = start
         system = systems[run]
@@ -239,6 +258,10 @@ def integrate(start, pushes, step, systems, model, lags, recorded, rest, values,
                     read_f[k, n, c] = f[n, READ[c]]
                 for j in range(4):
                     peaks[run, n] = max(peaks[run, n], abs(demanded[n, j]))
+            if record:
+                states[run, k] = z
+                slopes[run, k] = f
+                demands[run, k] = demanded
             if k == steps:
                 break
             px, py = push[k, 0], push[k, 1]
