@@ -102,6 +102,8 @@ def _actuator_peak(scenario: Scenario, version: str, analysis=None):
 def _worst_case(scenario: Scenario, version: str, analysis=None):
     from .montecarlo.worst_case import worst_case  # noqa: PLC0415
 
+    if analysis is not None and analysis.scenario != scenario:  # of the unrounded values
+        analysis = None
     return worst_case(scenario, analysis=analysis)
 
 

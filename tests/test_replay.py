@@ -165,7 +165,7 @@ def test_the_worst_case_reaches_the_bound_from_below(paper_analysis):
     assert found.status == "found"
     assert found.linear <= found.bound  # the linearized loop, which the bound covers
     assert found.nonlinear >= 0.98 * found.bound
-    assert found.nonlinear == found.search.lower_bound  # the member search's best, replayed
+    assert found.nonlinear >= found.search.lower_bound  # at least the member search's best
     assert found.replay.final == found.nonlinear
     assert found.check.status in ("consistent", "nonlinear excess")
     assert "members scored" in found.message
@@ -226,3 +226,17 @@ def test_a_fitted_members_fast_pole_gets_a_stable_step():
     forces[0, : round(1.0 / fine)] = [1.0, 0.5]
     finer = simulate_batch(scenario, forces, delays=delays, deltas=deltas, step=fine)
     np.testing.assert_allclose(run.final, finer.final, rtol=1e-6)
+
+
+def test_a_far_side_follower_is_driven_by_the_reflected_members_and_gust():
+    """A star's follower at -phi is analysed as the pair at +phi: the search starts from the
+    reflected extremal members, and the analysis's (reflected) worst-case gust drives the
+    nonlinear vehicles farther than the members' own (measured 0.4501 against 0.4405 m)."""
+    star = lf.Scenario(vehicles=3, topology="star", horizon=10.0)
+    analysis = lf.analyze(star)
+    found = lf.worst_case(star, analysis=analysis, candidates=100, generations=2, keep=4)
+    assert found.linear <= found.bound
+    assert found.nonlinear >= 0.98 * found.bound
+    assert found.replay.gust_kind == "IQC worst case"
+    with pytest.raises(ValueError, match="analysis must be lfexplorer.analyze of this scenario"):
+        lf.worst_case(lf.Scenario(horizon=10.0), analysis=analysis)

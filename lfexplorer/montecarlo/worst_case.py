@@ -3,7 +3,8 @@ r"""The worst case made visible: the member, the delays and the gust that come c
 :func:`worst_case` starts the member search (:func:`lfexplorer.search_members`) from the
 members built from the analysis's own extremal signal (:func:`lfexplorer.extremal_members`: the
 worst delay cell's delay and the unitary fit of the worst-case uncertainty), takes the member
-whose nonlinear run with its own worst gust goes farthest, and replays it
+whose nonlinear run goes farthest — with its own worst gust, or with the analysis's
+worst-case gust — and replays it
 (:func:`lfexplorer.montecarlo.replay.replay`) with every vehicle's trajectory. Every number is a
 lower bound: a real member of the set, driven by a unit-energy gust.
 """
@@ -17,11 +18,13 @@ from enum import StrEnum
 
 import numpy as np
 
+from .._validation import ArgumentError
 from ..formation.scenario import Scenario, analyze
+from ..formation.uav.batch import simulate_batch
 from .extremal_member import search_starts
 from .member_search import Member, MemberSearch, member_samples, search_members
 from .replay import Replay, replay
-from .study import BoundCheck
+from .study import GUST_KINDS, BoundCheck, _iqc_forces, _mirrored
 
 
 class WorstCaseStatus(StrEnum):
@@ -43,7 +46,8 @@ class WorstCase:
     search : MemberSearch
         The member search (its kept members, their linearized and nonlinear deviations).
     member : Member
-        The member replayed: the one whose nonlinear deviation at T is the largest found.
+        The member replayed: the one whose nonlinear deviation at T is the largest found
+        (with its own worst gust or the analysis's, ``replay.gust_kind`` says which).
     replay : Replay
         Its nonlinear run with its own worst gust, every vehicle over time.
     linear : float
@@ -124,6 +128,12 @@ def worst_case(
         raise TypeError(f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}")
     begin = time.perf_counter()
     analysis = analyze(scenario) if analysis is None else analysis
+    if getattr(analysis, "scenario", None) != scenario:
+        raise ArgumentError(
+            "analysis",
+            "analysis must be lfexplorer.analyze of this scenario (its bound and extremal "
+            f"signal); got one of {getattr(analysis, 'scenario', analysis)!r}",
+        )
     starts = search_starts(analysis, scenario, seed=seed)
     search = search_members(
         scenario,
@@ -133,22 +143,39 @@ def worst_case(
         seed=seed,
         starts=starts,
     )
-    best = int(np.nanargmax(search.nonlinear))
+    # Each kept member with its own worst gust (the search's runs) and with the analysis's
+    # worst-case gust: where the nonlinear vehicles drift another way than the linearized loop
+    # (a star's far-side follower), the second may go farther.
+    delays, deltas = member_samples(search.members, scenario)
+    reaches, forces = [search.nonlinear], [search.forces]
+    iqc = _iqc_forces(analysis, scenario.horizon, search.step)
+    if iqc is not None:
+        if _mirrored(scenario, analysis):
+            iqc = iqc * np.array([1.0, -1.0])
+        driven = np.broadcast_to(iqc, search.forces.shape).copy()
+        run = simulate_batch(scenario, driven, delays=delays, deltas=deltas, step=search.step)
+        reaches.append(np.linalg.norm(run.final, axis=1))
+        forces.append(driven)
+    reaches = np.where(np.isfinite(reaches), reaches, -np.inf)
+    kind, best = np.unravel_index(int(np.argmax(reaches)), reaches.shape)
     member = search.members[best]
     bound = float(analysis.gamma)
-    _, deltas = member_samples([member], scenario)
+    # The member's own worst gust is the largest any unit gust (held over the step) gives on
+    # the linearized loop: the linearized figure for both gusts.
+    linear = float(search.gains[best])
+    gust = GUST_KINDS[2] if kind else GUST_KINDS[1]
     shown = replay(
         scenario,
-        search.forces[best],
+        forces[kind][best],
         delays=member.delays,
-        deltas=deltas,
+        deltas=tuple(d.take(slice(best, best + 1)) for d in deltas),
         step=search.step,
-        label="the worst member found",
-        gust_kind="member worst case",
+        label=f"the worst member found ({gust} gust)",
+        gust_kind=gust,
         bound=bound,
-        linear=float(search.gains[best]),
+        linear=linear,
     )
-    check = BoundCheck.of(bound, shown.final, float(search.gains[best]))
+    check = BoundCheck.of(bound, shown.final, linear)
     elapsed = time.perf_counter() - begin
     started = (
         f"started from {len(starts)} members built from the bound's extremal signal"
@@ -173,7 +200,7 @@ def worst_case(
         search=search,
         member=member,
         replay=shown,
-        linear=float(search.gains[best]),
+        linear=linear,
         check=check,
         status=status,
         message=message,
