@@ -462,17 +462,22 @@ class DashboardState(param.Parameterized):
             return
         if analysis.delay_model != "shift":
             return
-        job = start_actuators(self.cache, analysis)
+        found = self._child_result(start_actuators(self.cache, analysis), generation)
+        if found is not None:
+            self._publish(generation, actuators=found)
+
+    def _child_result(self, job, generation: int):
+        """What the child-process ``job`` returns, cancelled with the generation (None if
+        cancelled, failed or already superseded)."""
         with self._lock:
             if not self._current(generation):
                 job.cancel()
-                return
-            self._warm_jobs.append(job)  # cancelled with the generation
+                return None
+            self._warm_jobs.append(job)
         try:
-            found = job.result()
+            return job.result()
         except (JobCancelled, JobFailed):
-            return
-        self._publish(generation, actuators=found)
+            return None
 
     # The worst case, replayed -----------------------------------------------------------------
     def replay_run(self, run: int) -> bool:
@@ -519,16 +524,9 @@ class DashboardState(param.Parameterized):
             return
         found = self.cache.cached_worst_case(analysis.scenario)
         if found is None:
-            job = start_worst_case(self.cache, analysis)
-            with self._lock:
-                if not self._current(generation):
-                    job.cancel()
-                    return
-                self._warm_jobs.append(job)  # cancelled with the generation
-            try:
-                found = job.result()
-            except (JobCancelled, JobFailed):
-                return
+            found = self._child_result(start_worst_case(self.cache, analysis), generation)
+        if found is None:
+            return
         with self._lock:
             if not self._current(generation):
                 return

@@ -896,20 +896,8 @@ def _search_chunk(scenario, delays, deltas, start, stop, *, step, stride):
     forces, prediction = _member_gusts(scenario, deltas, delays, step, hold=step)
     kind = np.ones(stop - start, dtype=int)
     gusts = np.full((stop - start, 3), np.nan)
-    return _simulated_part(
-        scenario,
-        start,
-        stop,
-        delays,
-        deltas,
-        gusts,
-        forces,
-        kind,
-        prediction,
-        began,
-        step=step,
-        stride=stride,
-    )
+    draws, driven = (delays, deltas, gusts), (forces, kind, prediction)
+    return _simulated_part(scenario, (start, stop), draws, driven, began, step=step, stride=stride)
 
 
 def _simulate_chunk(scenario, seed, start, stop, *, total, disturbance, iqc_signal, step, stride):
@@ -928,26 +916,15 @@ def _simulate_chunk(scenario, seed, start, stop, *, total, disturbance, iqc_sign
             forces[iqc_runs] = iqc_signal
             kind[iqc_runs] = 2
         gusts = np.full_like(gusts, np.nan)
-    return _simulated_part(
-        scenario,
-        start,
-        stop,
-        delays,
-        deltas,
-        gusts,
-        forces,
-        kind,
-        prediction,
-        began,
-        step=step,
-        stride=stride,
-    )
+    draws, driven = (delays, deltas, gusts), (forces, kind, prediction)
+    return _simulated_part(scenario, (start, stop), draws, driven, began, step=step, stride=stride)
 
 
-def _simulated_part(
-    scenario, start, stop, delays, deltas, gusts, forces, kind, prediction, began, *, step, stride
-):
-    """One chunk's runs on the batched simulator, packed for :func:`_assemble`."""
+def _simulated_part(scenario, bounds, draws, driven, began, *, step, stride):
+    """One chunk's runs ``bounds = (start, stop)`` on the batched simulator, packed for
+    :func:`_assemble`: ``draws = (delays, deltas, gusts)`` what they drew, ``driven = (forces,
+    kind, prediction)`` the gusts that drive them."""
+    (start, stop), (delays, deltas, gusts), (forces, kind, prediction) = bounds, draws, driven
     simulated = simulate_batch(
         scenario, forces, delays=delays, deltas=deltas, step=step, history_stride=stride
     )
