@@ -177,7 +177,7 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
     half = max(x_range[1] - x_range[0], y_range[1] - y_range[0]) / 2
     mid_x, mid_y = sum(x_range) / 2, sum(y_range) / 2
     plan = figure(
-        title="Plan view (frame of the mission plan, nominal leader at 0)",
+        title="Plan view (mission-plan frame, leader nominally at 0)",
         x_range=(mid_x - half, mid_x + half),
         y_range=(mid_y - half, mid_y + half),
         width=plan_size,
