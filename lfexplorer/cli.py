@@ -945,8 +945,12 @@ def run_report(args) -> int:
         from .formation.actuators import actuator_peak  # noqa: PLC0415
 
         actuators = actuator_peak(scenario, analysis=analysis)
-    first = studies[0]
-    replay = first.replay(first.worst_run, bound=analysis.gamma) if first.runs else None
+    first, replay = studies[0], None
+    if first.worst_run >= 0:
+        try:
+            replay = first.replay(first.worst_run, bound=analysis.gamma)
+        except (ValueError, RuntimeError) as error:  # the report is written without it
+            problems.append(f"the replay of run {first.worst_run} failed: {error}")
     try:
         report.save_report(
             args.output,

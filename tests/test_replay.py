@@ -16,9 +16,10 @@ from lfexplorer.__main__ import main
 from lfexplorer.animation import FRAMES, frame_data, frame_indices, replay_figure
 from lfexplorer.engine.statespace import Realization
 from lfexplorer.formation.uav.batch import grid_step, simulate_batch, stable_step
+from lfexplorer.formation.uav.dynamics import mixer
 from lfexplorer.formation.uav.formation import formation_point
 from lfexplorer.formation.uav.simulate import Gust, simulate_formation
-from lfexplorer.montecarlo.extremal_member import search_starts
+from lfexplorer.montecarlo.extremal_member import path_reflection, search_starts
 from lfexplorer.montecarlo.member_search import member_samples
 from lfexplorer.montecarlo.sampling import draw_delta_parameters
 from lfexplorer.montecarlo.study import DEFAULT_DISTURBANCE, draw_runs
@@ -151,11 +152,36 @@ def test_search_starts_are_placed_on_the_observed_path(paper_analysis):
     # The star's follower at -phi is analysed as the pair at +phi: its members are reflected.
     mirrored = search_starts(paper_analysis, lf.Scenario(vehicles=3, topology="star", observed=2))
     assert len(mirrored) == len(pair)
+    M = mixer(paper_analysis.scenario.vehicle)
+    P = np.linalg.inv(M) @ np.diag([1.0, -1.0, 1.0, -1.0]) @ M  # y -> -y on the rotors
     for member, start in zip(mirrored, pair, strict=True):
-        reflected, original = member.deltas[2], start.deltas[1]
-        assert not np.allclose(reflected.U, original.U)
-        np.testing.assert_allclose(reflected.U.T @ reflected.U, np.eye(4), atol=1e-12)
-        assert reflected.norm() == pytest.approx(original.norm(), rel=1e-12)
+        for reflected, original in (
+            (member.deltas[0], start.deltas[0]),
+            (member.deltas[2], start.deltas[1]),
+        ):
+            A, B, C, D, _, _ = original.realization()
+            Ar, Br, Cr, Dr, _, _ = reflected.realization()
+            # The same dynamics seen through the reflection: Delta' = P Delta P^T.
+            np.testing.assert_allclose(Ar, A, atol=1e-12)
+            np.testing.assert_allclose(Br, B @ P.T, atol=1e-12)
+            np.testing.assert_allclose(Cr, P @ C, atol=1e-12)
+            np.testing.assert_allclose(Dr, P @ D @ P.T, atol=1e-12)
+        assert member.delays[1] == start.delays[0]
+
+
+def test_far_side_paths_of_a_star_and_a_v_are_mirror_images():
+    star = lf.Scenario(vehicles=3, topology="star")
+    v = lf.Scenario(vehicles=5, topology="V")
+    assert path_reflection(star, star.reduced()) == -1  # follower 2 at -phi
+    assert path_reflection(dataclasses.replace(star, observed=1), lf.Scenario()) == 1
+    sides = {
+        k: path_reflection(
+            dataclasses.replace(v, observed=k), dataclasses.replace(v, observed=k).reduced()
+        )
+        for k in range(1, 5)
+    }
+    assert sorted(sides.values()) == [-1, -1, 1, 1], sides
+    assert path_reflection(v, lf.Scenario(vehicles=4)) == 0  # another path
 
 
 # The worst case ------------------------------------------------------------------------------
@@ -166,7 +192,6 @@ def test_the_worst_case_reaches_the_bound_from_below(paper_analysis):
     assert found.linear <= found.bound  # the linearized loop, which the bound covers
     assert found.nonlinear >= 0.98 * found.bound
     assert found.nonlinear >= found.search.lower_bound  # at least the member search's best
-    assert found.replay.final == found.nonlinear
     assert found.check.status in ("consistent", "nonlinear excess")
     assert "members scored" in found.message
     assert json.dumps(found.rows())

@@ -246,6 +246,7 @@ class DashboardState(param.Parameterized):
         self._provisional_kind = "from a warm start"  # how the provisional bound was found
         self._stale: list = []  # held by superseded generations, released once superseded
         self._replay_chosen = False  # the user picked a run: the worst case does not replace it
+        self._replay_requests = 0  # the runs picked so far (only the latest is shown)
         self._design_cancel = threading.Event()
         self._design_key = None  # the restart key of the values the design started from
         self._design_moving = False  # the design sets the sliders to its result
@@ -482,22 +483,31 @@ class DashboardState(param.Parameterized):
     # The worst case, replayed -----------------------------------------------------------------
     def replay_run(self, run: int) -> bool:
         """Show run ``run`` of the current study in the worst-case view (in a thread: it is
-        simulated again, about 0.1 s). Returns False if the study has no such run."""
-        study = self.study
-        if study is None or run not in set(study.run_index.tolist()):
-            return False
-        self._background(self._show_run, study, int(run), self.generation, True)
+        simulated again, about 0.1 s; of several quick requests the last one is shown).
+        Returns False if the study has no such run."""
+        with self._lock:
+            study, generation = self.study, self.generation
+            if study is None or run not in set(study.run_index.tolist()):
+                return False
+            self._replay_requests += 1
+            request = self._replay_requests
+        self._background(self._show_run, study, int(run), generation, request)
         return True
 
     def show_worst_case(self):
         """Show the worst member found again (after a run was picked)."""
-        found = self.worst_case
         with self._lock:
+            found = self.worst_case
             self._replay_chosen = False
+            self._replay_requests += 1  # a replay still being computed is not shown
             if found is not None:
-                self.param.update(replay=found.replay, replay_message=_worst_text(found))
+                self.param.update(replay=found.replay, replay_message=self._worst_text(found))
 
-    def _show_run(self, study, run: int, generation: int, chosen: bool):
+    def _show_run(self, study, run: int, generation: int, request: int = 0):
+        """Replay ``run`` of ``study``; ``request`` > 0: picked by the user (shown if it is
+        still the latest request), 0: the study's worst run shown until the worst member
+        found arrives."""
+        chosen = request > 0
         try:
             shown = study.replay(run, bound=_finite_gamma(self.analysis))
         except Exception as error:  # noqa: BLE001 (shown, never raised into the server)
@@ -511,7 +521,8 @@ class DashboardState(param.Parameterized):
         with self._lock:
             # The study's worst run is shown only until the worst member found arrives.
             automatic_late = not chosen and (self._replay_chosen or self.worst_case is not None)
-            if not self._current(generation) or automatic_late:
+            superseded = chosen and request != self._replay_requests
+            if not self._current(generation) or automatic_late or superseded:
                 return
             self._replay_chosen = self._replay_chosen or chosen
             self.param.update(replay=shown, replay_message=text)
@@ -532,8 +543,11 @@ class DashboardState(param.Parameterized):
                 return
             values = {"worst_case": found}
             if not self._replay_chosen:
-                values.update(replay=found.replay, replay_message=_worst_text(found))
+                values.update(replay=found.replay, replay_message=self._worst_text(found))
             self.param.update(**values)
+
+    def _worst_text(self, found) -> str:
+        return _worst_text(found, _finite_gamma(self.analysis))
 
     # Design ----------------------------------------------------------------------------------
     def compute_design(self, *, time_budget: float = 120.0, runs: int = 200):
@@ -909,7 +923,7 @@ class DashboardState(param.Parameterized):
         ):
             return
         if result.runs and self.worst_case is None and not self._replay_chosen:
-            self._show_run(result, result.worst_run, generation, chosen=False)
+            self._show_run(result, result.worst_run, generation)
         self._maybe_idle(generation)
 
     @property
@@ -1140,18 +1154,26 @@ def _finite_gamma(analysis) -> float:
     return gamma if math.isfinite(gamma) else math.nan
 
 
-def _worst_text(found) -> str:
-    """What the worst-case view says of :func:`lfexplorer.worst_case`'s member."""
+def _worst_text(found, upper: float) -> str:
+    """What the worst-case view says of :func:`lfexplorer.worst_case`'s member, against the
+    bound ``upper`` [m] shown (the stored worst case may have been found beside another
+    analysis of the same values)."""
     replay = found.replay
+    started = "started from the bound's extremal signal" if found.starts else "from random members"
+    gust = (
+        "its own worst-case gust"
+        if replay.gust_kind == "member worst case"
+        else ("the analysis's worst-case gust")
+    )
     text = (
         f"The worst member found by the member search ({found.search.evaluations} members "
-        "scored, started from the bound's extremal signal), with its own worst-case gust: "
-        f"||δE(T)|| = {replay.final:.4f} m on the nonlinear vehicles, {found.linear:.4f} m on "
-        "the linearized loop"
+        f"scored, {started}), driven by {gust}: ||δE(T)|| = {replay.final:.4f} m on the "
+        f"nonlinear vehicles; its worst case on the linearized loop {found.linear:.4f} m"
     )
-    if math.isfinite(found.of_bound):
-        text += f", {100 * found.of_bound:.1f} % of the bound"
-    return f"{text}. {found.check.message[0].upper()}{found.check.message[1:]}."
+    if math.isfinite(upper):
+        text += f", {100 * replay.final / upper:.1f} % of the bound"
+    check = BoundCheck.of(upper, replay.final, found.linear)
+    return f"{text}. {check.message[0].upper()}{check.message[1:]}."
 
 
 def _actuators_text(peak, analysis) -> str:

@@ -533,12 +533,12 @@ class WorstCase(pn.viewable.Viewer):
             self._shown = None
             return
         upper = _upper(state)
-        key = (id(replay), upper)
+        key = (replay, upper)  # the object itself: an id may be reused once it is freed
         self._text.object = (
             f"### The worst case, replayed\n\n{state.replay_message} Click a run in Fig. 7 "
             "to replay it."
         )
-        if key != self._shown:
+        if self._shown is None or key[0] is not self._shown[0] or key[1] != self._shown[1]:
             shown = replay if replay.bound == upper else _with_bound(replay, upper)
             self._pane.object = replay_figure(shown, width=1100)
             self._shown = key
@@ -559,8 +559,9 @@ def nearest_run(study, x: float, y: float, *, tolerance: float = 0.05) -> int | 
     if study is None or not study.runs or x is None or y is None:
         return None
     distances = np.hypot(study.deviation[:, 0] - x, study.deviation[:, 1] - y)
+    distances = np.where(np.isfinite(distances), distances, np.inf)  # a diverged run: none
     nearest = int(np.argmin(distances))
-    extent = max(float(np.abs(study.deviation).max()), 1e-6)
+    extent = max(float(np.nanmax(np.abs(study.deviation), initial=0.0)), 1e-6)
     if distances[nearest] > tolerance * 2 * extent:
         return None
     return int(study.run_index[nearest])

@@ -231,6 +231,25 @@ def _realized(U, V, phases, omega: float, bound: float) -> DeltaParameters:
     return DeltaParameters(U, V, gain_zero, gain_inf, static, poles)
 
 
+def path_reflection(scenario, analysed) -> int:
+    """How the analysed path (:meth:`~lfexplorer.Scenario.reduced`) maps onto the path from
+    the leader to ``scenario``'s observed follower: 1 the same geometry, -1 its mirror image
+    (every bearing negated: the reflection y -> -y, e.g. a star's or a V's far-side follower),
+    0 neither (or other vehicles)."""
+    path = scenario.formation.path(scenario.observed_follower)
+    if analysed is None or analysed.vehicles != len(path):
+        return 0
+    form, reduced = scenario.formation, analysed.formation
+    pairs = [(form.geometry(k), reduced.geometry(i)) for i, k in enumerate(path[1:], start=1)]
+    if not all(math.isclose(a[0], b[0]) for a, b in pairs):
+        return 0
+    if all(math.isclose(a[1], b[1], abs_tol=1e-12) for a, b in pairs):
+        return 1
+    if all(math.isclose(a[1], -b[1], abs_tol=1e-12) for a, b in pairs):
+        return -1
+    return 0
+
+
 def search_starts(analysis, scenario, *, seed: int = 0) -> tuple[Member, ...]:
     """:func:`extremal_members` of ``analysis`` as members of ``scenario``'s whole set.
 
@@ -244,22 +263,14 @@ def search_starts(analysis, scenario, *, seed: int = 0) -> tuple[Member, ...]:
     path's geometry is neither the observed path's nor its mirror image.
     """
     analysed = getattr(analysis, "analysed", None)
-    if analysed is None:
+    side = path_reflection(scenario, analysed)
+    if side == 0:
         return ()
     path = scenario.formation.path(scenario.observed_follower)
-    form, reduced = scenario.formation, analysed.formation
-    if analysed.vehicles != len(path):
-        return ()
-    pairs = [(form.geometry(k), reduced.geometry(i)) for i, k in enumerate(path[1:], start=1)]
-    if not all(math.isclose(a[0], b[0]) for a, b in pairs):
-        return ()
-    if all(math.isclose(a[1], b[1], abs_tol=1e-12) for a, b in pairs):
-        reflection = None
-    elif all(math.isclose(a[1], -b[1], abs_tol=1e-12) for a, b in pairs):
+    reflection = None
+    if side == -1:
         M = mixer(scenario.vehicle)
         reflection = np.linalg.solve(M, np.diag([1.0, -1.0, 1.0, -1.0]) @ M)
-    else:
-        return ()
     members = extremal_members(analysis, seed=seed)
     if reflection is not None:
         members = tuple(

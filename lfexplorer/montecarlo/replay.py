@@ -41,7 +41,8 @@ class Replay:
     demands : (N, M, 4) ndarray
         Each vehicle's demanded rotor command deviations from trim [N] (before the saturation).
     commands : (N, M, 4) ndarray
-        The rotor commands the rotors receive [N]: trim plus the demands clipped to the limits.
+        The rotor commands after the saturation [N]: trim plus the demands clipped to the
+        limits (the rotors follow these plus the uncertainty's output).
     formation_points : (N - 1, M, 2) ndarray
         Where each follower k = 1 .. N-1 should be [m]: its formation point from the vehicle it
         follows at the same instant, plus the trim offset (``deviations = positions - points``).
@@ -55,8 +56,9 @@ class Replay:
         The guaranteed bound on ``||delta_E(T)||`` [m] the replay is shown against (nan if not
         known).
     linear : float
-        ``||delta_E(T)||`` of the linearized loop for the same member and gust [m] (nan if not
-        computed, e.g. a step gust).
+        The member's worst case on the linearized loop [m]: ``||delta_E(T)||`` for its own
+        worst-case gust, the largest any unit gust gives it (nan if not computed, e.g. a step
+        gust's run).
     margin : float
         The rotor commands' margin to their limits at trim [N].
     """
@@ -129,14 +131,15 @@ class Replay:
 
     @property
     def saturated(self) -> bool:
-        """Whether a rotor command reached its limit."""
+        """Whether a rotor command reached its limit at the step times (a follower's commands
+        are read between steps: the study's ``command_peaks`` are the steps' own)."""
         return self.command_peak >= self.margin
 
     def summary(self) -> str:
         """One line: the nonlinear and linearized deviations at T against the bound."""
         parts = [f"{self.label}: ||delta_E(T)|| = {self.final:.4f} m on the nonlinear vehicles"]
         if math.isfinite(self.linear):
-            parts.append(f"{self.linear:.4f} m on the linearized loop")
+            parts.append(f"the member's worst case on the linearized loop {self.linear:.4f} m")
         if math.isfinite(self.bound):
             parts.append(f"{self.final / self.bound:.1%} of the bound {self.bound:.4f} m")
         return ", ".join(parts)
@@ -170,7 +173,8 @@ def replay(
     label, gust_kind : str
         What is replayed, for the figures' titles.
     bound, linear : float
-        The guaranteed bound and the linearized loop's deviation at T [m], shown beside it.
+        The guaranteed bound and the member's worst case on the linearized loop [m], shown
+        beside it.
     """
     step = grid_step(scenario.horizon) if step is None else step
     forces = np.asarray(forces, dtype=float)

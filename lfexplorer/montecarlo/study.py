@@ -79,7 +79,7 @@ from ..formation.uav.batch import (
     simulate_batch,
     stable_step,
 )
-from .extremal_member import search_starts
+from .extremal_member import path_reflection, search_starts
 from .linear_worst import HOLD, member_worst_gusts
 from .member_search import member_samples, ranked_members
 from .replay import Replay, replay
@@ -337,7 +337,8 @@ class MonteCarloResult:
         The member and the gust are rebuilt from the seed (random and worst-case studies: the
         run's own random stream; search studies: the searched member the study holds) and run
         on the same simulator with the same step, so the replay's deviation at T is the
-        study's.
+        study's: to the bit with a step or IQC gust, to rounding with a member's own worst gust
+        (computed again for this run alone; measured within 6e-16 m).
 
         Parameters
         ----------
@@ -664,14 +665,10 @@ def chunk_bounds(
 
 
 def _mirrored(scenario, analysis) -> bool:
-    """Whether the analysis is of the mirror image of the observed follower's pair (a star
-    follower at -phi is analysed at +phi, :meth:`Scenario.reduced`): its worst-case gust then
-    drives the follower after the reflection y -> -y."""
-    analysed = getattr(analysis, "analysed", None)
-    if analysed is None or analysed.vehicles != 2 or scenario.topology != "star":
-        return False
-    _, bearing = scenario.formation.geometry(scenario.observed_follower)
-    return bearing != 0.0 and bearing == -analysed.bearing
+    """Whether the analysis is of the mirror image of the observed follower's path (a star's
+    or a V's far-side follower is analysed on the other side, :meth:`Scenario.reduced`): its
+    worst-case gust then drives the follower after the reflection y -> -y."""
+    return path_reflection(scenario, getattr(analysis, "analysed", None)) == -1
 
 
 def _iqc_forces(analysis, horizon: float, step: float):

@@ -51,7 +51,10 @@ class WorstCase:
     replay : Replay
         Its nonlinear run with its own worst gust, every vehicle over time.
     linear : float
-        ``||delta_E(T)||`` of the linearized loop for that member and gust [m].
+        The member's worst case on the linearized loop [m]: ``||delta_E(T)||`` for its own
+        worst-case gust (the largest any unit gust gives it, whichever gust is replayed).
+    starts : int
+        How many members built from the bound's extremal signal started the search.
     check : BoundCheck
         The replay against the bound (a nonlinear excess is named as such).
     status : WorstCaseStatus
@@ -66,6 +69,7 @@ class WorstCase:
     member: Member = field(repr=False)
     replay: Replay = field(repr=False)
     linear: float
+    starts: int
     check: BoundCheck
     status: WorstCaseStatus
     message: str
@@ -201,6 +205,7 @@ def worst_case(
         member=member,
         replay=shown,
         linear=linear,
+        starts=len(starts),
         check=check,
         status=status,
         message=message,
