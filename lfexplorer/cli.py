@@ -1414,7 +1414,7 @@ def run_worst_case(args) -> int:
             f"{found.linear:.4f} m linearized"
             + (
                 f" ({100 * found.of_bound:.1f} % of the bound)"
-                if found.of_bound == found.of_bound
+                if math.isfinite(found.of_bound)
                 else ""
             )
         )

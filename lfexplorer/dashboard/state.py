@@ -501,7 +501,10 @@ class DashboardState(param.Parameterized):
             self._replay_chosen = False
             self._replay_requests += 1  # a replay still being computed is not shown
             if found is not None:
-                self.param.update(replay=found.replay, replay_message=self._worst_text(found))
+                self.param.update(
+                    replay=found.replay,
+                    replay_message=_worst_text(found, _finite_gamma(self.analysis)),
+                )
 
     def _show_run(self, study, run: int, generation: int, request: int = 0):
         """Replay ``run`` of ``study``; ``request`` > 0: picked by the user (shown if it is
@@ -543,11 +546,11 @@ class DashboardState(param.Parameterized):
                 return
             values = {"worst_case": found}
             if not self._replay_chosen:
-                values.update(replay=found.replay, replay_message=self._worst_text(found))
+                values.update(
+                    replay=found.replay,
+                    replay_message=_worst_text(found, _finite_gamma(self.analysis)),
+                )
             self.param.update(**values)
-
-    def _worst_text(self, found) -> str:
-        return _worst_text(found, _finite_gamma(self.analysis))
 
     # Design ----------------------------------------------------------------------------------
     def compute_design(self, *, time_budget: float = 120.0, runs: int = 200):

@@ -127,7 +127,6 @@ def search_members(
         :func:`lfexplorer.extremal_members` of the scenario's analysis: the search's starts
         from the bound's own worst case.
     """
-    keep = integer_in_range("keep", keep, low=1)
     begin = time.perf_counter()
     model = scenario.linearize()
     members, _, history, evaluations = ranked_members(

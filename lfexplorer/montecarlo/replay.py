@@ -118,13 +118,6 @@ class Replay:
         return float(self.distance[-1])
 
     @property
-    def force_history(self) -> np.ndarray:
-        """(M,) ``|F(t)|`` [N] at the step times (the force of the step that starts there; the
-        last step's at T)."""
-        magnitude = np.linalg.norm(self.forces, axis=1)
-        return np.append(magnitude, magnitude[-1])
-
-    @property
     def command_peak(self) -> float:
         """The largest demanded rotor command deviation of any vehicle [N]."""
         return float(np.abs(self.demands).max())

@@ -264,20 +264,13 @@ def _hermite(states, slopes, moments, step, rest) -> np.ndarray:
     """(runs, N, M, WIDTH): the recorded step states (runs, S + 1, N, WIDTH) at ``moments``
     (runs, N, M) [s] by cubic Hermite interpolation on each step (the kernel's rule for the
     reads), ``rest`` (N, WIDTH) up to 0."""
-    steps = states.shape[1] - 1
-    position = moments / step
-    interval = np.clip(np.floor(position).astype(int), 0, steps - 1)
-    theta = (position - interval)[..., None]
-    runs, vehicles = np.indices(moments.shape[:2])
-    runs, vehicles = runs[..., None], vehicles[..., None]
-    x0, x1 = states[runs, interval, vehicles], states[runs, interval + 1, vehicles]
-    f0, f1 = slopes[runs, interval, vehicles], slopes[runs, interval + 1, vehicles]
+    at, theta = _steps_at(moments, step, states.shape[1] - 1)
     t2, t3 = theta * theta, theta * theta * theta
     value = (
-        (2 * t3 - 3 * t2 + 1) * x0
-        + (t3 - 2 * t2 + theta) * step * f0
-        + (-2 * t3 + 3 * t2) * x1
-        + (t3 - t2) * step * f1
+        (2 * t3 - 3 * t2 + 1) * states[at]
+        + (t3 - 2 * t2 + theta) * step * slopes[at]
+        + (-2 * t3 + 3 * t2) * states[_next(at)]
+        + (t3 - t2) * step * slopes[_next(at)]
     )
     return np.where((moments <= 0.0)[..., None], rest[None, :, None, :], value)
 
@@ -285,16 +278,26 @@ def _hermite(states, slopes, moments, step, rest) -> np.ndarray:
 def _linear(demands, moments, step) -> np.ndarray:
     """(runs, N, M, 4): the recorded demands (runs, S + 1, N, 4) at ``moments`` (runs, N, M)
     [s] by linear interpolation, 0 (trim) before 0."""
-    steps = demands.shape[1] - 1
+    at, theta = _steps_at(moments, step, demands.shape[1] - 1)
+    value = (1 - theta) * demands[at] + theta * demands[_next(at)]
+    return np.where((moments < 0.0)[..., None], 0.0, value)
+
+
+def _steps_at(moments, step, steps):
+    """``(index, theta)``: the recorded step holding each moment (runs, N, M) [s], as an index
+    tuple ``(run, step, vehicle)`` into (runs, S + 1, N, ...) arrays, and the moment's fraction
+    of that step (runs, N, M, 1) (clipped to the horizon)."""
     position = np.clip(moments / step, 0.0, steps)
     interval = np.clip(np.floor(position).astype(int), 0, steps - 1)
-    theta = (position - interval)[..., None]
     runs, vehicles = np.indices(moments.shape[:2])
-    runs, vehicles = runs[..., None], vehicles[..., None]
-    value = (1 - theta) * demands[runs, interval, vehicles] + theta * demands[
-        runs, interval + 1, vehicles
-    ]
-    return np.where((moments < 0)[..., None], 0.0, value)
+    index = (runs[..., None], interval, vehicles[..., None])
+    return index, (position - interval)[..., None]
+
+
+def _next(index):
+    """The index tuple of :func:`_steps_at` one step later."""
+    runs, interval, vehicles = index
+    return runs, interval + 1, vehicles
 
 
 def saturation_margin(scenario) -> float:
