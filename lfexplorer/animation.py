@@ -59,7 +59,12 @@ for (let k = 0; k < n; k++) {
 now.data = {x: xs, y: ys, color: now.data.color, name: now.data.name};
 trails.data = {xs: trail_x, ys: trail_y, color: trails.data.color};
 target.data = {x: [d.px[i]], y: [d.py[i]], r: [radius]};
-gust.data = {x0: [xs[0]], y0: [ys[0]], x1: [xs[0] + d.ax[i]], y1: [ys[0] + d.ay[i]]};
+const x0 = [], y0 = [], x1 = [], y1 = [];
+for (let k = 0; k < pushed; k++) {
+  x0.push(xs[k]); y0.push(ys[k]);
+  x1.push(xs[k] + d['ax' + k][i]); y1.push(ys[k] + d['ay' + k][i]);
+}
+gust.data = {x0: x0, y0: y0, x1: x1, y1: y1};
 for (const span of spans) { span.location = d.t[i]; }
 clock.text = 't = ' + d.t[i].toFixed(2) + ' s   ||δE|| = ' + d.distance[i].toFixed(4) + ' m';
 """
@@ -99,21 +104,28 @@ def frame_data(replay, frames: int = FRAMES) -> dict:
     at = frame_indices(replay.times.size - 1, frames)
     positions = replay.positions[:, at]
     point = replay.formation_points[replay.observed - 1][at]
-    steps = replay.forces.shape[0]
-    force = replay.forces[np.minimum(at, steps - 1)]
+    forces = _per_vehicle(replay.forces)
+    force = forces[np.minimum(at, forces.shape[0] - 1)]  # (frames, G, 2)
     scale = gust_scale(replay)
     data = {"t": replay.times[at], "px": point[:, 0], "py": point[:, 1]}
     for k in range(replay.vehicles):
         data[f"x{k}"], data[f"y{k}"] = positions[k, :, 0], positions[k, :, 1]
-    data["ax"], data["ay"] = scale * force[:, 0], scale * force[:, 1]
-    data["force"] = np.linalg.norm(force, axis=1)
+    for k in range(force.shape[1]):
+        data[f"ax{k}"], data[f"ay{k}"] = scale * force[:, k, 0], scale * force[:, k, 1]
+    data["ax"], data["ay"] = data["ax0"], data["ay0"]
+    data["force"] = np.linalg.norm(force, axis=2).max(axis=1)
     data["distance"] = replay.distance[at]
     return data
 
 
+def _per_vehicle(forces: np.ndarray) -> np.ndarray:
+    """(S, G, 2) the gust on each pushed vehicle from a replay's (S, 2) or (S, N, 2) forces."""
+    return forces[:, None] if forces.ndim == 2 else forces
+
+
 def gust_scale(replay) -> float:
     """Metres of arrow per newton: the strongest gust is drawn half a separation long."""
-    strongest = float(np.linalg.norm(replay.forces, axis=1).max(initial=0.0))
+    strongest = float(np.linalg.norm(_per_vehicle(replay.forces), axis=2).max(initial=0.0))
     separation = min(replay.scenario.formation.geometry(k)[0] for k in range(1, replay.vehicles))
     return 0.5 * separation / strongest if strongest > 0 else 0.0
 
@@ -159,12 +171,13 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
         },
     )
     target = ColumnDataSource({"x": data["px"][:1], "y": data["py"][:1], "r": [bound]})
+    pushed = _per_vehicle(replay.forces).shape[1]
     gust = ColumnDataSource(
         {
-            "x0": [data["x0"][0]],
-            "y0": [data["y0"][0]],
-            "x1": [data["x0"][0] + data["ax"][0]],
-            "y1": [data["y0"][0] + data["ay"][0]],
+            "x0": [data[f"x{k}"][0] for k in range(pushed)],
+            "y0": [data[f"y{k}"][0] for k in range(pushed)],
+            "x1": [data[f"x{k}"][0] + data[f"ax{k}"][0] for k in range(pushed)],
+            "y1": [data[f"y{k}"][0] + data[f"ay{k}"][0] for k in range(pushed)],
         }
     )
 
@@ -232,7 +245,7 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
     side = width - plan_size - 20
     spans = []
     force_plot = figure(
-        title="Gust on the leader",
+        title="Gust on the leader" if replay.forces.ndim == 2 else "Strongest gust on a vehicle",
         width=side,
         height=plan_size // 2,
         x_axis_label="t [s]",
@@ -301,6 +314,7 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
             spans=spans,
             clock=clock,
             vehicles=n,
+            pushed=pushed,
             radius=bound,
         ),
         code=_UPDATE,
@@ -327,10 +341,16 @@ def _caption(replay) -> str:
     delays = ", ".join(f"{tau:.3f}" for tau in replay.delays)
     saturated = "; a rotor command reached its limit" if replay.saturated else ""
     return (
-        f"Gust: {replay.gust_kind or 'given'}, unit energy, on the leader. Link delays "
+        f"Gust: {replay.gust_kind or 'given'}, unit energy, {_pushed(replay)}. Link delays "
         f"[{delays}] s. The guaranteed bound holds on ||δE(T)|| at the end of the horizon, "
         f"for the linearized loop{saturated}."
     )
+
+
+def _pushed(replay) -> str:
+    if replay.forces.ndim == 2:
+        return "on the leader"
+    return "shared by every vehicle (an arrow on each)"
 
 
 def _escape(text: str) -> str:

@@ -652,7 +652,7 @@ def test_sweep_input_is_checked(capsys):
     assert "start:stop:count" in capsys.readouterr().err
     assert main(["sweep", "--param", "b", "0.7", "--strict"]) == 2
     assert "outside the range [0, 0.6)" in capsys.readouterr().err
-    assert main(["sweep", "--param", "wind", "1"]) == 2
+    assert main(["sweep", "--param", "gust", "1"]) == 2
     assert "must be a Scenario field" in capsys.readouterr().err
     assert main(["sweep", "--param", "controller.speed", "1"]) == 2
     assert "is not a parameter of the scenario" in capsys.readouterr().err

@@ -174,6 +174,11 @@ class DashboardState(param.Parameterized):
     vehicle_thrust_to_weight = _advanced("vehicle.thrust_to_weight")
     vehicles = param.Integer(2, bounds=FORMATION_CHOICES["vehicles"], doc="N, leader included")
     topology = param.Selector(default="chain", objects=list(FORMATION_CHOICES["topology"]))
+    wind = param.Selector(
+        default="leader",
+        objects=list(FORMATION_CHOICES["wind"]),
+        doc="which vehicles the wind pushes",
+    )
     observed = param.Integer(
         0, bounds=(0, FORMATION_CHOICES["vehicles"][1] - 1), doc="observed follower (0: the last)"
     )
@@ -1232,6 +1237,8 @@ def values_text(scenario) -> str:
             unit = f" {field.unit}" if field.unit else ""
             parts.append(f"{field.text} = {value:g}{unit}")
     parts.append(f"N = {scenario.vehicles} ({scenario.topology})")
+    if scenario.wind != "leader":
+        parts.append(f"wind on {scenario.wind} vehicles")
     if scenario.observed is not None:
         parts.append(f"observed follower {scenario.observed}")
     return ", ".join(parts)

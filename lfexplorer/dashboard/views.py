@@ -134,6 +134,7 @@ class Controls(pn.viewable.Viewer):
             "name": "vehicles N (leader included)",
         }
         widgets["topology"] = {"type": pn.widgets.RadioButtonGroup, "name": "topology"}
+        widgets["wind"] = {"type": pn.widgets.RadioButtonGroup, "name": "wind on"}
         widgets["observed"] = {
             "type": pn.widgets.IntSlider,
             "throttled": True,

@@ -619,6 +619,9 @@ def nominal_curve(shifted, max_delay: float, count: int) -> np.ndarray:
     T = shifted.horizon
     system, frozen = shifted.system, shifted.frozen()
     C = frozen.C_e
+    if shifted.own_gust.size:  # three segments a delay: the gains one by one
+        delays = np.linspace(0.0, max_delay, count) if count > 1 else np.zeros(1)
+        return np.array([nominal_terminal_gain(shifted.piecewise_at(t))[0] for t in delays])
     if count == 1 or max_delay == 0:
         return np.full(count, nominal_terminal_gain(shifted.piecewise_at(0.0))[0])
     step = max_delay / (count - 1)

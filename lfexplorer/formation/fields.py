@@ -34,6 +34,8 @@ from .uav.topology import MAX_VEHICLES, TOPOLOGIES
 
 #: How the link delays are analysed: exact time shifts with delay cells, or the cover IQC.
 DELAY_MODELS = ("shift", "cover")
+#: Which vehicles the wind pushes: the leader only (the paper's), or each vehicle its own gust.
+WINDS = ("leader", "all")
 
 
 @dataclass(frozen=True)
@@ -170,6 +172,13 @@ MEANINGS = {
         "delay cover IQC",
         kind=str,
         choices=DELAY_MODELS,
+    ),
+    "wind": Meaning(
+        "",
+        "which vehicles the wind pushes: the leader only, or all (each its own gust, the "
+        "gusts sharing the unit energy)",
+        kind=str,
+        choices=WINDS,
     ),
 }
 
@@ -397,11 +406,15 @@ LIMIT_FIELDS = ("vehicle.thrust_to_weight",)
 #: Every numeric field an interface offers: the sliders, then the advanced ones.
 ALL_FIELDS = {**FIELDS, **ADVANCED_FIELDS}
 
-#: Formation choices beside the numbers: vehicle count (low, high) and the named topologies
-#: (a "tree" needs parents, which only the API and the CLI take). Analysis times on 2 cores
-#: grow from seconds (pairs, stars) to minutes (chains of eight and more): the interfaces say
-#: how long they expect (:func:`expected_seconds`).
-FORMATION_CHOICES = {"vehicles": (2, MAX_VEHICLES), "topology": ("chain", "star", "V")}
+#: Formation choices beside the numbers: vehicle count (low, high), the named topologies
+#: (a "tree" needs parents, which only the API and the CLI take) and where the wind blows.
+#: Analysis times on 2 cores grow from seconds (pairs, stars) to minutes (chains of eight and
+#: more): the interfaces say how long they expect (:func:`expected_seconds`).
+FORMATION_CHOICES = {
+    "vehicles": (2, MAX_VEHICLES),
+    "topology": ("chain", "star", "V"),
+    "wind": WINDS,
+}
 FORMATION_FIELDS = tuple(FORMATION_CHOICES)
 
 #: The fields that define a scenario for the interfaces (numbers, then formation choices).

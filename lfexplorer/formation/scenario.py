@@ -131,6 +131,10 @@ class Scenario:
         above (``delay_cover``, ``delay_basis_*``, ``nonexpansive``), the first release's
         analysis, kept for comparison; it is also used, with a note, where the shift is not
         exact.
+    wind : {"leader", "all"}
+        Which vehicles the wind pushes: the leader only (the paper's), or every vehicle, each
+        with its own gust ``d_k`` (2 components [N]); the gusts are independent and share the
+        unit energy budget, ``sum_k ||d_k||_2^2 <= 1``.
     """
 
     bound: float = 0.2
@@ -156,6 +160,7 @@ class Scenario:
     delay_model: str = "shift"
     parents: tuple | None = None
     geometry: tuple | None = None
+    wind: str = "leader"
 
     def __post_init__(self):
         if not isinstance(self.vehicle, QuadcopterParameters):
@@ -295,14 +300,22 @@ class Scenario:
             k_omega=self.k_omega,
         )
 
-    def follower_rhs(self, x, received, actuator, *, follower: int | None = None):
+    @property
+    def gusts(self) -> int:
+        """How many vehicles the wind pushes (the first ones): 1 (``wind="leader"``) or N."""
+        return self.vehicles if self.wind == "all" else 1
+
+    def follower_rhs(self, x, received, actuator, *, follower: int | None = None, force=None):
         """``(x', rotor commands)`` of ``follower`` (default: the observed one) given the
-        received signals of the vehicle it follows."""
+        received signals of the vehicle it follows, and the wind ``force`` (..., 2) [N] on it
+        (default none)."""
+        if force is None:
+            force = np.zeros(x.shape[:-1] + (2,))
         return vehicle_rhs(
             x,
             self.follower_reference(received, x, follower=follower),
             actuator,
-            np.zeros(x.shape[:-1] + (2,)),
+            force,
             self.vehicle,
             self.controller,
             self.speed,
@@ -350,13 +363,19 @@ class Scenario:
         for k in range(1, self.vehicles):
 
             def follower(z, k=k):
+                rotors = slice(STATES + LINK, STATES + LINK + ROTORS)
                 xdot, cmd = self.follower_rhs(
-                    z[:STATES], z[STATES : STATES + LINK], z[STATES + LINK :], follower=k
+                    z[:STATES],
+                    z[STATES : STATES + LINK],
+                    z[rotors],
+                    follower=k,
+                    force=z[rotors.stop :],
                 )
                 return np.concatenate([xdot, cmd])
 
             x, s = trim.vehicles[k], transmitted(trim.vehicles[form.parent(k)])
-            J = _jacobian(follower, np.concatenate([x, s, zeros4]))
+            J = _jacobian(follower, np.concatenate([x, s, zeros4, zeros2]))
+            U = slice(STATES + LINK, STATES + LINK + ROTORS)
             has_child = k in form.parents
             sends = _jacobian(transmitted, x) if has_child else np.zeros((LINK, STATES))
             R = slice(STATES, STATES + LINK)
@@ -364,8 +383,8 @@ class Scenario:
                 VehicleJacobians(
                     A=J[:STATES, :STATES],
                     B_s=J[:STATES, R],
-                    B_w=J[:STATES, STATES + LINK :],
-                    B_d=np.zeros((STATES, DISTURBANCES)),
+                    B_w=J[:STATES, U],
+                    B_d=J[:STATES, U.stop :],
                     C_v=J[STATES:, :STATES],
                     D_s=J[STATES:, R],
                     C_s=sends,
@@ -377,8 +396,8 @@ class Scenario:
             lambda z: self.deviation(z[:STATES], z[STATES:], follower=observed),
             np.concatenate([trim.vehicles[parent], trim.vehicles[observed]]),
         )
-        A, B, C, D = interconnect(form, jacobians, (observed, Je))
-        return LinearFormation(A, B, C, D, trim, Channels(self.vehicles))
+        A, B, C, D = interconnect(form, jacobians, (observed, Je), gusts=self.gusts)
+        return LinearFormation(A, B, C, D, trim, Channels(self.vehicles, self.gusts))
 
     def uncertain_system(self) -> UncertainSystem:
         """The LFT of :meth:`linearize`: ``Delta_0 ... Delta_{N-1}`` (4 x 4) then the delays
@@ -516,21 +535,24 @@ class LinearFormation:
 
         Inputs ``w{i}[f1]`` .. ``w{i}[f4]`` (vehicle i's rotor channels [N]),
         ``wtau{k}[X]``, ``[Y]``, ``[heading]``, ``[speed]``, ``[altitude]`` (link k's delay
-        deviations) and ``d[x]``, ``d[y]`` (wind force [N]); outputs ``v...`` and ``vtau...``
+        deviations) and ``d[x]``, ``d[y]`` (wind force [N]; ``d{k}[x]``, ``d{k}[y]`` on vehicle
+        k with ``wind="all"``); outputs ``v...`` and ``vtau...``
         likewise, and ``e[x]``, ``e[y]`` (the observed follower's deviation [m]); states
         ``x{i}[name]`` with the names of :data:`lfexplorer.formation.uav.dynamics.STATE_NAMES`.
         """
         import control  # only here: the core never needs python-control
 
-        vehicles = self.channels.vehicles
+        vehicles, gusts = self.channels.vehicles, self.channels.gusts
         rotors = [f"{i}[f{j + 1}]" for i in range(vehicles) for j in range(ROTORS)]
         links = [f"tau{k}[{s}]" for k in range(1, vehicles) for s in LINK_NAMES]
+        owners = [""] if gusts == 1 else [str(k) for k in range(gusts)]
+        winds = [f"d{k}[{axis}]" for k in owners for axis in "xy"]
         return control.ss(
             self.A,
             self.B,
             self.C,
             self.D,
-            inputs=[f"w{n}" for n in rotors + links] + ["d[x]", "d[y]"],
+            inputs=[f"w{n}" for n in rotors + links] + winds,
             outputs=[f"v{n}" for n in rotors + links] + ["e[x]", "e[y]"],
             states=[f"x{i}[{name}]" for i in range(vehicles) for name in STATE_NAMES],
             name="formation",

@@ -38,6 +38,7 @@ from ..engine.piecewise import PiecewiseSystem
 from ..engine.system import UncertainSystem
 from ..engine.uncertainty import DynamicUncertainty
 from .uav.dynamics import STATES
+from .uav.topology import DISTURBANCES
 
 ROTORS = 4
 
@@ -84,6 +85,7 @@ class ShiftedFormation:
     observed: int
     horizon: float
     parents: tuple
+    gusts: tuple | None = None
 
     def __post_init__(self):
         if not isinstance(self.system, UncertainSystem):
@@ -94,9 +96,11 @@ class ShiftedFormation:
         parents = _checked_parents(self.parents)
         observed = integer_in_range("observed", self.observed, low=1, high=len(parents))
         horizon = real_in_range("horizon", self.horizon, low=0.0, low_open=True)
-        reason = shift_preconditions(self.system, parents, observed)
+        gusts = _checked_gusts(self.gusts, self.system, len(parents) + 1)
+        reason = shift_preconditions(self.system, parents, observed, gusts=gusts)
         if reason is not None:
             raise ShiftNotExact(f"the link delays are not exact time shifts here: {reason}")
+        object.__setattr__(self, "gusts", gusts)
         object.__setattr__(self, "parents", parents)
         object.__setattr__(self, "observed", observed)
         object.__setattr__(self, "horizon", horizon)
@@ -110,6 +114,27 @@ class ShiftedFormation:
     def parent(self) -> int:
         """The vehicle the observed follower follows."""
         return self.parents[self.observed - 1]
+
+    @property
+    def own_gust(self) -> np.ndarray:
+        """(k,) int the columns of ``d`` that push the observed follower itself (none with the
+        wind on the leader only)."""
+        if self.gusts is None:
+            return np.zeros(0, dtype=int)
+        return np.flatnonzero(np.asarray(self.gusts) == self.observed)
+
+    def horizon_at(self, delay: float) -> float:
+        """The length [s] of :meth:`at_delay`'s horizon: T, or ``T + delay`` where the observed
+        follower has its own gust (its frame starts ``delay`` before its parent's)."""
+        return self.horizon + (delay if self.own_gust.size else 0.0)
+
+    def _descendants(self) -> set:
+        """The vehicles downstream of the observed follower (it included)."""
+        below = {self.observed}
+        for k, parent in enumerate(self.parents, start=1):  # parents come first
+            if parent in below:
+                below.add(k)
+        return below
 
     @property
     def follower_states(self) -> slice:
@@ -127,21 +152,44 @@ class ShiftedFormation:
     def at_delay(self, delay: float) -> UncertainSystem | PiecewiseSystem:
         """The formation with the observed link delayed by exactly ``delay`` [s] (in [0, T]).
 
-        Returns the undelayed system for ``delay = 0``, else a two-segment
-        :class:`PiecewiseSystem`: all vehicles on ``[0, T - delay]``, then the observed
-        follower frozen.
+        Returns the undelayed system for ``delay = 0``, else a :class:`PiecewiseSystem`: all
+        vehicles on ``[0, T - delay]``, then the observed follower frozen. Where the observed
+        follower has its own gust, a first segment of length ``delay`` comes before: the
+        follower (and what follows it) runs alone in its own frame, pushed by its own gust only,
+        while the vehicles ahead of it are still at trim, their IQC windows not yet open
+        (horizon ``T + delay``, :meth:`horizon_at`).
         """
         delay = real_in_range("delay", delay, low=0.0, high=self.horizon)
         if delay == 0.0:
             return self.system
         frozen = self.frozen()
-        active = tuple(k != self.observed for k in range(len(self.system.blocks)))
-        if delay == self.horizon:
-            return PiecewiseSystem([frozen], [delay], active=[active])
-        every = (True,) * len(active)
-        return PiecewiseSystem(
-            [self.system, frozen], [self.horizon - delay, delay], active=[every, active]
-        )
+        blocks = len(self.system.blocks)
+        active = tuple(k != self.observed for k in range(blocks))
+        every = (True,) * blocks
+        segments, durations, windows = [], [], []
+        if self.own_gust.size:
+            below = self._descendants()
+            segments.append(self.alone())
+            durations.append(delay)
+            windows.append(tuple(k in below for k in range(blocks)))
+        if delay < self.horizon:
+            segments.append(self.system)
+            durations.append(self.horizon - delay)
+            windows.append(every)
+        segments.append(frozen)
+        durations.append(delay)
+        windows.append(active)
+        return PiecewiseSystem(segments, durations, active=windows)
+
+    def alone(self) -> UncertainSystem:
+        """The formation with every gust but the observed follower's own silenced (the first
+        segment of :meth:`at_delay`: the vehicles ahead of it have not started yet)."""
+        system = self.system
+        B, D = system.B.copy(), system.D.copy()
+        silent = np.setdiff1d(np.arange(system.n_d), self.own_gust) + system.n_w
+        B[:, silent] = 0.0
+        D[:, silent] = 0.0
+        return UncertainSystem(system.A, B, system.C, D, blocks=system.blocks)
 
     def piecewise_at(self, delay: float) -> PiecewiseSystem:
         """:meth:`at_delay` as a :class:`PiecewiseSystem` always (one segment for delay 0)."""
@@ -164,16 +212,25 @@ class ShiftedFormation:
 
     def derivative_system(self, order: int) -> UncertainSystem:
         """The undelayed formation with output ``d^order/dt^order (C_m x)`` (order 1 or 2):
-        the observed follower's velocity or acceleration part of ``delta_E``."""
+        the observed follower's velocity or acceleration part of ``delta_E``.
+
+        Where the observed follower has its own gust, that gust is left out: the part of
+        ``delta_E`` it drives is the follower's own horizon-T response, the same at every
+        delay, so the delay cells' interpolation error is that of the part driven from ahead
+        (:mod:`lfexplorer.formation.cells`).
+        """
         order = integer_in_range("order", order, low=1, high=2)
         system = self.system
         output = self.follower_output
         for _ in range(order):
             output = output @ system.A
         C = np.vstack([system.C_v, output])
-        D = system.D.copy()
+        B, D = system.B.copy(), system.D.copy()
         D[system.n_v :] = 0.0
-        return UncertainSystem(system.A, system.B, C, D, blocks=system.blocks)
+        own = self.own_gust + system.n_w
+        B[:, own] = 0.0
+        D[:, own] = 0.0
+        return UncertainSystem(system.A, B, C, D, blocks=system.blocks)
 
 
 def _states(k: int) -> slice:
@@ -247,14 +304,42 @@ def _check_layout(system: UncertainSystem, vehicles: int) -> None:
             )
 
 
-def shift_preconditions(system: UncertainSystem, parents, observed: int) -> str | None:
+def _checked_gusts(gusts, system: UncertainSystem, vehicles: int) -> tuple | None:
+    """``gusts`` (the vehicle each column of ``d`` pushes, or None: the leader) as a tuple."""
+    if gusts is None:
+        return None
+    if isinstance(gusts, str | bytes) or not hasattr(gusts, "__len__"):
+        raise ArgumentTypeError(
+            "gusts", f"gusts must be a sequence of vehicle indices or None; got {gusts!r}"
+        )
+    if len(gusts) != system.n_d:
+        raise ArgumentError(
+            "gusts",
+            f"gusts must name one vehicle per column of d ({system.n_d}); got {len(gusts)}",
+        )
+    checked = []
+    for j, vehicle in enumerate(gusts):
+        if isinstance(vehicle, bool) or not isinstance(vehicle, Integral):
+            raise ArgumentTypeError("gusts", f"gusts[{j}] must be an integer; got {vehicle!r}")
+        if not 0 <= vehicle < vehicles:
+            raise ArgumentError(
+                "gusts", f"gusts[{j}] must be a vehicle in [0, {vehicles - 1}]; got {vehicle}"
+            )
+        checked.append(int(vehicle))
+    return tuple(checked)
+
+
+def shift_preconditions(
+    system: UncertainSystem, parents, observed: int, *, gusts=None
+) -> str | None:
     """Why the time shift is not exact for this linear formation, or None when it is.
 
     Checked, in this order (each couplings' check: a block of the matrix that is not exactly
     zero; vehicle i may read only itself and, through its link, the vehicle it follows):
 
-    1. the disturbance enters no follower, neither its states (``B_d``) nor its uncertainty's
-       input (``D_vd``);
+    1. each column of the disturbance enters only the vehicle it pushes (``gusts``; None: the
+       leader), neither another vehicle's states (``B_d``) nor its uncertainty's input
+       (``D_vd``);
     2. vehicle i's states (``A``) and its uncertainty's input ``v_i`` (``C_v``) read only its
        own states and its parent's;
     3. ``w_k`` enters only vehicle k's states (``B_w``), and no other vehicle's uncertainty
@@ -271,6 +356,8 @@ def shift_preconditions(system: UncertainSystem, parents, observed: int) -> str 
         ``parents[k - 1]`` is the vehicle follower k follows.
     observed : int
         The observed follower, in [1, N - 1].
+    gusts : sequence of int, optional
+        The vehicle each column of ``d`` pushes (default: the leader, every column).
 
     Raises
     ------
@@ -286,18 +373,25 @@ def shift_preconditions(system: UncertainSystem, parents, observed: int) -> str 
     vehicles = len(parents) + 1
     observed = integer_in_range("observed", observed, low=1, high=vehicles - 1)
     _check_layout(system, vehicles)
+    gusts = _checked_gusts(gusts, system, vehicles)
 
     def reads(i: int, k: int) -> bool:
         return i == k or (i >= 1 and parents[i - 1] == k)
 
+    owners = np.zeros(system.n_d, dtype=int) if gusts is None else np.asarray(gusts)
     for k in range(1, vehicles):
-        if np.any(system.B_d[_states(k)]):
+        foreign = owners != k
+        if np.any(system.B_d[_states(k)][:, foreign]):
             return f"the disturbance enters follower {k}, downstream of a delayed link"
-        if np.any(system.D_vd[_rotors(k)]):
+        if np.any(system.D_vd[_rotors(k)][:, foreign]):
             return (
                 f"the disturbance reaches follower {k}'s uncertainty input v_{k} (D_vd), "
                 "downstream of a delayed link"
             )
+    if np.any(system.B_d[_states(0)][:, owners != 0]) or np.any(
+        system.D_vd[_rotors(0)][:, owners != 0]
+    ):
+        return "a follower's gust enters the leader"
     for i in range(vehicles):
         for k in range(vehicles):
             if reads(i, k):
@@ -342,8 +436,11 @@ def shift_preconditions(system: UncertainSystem, parents, observed: int) -> str 
         )
     part = np.zeros_like(system.C_e)
     part[:, _states(observed)] = system.C_e[:, _states(observed)]
+    # The follower's own gust drives a part of delta_E that does not move with its delay.
+    ahead = np.ones(system.B.shape[1], dtype=bool)
+    ahead[system.n_w + np.flatnonzero(owners == observed)] = False
     for order in range(2):
-        if np.any(np.abs(part @ system.B) > 1e-12 * max(1.0, np.abs(part).max())):
+        if np.any(np.abs(part @ system.B[:, ahead]) > 1e-12 * max(1.0, np.abs(part).max())):
             return (
                 f"the observed follower's part of e has feedthrough in its derivative of "
                 f"order {order + 1}"
@@ -364,6 +461,7 @@ def shifted_formation(scenario) -> ShiftedFormation:
     io = model.channels
     vehicles = scenario.vehicles
     keep = list(range(ROTORS * vehicles)) + list(range(io.d.start, io.d.stop))
+    rows = list(range(ROTORS * vehicles)) + list(range(io.e.start, io.e.stop))
     blocks = [
         DynamicUncertainty(
             scenario.bound,
@@ -375,8 +473,11 @@ def shifted_formation(scenario) -> ShiftedFormation:
         for _ in range(vehicles)
     ]
     system = UncertainSystem(
-        model.A, model.B[:, keep], model.C[keep], model.D[np.ix_(keep, keep)], blocks=blocks
+        model.A, model.B[:, keep], model.C[rows], model.D[np.ix_(rows, keep)], blocks=blocks
     )
+    gusts = None
+    if scenario.gusts > 1:
+        gusts = tuple(j // DISTURBANCES for j in range(io.d.stop - io.d.start))
     return ShiftedFormation(
-        system, scenario.observed_follower, scenario.horizon, scenario.formation.parents
+        system, scenario.observed_follower, scenario.horizon, scenario.formation.parents, gusts
     )

@@ -106,7 +106,7 @@ def extremal_signals(analysis):
     else:  # delay 0, or the cover kept the undelayed analysis's multipliers
         matrices = [undelayed.multipliers[label] for label in extended.iqc.labels]
     M = extended.iqc.multiplier(matrices)
-    search = PiecewiseSearch(extended, shifted.horizon, 0.0)
+    search = PiecewiseSearch(extended, system.horizon, 0.0)
     for factor in (1e-3, 1e-2, 5e-2):
         trial = search.solve(M, bound * (1.0 - factor), record=True)
         if trial.solution is not None and not trial.solution.exists:
@@ -116,7 +116,7 @@ def extremal_signals(analysis):
     pieces = search.extremal_pieces(M, bound * (1.0 - factor), trial.solution)
     if pieces is None:
         return None
-    return _block_signals(system, pieces, shifted.horizon)
+    return _block_signals(system, pieces, system.horizon)
 
 
 def _block_signals(system, pieces, horizon: float, points: int = 2001):

@@ -49,8 +49,9 @@ def member_worst_gusts(model, deltas, delays, *, formation, observed, horizon, s
 
     Returns
     -------
-    forces : (runs, S, 2) ndarray
-        The gust per simulation step [N], ``sum |d|^2 step = 1``.
+    forces : (runs, S, 2) or (runs, S, N, 2) ndarray
+        The gust per simulation step [N], ``sum |d|^2 step = 1``: on the leader, or (the
+        model's wind on every vehicle) on each vehicle, in real time (zero off the path).
     gains : (runs,) ndarray
         The linear prediction of ``||delta_E(T)||`` [m] for that gust.
     """
@@ -76,27 +77,62 @@ def member_worst_gusts(model, deltas, delays, *, formation, observed, horizon, s
         closed[:, :n, xi] = B[rows, w] @ delta.C
         closed[:, xi, :n] = delta.B @ C[v][:, rows]
         closed[:, xi, xi] = delta.A
-    B_d = np.zeros((size, 2))
-    B_d[:n] = B[rows, io.d]
     lags = formation.cumulative_delays(delays)
     parts = []
     for at in (len(path) - 2, len(path) - 1):  # the parent's part, then the observed one's
         part = np.zeros((2, size))
         part[:, at * STATES : (at + 1) * STATES] = C[io.e, io.states(path[at])]
-        parts.append((part, lags[:, path[at]]))
+        parts.append((part, at))
+    # The gusts: the leader's, or (wind on every vehicle) each vehicle's on the path.
+    sources = [0] if io.gusts == 1 else list(range(len(path)))
 
     steps = round(horizon / step)
     hold = max(1, round(hold / step))
     intervals = -(-steps // hold)
     dt = hold * step
     lengths = np.minimum(hold, steps - np.arange(intervals) * hold) * step
-    # Each part's kernel at T - s = midpoint_j - c (zero while negative) is
-    # part e^{A (offset + i dt)} B_d for i = j - first >= 0, offset in [0, dt) (undelayed: dt / 2
-    # for every run): (part e^{A offset}) applied to the powers E^i B_d of E = e^{A dt}.
     half = sla.expm(closed * (0.5 * dt))  # (runs, size, size)
     E = half @ half
+    kernels = []
+    for source in sources:
+        B_d = np.zeros((size, 2))
+        B_d[:n] = B[rows, io.gust(path[source])]
+        # A gust on vehicle j reaches part k's read-out T - c_k from real time s through
+        # e^{A (T - s - (c_k - c_j))} (nothing when j is neither k nor ahead of it).
+        reached = [(part, at) for part, at in parts if at >= source]
+        lag = [lags[:, path[at]] - lags[:, path[source]] for _, at in reached]
+        kernels.append(_kernel(closed, half, E, B_d, [p for p, _ in reached], lag, intervals, dt))
+    kernel = np.concatenate(kernels, axis=3)  # (runs, intervals, 2, 2 per gust)
+    # Interval j counts back from T: it covers forward steps ending at T - j dt.
+    weighted = (kernel * np.sqrt(lengths)[:, None, None]).transpose(0, 2, 1, 3)
+    weighted = weighted.reshape(runs, 2, -1)
+    gram = weighted @ weighted.transpose(0, 2, 1)  # sum_j K_j K_j^T dt_j, (runs, 2, 2)
+    values, vectors = np.linalg.eigh(gram)
+    gains = np.sqrt(np.maximum(values[:, -1], 0.0))
+    top = vectors[:, :, -1]  # (runs, 2)
+    d = (top[:, None, None, :] @ kernel)[:, :, 0]  # K_j^T u, (runs, intervals, 2 per gust)
+    # Interval j covers the steps ending at T - j dt: repeat, cut to the horizon, reverse.
+    forces = np.ascontiguousarray(np.repeat(d, hold, axis=1)[:, steps - 1 :: -1])
+    energy = np.sum(forces**2, axis=(1, 2)) * step
+    forces /= np.sqrt(np.where(energy > 0, energy, 1.0))[:, None, None]
+    if io.gusts == 1:
+        return forces, gains
+    every = np.zeros((runs, steps, io.gusts, 2))
+    every[:, :, list(path)] = forces.reshape(runs, steps, len(path), 2)
+    return every, gains
+
+
+def _kernel(closed, half, E, B_d, parts, lags, intervals: int, dt: float) -> np.ndarray:
+    """(runs, intervals, 2, 2) one gust's kernel on the read-out: the sum over ``parts`` (2,
+    size) of each part's kernel at ``T - s = midpoint_j - lag`` (zero while negative).
+
+    That is ``part e^{A (offset + i dt)} B_d`` for ``i = j - first >= 0``, offset in [0, dt)
+    (no lag: dt / 2 for every run): ``(part e^{A offset})`` applied to the powers ``E^i B_d``
+    of ``E = e^{A dt}``.
+    """
+    runs = closed.shape[0]
     outputs, firsts = [], []
-    for part, lag in parts:
+    for part, lag in zip(parts, lags, strict=True):
         first = np.ceil((lag - 0.5 * dt) / dt).astype(int).clip(0)
         offset = first * dt + 0.5 * dt - lag
         if np.all(offset == 0.5 * dt):
@@ -104,7 +140,7 @@ def member_worst_gusts(model, deltas, delays, *, formation, observed, horizon, s
         else:
             outputs.append(part @ sla.expm(closed * offset[:, None, None]))
         firsts.append(first)
-    # (runs, intervals, 2 parts x 2 outputs, 2): part e^{A offset} E^i B_d
+    # (runs, intervals, parts x 2 outputs, 2): part e^{A offset} E^i B_d
     applied = _powers_applied(np.concatenate(outputs, axis=1), E, B_d, intervals)
     kernel = np.zeros((runs, intervals, 2, 2))
     every = np.arange(intervals)
@@ -116,19 +152,7 @@ def member_worst_gusts(model, deltas, delays, *, formation, observed, horizon, s
         shift = every[None, :] - first[:, None]
         shifted = np.take_along_axis(values, shift.clip(0)[:, :, None, None], axis=1)
         kernel += np.where((shift >= 0)[:, :, None, None], shifted, 0.0)
-    # Interval j counts back from T: it covers forward steps ending at T - j * dt.
-    weighted = (kernel * np.sqrt(lengths)[:, None, None]).transpose(0, 2, 1, 3)
-    weighted = weighted.reshape(runs, 2, -1)
-    gram = weighted @ weighted.transpose(0, 2, 1)  # sum_j K_j K_j^T dt_j, (runs, 2, 2)
-    values, vectors = np.linalg.eigh(gram)
-    gains = np.sqrt(np.maximum(values[:, -1], 0.0))
-    top = vectors[:, :, -1]  # (runs, 2)
-    d = (top[:, None, None, :] @ kernel)[:, :, 0]  # K_j^T u, (runs, intervals, 2), reversed
-    # Interval j covers the steps ending at T - j dt: repeat, cut to the horizon, reverse.
-    forces = np.ascontiguousarray(np.repeat(d, hold, axis=1)[:, steps - 1 :: -1])
-    energy = np.sum(forces**2, axis=(1, 2)) * step
-    forces /= np.sqrt(np.where(energy > 0, energy, 1.0))[:, None, None]
-    return forces, gains
+    return kernel
 
 
 #: Powers of E computed by doubling before they are applied a block at a time.

@@ -48,8 +48,9 @@ class Replay:
         follows at the same instant, plus the trim offset (``deviations = positions - points``).
     deviations : (N - 1, M, 2) ndarray
         ``delta_k(t)`` [m] of every follower.
-    forces : (S, 2) ndarray
-        The wind force on the leader during each step [N] (unit energy, ``sum |F|^2 h = 1``).
+    forces : (S, 2) or (S, N, 2) ndarray
+        The wind force on the leader during each step [N] (unit energy, ``sum |F|^2 h = 1``),
+        or (``wind="all"``) on each vehicle in its real time.
     delays : (N - 1,) ndarray
         tau_k [s] of each link.
     bound : float
@@ -155,8 +156,9 @@ def replay(
     Parameters
     ----------
     scenario : Scenario
-    forces : (S, 2) ndarray
-        The wind force on the leader during each of the ``S = T / step`` steps [N].
+    forces : (S, 2) or (S, N, 2) ndarray
+        The wind force on the leader during each of the ``S = T / step`` steps [N], or (the
+        scenario's ``wind="all"``) on each vehicle.
     delays : (N - 1,) array_like
         tau_k [s].
     deltas : sequence of N DeltaSamples

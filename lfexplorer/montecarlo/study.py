@@ -551,7 +551,7 @@ def monte_carlo(
                 found = analysis() if callable(analysis) else analysis
             if found is None:
                 return None  # cancelled while the analysis ran
-            signal = _iqc_forces(found, scenario.horizon, step)
+            signal = _iqc_forces(found, scenario, step)
             if signal is not None and _mirrored(scenario, found):
                 signal = signal * np.array([1.0, -1.0])
             held["iqc"] = signal
@@ -671,15 +671,39 @@ def _mirrored(scenario, analysis) -> bool:
     return path_reflection(scenario, getattr(analysis, "analysed", None)) == -1
 
 
-def _iqc_forces(analysis, horizon: float, step: float):
+def _iqc_forces(analysis, scenario, step: float):
     """The analysis's worst-case disturbance as a zero-order hold on the step grid, with
-    exactly unit energy (None if the analysis has none)."""
+    exactly unit energy (None if the analysis has none): (S, 2) on the leader, or (S, N, 2)
+    with the wind on every vehicle.
+
+    With the wind on every vehicle the analysis's gust lives on the piecewise system's horizon
+    ``T + tau`` (:meth:`~lfexplorer.formation.shift.ShiftedFormation.at_delay`): the observed
+    follower's own gust in its real time, the others' ``tau`` later; each is read back in its
+    vehicle's real time (vehicle ``path[i]`` of the analysed path gets the i-th gust).
+    """
     signal = getattr(analysis.result, "worst_case_disturbance", None)
     if signal is None:
         return None
+    horizon = scenario.horizon
     steps = round(horizon / step)
     middles = (np.arange(steps) + 0.5) * step
-    forces = np.stack([np.interp(middles, signal.t, signal.d[:, i]) for i in range(2)], axis=1)
+    columns = signal.d.shape[1]
+    if scenario.gusts == 1 or columns == 2:
+        forces = np.stack([np.interp(middles, signal.t, signal.d[:, i]) for i in range(2)], axis=1)
+        if scenario.gusts > 1:  # a cover analysis's gust: on the leader
+            forces = np.concatenate(
+                [forces[:, None], np.zeros((steps, scenario.vehicles - 1, 2))], axis=1
+            )
+    else:
+        path = scenario.formation.path(scenario.observed_follower)
+        late = max(0.0, float(signal.t[-1]) - horizon)  # the worst delay
+        forces = np.zeros((steps, scenario.vehicles, 2))
+        for at, vehicle in enumerate(path):
+            shift = 0.0 if vehicle == path[-1] else late
+            for i in range(2):
+                forces[:, vehicle, i] = np.interp(
+                    middles + shift, signal.t, signal.d[:, 2 * at + i], left=0.0, right=0.0
+                )
     energy = float(np.sum(forces**2) * step)
     return forces / math.sqrt(energy) if energy > 0 else None
 
@@ -905,6 +929,9 @@ def _simulate_chunk(scenario, seed, start, stop, *, total, disturbance, iqc_sign
     prediction = np.full(count, np.nan)
     if disturbance == "random":
         forces = step_forces(gusts, scenario.horizon, step)
+        if scenario.gusts > 1:  # the same step on every vehicle, each 1/N of its energy
+            forces = np.repeat(forces[:, :, None], scenario.gusts, axis=2)
+            forces /= math.sqrt(scenario.gusts)
     else:
         forces, prediction = _member_gusts(scenario, deltas, delays, step)
         kind[:] = 1

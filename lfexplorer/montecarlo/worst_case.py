@@ -152,7 +152,7 @@ def worst_case(
     # (a star's far-side follower), the second may go farther.
     delays, deltas = member_samples(search.members, scenario)
     reaches, forces = [search.nonlinear], [search.forces]
-    iqc = _iqc_forces(analysis, scenario.horizon, search.step)
+    iqc = _iqc_forces(analysis, scenario, search.step)
     if iqc is not None:
         if _mirrored(scenario, analysis):
             iqc = iqc * np.array([1.0, -1.0])

@@ -167,8 +167,10 @@ def simulate_batch(
     Parameters
     ----------
     scenario : Scenario
-    forces : (runs, S, 2) ndarray
-        Wind force on the leader [N] during each of the ``S = horizon / step`` steps.
+    forces : (runs, S, 2) or (runs, S, N, 2) ndarray
+        Wind force on the leader [N] during each of the ``S = horizon / step`` steps, or (the
+        scenario's ``wind="all"``) on every vehicle, in real time; a follower's is applied
+        on the steps of its own frame (:func:`undelayed_forces`).
     delays : (runs, N - 1) ndarray
         Delay tau_k [s] of each link k = 1 .. N-1 (a pair also takes (runs,)).
     deltas : sequence of N DeltaSamples
@@ -192,9 +194,12 @@ def simulate_batch(
             f"step must divide the horizon {horizon:g} s into whole steps; got {step:g} s"
         )
     runs = forces.shape[0]
-    if forces.shape != (runs, steps, 2):
-        raise ValueError(f"forces must have shape ({runs}, {steps}, 2); got {forces.shape}")
     N = scenario.vehicles
+    shape = (runs, steps, 2) if scenario.gusts == 1 else (runs, steps, N, 2)
+    if forces.shape != shape:
+        raise ValueError(
+            f"forces must have shape {shape} (wind={scenario.wind!r}); got {forces.shape}"
+        )
     delays = np.asarray(delays, dtype=float)
     if N == 2 and delays.shape == (runs,):
         delays = delays[:, None]
@@ -220,16 +225,22 @@ def simulate_batch(
     values = np.empty((runs, N, len(recorded), len(READ)))
     peaks = np.empty((runs, N))
     kept = runs if trajectories else 0
-    states = np.empty((kept, steps + 1, N, WIDTH))
+    lags = form.cumulative_delays(delays)  # (runs, N)
+    if scenario.gusts == 1:
+        pushes = (forces / scenario.vehicle.mass)[:, :, None, :]
+    else:
+        pushes = undelayed_forces(forces, lags, step) / scenario.vehicle.mass
+    prelude = pushes.shape[1] - steps
+    states = np.empty((kept, prelude + steps + 1, N, WIDTH))
     slopes = np.empty_like(states)
-    demands = np.empty((kept, steps + 1, N, 4))
+    demands = np.empty((kept, prelude + steps + 1, N, 4))
     integrate(
         start,
-        np.ascontiguousarray(forces / scenario.vehicle.mass),
+        np.ascontiguousarray(pushes),
         step,
         _systems(deltas),
         model_arrays(scenario),
-        np.ascontiguousarray(form.cumulative_delays(delays)),
+        np.ascontiguousarray(lags),
         np.array(recorded),
         np.ascontiguousarray(trim.vehicles[:, READ]),
         values,
@@ -250,14 +261,47 @@ def simulate_batch(
     )
     if not trajectories:
         return run
-    lags = form.cumulative_delays(delays)  # (runs, N)
     rest = start.copy()
-    moments = times[None, :] - lags[:, :, None]  # (runs, N, M) undelayed times [s]
+    # (runs, N, M) undelayed times [s] from the first recorded step (P steps before t = 0)
+    moments = times[None, :] - lags[:, :, None] + prelude * step
     return dataclasses.replace(
         run,
         states=_hermite(states, slopes, moments, step, rest),
         demands=_linear(demands, moments, step),
     )
+
+
+def undelayed_forces(forces: np.ndarray, lags: np.ndarray, step: float) -> np.ndarray:
+    """Each vehicle's gust on the steps of the undelayed frame: (runs, P + S, N, 2) [N].
+
+    Vehicle k runs ``c_k`` (its cumulative delay, ``lags`` (runs, N) [s]) behind the undelayed
+    frame, so the frame's step ``[i h, (i + 1) h)`` is ``[c_k + i h, c_k + (i + 1) h)`` of its
+    real time; it gets the average of its real-time gust ``forces`` (runs, S, N, 2) [N] (held
+    over the steps ``[j h, (j + 1) h)``) over that interval when the interval lies in
+    ``[0, T]``, and nothing otherwise. Exact where ``c_k`` is a whole number of steps; else a
+    moving average over one step, which never adds energy (``sum |F|^2 h`` only falls). The
+    frame starts ``P = ceil(max c_k / h)`` steps before ``t = 0``.
+    """
+    runs, steps, vehicles, _ = forces.shape
+    shift = lags / step  # (runs, N) in steps
+    prelude = int(math.ceil(float(shift.max(initial=0.0)) - 1e-9))
+    out = np.zeros((runs, prelude + steps, vehicles, 2))
+    whole = np.floor(shift + 1e-9).astype(int)
+    theta = np.clip(shift - whole, 0.0, None)
+    theta[theta < 1e-9] = 0.0
+    index = np.arange(-prelude, steps)  # the undelayed steps i
+    for k in range(vehicles):
+        first = index[None, :] + whole[:, k : k + 1]  # real-time step j holding the start
+        partial = theta[:, k : k + 1] > 0.0
+        inside = (first >= 0) & (first + partial < steps)
+        low = np.take_along_axis(forces[:, :, k], first.clip(0, steps - 1)[..., None], axis=1)
+        high = np.take_along_axis(
+            forces[:, :, k], (first + 1).clip(0, steps - 1)[..., None], axis=1
+        )
+        weight = theta[:, k : k + 1, None]
+        mixed = np.where(partial[..., None], (1.0 - weight) * low + weight * high, low)
+        out[:, :, k] = np.where(inside[..., None], mixed, 0.0)
+    return out
 
 
 def _hermite(states, slopes, moments, step, rest) -> np.ndarray:

@@ -62,10 +62,11 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
 @_jit
-def derivative(z, push_x, push_y, systems, model, scratch, out):
+def derivative(z, push, systems, model, scratch, out):
     """Write the derivative of one run's state ``z`` (N, WIDTH) into ``out`` (N, WIDTH).
 
-    ``push_*`` is the wind force on the leader over its mass [m/s^2]; ``systems`` (N, 7, 7)
+    ``push`` (G, 2) is the wind force over the mass [m/s^2] on vehicles 0 .. G - 1 (G = 1:
+    the leader only); ``systems`` (N, 7, 7)
     each vehicle's ``[[A, B], [C, D]]``; ``model`` the tuple of :func:`model_arrays`:
     ``parent`` (N,) int each vehicle's parent (entry 0 unused), ``geometry`` (N, 4) the
     followers' columns (OFFSET_X .. TURN_GAIN), ``leader`` (4,) the leader's speed, yaw-rate,
@@ -162,9 +163,9 @@ def derivative(z, push_x, push_y, systems, model, scratch, out):
         o[3] = lift * (cp * st * cf + sp * sf) - drag * vx
         o[4] = lift * (sp * st * cf - cp * sf) - drag * vy
         o[5] = lift * tilt - drag * vz - constants[GRAVITY]
-        if n == 0:
-            o[3] += push_x
-            o[4] += push_y
+        if n < push.shape[0]:
+            o[3] += push[n, 0]
+            o[4] += push[n, 1]
         # Euler angle rates of the body rates.
         turning = q * sf + r * cf
         o[6] = p + st / ct * turning
@@ -215,7 +216,10 @@ def integrate(
     """RK4 of every run from ``start`` (N, WIDTH) over ``pushes.shape[1]`` steps of ``step``
     [s], the delayed reads and the command peaks (and, for a replay, every state).
 
-    ``pushes`` (runs, S, 2) is the wind force on the leader over its mass during each step;
+    ``pushes`` (runs, P + S, G, 2) is the wind force over the mass on vehicles 0 .. G - 1 during
+    each step of the undelayed frame, which starts ``P = pushes.shape[1] - S`` steps before
+    ``t = 0`` (a follower's own gust reaches it before its parent's signals do; P = 0 with the
+    wind on the leader only); ``S = round(recorded[-1])``;
     ``systems`` (runs, N, 7, 7); ``lags`` (runs, N) each vehicle's cumulative delay [s]
     (the leader's 0); ``recorded`` (M,) int the steps of the history times
     ``recorded * step``; ``rest`` (N, 3) the read states at trim; ``model`` that of
@@ -231,6 +235,7 @@ def integrate(
     the reads).
     """
     runs, steps = pushes.shape[0], pushes.shape[1]
+    prelude = steps - recorded[-1]
     N = start.shape[0]
     z = np.empty_like(start)
     stage = np.empty_like(start)
@@ -248,7 +253,7 @@ def integrate(
         z[:] = start
         system = systems[run]
         push = pushes[run]
-        derivative(z, push[0, 0], push[0, 1], system, model, scratch, f)
+        derivative(z, push[0], system, model, scratch, f)
         for n in range(N):
             peaks[run, n] = 0.0
         for k in range(steps + 1):
@@ -264,24 +269,24 @@ def integrate(
                 demands[run, k] = demanded
             if k == steps:
                 break
-            px, py = push[k, 0], push[k, 1]
+            now = push[k]
             _shifted(z, half, f, stage)
-            derivative(stage, px, py, system, model, scratch, k2)
+            derivative(stage, now, system, model, scratch, k2)
             _shifted(z, half, k2, stage)
-            derivative(stage, px, py, system, model, scratch, k3)
+            derivative(stage, now, system, model, scratch, k3)
             _shifted(z, step, k3, stage)
-            derivative(stage, px, py, system, model, scratch, k4)
+            derivative(stage, now, system, model, scratch, k4)
             for n in range(N):
                 for i in range(WIDTH):
                     z[n, i] += sixth * (f[n, i] + 2.0 * (k2[n, i] + k3[n, i]) + k4[n, i])
             if k + 1 < steps:
-                px, py = push[k + 1, 0], push[k + 1, 1]
-            derivative(z, px, py, system, model, scratch, f)
+                now = push[k + 1]
+            derivative(z, now, system, model, scratch, f)
         for j in range(recorded.shape[0]):
-            values[run, 0, j] = read_x[recorded[j], 0]
+            values[run, 0, j] = read_x[prelude + recorded[j], 0]
         for n in range(1, N):
             for j in range(recorded.shape[0]):
-                moment = (recorded[j] * step - lags[run, n]) / step
+                moment = (recorded[j] * step - lags[run, n]) / step + prelude
                 if moment <= 0.0:
                     values[run, n, j] = rest[n]
                     continue

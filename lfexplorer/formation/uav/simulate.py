@@ -23,7 +23,7 @@ from .formation import transmitted
 
 @dataclass(frozen=True)
 class Gust:
-    """A step of wind force on the leader: ``amplitude [cos, sin](direction)`` N on
+    """A step of wind force on a vehicle: ``amplitude [cos, sin](direction)`` N on
     ``[start, start + duration)`` s. Its energy is ``amplitude^2 duration`` (N^2 s)."""
 
     start: float
@@ -55,6 +55,28 @@ class Gust:
     @property
     def edges(self) -> tuple[float, float]:
         return self.start, self.start + self.duration
+
+
+@dataclass(frozen=True, eq=False)
+class HeldForce:
+    """A force held over steps: ``values[i]`` [N] (S, 2) on ``[start + i step, start + (i + 1)
+    step)`` s, nothing outside (e.g. what the batched simulator applies to a follower in its
+    own frame, :func:`lfexplorer.formation.uav.batch.undelayed_forces`)."""
+
+    start: float
+    step: float
+    values: np.ndarray
+
+    def force(self, t):
+        """Force [N] at time(s) t, shape (..., 2)."""
+        t = np.asarray(t, dtype=float)
+        at = np.floor((t - self.start) / self.step).astype(int)
+        on = (at >= 0) & (at < len(self.values))
+        return np.where(on[..., None], self.values[at.clip(0, len(self.values) - 1)], 0.0)
+
+    @property
+    def edges(self) -> tuple[float, ...]:
+        return tuple(self.start + self.step * np.arange(len(self.values) + 1))
 
 
 @dataclass(frozen=True, eq=False)
@@ -147,8 +169,9 @@ def simulate_formation(
     Parameters
     ----------
     scenario : Scenario
-    gust : Gust
-        Wind force on the leader.
+    gust : Gust, HeldForce or sequence of N (Gust, HeldForce or None)
+        Wind force on the leader, or on each vehicle (the leader's first; None: no wind on
+        it), each in its own real time from ``t = 0``.
     delays : (N - 1,) array_like, optional
         Delay tau_k [s] >= 0 of each link k = 1 .. N-1 (None: no delays).
     deltas : sequence of N (Realization or None), optional
@@ -166,6 +189,12 @@ def simulate_formation(
     if len(deltas) != N:
         raise ValueError(f"deltas must hold {N} uncertainties (or None); got {len(deltas)}")
     delays = [real_in_range(f"delays[{k}]", tau, low=0.0) for k, tau in enumerate(delays)]
+    forcing = Gust | HeldForce
+    gusts = (gust,) + (None,) * (N - 1) if isinstance(gust, forcing) else tuple(gust)
+    if len(gusts) != N or not all(g is None or isinstance(g, forcing) for g in gusts):
+        raise ValueError(
+            f"gust must be a Gust (or HeldForce) or {N} of them (or None); got {gust!r}"
+        )
     deltas = [delta or static(np.zeros((4, 4))) for delta in deltas]
     T = scenario.horizon
     t_eval = np.linspace(0.0, T, 401) if t_eval is None else np.asarray(t_eval, dtype=float)
@@ -192,12 +221,16 @@ def simulate_formation(
     leader_reference = scenario.leader_reference()
     no_force = np.zeros(2)
 
-    def leader_rhs(t, z):
-        return closed(z[:STATES], leader_reference, deltas[0], z[STATES:], gust.force(t))
+    def force(k, t):
+        return no_force if gusts[k] is None else gusts[k].force(t)
 
+    def leader_rhs(t, z):
+        return closed(z[:STATES], leader_reference, deltas[0], z[STATES:], force(0, t))
+
+    own = [() if g is None else g.edges for g in gusts]
     z0 = np.concatenate([trim.vehicles[0], np.zeros(deltas[0].states)])
-    trajectories = [_piecewise(leader_rhs, z0, T, gust.edges, rtol, atol)]
-    edges = [gust.edges]
+    trajectories = [_piecewise(leader_rhs, z0, T, own[0], rtol, atol)]
+    edges = [own[0]]
     for k in range(1, N):
         parent, tau = form.parent(k), delays[k - 1]
         source, link_trim = trajectories[parent], transmitted(trim.vehicles[parent])
@@ -208,10 +241,11 @@ def simulate_formation(
         def follower_rhs(t, z, k=k, received=received):
             x = z[:STATES]
             reference = scenario.follower_reference(received(t), x, follower=k)
-            return closed(x, reference, deltas[k], z[STATES:], no_force)
+            return closed(x, reference, deltas[k], z[STATES:], force(k, t))
 
         z0 = np.concatenate([trim.vehicles[k], np.zeros(deltas[k].states)])
-        cuts = tuple(sorted({tau, *(e + tau for e in edges[parent]), *edges[parent]}))
+        cuts = {tau, *(e + tau for e in edges[parent]), *edges[parent], *own[k]}
+        cuts = tuple(sorted(cuts))
         trajectories.append(_piecewise(follower_rhs, z0, T, cuts, rtol, atol))
         edges.append(cuts)
     states = np.array([[x(t)[:STATES] for t in t_eval] for x in trajectories])

@@ -23,10 +23,12 @@ Each link k (to follower k) has its own unknown constant delay ``tau_k`` and eac
 own rotor-command uncertainty ``Delta_i``. The linear model of the formation has the inputs
 and outputs (block sizes in brackets, ``L = 5`` link signals)::
 
-    inputs  [w_0 (4), ..., w_{N-1} (4), w_tau_1 (L), ..., w_tau_{N-1} (L), d (2)]
+    inputs  [w_0 (4), ..., w_{N-1} (4), w_tau_1 (L), ..., w_tau_{N-1} (L), d (2 G)]
     outputs [v_0 (4), ..., v_{N-1} (4), v_tau_1 (L), ..., v_tau_{N-1} (L), e (2)]
 
-and states ``[x_0; ...; x_{N-1}]`` (18 each). With two vehicles this is the paper's loop.
+with ``G = 1`` (the wind on the leader, the paper's) or ``G = N`` (every vehicle its own gust,
+``d = [d_0; ...; d_{N-1}]``), and states ``[x_0; ...; x_{N-1}]`` (18 each). With two
+vehicles this is the paper's loop.
 """
 
 from __future__ import annotations
@@ -245,10 +247,13 @@ class Channels:
 
     ``w[i]`` / ``v[i]``: vehicle i's uncertainty channels; ``tau[k - 1]``: link k's channels
     (the same slice for inputs ``w_tau`` and outputs ``v_tau``); ``d`` / ``e``: disturbance and
-    performance output.
+    performance output. ``gusts``: how many vehicles the wind pushes, the first ``gusts``
+    (1: the leader only, the paper's; N: every vehicle, ``d = [d_0; ...; d_{N-1}]``, two
+    force components [N] each, ``gust[k]`` vehicle k's).
     """
 
     vehicles: int
+    gusts: int = 1
 
     @property
     def w(self) -> tuple[slice, ...]:
@@ -267,14 +272,26 @@ class Channels:
 
     @property
     def size(self) -> int:
-        """Number of inputs (= outputs): ``4 N + 5 (N - 1) + 2``."""
+        """Number of outputs: ``4 N + 5 (N - 1) + 2`` (the inputs with the leader's gust only)."""
         return ROTORS * self.vehicles + LINK * self.links + DISTURBANCES
 
     @property
-    def d(self) -> slice:
-        return slice(self.size - DISTURBANCES, self.size)
+    def inputs(self) -> int:
+        """Number of inputs: ``4 N + 5 (N - 1) + 2 gusts``."""
+        return ROTORS * self.vehicles + LINK * self.links + DISTURBANCES * self.gusts
 
-    e = d
+    @property
+    def d(self) -> slice:
+        return slice(self.inputs - DISTURBANCES * self.gusts, self.inputs)
+
+    def gust(self, vehicle: int) -> slice:
+        """The columns of vehicle ``vehicle``'s gust (< ``gusts``) among the inputs."""
+        start = self.d.start + DISTURBANCES * vehicle
+        return slice(start, start + DISTURBANCES)
+
+    @property
+    def e(self) -> slice:
+        return slice(self.size - DISTURBANCES, self.size)
 
     def states(self, vehicle: int) -> slice:
         return slice(STATES * vehicle, STATES * (vehicle + 1))
@@ -286,7 +303,7 @@ class VehicleJacobians:
 
     ``x' = A x + B_s s + B_w w (+ B_d d)``, commands ``v = C_v x + D_s s``, link signals sent on
     ``s_out = C_s x``; ``s`` the received link signals (zero columns for the leader), ``w`` the
-    uncertainty, ``d`` the wind (leader only).
+    uncertainty, ``d`` the wind force on this vehicle.
     """
 
     A: np.ndarray
@@ -298,7 +315,9 @@ class VehicleJacobians:
     C_s: np.ndarray
 
 
-def interconnect(form: Formation, vehicles: list[VehicleJacobians], deviation: tuple):
+def interconnect(
+    form: Formation, vehicles: list[VehicleJacobians], deviation: tuple, *, gusts: int = 1
+):
     """``(A, B, C, D)`` of the formation's linear model (layout: the module docstring).
 
     Parameters
@@ -309,19 +328,21 @@ def interconnect(form: Formation, vehicles: list[VehicleJacobians], deviation: t
     deviation : (observed, (2, 36) ndarray)
         The performance output's follower and the Jacobian of its ``delta_E`` with respect to
         ``[x_parent; x_observed]``.
+    gusts : int
+        The wind pushes vehicles ``0 .. gusts - 1`` (1 or N; :class:`Channels`).
     """
     N = form.vehicles
-    io = Channels(N)
+    io = Channels(N, gusts)
     n = STATES * N
     A = np.zeros((n, n))
-    B = np.zeros((n, io.size))
+    B = np.zeros((n, io.inputs))
     C = np.zeros((io.size, n))
-    D = np.zeros((io.size, io.size))
+    D = np.zeros((io.size, io.inputs))
     leader = vehicles[0]
     X0 = io.states(0)
     A[X0, X0] = leader.A
     B[X0, io.w[0]] = leader.B_w
-    B[X0, io.d] = leader.B_d
+    B[X0, io.gust(0)] = leader.B_d
     C[io.v[0], X0] = leader.C_v
     # Follower k receives s_parent + w_tau_k.
     for k in range(1, N):
@@ -331,6 +352,8 @@ def interconnect(form: Formation, vehicles: list[VehicleJacobians], deviation: t
         A[Xk, Xp] = J.B_s @ vehicles[p].C_s
         B[Xk, io.w[k]] = J.B_w
         B[Xk, link] = J.B_s
+        if k < gusts:
+            B[Xk, io.gust(k)] = J.B_d
         C[io.v[k], Xp] = J.D_s @ vehicles[p].C_s
         C[io.v[k], Xk] = J.C_v
         D[io.v[k], link] = J.D_s
