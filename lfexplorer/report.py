@@ -379,8 +379,8 @@ def report_markdown(
         "# lfexplorer report\n",
         f"Generated {time.strftime('%Y-%m-%d %H:%M:%S %Z')} by lfexplorer "
         f"{package_versions()['lfexplorer']}. Bounds on the follower's deviation "
-        "||delta_E(T)|| [m] from its formation point at the end of the horizon, for wind gusts "
-        "of energy ||d||_2 <= 1 N s^0.5 on the leader.\n",
+        "||delta_E(T)|| [m] from its formation point at the end of the horizon, for "
+        f"{_disturbance(scenario)}.\n",
         "| result | value |\n|---|---|",
         f"| **upper bound** (guaranteed, IQC) | **{_metres(upper)}** |",
         f"| **lower bound** (Monte-Carlo, best of the studies) | {_metres(best)} |",
@@ -480,14 +480,20 @@ def report_layout(
     )
 
 
+def _disturbance(scenario) -> str:
+    if scenario is None:
+        return "wind gusts of energy ||d||_2 <= 1 N s^0.5 on the leader"
+    return scenario.disturbance_text
+
+
 def _replay_section(replay, width: int) -> list:
     """The animated replay (it plays in the browser, offline) under its heading."""
     text = (
         "### The worst run, replayed\n\n"
         "Press Play, or drag the slider. Every vehicle in the frame of the mission plan (the "
         "leader's nominal position at 0), the observed follower's formation point with the "
-        "circle of the guaranteed bound, the gust on the leader as an arrow; right, the gust "
-        "and ||δE(t)|| with the bound at T."
+        "circle of the guaranteed bound, the gust force on each vehicle it pushes as an "
+        "arrow; right, the strongest gust and ||δE(t)|| with the bound at T."
     )
     return [pn.pane.Markdown(text, width=width), pn.pane.Bokeh(replay_figure(replay, width=width))]
 

@@ -216,3 +216,95 @@ def test_bound_holds_above_the_worst_members_found_with_every_vehicles_gust():
     # The member search agrees with the independent Gramian on its own nominal-delay member.
     leader = lf.analyze(lf.Scenario(horizon=HORIZON))
     assert analysis.gamma > leader.gamma  # more wind, a larger worst case
+
+
+def test_dryden_filters_have_the_military_spectra():
+    from lfexplorer.formation.uav.turbulence import FEET, dryden_filter
+
+    f = dryden_filter(altitude=30.0, airspeed=10.0, level="moderate", drag=0.01)
+    h = 30.0 / FEET
+    base = 0.177 + 0.000823 * h
+    assert f.length == pytest.approx(h / base**1.2 * FEET, rel=1e-12)
+    assert f.sigma == pytest.approx(0.1 * 30 * 0.514444 / base**0.4, rel=1e-12)
+    L, V, sigma = f.length, 10.0, f.sigma
+    drag_gain = np.array([2 * 0.01 * V, 0.01 * V])
+    for omega in (0.01, 0.1, 1.0, 10.0):
+        response = f.C @ np.linalg.solve(1j * omega * np.eye(3) - f.A, f.B)
+        x = (L * omega / V) ** 2
+        spectrum_u = sigma**2 * 2 * L / (math.pi * V) / (1 + x)
+        spectrum_v = sigma**2 * L / (math.pi * V) * (1 + 3 * x) / (1 + x) ** 2
+        power = np.abs(np.diag(response)) ** 2 / drag_gain**2
+        assert power == pytest.approx([spectrum_u, spectrum_v], rel=1e-10)
+        assert abs(response[0, 1]) == abs(response[1, 0]) == 0.0
+
+
+def test_filtered_forces_are_the_step_averages_of_the_filter_output():
+    from scipy.signal import StateSpace, lsim
+
+    from lfexplorer.formation.uav.turbulence import filtered_forces, scenario_filter, white_inputs
+
+    scenario = lf.Scenario(gust_model="dryden", turbulence="severe", horizon=4.0)
+    step = 0.05
+    inputs = white_inputs(np.random.default_rng(0), 80, 1, step)[:, 0]  # (80, 2)
+    assert np.sum(inputs**2) * step == pytest.approx(1.0)
+    forces = filtered_forces(scenario, inputs[None], step)[0]
+    f = scenario_filter(scenario)
+    fine = 200
+    t = np.arange(80 * fine + 1) * (step / fine)
+    held = np.repeat(inputs, fine, axis=0)
+    system = StateSpace(f.A, f.B, f.C, np.zeros((2, 2)))
+    _, y, _ = lsim(system, np.vstack([held, held[-1]]), t, interp=False)
+    averages = np.array(
+        [
+            np.trapezoid(y[i * fine : (i + 1) * fine + 1], dx=step / fine, axis=0) / step
+            for i in range(80)
+        ]
+    )
+    assert np.abs(forces - averages).max() < 1e-6 * np.abs(averages).max()
+    flat = lf.Scenario()
+    assert filtered_forces(flat, inputs[None], step) is not None
+    assert np.array_equal(filtered_forces(flat, inputs[None], step), inputs[None])
+
+
+@pytest.mark.parametrize("wind", ["leader", "all"])
+def test_dryden_shifted_nominal_gain_is_the_exact_fixed_delay_gain(wind):
+    scenario = lf.Scenario(gust_model="dryden", wind=wind, vehicles=3, horizon=HORIZON)
+    shifted = shifted_formation(scenario)
+    for tau in (0.0, 0.4):
+        gain = nominal_terminal_gain(shifted.piecewise_at(tau))[0]
+        assert gain == pytest.approx(exact_nominal_gain(scenario, (0.0, tau)), rel=1e-7)
+
+
+def test_a_certificate_of_every_vehicles_wind_verifies_and_a_forged_wind_fails(tmp_path):
+    import json
+
+    from lfexplorer.formation.certificate import verify_formation_certificate
+
+    analysis = lf.analyze(lf.Scenario(wind="all", horizon=4.0))
+    path = tmp_path / "all.json"
+    analysis.save_certificate(path)
+    assert verify_formation_certificate(path).verdict.value == "holds"
+    record = json.loads(path.read_text())
+    assert record["own_gust_frame"] is True
+    record["own_gust_frame"] = False  # claims over T + tau no longer match their horizon
+    forged = tmp_path / "forged.json"
+    forged.write_text(json.dumps(record))
+    assert verify_formation_certificate(forged).verdict.value == "fails"
+
+
+def test_dryden_turbulence_studies_stay_below_the_bound():
+    scenario = lf.Scenario(gust_model="dryden", wind="all", horizon=4.0)
+    analysis = lf.analyze(scenario)
+    assert math.isfinite(analysis.gamma)
+    assert "Dryden" in scenario.disturbance_text
+    for disturbance in ("random", "worst-case"):
+        study = lf.monte_carlo(
+            scenario, runs=20, seed=0, disturbance=disturbance, analysis=analysis, n_jobs=1
+        )
+        assert 0 < study.lower_bound <= analysis.gamma
+    # The worst-case runs come close: the member kernels see the filters too.
+    assert study.lower_bound > 0.9 * analysis.gamma
+    run = int(study.run_index[np.argmax(np.linalg.norm(study.deviation, axis=1))])
+    replayed = study.replay(run, bound=analysis.gamma)
+    assert replayed.forces.shape[1:] == (2, 2)
+    assert replayed.distance[-1] == pytest.approx(study.lower_bound, rel=1e-9)

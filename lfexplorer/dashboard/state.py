@@ -174,6 +174,12 @@ class DashboardState(param.Parameterized):
     vehicle_thrust_to_weight = _advanced("vehicle.thrust_to_weight")
     vehicles = param.Integer(2, bounds=FORMATION_CHOICES["vehicles"], doc="N, leader included")
     topology = param.Selector(default="chain", objects=list(FORMATION_CHOICES["topology"]))
+    gust_model = param.Selector(
+        default="flat", objects=list(FORMATION_CHOICES["gust_model"]), doc="what a gust is"
+    )
+    turbulence = param.Selector(
+        default="light", objects=list(FORMATION_CHOICES["turbulence"]), doc="Dryden level"
+    )
     wind = param.Selector(
         default="leader",
         objects=list(FORMATION_CHOICES["wind"]),
@@ -1239,6 +1245,8 @@ def values_text(scenario) -> str:
     parts.append(f"N = {scenario.vehicles} ({scenario.topology})")
     if scenario.wind != "leader":
         parts.append(f"wind on {scenario.wind} vehicles")
+    if scenario.gust_model != "flat":
+        parts.append(f"{scenario.turbulence} Dryden turbulence")
     if scenario.observed is not None:
         parts.append(f"observed follower {scenario.observed}")
     return ", ".join(parts)

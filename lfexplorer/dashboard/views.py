@@ -135,6 +135,8 @@ class Controls(pn.viewable.Viewer):
         }
         widgets["topology"] = {"type": pn.widgets.RadioButtonGroup, "name": "topology"}
         widgets["wind"] = {"type": pn.widgets.RadioButtonGroup, "name": "wind on"}
+        widgets["gust_model"] = {"type": pn.widgets.RadioButtonGroup, "name": "gust model"}
+        widgets["turbulence"] = {"type": pn.widgets.RadioButtonGroup, "name": "Dryden level"}
         widgets["observed"] = {
             "type": pn.widgets.IntSlider,
             "throttled": True,

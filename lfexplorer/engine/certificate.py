@@ -487,12 +487,17 @@ def _check_shared(certificate: Certificate) -> str | None:
     record = certificate.record
     horizon, measure = record["horizon"], record["measure"]
     reference = uncertainty_set(certificate.claims[0].system)
-    for claim in certificate.claims:
+    # A formation whose observed follower has its own gust: a fixed delay tau's system runs
+    # over T + tau (its frame starts tau early; the formation verifier rebuilds each system).
+    grows = bool(record.get("own_gust_frame", False))
+    delays = [delay for delay, _ in certificate.points] + [0.0]
+    for claim, delay in zip(certificate.claims, delays, strict=True):
         name = claim.where.rstrip(".")
-        if claim.horizon != horizon:
+        allowed = horizon + delay if grows else horizon
+        if not math.isclose(claim.horizon, allowed, rel_tol=1e-12, abs_tol=0.0):
             return (
                 f"{name} is over T = {claim.horizon:g} s, not the certificate's horizon "
-                f"{horizon:g} s: the claims do not bound one problem"
+                f"{allowed:g} s: the claims do not bound one problem"
             )
         if claim.measure != measure:
             return f"{name} has measure {claim.measure!r}, not the certificate's {measure!r}"

@@ -174,7 +174,7 @@ def shift_certificate_record(analysis) -> dict:
             )
         else:
             system = shifted.piecewise_at(point.delay)
-            claim = claim_record(system, later, point.bound, horizon, "terminal")
+            claim = claim_record(system, later, point.bound, system.horizon, "terminal")
         points.append((point.delay, claim))
     kappa = claim_record(
         curvature.system, curvature.multipliers, curvature.gamma, horizon, "terminal"
@@ -189,6 +189,7 @@ def shift_certificate_record(analysis) -> dict:
         measure="terminal",
         extra={
             "observed": int(shifted.observed),
+            "own_gust_frame": bool(shifted.own_gust.size),
             "bound": float(analysis.analysed.bound),
             "base": system_record(shifted.system),
             "base_sha256": system_hash(shifted.system),
@@ -347,9 +348,17 @@ def _delay_cells(certificate: Certificate, analysed: Scenario, delay_model: str)
             f"the base system's blocks are not the vehicles' uncertainties of bound b = {bound!r}"
         )
     try:
-        shifted = ShiftedFormation(base, observed, analysed.horizon, analysed.formation.parents)
+        gusts = shifted_formation(analysed).gusts  # which vehicle each gust pushes
+        shifted = ShiftedFormation(
+            base, observed, analysed.horizon, analysed.formation.parents, gusts
+        )
     except (TypeError, ValueError) as error:
         return f"the base system is not a formation whose delays are exact time shifts: {error}"
+    if bool(record.get("own_gust_frame", False)) != bool(shifted.own_gust.size):
+        return (
+            "the certificate's own_gust_frame does not say whether the scenario's observed "
+            "follower has its own gust"
+        )
     for k, (delay, claim) in enumerate(certificate.points):
         try:
             expected = shifted.at_delay(delay)

@@ -31,11 +31,14 @@ from .._validation import (
 from ..engine.uncertainty import DELAY_COVERS
 from .uav.params import ControllerGains, QuadcopterParameters
 from .uav.topology import MAX_VEHICLES, TOPOLOGIES
+from .uav.turbulence import TURBULENCE_LEVELS
 
 #: How the link delays are analysed: exact time shifts with delay cells, or the cover IQC.
 DELAY_MODELS = ("shift", "cover")
 #: Which vehicles the wind pushes: the leader only (the paper's), or each vehicle its own gust.
 WINDS = ("leader", "all")
+#: What a gust is: any unit-energy force, or Dryden turbulence (white input through filters).
+GUST_MODELS = ("flat", "dryden")
 
 
 @dataclass(frozen=True)
@@ -179,6 +182,19 @@ MEANINGS = {
         "gusts sharing the unit energy)",
         kind=str,
         choices=WINDS,
+    ),
+    "gust_model": Meaning(
+        "",
+        "what a gust is: any unit-energy force (flat), or Dryden turbulence (a unit-energy "
+        "white input through the MIL-F-8785C shaping filters)",
+        kind=str,
+        choices=GUST_MODELS,
+    ),
+    "turbulence": Meaning(
+        "",
+        "the Dryden turbulence level (wind at 20 ft: light 15, moderate 30, severe 45 kt)",
+        kind=str,
+        choices=TURBULENCE_LEVELS,
     ),
 }
 
@@ -414,6 +430,8 @@ FORMATION_CHOICES = {
     "vehicles": (2, MAX_VEHICLES),
     "topology": ("chain", "star", "V"),
     "wind": WINDS,
+    "gust_model": GUST_MODELS,
+    "turbulence": TURBULENCE_LEVELS,
 }
 FORMATION_FIELDS = tuple(FORMATION_CHOICES)
 

@@ -71,6 +71,7 @@ from .uav.topology import (
     interconnect,
     named_parents,
 )
+from .uav.turbulence import FILTER_STATES, scenario_filter
 
 
 @dataclass(frozen=True)
@@ -135,6 +136,13 @@ class Scenario:
         Which vehicles the wind pushes: the leader only (the paper's), or every vehicle, each
         with its own gust ``d_k`` (2 components [N]); the gusts are independent and share the
         unit energy budget, ``sum_k ||d_k||_2^2 <= 1``.
+    gust_model : {"flat", "dryden"}
+        ``"flat"``: a gust is any unit-energy force signal. ``"dryden"``: the force is the
+        output of the Dryden shaping filters (:mod:`lfexplorer.formation.uav.turbulence`, from
+        the altitude, the speed and ``turbulence``) driven by a unit-energy white input; the
+        bound and the Monte-Carlo are then over such turbulence.
+    turbulence : {"light", "moderate", "severe"}
+        The Dryden model's turbulence level (its wind speed at 20 ft: 15, 30, 45 kt).
     """
 
     bound: float = 0.2
@@ -161,6 +169,8 @@ class Scenario:
     parents: tuple | None = None
     geometry: tuple | None = None
     wind: str = "leader"
+    gust_model: str = "flat"
+    turbulence: str = "light"
 
     def __post_init__(self):
         if not isinstance(self.vehicle, QuadcopterParameters):
@@ -301,6 +311,18 @@ class Scenario:
         )
 
     @property
+    def disturbance_text(self) -> str:
+        """What the bound covers, in words: "wind gusts of energy ||d||_2 <= 1 N s^0.5 on the
+        leader", or on every vehicle, or the Dryden turbulence model."""
+        where = "on the leader" if self.wind == "leader" else "on every vehicle (one gust each)"
+        if self.gust_model == "dryden":
+            return (
+                f"{self.turbulence} Dryden turbulence (MIL-F-8785C filters at {self.altitude:g} m "
+                f"and {self.speed:g} m/s) {where}, from white inputs of energy ||w||_2 <= 1"
+            )
+        return f"wind gusts of energy ||d||_2 <= 1 N s^0.5 {where}"
+
+    @property
     def gusts(self) -> int:
         """How many vehicles the wind pushes (the first ones): 1 (``wind="leader"``) or N."""
         return self.vehicles if self.wind == "all" else 1
@@ -396,8 +418,12 @@ class Scenario:
             lambda z: self.deviation(z[:STATES], z[STATES:], follower=observed),
             np.concatenate([trim.vehicles[parent], trim.vehicles[observed]]),
         )
-        A, B, C, D = interconnect(form, jacobians, (observed, Je), gusts=self.gusts)
-        return LinearFormation(A, B, C, D, trim, Channels(self.vehicles, self.gusts))
+        shaping = scenario_filter(self) if self.gust_model == "dryden" else None
+        A, B, C, D = interconnect(
+            form, jacobians, (observed, Je), gusts=self.gusts, gust_filter=shaping
+        )
+        filters = 0 if shaping is None else FILTER_STATES
+        return LinearFormation(A, B, C, D, trim, Channels(self.vehicles, self.gusts, filters))
 
     def uncertain_system(self) -> UncertainSystem:
         """The LFT of :meth:`linearize`: ``Delta_0 ... Delta_{N-1}`` (4 x 4) then the delays
@@ -554,9 +580,17 @@ class LinearFormation:
             self.D,
             inputs=[f"w{n}" for n in rotors + links] + winds,
             outputs=[f"v{n}" for n in rotors + links] + ["e[x]", "e[y]"],
-            states=[f"x{i}[{name}]" for i in range(vehicles) for name in STATE_NAMES],
+            states=[
+                f"x{i}[{name}]"
+                for i in range(vehicles)
+                for name in (*STATE_NAMES, *FILTER_NAMES[: self.channels.filters])
+            ],
             name="formation",
         )
+
+
+#: Names of a vehicle's Dryden filter states (after its own).
+FILTER_NAMES = ("gust_u", "gust_v_1", "gust_v_2")
 
 
 def _jacobian(function, point: np.ndarray) -> np.ndarray:

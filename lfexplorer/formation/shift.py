@@ -138,7 +138,7 @@ class ShiftedFormation:
 
     @property
     def follower_states(self) -> slice:
-        return _states(self.observed)
+        return _states(self.observed, self.system.states // self.vehicles)
 
     @property
     def follower_output(self) -> np.ndarray:
@@ -233,8 +233,9 @@ class ShiftedFormation:
         return UncertainSystem(system.A, B, C, D, blocks=system.blocks)
 
 
-def _states(k: int) -> slice:
-    return slice(STATES * k, STATES * (k + 1))
+def _states(k: int, width: int = STATES) -> slice:
+    """Vehicle k's states (its own and its gust filter's) among ``width`` per vehicle."""
+    return slice(width * k, width * (k + 1))
 
 
 def _rotors(k: int) -> slice:
@@ -282,11 +283,11 @@ def _checked_parents(parents) -> tuple[int, ...]:
 
 def _check_layout(system: UncertainSystem, vehicles: int) -> None:
     """One vehicle's states and one 4 x 4 DynamicUncertainty per vehicle (ValueError)."""
-    if system.states != STATES * vehicles:
+    if system.states % vehicles or system.states < STATES * vehicles:
         raise ArgumentError(
             "system",
-            f"system must have {STATES} states per vehicle ({STATES * vehicles} for the "
-            f"{vehicles} vehicles of parents); it has {system.states}",
+            f"system must have the same number (at least {STATES}) of states per vehicle "
+            f"for the {vehicles} vehicles of parents; it has {system.states}",
         )
     if len(system.blocks) != vehicles:
         raise ArgumentError(
@@ -374,6 +375,10 @@ def shift_preconditions(
     observed = integer_in_range("observed", observed, low=1, high=vehicles - 1)
     _check_layout(system, vehicles)
     gusts = _checked_gusts(gusts, system, vehicles)
+    width = system.states // vehicles
+
+    def block(k: int) -> slice:
+        return slice(width * k, width * (k + 1))
 
     def reads(i: int, k: int) -> bool:
         return i == k or (i >= 1 and parents[i - 1] == k)
@@ -381,14 +386,14 @@ def shift_preconditions(
     owners = np.zeros(system.n_d, dtype=int) if gusts is None else np.asarray(gusts)
     for k in range(1, vehicles):
         foreign = owners != k
-        if np.any(system.B_d[_states(k)][:, foreign]):
+        if np.any(system.B_d[block(k)][:, foreign]):
             return f"the disturbance enters follower {k}, downstream of a delayed link"
         if np.any(system.D_vd[_rotors(k)][:, foreign]):
             return (
                 f"the disturbance reaches follower {k}'s uncertainty input v_{k} (D_vd), "
                 "downstream of a delayed link"
             )
-    if np.any(system.B_d[_states(0)][:, owners != 0]) or np.any(
+    if np.any(system.B_d[block(0)][:, owners != 0]) or np.any(
         system.D_vd[_rotors(0)][:, owners != 0]
     ):
         return "a follower's gust enters the leader"
@@ -396,12 +401,12 @@ def shift_preconditions(
         for k in range(vehicles):
             if reads(i, k):
                 continue
-            if np.any(system.A[_states(i), _states(k)]):
+            if np.any(system.A[block(i), block(k)]):
                 return (
                     f"vehicle {k}'s state reaches vehicle {i}, which does not follow it: a "
                     "delay would sit in a feedback loop (or be bypassed)"
                 )
-            if np.any(system.C_v[_rotors(i), _states(k)]):
+            if np.any(system.C_v[_rotors(i), block(k)]):
                 return (
                     f"vehicle {k}'s state reaches vehicle {i}'s uncertainty input v_{i} (C_v), "
                     f"and vehicle {i} does not follow vehicle {k}: a delay would sit in a "
@@ -411,7 +416,7 @@ def shift_preconditions(
         for k in range(vehicles):
             if i == k:
                 continue
-            if np.any(system.B_w[_states(i), _rotors(k)]):
+            if np.any(system.B_w[block(i), _rotors(k)]):
                 return (
                     f"vehicle {k}'s uncertainty output w_{k} enters vehicle {i}'s states "
                     "(B_w): each vehicle's Delta must act on that vehicle alone"
@@ -423,7 +428,7 @@ def shift_preconditions(
                 )
     parent = parents[observed - 1]
     for k in range(vehicles):
-        if k not in (observed, parent) and np.any(system.C_e[:, _states(k)]):
+        if k not in (observed, parent) and np.any(system.C_e[:, block(k)]):
             return (
                 f"e reads vehicle {k}'s states (C_e), but only the observed follower "
                 f"{observed} and the vehicle it follows ({parent}) can be read out by the shift"
@@ -435,7 +440,7 @@ def shift_preconditions(
             "the states alone"
         )
     part = np.zeros_like(system.C_e)
-    part[:, _states(observed)] = system.C_e[:, _states(observed)]
+    part[:, block(observed)] = system.C_e[:, block(observed)]
     # The follower's own gust drives a part of delta_E that does not move with its delay.
     ahead = np.ones(system.B.shape[1], dtype=bool)
     ahead[system.n_w + np.flatnonzero(owners == observed)] = False

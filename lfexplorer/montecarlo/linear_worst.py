@@ -21,7 +21,6 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg as sla
 
-from ..formation.uav.dynamics import STATES
 from .sampling import MAX_ORDER
 
 #: Default length [s] of the intervals over which a worst-case gust is held constant.
@@ -81,7 +80,7 @@ def member_worst_gusts(model, deltas, delays, *, formation, observed, horizon, s
     parts = []
     for at in (len(path) - 2, len(path) - 1):  # the parent's part, then the observed one's
         part = np.zeros((2, size))
-        part[:, at * STATES : (at + 1) * STATES] = C[io.e, io.states(path[at])]
+        part[:, at * io.width : (at + 1) * io.width] = C[io.e, io.states(path[at])]
         parts.append((part, at))
     # The gusts: the leader's, or (wind on every vehicle) each vehicle's on the path.
     sources = [0] if io.gusts == 1 else list(range(len(path)))

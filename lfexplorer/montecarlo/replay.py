@@ -18,6 +18,7 @@ import numpy as np
 
 from ..formation.uav.batch import grid_step, simulate_batch
 from ..formation.uav.dynamics import ANGLES, STATES
+from ..formation.uav.turbulence import filtered_forces
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,7 +51,8 @@ class Replay:
         ``delta_k(t)`` [m] of every follower.
     forces : (S, 2) or (S, N, 2) ndarray
         The wind force on the leader during each step [N] (unit energy, ``sum |F|^2 h = 1``),
-        or (``wind="all"``) on each vehicle in its real time.
+        or (``wind="all"``) on each vehicle in its real time; with ``gust_model="dryden"`` the
+        force the filters made of a unit-energy white input.
     delays : (N - 1,) ndarray
         tau_k [s] of each link.
     bound : float
@@ -158,7 +160,8 @@ def replay(
     scenario : Scenario
     forces : (S, 2) or (S, N, 2) ndarray
         The wind force on the leader during each of the ``S = T / step`` steps [N], or (the
-        scenario's ``wind="all"``) on each vehicle.
+        scenario's ``wind="all"``) on each vehicle; with ``gust_model="dryden"`` the filters'
+        white inputs (the replay keeps the forces they make).
     delays : (N - 1,) array_like
         tau_k [s].
     deltas : sequence of N DeltaSamples
@@ -201,7 +204,7 @@ def replay(
         commands=commands,
         formation_points=points,
         deviations=deviations,
-        forces=forces,
+        forces=filtered_forces(scenario, forces[None], step)[0],
         delays=np.asarray(delays, dtype=float).reshape(-1),
         bound=float(bound),
         linear=float(linear),

@@ -79,6 +79,7 @@ from ..formation.uav.batch import (
     simulate_batch,
     stable_step,
 )
+from ..formation.uav.turbulence import white_inputs
 from .extremal_member import path_reflection, search_starts
 from .linear_worst import HOLD, member_worst_gusts
 from .member_search import member_samples, ranked_members
@@ -367,7 +368,7 @@ class MonteCarloResult:
         kind = int(self.samples.gust_kind[at])
         linear = math.nan
         if kind == 0:
-            forces = step_forces(gusts, scenario.horizon, self.step)[0]
+            forces = random_forces(scenario, self.seed, run, gusts, self.step)[0]
         elif kind == 2:
             forces = self.iqc_forces
         else:
@@ -873,6 +874,35 @@ def step_forces(gusts: np.ndarray, horizon: float, step: float) -> np.ndarray:
     return forces
 
 
+#: The spawn key's second entry of a run's turbulence stream (apart from its other draws, so
+#: that the delays and the uncertainties of run r are the same whatever the gust model).
+TURBULENCE_STREAM = 1
+
+
+def random_forces(scenario, seed: int, start: int, gusts: np.ndarray, step: float):
+    """The random study's gust inputs of runs ``start ..`` (one per row of ``gusts``): (runs,
+    S, 2), or (runs, S, N, 2) with the wind on every vehicle.
+
+    Flat gusts: the runs' step gusts (:func:`step_forces`); with the wind on every vehicle the
+    same step blows on each, with 1/N of its energy. Dryden turbulence: a unit-energy white
+    input for each vehicle the wind pushes (the simulators put it through the filters), from
+    the run's own turbulence stream.
+    """
+    horizon, pushed = scenario.horizon, scenario.gusts
+    if scenario.gust_model == "dryden":
+        steps = round(horizon / step)
+        inputs = []
+        for run in range(start, start + len(gusts)):
+            stream = np.random.SeedSequence(seed, spawn_key=(run, TURBULENCE_STREAM))
+            inputs.append(white_inputs(np.random.default_rng(stream), steps, pushed, step))
+        inputs = np.array(inputs)
+        return inputs[:, :, 0] if pushed == 1 else inputs
+    forces = step_forces(gusts, horizon, step)
+    if pushed == 1:
+        return forces
+    return np.repeat(forces[:, :, None], pushed, axis=2) / math.sqrt(pushed)
+
+
 def _member_gusts(scenario, deltas, delays, step, hold=HOLD):
     """``(forces, gains)``: each member's own worst-case gust on the linearized loop."""
     return member_worst_gusts(
@@ -928,10 +958,9 @@ def _simulate_chunk(scenario, seed, start, stop, *, total, disturbance, iqc_sign
     kind = np.zeros(count, dtype=int)
     prediction = np.full(count, np.nan)
     if disturbance == "random":
-        forces = step_forces(gusts, scenario.horizon, step)
-        if scenario.gusts > 1:  # the same step on every vehicle, each 1/N of its energy
-            forces = np.repeat(forces[:, :, None], scenario.gusts, axis=2)
-            forces /= math.sqrt(scenario.gusts)
+        forces = random_forces(scenario, seed, start, gusts, step)
+        if scenario.gust_model != "flat":
+            gusts = np.full_like(gusts, np.nan)
     else:
         forces, prediction = _member_gusts(scenario, deltas, delays, step)
         kind[:] = 1

@@ -54,6 +54,7 @@ import numpy as np
 
 from .dynamics import READ, STATES, WIDTH
 from .formation import formation_point
+from .turbulence import filtered_forces
 
 #: Largest RK4 step [s] (see the module docstring).
 MAX_STEP = 0.025
@@ -170,7 +171,10 @@ def simulate_batch(
     forces : (runs, S, 2) or (runs, S, N, 2) ndarray
         Wind force on the leader [N] during each of the ``S = horizon / step`` steps, or (the
         scenario's ``wind="all"``) on every vehicle, in real time; a follower's is applied
-        on the steps of its own frame (:func:`undelayed_forces`).
+        on the steps of its own frame (:func:`undelayed_forces`). With
+        ``gust_model="dryden"`` these are the gust inputs, the white inputs of the Dryden
+        filters, which make the forces
+        (:func:`~lfexplorer.formation.uav.turbulence.filtered_forces`).
     delays : (runs, N - 1) ndarray
         Delay tau_k [s] of each link k = 1 .. N-1 (a pair also takes (runs,)).
     deltas : sequence of N DeltaSamples
@@ -226,6 +230,7 @@ def simulate_batch(
     peaks = np.empty((runs, N))
     kept = runs if trajectories else 0
     lags = form.cumulative_delays(delays)  # (runs, N)
+    forces = filtered_forces(scenario, forces, step)
     if scenario.gusts == 1:
         pushes = (forces / scenario.vehicle.mass)[:, :, None, :]
     else:

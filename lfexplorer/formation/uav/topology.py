@@ -254,6 +254,20 @@ class Channels:
 
     vehicles: int
     gusts: int = 1
+    filters: int = 0
+
+    @property
+    def width(self) -> int:
+        """States per vehicle: its 18, then its gust filter's ``filters`` (Dryden: 3)."""
+        return STATES + self.filters
+
+    def vehicle(self, k: int) -> slice:
+        """Vehicle k's own 18 states (without its gust filter's)."""
+        return slice(self.width * k, self.width * k + STATES)
+
+    def filter(self, k: int) -> slice:
+        """Vehicle k's gust filter states (empty without one)."""
+        return slice(self.width * k + STATES, self.width * (k + 1))
 
     @property
     def w(self) -> tuple[slice, ...]:
@@ -294,7 +308,8 @@ class Channels:
         return slice(self.size - DISTURBANCES, self.size)
 
     def states(self, vehicle: int) -> slice:
-        return slice(STATES * vehicle, STATES * (vehicle + 1))
+        """Every state of ``vehicle``: its own, then its gust filter's."""
+        return slice(self.width * vehicle, self.width * (vehicle + 1))
 
 
 @dataclass(frozen=True, eq=False)
@@ -316,7 +331,12 @@ class VehicleJacobians:
 
 
 def interconnect(
-    form: Formation, vehicles: list[VehicleJacobians], deviation: tuple, *, gusts: int = 1
+    form: Formation,
+    vehicles: list[VehicleJacobians],
+    deviation: tuple,
+    *,
+    gusts: int = 1,
+    gust_filter=None,
 ):
     """``(A, B, C, D)`` of the formation's linear model (layout: the module docstring).
 
@@ -330,35 +350,52 @@ def interconnect(
         ``[x_parent; x_observed]``.
     gusts : int
         The wind pushes vehicles ``0 .. gusts - 1`` (1 or N; :class:`Channels`).
+    gust_filter : DrydenFilter, optional
+        A shaping filter in front of every vehicle's gust (its states follow the vehicle's):
+        the inputs ``d`` are then the filters' white inputs.
     """
     N = form.vehicles
-    io = Channels(N, gusts)
-    n = STATES * N
+    filters = 0 if gust_filter is None else gust_filter.A.shape[0]
+    io = Channels(N, gusts, filters)
+    n = io.width * N
     A = np.zeros((n, n))
     B = np.zeros((n, io.inputs))
     C = np.zeros((io.size, n))
     D = np.zeros((io.size, io.inputs))
+
+    def push(k: int, J: VehicleJacobians) -> None:
+        """Vehicle k's gust: straight into its states, or through its filter."""
+        X = io.vehicle(k)
+        if gust_filter is None:
+            if k < gusts:
+                B[X, io.gust(k)] = J.B_d
+            return
+        F = io.filter(k)
+        A[F, F] = gust_filter.A
+        A[X, F] = J.B_d @ gust_filter.C
+        if k < gusts:
+            B[F, io.gust(k)] = gust_filter.B
+
     leader = vehicles[0]
-    X0 = io.states(0)
+    X0 = io.vehicle(0)
     A[X0, X0] = leader.A
     B[X0, io.w[0]] = leader.B_w
-    B[X0, io.gust(0)] = leader.B_d
+    push(0, leader)
     C[io.v[0], X0] = leader.C_v
     # Follower k receives s_parent + w_tau_k.
     for k in range(1, N):
         p, J, link = form.parent(k), vehicles[k], io.tau[k - 1]
-        Xk, Xp = io.states(k), io.states(p)
+        Xk, Xp = io.vehicle(k), io.vehicle(p)
         A[Xk, Xk] = J.A
         A[Xk, Xp] = J.B_s @ vehicles[p].C_s
         B[Xk, io.w[k]] = J.B_w
         B[Xk, link] = J.B_s
-        if k < gusts:
-            B[Xk, io.gust(k)] = J.B_d
+        push(k, J)
         C[io.v[k], Xp] = J.D_s @ vehicles[p].C_s
         C[io.v[k], Xk] = J.C_v
         D[io.v[k], link] = J.D_s
         C[link, Xp] = vehicles[p].C_s
     observed, jacobian = deviation
-    C[io.e, io.states(form.parent(observed))] = jacobian[:, :STATES]
-    C[io.e, io.states(observed)] += jacobian[:, STATES:]
+    C[io.e, io.vehicle(form.parent(observed))] = jacobian[:, :STATES]
+    C[io.e, io.vehicle(observed)] += jacobian[:, STATES:]
     return A, B, C, D
