@@ -289,6 +289,9 @@ def edit_scenario(rng, r):
     value = fields[trail[0]] if len(trail) == 1 else fields[trail[0]][trail[1]]
     choices = {"delay_model": ("shift", "cover"), "delay_cover": ("second", "first")}
     choices["topology"] = ("chain", "star")
+    choices["wind"] = ("leader", "all")
+    choices["gust_model"] = ("flat", "dryden")
+    choices["turbulence"] = ("light", "moderate")
     if name == "observed":
         new = 1 if value is None else None
     elif name in choices:
@@ -306,7 +309,9 @@ def edit_scenario(rng, r):
     for key in keys:
         holder = r[key] if len(trail) == 1 else r[key][trail[0]]
         holder[trail[-1]] = new
-    return TRUE if len(trail) == 1 and name in PROOF_FIELDS else FALSE
+    # The Dryden level means nothing to flat gusts: the claim is the same.
+    unused = name == "turbulence" and fields.get("gust_model", "flat") == "flat"
+    return TRUE if len(trail) == 1 and (name in PROOF_FIELDS or unused) else FALSE
 
 
 CELLS_EDITS = (

@@ -98,7 +98,8 @@ def test_batched_right_hand_side_is_the_reference_dynamics(scenario):
     for run in range(runs):  # the compiled right-hand side takes one run: (N, WIDTH)
         state = np.ascontiguousarray(z[:, :, run].T)
         out = np.empty_like(state)
-        derivative(state, push[0, run], push[1, run], systems[run], model, scratch, out)
+        leader_push = np.ascontiguousarray(push[None, :, run])  # (1, 2): on the leader
+        derivative(state, leader_push, systems[run], model, scratch, out)
         got[:, :, run] = out.T
     expected = _reference_rhs(scenario, deltas, z, push)
     scale = np.abs(expected).max(axis=(1, 2), keepdims=True) + 1.0

@@ -343,8 +343,8 @@ def test_parents_must_form_a_tree_rooted_at_the_leader():
         # three vehicles' states for the two of parents
         (
             lambda pair: shifted_formation(lf.Scenario(vehicles=3)).system,
-            rf"system must have {STATES} states per vehicle \({2 * STATES} for the 2 vehicles "
-            rf"of parents\); it has {3 * STATES}",
+            rf"system must have {STATES} states per vehicle \({STATES + 3} with gust filters\): "
+            rf"{2 * STATES} or {2 * STATES + 6} for the 2 vehicles of parents; it has {3 * STATES}",
         ),
         # one block for two vehicles
         (

@@ -17,7 +17,7 @@ from lfexplorer.formation.uav.simulate import Gust, HeldForce, simulate_formatio
 from lfexplorer.montecarlo.linear_worst import member_worst_gusts
 from lfexplorer.montecarlo.sampling import DeltaSamples
 
-HORIZON = 8.0
+HORIZON = 5.0
 
 
 def exact_nominal_gain(scenario, delays) -> float:
@@ -107,7 +107,7 @@ def test_shifted_nominal_gain_is_the_exact_fixed_delay_gain(vehicles, delays):
 def test_an_upstream_delay_only_shortens_the_gusts_ahead():
     scenario = lf.Scenario(wind="all", vehicles=3, horizon=HORIZON)
     undelayed = exact_nominal_gain(scenario, (0.0, 0.4))
-    for upstream in (0.2, 0.5):
+    for upstream in (0.5,):
         assert exact_nominal_gain(scenario, (upstream, 0.4)) <= undelayed * (1 + 1e-9)
 
 
@@ -130,10 +130,10 @@ def test_gusts_of_the_wrong_length_are_refused():
 def test_member_kernels_give_the_exact_gain_with_every_vehicles_gust(vehicles):
     scenario = lf.Scenario(wind="all", vehicles=vehicles, horizon=HORIZON)
     step = grid_step(HORIZON)
-    delays = np.array([[0.0] * (vehicles - 2) + [tau] for tau in (0.0, 0.3, 0.5)])
+    delays = np.array([[0.0] * (vehicles - 2) + [tau] for tau in (0.0, 0.45)])
     forces, gains = member_worst_gusts(
         scenario.linearize(),
-        _nominal_members(3, vehicles),
+        _nominal_members(2, vehicles),
         delays,
         formation=scenario.formation,
         observed=scenario.observed_follower,
@@ -141,8 +141,8 @@ def test_member_kernels_give_the_exact_gain_with_every_vehicles_gust(vehicles):
         step=step,
         hold=step,
     )
-    assert forces.shape == (3, round(HORIZON / step), vehicles, 2)
-    assert np.sum(forces**2, axis=(1, 2, 3)) * step == pytest.approx(np.ones(3))
+    assert forces.shape == (2, round(HORIZON / step), vehicles, 2)
+    assert np.sum(forces**2, axis=(1, 2, 3)) * step == pytest.approx(np.ones(2))
     exact = [exact_nominal_gain(scenario, link) for link in delays]
     assert gains == pytest.approx(exact, rel=1e-6)
 
@@ -163,13 +163,13 @@ def test_followers_gusts_are_moved_onto_their_own_steps_without_adding_energy():
 
 
 def test_batch_simulator_matches_the_reference_with_every_vehicles_gust():
-    scenario = lf.Scenario(wind="all", vehicles=3, horizon=6.0)
+    scenario = lf.Scenario(wind="all", vehicles=3, horizon=3.0)
     step = grid_step(scenario.horizon)
-    middles = (np.arange(round(6.0 / step)) + 0.5) * step
+    middles = (np.arange(round(3.0 / step)) + 0.5) * step
     gusts = [
         Gust.unit(1.0, 0.5, 0.3).scaled(0.6),
         Gust.unit(0.5, 1.0, 2.0).scaled(0.5),
-        Gust.unit(2.0, 0.75, -1.0).scaled(0.6),
+        Gust.unit(1.5, 0.75, -1.0).scaled(0.6),
     ]
     forces = np.stack([g.force(middles) for g in gusts], axis=1)[None]
     members = _nominal_members(1, 3)

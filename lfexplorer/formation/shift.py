@@ -39,6 +39,7 @@ from ..engine.system import UncertainSystem
 from ..engine.uncertainty import DynamicUncertainty
 from .uav.dynamics import STATES
 from .uav.topology import DISTURBANCES
+from .uav.turbulence import FILTER_STATES
 
 ROTORS = 4
 
@@ -283,11 +284,13 @@ def _checked_parents(parents) -> tuple[int, ...]:
 
 def _check_layout(system: UncertainSystem, vehicles: int) -> None:
     """One vehicle's states and one 4 x 4 DynamicUncertainty per vehicle (ValueError)."""
-    if system.states % vehicles or system.states < STATES * vehicles:
+    widths = (STATES, STATES + FILTER_STATES)  # a vehicle's own, and with its gust filter's
+    if system.states not in [width * vehicles for width in widths]:
         raise ArgumentError(
             "system",
-            f"system must have the same number (at least {STATES}) of states per vehicle "
-            f"for the {vehicles} vehicles of parents; it has {system.states}",
+            f"system must have {STATES} states per vehicle ({STATES + FILTER_STATES} with gust "
+            f"filters): {STATES * vehicles} or {(STATES + FILTER_STATES) * vehicles} for the "
+            f"{vehicles} vehicles of parents; it has {system.states}",
         )
     if len(system.blocks) != vehicles:
         raise ArgumentError(
