@@ -302,6 +302,7 @@ def test_dryden_turbulence_studies_stay_below_the_bound():
             scenario, runs=20, seed=0, disturbance=disturbance, analysis=analysis, n_jobs=1
         )
         assert 0 < study.lower_bound <= analysis.gamma
+        assert "Dryden" in study.gusts and "every vehicle" in study.gusts
     # The worst-case runs come close: the member kernels see the filters too.
     assert study.lower_bound > 0.9 * analysis.gamma
     run = int(study.run_index[np.argmax(np.linalg.norm(study.deviation, axis=1))])

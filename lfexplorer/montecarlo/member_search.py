@@ -61,8 +61,9 @@ class MemberSearch:
     nonlinear : (k,) ndarray
         ``||delta~_E(T)||`` [m] of the nonlinear simulator for the same members and gusts
         (nan if not simulated).
-    forces : (k, S, 2) ndarray
-        Those gusts on the simulator's grid [N].
+    forces : (k, S, 2) or (k, S, N, 2) ndarray
+        Those gusts on the simulator's grid [N] (on every vehicle with ``wind="all"``; the
+        Dryden filters' white inputs with ``gust_model="dryden"``).
     evaluations : int
         Members scored.
     history : (generations + 1,) ndarray

@@ -330,7 +330,17 @@ class MonteCarloResult:
     @property
     def gusts(self) -> str:
         """Which gusts drove the runs, in words (for every view that shows the study)."""
-        return GUST_WORDS[self.disturbance]
+        words = GUST_WORDS[self.disturbance]
+        scenario = self.scenario
+        if scenario.gust_model == "dryden" and self.disturbance == "random":
+            words = f"random {scenario.turbulence} Dryden turbulence (white noise, unit energy)"
+        elif scenario.gust_model == "dryden":
+            words = f"{words}, through the {scenario.turbulence} Dryden filters"
+        if scenario.wind == "all":
+            spread = " (the same step on each, 1/N of the energy)"
+            random_step = self.disturbance == "random" and scenario.gust_model == "flat"
+            words = f"{words}, on every vehicle{spread if random_step else ''}"
+        return words
 
     def replay(self, run: int, *, bound: float = math.nan) -> Replay:
         """Run ``run`` of this study again with every vehicle's trajectory.
