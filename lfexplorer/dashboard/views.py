@@ -113,6 +113,25 @@ def _watcher(refresh):
     return lambda *_: redraws.ask(refresh)
 
 
+#: The formation choices shown as labelled button groups, each choice of ``FORMATION_FIELDS`` but the count.
+_CHOICE_LABELS = {
+    "topology": "topology",
+    "wind": "wind on",
+    "gust_model": "gusts",
+    "turbulence": "Dryden level",
+}
+
+
+def _labelled_choice(state: DashboardState, name: str, label: str) -> pn.Row:
+    """A button group for one formation choice with its label to its left."""
+    buttons = pn.widgets.RadioButtonGroup.from_param(
+        state.param[name], name=label, sizing_mode="stretch_width"
+    )
+    return pn.Row(
+        pn.pane.HTML(f'<span style="font-size: 14px">{label}</span>', width=95, margin=(12, 5, 0, 15)), buttons, sizing_mode="stretch_width"
+    )
+
+
 class Controls(pn.viewable.Viewer):
     """Sliders for the scenario (throttled: they act when released) and the run settings."""
 
@@ -133,10 +152,6 @@ class Controls(pn.viewable.Viewer):
             "throttled": True,
             "name": "vehicles N (leader included)",
         }
-        widgets["topology"] = {"type": pn.widgets.RadioButtonGroup, "name": "topology"}
-        widgets["wind"] = {"type": pn.widgets.RadioButtonGroup, "name": "wind on"}
-        widgets["gust_model"] = {"type": pn.widgets.RadioButtonGroup, "name": "gust model"}
-        widgets["turbulence"] = {"type": pn.widgets.RadioButtonGroup, "name": "Dryden level"}
         widgets["observed"] = {
             "type": pn.widgets.IntSlider,
             "throttled": True,
@@ -151,11 +166,26 @@ class Controls(pn.viewable.Viewer):
             "name": "Monte-Carlo runs",
         }
         widgets["seed"] = {"type": pn.widgets.IntInput, "name": "seed", "start": 0}
-        self._panel = pn.Param(
-            state,
-            parameters=[*FIELDS, *FORMATION_FIELDS, "observed", "runs", "seed"],
-            widgets=widgets,
-            show_name=False,
+        self._panel = pn.Column(
+            pn.Param(
+                state,
+                parameters=[*FIELDS, "vehicles"],
+                widgets=widgets,
+                show_name=False,
+                sizing_mode="stretch_width",
+            ),
+            *(
+                _labelled_choice(state, name, _CHOICE_LABELS[name])
+                for name in FORMATION_FIELDS
+                if name != "vehicles"
+            ),
+            pn.Param(
+                state,
+                parameters=["observed", "runs", "seed"],
+                widgets=widgets,
+                show_name=False,
+                sizing_mode="stretch_width",
+            ),
             sizing_mode="stretch_width",
         )
         advanced = {
