@@ -113,7 +113,7 @@ def _watcher(refresh):
     return lambda *_: redraws.ask(refresh)
 
 
-#: The formation choices shown as labelled button groups, each choice of ``FORMATION_FIELDS`` but the count.
+#: The labels of the formation choices' button groups (every formation field but the count).
 _CHOICE_LABELS = {
     "topology": "topology",
     "wind": "wind on",
@@ -127,9 +127,10 @@ def _labelled_choice(state: DashboardState, name: str, label: str) -> pn.Row:
     buttons = pn.widgets.RadioButtonGroup.from_param(
         state.param[name], name=label, sizing_mode="stretch_width"
     )
-    return pn.Row(
-        pn.pane.HTML(f'<span style="font-size: 14px">{label}</span>', width=95, margin=(12, 5, 0, 15)), buttons, sizing_mode="stretch_width"
+    text = pn.pane.HTML(
+        f'<span style="font-size: 14px">{label}</span>', width=95, margin=(12, 5, 0, 15)
     )
+    return pn.Row(text, buttons, sizing_mode="stretch_width")
 
 
 class Controls(pn.viewable.Viewer):
