@@ -14,6 +14,7 @@ Two things are generated here, each time the build starts, into ``docs/_generate
 
 from __future__ import annotations
 
+import enum
 import importlib
 import inspect
 import sys
@@ -56,7 +57,6 @@ myst_heading_anchors = 3
 
 autodoc_default_options = {"members": True, "member-order": "bysource"}
 autodoc_typehints = "none"
-autodoc_class_signature = "separated"
 autosummary_generate = False
 numpydoc_show_class_members = False
 numpydoc_class_members_toctree = False
@@ -75,6 +75,8 @@ html_theme_options = {"navigation_with_keys": True}
 html_last_updated_fmt = None
 html_copy_source = False
 pygments_style = "sphinx"
+# Literal blocks in docstrings are mostly formulas and shapes, not code: no Python colouring.
+highlight_language = "text"
 
 # The layers whose public names the API reference lists, in the order of the layers.
 API_PACKAGES = {
@@ -103,6 +105,8 @@ def _write_if_changed(path: Path, text: str | bytes) -> None:
 
 
 def _directive(full_name: str, obj: object) -> str:
+    if inspect.isclass(obj) and issubclass(obj, enum.Enum):  # list its values too
+        return f".. autoclass:: {full_name}\n   :show-inheritance:\n   :undoc-members:\n"
     if inspect.isclass(obj):
         return f".. autoclass:: {full_name}\n   :show-inheritance:\n"
     if callable(obj):
@@ -136,10 +140,9 @@ def _namespace_page() -> str:
     grouped: dict[str, list[tuple[str, object]]] = {}
     for name, obj in _public("lfexplorer"):
         origin = getattr(obj, "__module__", "lfexplorer") or "lfexplorer"
-        for prefix, section in NAMESPACE_SECTIONS:
-            if origin == prefix or origin.startswith(prefix + "."):
-                grouped.setdefault(section, []).append((name, obj))
-                break
+        sections = (title for prefix, title in NAMESPACE_SECTIONS if origin.startswith(prefix))
+        # the last section (services) takes whatever no other one claims
+        grouped.setdefault(next(sections, NAMESPACE_SECTIONS[-1][1]), []).append((name, obj))
     for section in dict.fromkeys(title for _, title in NAMESPACE_SECTIONS):
         if section in grouped:
             lines += _section(section, grouped[section], "lfexplorer")
