@@ -61,12 +61,6 @@ autosummary_generate = False
 numpydoc_show_class_members = False
 numpydoc_class_members_toctree = False
 
-# The Scenario docstring (lfexplorer/formation/scenario.py) writes |phi_ref| for an absolute
-# value, which reStructuredText reads as a substitution: define it as the literal text.
-rst_prolog = r"""
-.. |phi_ref| replace:: \|phi_ref\|
-"""
-
 html_theme = "furo"
 html_title = f"lfexplorer {release}"
 html_static_path = ["_static"]

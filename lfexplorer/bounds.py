@@ -14,6 +14,7 @@ import math
 import time
 
 from ._validation import ArgumentTypeError
+from .engine.remedies import merged
 from .formation.scenario import FormationAnalysis, Scenario
 from .formation.scenario import analyze as analyze_bound
 from .montecarlo.unbounded import explain_unbounded
@@ -45,6 +46,7 @@ def analyze(scenario: Scenario, *, explain: bool = True, **options) -> Formation
     return dataclasses.replace(
         analysis,
         message=f"{analysis.message}. {known.message}",
+        remedies=merged(analysis.remedies, known.remedies),
         elapsed=time.perf_counter() - start,
         without_bound=known,
     )

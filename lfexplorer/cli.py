@@ -11,9 +11,9 @@ bound).
 
 Output files are checked to be writable before any computation and written atomically (a
 temporary file in the same folder, then :func:`os.replace`): a failed write leaves no partial
-file, and the results computed are printed all the same. Status messages name the CLI's
-options (:func:`cli_advice`) where the library's name its keywords. Panel is imported only by
-``report``.
+file, and the results computed are printed all the same. Status messages say their remedies
+with the CLI's options (:func:`cli_message`) where the library's name its keywords. Panel is
+imported only by ``report``.
 """
 
 from __future__ import annotations
@@ -21,11 +21,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import inspect
 import json
 import math
 import os
-import re
 import secrets
 import shutil
 import sys
@@ -46,7 +44,8 @@ from ._records import (
 from ._validation import integer_in_range, worker_count
 from ._version import __version__
 from .bounds import analyze
-from .engine.analysis import MAX_STARTS, OPTIMIZERS, worst_case_gain
+from .engine.analysis import ANALYSIS_DEFAULTS, MAX_STARTS, OPTIMIZERS
+from .engine.remedies import Interface, rendered
 from .formation.fields import ALL_FIELDS, FORMATION_CHOICES, field_value, out_of_range
 from .formation.scenario import Scenario, paper_scenario
 from .montecarlo.study import DEFAULT_DISTURBANCE, DISTURBANCES, monte_carlo
@@ -67,12 +66,6 @@ analysed with a warning on stderr (--strict refuses them with exit code 2).
 
 exit codes: 0 ok, 1 failed (e.g. unreachable Dask scheduler, unwritable output file),
 2 bad input, 3 the IQC analysis found no bound."""
-
-#: Defaults of the analysis options the CLI passes on to :func:`lfexplorer.worst_case_gain`.
-ANALYSIS_DEFAULTS = {
-    name: inspect.signature(worst_case_gain).parameters[name].default
-    for name in ("max_evaluations", "optimality", "optimizer")
-}
 
 
 #: The studies of ``report --disturbance both``.
@@ -505,53 +498,15 @@ def _study_options(args: argparse.Namespace) -> dict:
 
 
 # Advice --------------------------------------------------------------------------------------
-#: The library's advice (naming its keywords) and the same advice naming this CLI's options,
-#: applied in order. A keyword the CLI does not offer is said to be the Python API's.
-ADVICE = (
-    ("raise max_evaluations=", "raise --max-evaluations (default {max_evaluations})"),
-    (
-        "start from initial_multipliers= of a nearby case",
-        "start from the multipliers of a nearby case (Python API only: "
-        "lfexplorer.analyze(..., initial_multipliers=...))",
-    ),
-    (
-        "accept a larger gap with optimality=",
-        "accept a larger gap with --optimality (default {optimality:g})",
-    ),
-    ("try another optimizer=", "try another --optimizer"),
-    ("another IQC basis", "another IQC basis (--basis-order, --basis-pole)"),
-    (
-        "(higher basis_order, second-order delay cover)",
-        "(a higher --basis-order, or --delay-cover second)",
-    ),
-    ("reduce the uncertainty", "reduce the uncertainty (--bound, --max-delay)"),
-    ("shorten the horizon", "shorten the horizon (--horizon)"),
-)
-_KEYWORD = re.compile(r"\b([a-z]+(?:_[a-z]+)*)=(?:'([^']*)'|([\w.+-]+))?")
+def cli_message(outcome) -> str:
+    """An outcome's message with its remedies in terms of this CLI's options.
 
-
-def cli_advice(message: str) -> str:
-    """A status message of the analysis with its advice in terms of this CLI's options.
-
-    The library's messages name its Python keywords ("raise max_evaluations=", "try
-    delay_model='cover'"); the command line shows the options that do the same
-    (``--max-evaluations``, ``--delay-model cover``), or says that only the Python API offers
-    it. Keywords that are not options of the CLI are left as they are.
+    ``outcome`` is an analysis (or any result with ``message`` and ``remedies``); the
+    library's messages name its Python keywords (``max_evaluations``), the command line
+    the options that do the same (``--max-evaluations``), from the one table
+    :data:`lfexplorer.engine.remedies.WORDS`, or says that only the Python API offers it.
     """
-    for python, cli in ADVICE:
-        message = message.replace(python, cli.format(**ANALYSIS_DEFAULTS))
-    options = {f.name for f in scenario_fields()} | set(ANALYSIS_DEFAULTS)
-
-    def option(match: re.Match) -> str:
-        name = match.group(1)
-        if name not in options:
-            return match.group(0)
-        value = match.group(2) if match.group(2) is not None else match.group(3)
-        if value in ("True", "False"):  # a BooleanOptionalAction: --name / --no-name
-            return _option(name if value == "True" else "no_" + name)
-        return _option(name) + (f" {value}" if value else "")
-
-    return _KEYWORD.sub(option, message)
+    return rendered(outcome.message, outcome.remedies, Interface.CLI, **ANALYSIS_DEFAULTS)
 
 
 # Progress ------------------------------------------------------------------------------------
@@ -681,7 +636,7 @@ def _print_analysis(analysis) -> None:
             f"optimality    no multiplier of this IQC class certifies less than "
             f"{analysis.class_lower_bound:.4f} m (proven gap {100 * analysis.optimality_gap:.2f} %)"
         )
-    print(f"status        {analysis.status.value}: {cli_advice(analysis.message)}")
+    print(f"status        {analysis.status.value}: {cli_message(analysis)}")
     for line in _delay_lines(analysis):
         print(line)
     summaries = multiplier_summaries(result)
@@ -756,7 +711,7 @@ def _emit(record: dict) -> None:
 def _analysis_record(analysis) -> dict:
     """:func:`analysis_record` with the status message in terms of the CLI's options."""
     record = analysis_record(analysis)
-    record["message"] = cli_advice(record["message"])
+    record["message"] = cli_message(analysis)
     return record
 
 
@@ -957,7 +912,7 @@ def run_report(args) -> int:
             scenario,
             analysis=analysis,
             studies=studies,
-            advice=cli_advice,
+            interface=Interface.CLI,
             sensitivities=sensitivities,
             actuators=actuators,
             replay=replay,
@@ -1109,7 +1064,10 @@ def run_sweep(args) -> int:
                 "status": result.status,
                 "message": result.message,
                 "elapsed_s": result.elapsed,
-                "rows": [{**row, "message": cli_advice(row["message"])} for row in result.rows()],
+                "rows": [
+                    {**row, "message": row["message"] if a is None else cli_message(a)}
+                    for row, a in zip(result.rows(), result.analyses, strict=True)
+                ],
             }
         )
     else:

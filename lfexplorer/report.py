@@ -20,7 +20,6 @@ import re
 import secrets
 import shutil
 import time
-from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 
@@ -33,6 +32,8 @@ from . import plots
 from ._records import accuracy, gap, label, multiplier_summaries
 from ._validation import ArgumentError
 from .animation import replay_figure
+from .engine.analysis import ANALYSIS_DEFAULTS
+from .engine.remedies import Interface, rendered
 from .formation.fields import MEANINGS, field_value
 from .formation.scenario import Scenario
 
@@ -112,15 +113,12 @@ def _matrix(matrix: np.ndarray) -> str:
     return "[" + ", ".join(rows) + "]"
 
 
-def _as_is(message: str) -> str:
-    return message
-
-
-def _certificate(analysis, advice: Callable[[str], str] = _as_is) -> str:
+def _certificate(analysis, interface: Interface = Interface.PYTHON) -> str:
     result = analysis.result
+    message = rendered(analysis.message, analysis.remedies, interface, **ANALYSIS_DEFAULTS)
     lines = [
         "### Certificate\n",
-        f"**{analysis.status.value}:** {advice(analysis.message)}\n",
+        f"**{analysis.status.value}:** {message}\n",
         "| quantity | value |\n|---|---|",
         f"| nominal gain (no uncertainty, exact) | {_metres(result.nominal_gamma)} |",
         f"| RDE escapes at (these multipliers) | "
@@ -355,13 +353,12 @@ def report_markdown(
     analysis=None,
     studies=(),
     notes=(),
-    advice=None,
+    interface: Interface = Interface.PYTHON,
     string=None,
     sensitivities=None,
     actuators=None,
 ) -> str:
     """The report's text (Markdown) without the figures; see :func:`report_html`."""
-    advice = _as_is if advice is None else advice
     studies = list(studies)
     upper = analysis.gamma if analysis is not None else math.nan
     warnings = list(notes)
@@ -396,7 +393,7 @@ def report_markdown(
     parts = [
         "\n".join(head),
         "### Scenario\n\n" + _scenario_table(scenario),
-        _certificate(analysis, advice)
+        _certificate(analysis, interface)
         if analysis is not None
         else "### Certificate\n\nNo analysis.\n",
         _delay_cells(analysis) if analysis is not None else "",
@@ -405,7 +402,7 @@ def report_markdown(
         _sensitivities(sensitivities) if sensitivities is not None else "",
     ]
     for s in studies:
-        parts.append(f"*{s.disturbance}:* {advice(s.message)}\n")
+        parts.append(f"*{s.disturbance}:* {s.message}\n")
     return "\n".join(parts)
 
 
@@ -415,7 +412,7 @@ def report_layout(
     analysis=None,
     studies=(),
     notes=(),
-    advice=None,
+    interface: Interface = Interface.PYTHON,
     string=None,
     sensitivities=None,
     actuators=None,
@@ -441,7 +438,7 @@ def report_layout(
                 analysis=analysis,
                 studies=studies,
                 notes=notes,
-                advice=advice,
+                interface=interface,
                 string=string,
                 sensitivities=sensitivities,
                 actuators=actuators,
@@ -504,7 +501,7 @@ def report_html(
     analysis=None,
     studies=(),
     notes=(),
-    advice=None,
+    interface: Interface = Interface.PYTHON,
     string=None,
     sensitivities=None,
     actuators=None,
@@ -522,10 +519,10 @@ def report_html(
         Monte-Carlo studies; the figures show the first.
     notes : sequence of str
         Extra remarks printed under the result table.
-    advice : callable, optional
-        Rewrites the status messages for the interface that writes the report (e.g.
-        :func:`lfexplorer.cli.cli_advice`: the CLI's options instead of Python keywords);
-        default: the messages as the library words them.
+    interface : Interface
+        Who writes the report: the analysis's remedies are said in its words
+        (:data:`lfexplorer.engine.remedies.WORDS`; ``Interface.CLI``: the CLI's options instead
+        of Python keywords); default: the messages as the library words them.
     string : StringStabilityReport or sequence of float, optional
         :func:`lfexplorer.string_stability` of the scenario: every follower's guaranteed bound
         and amplification per link beside the simulated worst runs (without it the followers'
@@ -547,7 +544,7 @@ def report_html(
         analysis=analysis,
         studies=studies,
         notes=notes,
-        advice=advice,
+        interface=interface,
         string=string,
         sensitivities=sensitivities,
         actuators=actuators,
@@ -571,7 +568,7 @@ def save_report(
     analysis=None,
     studies=(),
     notes=(),
-    advice=None,
+    interface: Interface = Interface.PYTHON,
     string=None,
     sensitivities=None,
     actuators=None,
@@ -588,7 +585,7 @@ def save_report(
         analysis=analysis,
         studies=studies,
         notes=notes,
-        advice=advice,
+        interface=interface,
         string=string,
         sensitivities=sensitivities,
         actuators=actuators,

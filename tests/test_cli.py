@@ -3,15 +3,11 @@ installed console script. Results are compared with the library called directly.
 
 from __future__ import annotations
 
-import ast
 import dataclasses
-import importlib
-import inspect
 import io
 import json
 import logging
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -24,6 +20,7 @@ import lfexplorer as lf
 from lfexplorer import cli
 from lfexplorer.__main__ import main
 from lfexplorer.engine.certificate import load_certificate
+from lfexplorer.engine.remedies import Remedy, advice
 from lfexplorer.formation.fields import MEANINGS
 
 
@@ -391,99 +388,38 @@ def test_analysis_options_reach_the_analysis(capsys, cached_analysis):
 
 
 # advice ---------------------------------------------------------------------------------------
-def _status_messages() -> list[str]:
-    """The literal text of the analysis's status messages (the advice), from the source."""
-    from lfexplorer.engine import analysis, results  # noqa: PLC0415
-    from lfexplorer.formation import scenario  # noqa: PLC0415
-
-    shifted_bound = importlib.import_module("lfexplorer.formation.shifted_bound")
-
-    texts = []
-    for function in (
-        analysis._status,
-        results.judged,
-        scenario._fallbacks,
-        shifted_bound.shifted_bound,
-    ):
-        tree = ast.parse(inspect.cleandoc("\n" + inspect.getsource(function)))
-        docstrings = {id(n.value) for n in ast.walk(tree) if isinstance(n, ast.Expr)}
-        texts += [
-            node.value
-            for node in ast.walk(tree)
-            if isinstance(node, ast.Constant)
-            and isinstance(node.value, str)
-            and id(node) not in docstrings
-        ]
-    return texts
-
-
-def test_cli_advice_names_the_cli_options():
-    keywords = set(inspect.signature(lf.worst_case_gain).parameters)
-    keywords |= {f.name for f in dataclasses.fields(lf.Scenario)}
-    named = re.compile(r"\b(" + "|".join(sorted(keywords, key=len, reverse=True)) + r")\b=?")
-    messages = [  # sentences (not dict keys) that name a keyword
-        m for m in _status_messages() if " " in m and re.search(r"\b[a-z]+_[a-z_]+\b|=", m)
-    ]
-    assert len(messages) >= 5  # the scan finds the advice
-    for message in messages:
-        advice = cli.cli_advice(message)
-        python_only = re.sub(r"\(Python API only: [^()]*(\([^()]*\))?[^()]*\)", "", advice)
-        leftover = [m.group(0) for m in named.finditer(python_only) if "_" in m.group(0)]
-        leftover += re.findall(r"\b\w+=", python_only)
-        assert not leftover, (message, advice)
-
-
-ADVICE_CASES = [
-    (
-        "raise max_evaluations= or try another optimizer=",
-        "raise --max-evaluations (default 600) or try another --optimizer",
-    ),
-    (
-        "accept a larger gap with optimality=",
-        "accept a larger gap with --optimality (default 0.01)",
-    ),
-    (
-        "bound at delay(s) 0.5 s; try delay_model='cover'",
-        "bound at delay(s) 0.5 s; try --delay-model cover",
-    ),
-    (
-        "enrich the IQCs (higher basis_order, second-order delay cover)",
-        "enrich the IQCs (a higher --basis-order, or --delay-cover second)",
-    ),
-    (
-        "reduce the uncertainty, shorten the horizon",
-        "reduce the uncertainty (--bound, --max-delay), shorten the horizon (--horizon)",
-    ),
-    ("as with nonexpansive=False", "as with --no-nonexpansive"),
-    (
-        "start from initial_multipliers= of a nearby case",
-        "(Python API only: lfexplorer.analyze(..., initial_multipliers=...))",
-    ),
-    ("the bound at T = 20 s (x=1)", "the bound at T = 20 s (x=1)"),  # not an option: as is
-]
-
-
-@pytest.mark.parametrize(("message", "expected"), ADVICE_CASES)
-def test_cli_advice_translations(message, expected):
-    assert expected in cli.cli_advice(message)
-
-
 def test_status_advice_in_the_cli_output(capsys, monkeypatch, paper_analysis):
+    remedies = (
+        Remedy.MORE_EVALUATIONS,
+        Remedy.NEARBY_MULTIPLIERS,
+        Remedy.LARGER_GAP,
+        Remedy.OTHER_BASIS,
+    )
     loose = dataclasses.replace(
         paper_analysis,
         status=lf.Status.STOPPED_EARLY,
-        message="bound 0.45 m, valid but maybe loose: raise max_evaluations=, start from "
-        "initial_multipliers= of a nearby case, accept a larger gap with optimality=, or try "
-        "another IQC basis",
+        message=f"bound 0.45 m, valid but maybe loose: {advice(*remedies)}",
+        remedies=remedies,
     )
     monkeypatch.setattr(cli, "analyze", lambda scenario, **_: loose)
     _, out, _ = run(capsys, "analyze")
     (status,) = [line for line in out.splitlines() if line.startswith("status")]
     assert "raise --max-evaluations (default 600)" in status
     assert "another IQC basis (--basis-order, --basis-pole)" in status
+    assert "(Python API only: lfexplorer.analyze(..., initial_multipliers=...))" in status
     assert "max_evaluations=" not in status and "optimality=" not in status
     _, out, _ = run(capsys, "analyze", "--json")
     assert "--optimality (default 0.01)" in json.loads(out)["message"]
+
+
+def test_only_the_declared_remedies_are_reworded(paper_analysis):
+    """A keyword the outcome does not declare as a remedy stays as the library wrote it."""
+    named = dataclasses.replace(
+        paper_analysis, message="try delay_model='cover'; shorten the horizon", remedies=()
+    )
+    assert cli.cli_message(named) == named.message
+    declared = dataclasses.replace(named, remedies=(Remedy.COVER_DELAYS,))
+    assert cli.cli_message(declared) == "try --delay-model cover; shorten the horizon"
 
 
 # output files ---------------------------------------------------------------------------------

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import threading
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from lfexplorer.cache import ResultCache
 from lfexplorer.dashboard import state as state_module
 from lfexplorer.dashboard.jobs import shared_board
 from lfexplorer.dashboard.state import DashboardState, dashboard_message
+from lfexplorer.engine.remedies import Remedy, advice
 from lfexplorer.formation.fields import quick_seconds
 from lfexplorer.formation.scenario import paper_scenario
 from lfexplorer.montecarlo.study import FIRST_CHUNK
@@ -329,15 +331,16 @@ def test_the_idle_state_analyses_the_neighbours(state, cache):
 
 
 def test_advice_names_what_the_dashboard_offers():
-    python = (
-        "worst-case gain <= 1.2 (stopped early), valid but maybe loose: the best bound of this "
-        "IQC class lies in [1, 1.2]: raise max_evaluations=, start from initial_multipliers= "
-        "of a nearby case"
+    remedies = (Remedy.MORE_EVALUATIONS, Remedy.NEARBY_MULTIPLIERS, Remedy.LESS_UNCERTAINTY)
+    loose = SimpleNamespace(
+        message=f"worst-case gain <= 1.2, valid but maybe loose: {advice(*remedies)}",
+        remedies=remedies,
     )
-    shown = dashboard_message(python)
-    assert "max_evaluations=," not in shown and "initial_multipliers=" not in shown
-    assert "--max-evaluations" in shown and shown.startswith("worst-case gain <= 1.2")
-    assert dashboard_message("bounded") == "bounded"
+    shown = dashboard_message(loose)
+    assert "max_evaluations=," not in shown and "initial_multipliers= of" not in shown
+    assert "'lfexplorer analyze' with a larger --max-evaluations" in shown
+    assert "the sliders b and tau_max" in shown and shown.startswith("worst-case gain <= 1.2")
+    assert dashboard_message(SimpleNamespace(message="bounded", remedies=())) == "bounded"
 
 
 def test_the_v_formation_and_the_observed_follower_are_chosen(cache):

@@ -82,6 +82,55 @@ def test_layers_import_only_the_layers_before_them():
     assert not _violations(), "\n".join(_violations())
 
 
+def _module_graph(root: Path = PACKAGE) -> dict[str, set[str]]:
+    """Each module (below ``lfexplorer.``) and the modules of its own layer it imports, at
+    the top or inside a function; a package's ``__init__`` is named by the package."""
+    graph = {}
+    for path in sorted(root.rglob("*.py")):
+        module = ".".join(path.relative_to(root).with_suffix("").parts).removesuffix(".__init__")
+        rank = _layer(module)
+        if rank is None:
+            continue
+        graph[module] = {
+            imported
+            for _, imported in _imports(path, root)
+            if imported != module and _layer(imported) == rank
+        }
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Import cycles of ``graph`` (each once, from its smallest module), depth first."""
+    found = set()
+    for start in sorted(graph):
+        stack = [(start, [start])]
+        while stack:
+            node, path = stack.pop()
+            for following in sorted(graph.get(node, ())):
+                if following == start:
+                    found.add(tuple(path))
+                elif following not in path and following > start:
+                    stack.append((following, [*path, following]))
+    return [list(cycle) for cycle in sorted(found)]
+
+
+def test_no_import_cycles_inside_a_layer():
+    """Within each layer the modules import one another in one direction only: no cycle, not
+    even through an import inside a function (the package ``__init__`` files that re-export
+    their modules count as importing them)."""
+    cycles = _cycles(_module_graph())
+    assert not cycles, "\n".join(" -> ".join([*c, c[0]]) for c in cycles)
+
+
+def test_the_cycle_check_sees_a_lazy_cycle(tmp_path):
+    root = tmp_path / "lfexplorer"
+    (root / "engine").mkdir(parents=True)
+    (root / "engine" / "__init__.py").write_text("")
+    (root / "engine" / "a.py").write_text("from .b import f\n")
+    (root / "engine" / "b.py").write_text("def f():\n    from .a import g\n")
+    assert _cycles(_module_graph(root)) == [["engine.a", "engine.b"]]
+
+
 def test_the_layer_check_sees_wrong_imports(tmp_path):
     """The check is not vacuous: an engine module importing the formation (relatively, or the
     package's namespace by its name) is found; the formation importing the engine is not."""

@@ -15,6 +15,7 @@ import pytest
 
 import lfexplorer as lf
 from lfexplorer import report
+from lfexplorer.engine.remedies import Interface, Remedy, advice
 from lfexplorer.formation.uav.params import QuadcopterParameters
 
 
@@ -95,14 +96,22 @@ def test_html_has_no_bokeh_warnings(paper_analysis, study):
     assert "guaranteed bound at T" in html and "worst run" in html
 
 
-def test_advice_rewrites_the_status_messages(paper_analysis, study):
-    text = report.report_markdown(
-        lf.paper_scenario(), analysis=paper_analysis, studies=[study], advice=str.upper
+def test_the_remedies_are_said_in_the_words_of_the_interface(paper_analysis, study):
+    loose = dataclasses.replace(
+        paper_analysis,
+        message=f"loose: {advice(Remedy.MORE_EVALUATIONS, Remedy.SHORTER_HORIZON)}",
+        remedies=(Remedy.MORE_EVALUATIONS, Remedy.SHORTER_HORIZON),
     )
-    assert f"**{paper_analysis.status.value}:** {paper_analysis.message.upper()}" in text
-    assert f"*random:* {study.message.upper()}" in text
-    plain = report.report_markdown(lf.paper_scenario(), analysis=paper_analysis)
-    assert f"**{paper_analysis.status.value}:** {paper_analysis.message}\n" in plain
+    text = report.report_markdown(
+        lf.paper_scenario(), analysis=loose, studies=[study], interface=Interface.CLI
+    )
+    assert "loose: raise --max-evaluations (default 600) or shorten the horizon (--horizon)" in (
+        text
+    )
+    assert f"*random:* {study.message}" in text
+    plain = report.report_markdown(lf.paper_scenario(), analysis=loose)
+    assert f"**{loose.status.value}:** {loose.message}\n" in plain
+    assert "raise max_evaluations= or shorten the horizon" in plain
 
 
 def test_save_report_is_atomic(tmp_path, monkeypatch, paper_analysis):

@@ -26,7 +26,6 @@ import dataclasses
 import functools
 import logging
 import math
-import re
 import threading
 import time
 
@@ -36,6 +35,7 @@ from .._validation import worker_count
 from ..background import JobCancelled, JobFailed
 from ..cache import ResultCache, canonical, shared_cache
 from ..design import design
+from ..engine.remedies import Interface, rendered
 from ..formation.fields import (
     ADVANCED_FIELDS,
     ALL_FIELDS,
@@ -102,19 +102,11 @@ def _advanced(name: str) -> param.Number:
     )
 
 
-_ADVICE = re.compile(r"(: raise max_evaluations=.*|: start from initial_multipliers=.*)")
-
-
-def dashboard_message(message: str) -> str:
-    """An analysis message with its Python-only advice replaced by what the dashboard offers."""
-    if not _ADVICE.search(message):
-        return message
-    return _ADVICE.sub(
-        ". The dashboard runs the default analysis; for a larger optimizer budget run "
-        "'lfexplorer analyze' with --max-evaluations (or max_evaluations= in Python)",
-        message,
-        count=1,
-    )
+def dashboard_message(outcome) -> str:
+    """An outcome's message with its remedies in the words of the dashboard (what it offers:
+    the sliders, or the command line for what it does not), from the one table
+    :data:`lfexplorer.engine.remedies.WORDS`."""
+    return rendered(outcome.message, outcome.remedies, Interface.DASHBOARD)
 
 
 #: The numeric parameters of the restart key (the sliders', then the advanced ones), in the
@@ -772,7 +764,7 @@ class DashboardState(param.Parameterized):
                 provisional=result,
                 first_bound_seconds=self._elapsed() if math.isnan(first) else first,
                 analysis_message=(
-                    f"valid for these values ({origin}): {dashboard_message(result.message)}; "
+                    f"valid for these values ({origin}): {dashboard_message(result)}; "
                     "the exact bound of these values is being computed"
                 ),
             )
@@ -804,7 +796,7 @@ class DashboardState(param.Parameterized):
             waited_seconds=waited,
             analysis_seconds=waited,
             first_bound_seconds=waited if math.isnan(first) else first,
-            analysis_message=dashboard_message(f"{result.message} {note}".strip()),
+            analysis_message=f"{dashboard_message(result)} {note}".strip(),
         ):
             return
         self._last_exact = result

@@ -36,6 +36,7 @@ from .outcomes import Search, StartFailure
 from .piecewise import PiecewiseSystem, check_horizon
 from .piecewise_gain import check_measure as check_piecewise_measure
 from .piecewise_gain import piecewise_nominal_gain, piecewise_worst_case_gain
+from .remedies import Remedy, advice
 from .results import Status, WorstCaseGainResult, judged
 from .starts import (
     best_start,
@@ -260,6 +261,7 @@ def worst_case_gain(
             disturbance=disturbance,
             initial_multipliers=initial_multipliers,
             balance=balance,
+            surrogate_gain=worst_case_gain,
             surrogate_options=dict(
                 optimizer=optimizer,
                 max_evaluations=max_evaluations,
@@ -322,6 +324,13 @@ def worst_case_gain(
             riccati_solves=retry.riccati_solves + found.riccati_solves,
         )
     return found
+
+
+#: Defaults of the options of :func:`worst_case_gain` the interfaces pass on and quote.
+ANALYSIS_DEFAULTS = {
+    name: inspect.signature(worst_case_gain).parameters[name].default
+    for name in ("max_evaluations", "optimality", "optimizer")
+}
 
 
 def worst_case_gains(problems, *, n_jobs: int | None = None) -> list[WorstCaseGainResult]:
@@ -450,7 +459,7 @@ def _worst_case_gain(
         best = Evaluation(gamma, lower, best.search)
         if disturbance and not reduced.blocks and measure == "terminal":
             signal = _nominal_disturbance(reduced, horizon)
-    status, message = _status(
+    status, message, remedies = _status(
         best,
         converged,
         reduced,
@@ -467,6 +476,7 @@ def _worst_case_gain(
         gamma=gamma,
         status=status,
         message=message,
+        remedies=remedies,
         multipliers=multipliers,
         elapsed=time.perf_counter() - start,
         worst_case_disturbance=signal,
@@ -505,47 +515,64 @@ def _status(
     stalled: bool = False,
     evaluations: int = 0,
 ):
+    """The status, its message and the remedies the message names."""
     blocks = "; ".join(b.describe() for b in system.blocks) or "no uncertainty"
     if math.isfinite(best.upper):
         if converged:
-            return Status.BOUNDED, (
-                f"worst-case gain <= {best.upper:.6g} over T = {horizon:g} s ({blocks})"
+            return (
+                Status.BOUNDED,
+                f"worst-case gain <= {best.upper:.6g} over T = {horizon:g} s ({blocks})",
+                (),
             )
         if stalled:
-            return Status.STOPPED_EARLY, (
+            remedies = (Remedy.NEARBY_MULTIPLIERS, Remedy.OTHER_OPTIMIZER)
+            return (
+                Status.STOPPED_EARLY,
                 f"the multiplier optimizer stalled after {evaluations} evaluations (no more "
                 f"progress, convergence test not met); {best.upper:.6g} is a valid bound but may "
-                "be loose: start from initial_multipliers= of a nearby case or try another "
-                "optimizer="
+                f"be loose: {advice(*remedies)}",
+                remedies,
             )
-        return Status.STOPPED_EARLY, (
+        remedies = (Remedy.MORE_EVALUATIONS, Remedy.OTHER_OPTIMIZER)
+        return (
+            Status.STOPPED_EARLY,
             f"the multiplier optimizer stopped before its convergence test was met (budget "
-            f"{budget} evaluations); {best.upper:.6g} is a valid bound but may be loose: raise "
-            "max_evaluations= or try another optimizer="
+            f"{budget} evaluations); {best.upper:.6g} is a valid bound but may be loose: "
+            f"{advice(*remedies)}",
+            remedies,
         )
     if start_failure is StartFailure.R_INDEFINITE or (
         start_failure is None and best.search is Search.R_INDEFINITE
     ):
-        return Status.R_NOT_NEGATIVE_DEFINITE, (
+        return (
+            Status.R_NOT_NEGATIVE_DEFINITE,
             "R cannot be negative definite for any multiplier of these IQCs: the feedthrough "
             "from the uncertainty outputs w back to their inputs v is too large for the "
-            f"uncertainty bounds ({blocks}); reduce the bound or the feedthrough D_vw"
+            f"uncertainty bounds ({blocks}); reduce the bound or the feedthrough D_vw",
+            (),
         )
     if start_failure is StartFailure.IQC:
-        return Status.NOT_ROBUSTLY_STABLE, (
+        remedies = (Remedy.LESS_UNCERTAINTY, Remedy.SHORTER_HORIZON, Remedy.RICHER_IQCS)
+        return (
+            Status.NOT_ROBUSTLY_STABLE,
             f"not robustly stable with these IQCs ({blocks}): no multiplier of the class "
-            "certifies stability on the horizon (proven by the start search's cuts); reduce "
-            "the uncertainty, shorten the horizon, or enrich the IQCs (higher basis_order, "
-            "second-order delay cover)"
+            f"certifies stability on the horizon (proven by the start search's cuts); "
+            f"{advice(*remedies)}",
+            remedies,
         )
     if start_failure is StartFailure.BUDGET:
-        return Status.NOT_ROBUSTLY_STABLE, (
+        remedies = (Remedy.RICHER_IQCS, Remedy.LESS_UNCERTAINTY)
+        return (
+            Status.NOT_ROBUSTLY_STABLE,
             f"not robustly stable with the multipliers tried ({blocks}): the start search found "
-            "no multiplier that certifies stability (none was ruled out either); enrich the "
-            "IQCs (higher basis_order, second-order delay cover) or reduce the uncertainty"
+            f"no multiplier that certifies stability (none was ruled out either); "
+            f"{advice(*remedies)}",
+            remedies,
         )
-    return Status.NOT_ROBUSTLY_STABLE, (
+    remedies = (Remedy.LESS_UNCERTAINTY, Remedy.SHORTER_HORIZON, Remedy.RICHER_IQCS)
+    return (
+        Status.NOT_ROBUSTLY_STABLE,
         f"not robustly stable with these multipliers ({blocks}): no multiplier found for which "
-        "the Riccati equation exists on the horizon; reduce the uncertainty, shorten the "
-        "horizon, or enrich the IQCs (higher basis_order, second-order delay cover)"
+        f"the Riccati equation exists on the horizon; {advice(*remedies)}",
+        remedies,
     )

@@ -298,14 +298,16 @@ def piecewise_worst_case_gain(
     disturbance,
     initial_multipliers,
     balance,
+    surrogate_gain,
     surrogate_options,
 ):
     """:func:`lfexplorer.worst_case_gain` for a :class:`PiecewiseSystem` (called from there).
 
     The multipliers come from ``initial_multipliers`` verbatim if given (no optimization),
-    otherwise from the surrogate's optimization (see the module docstring).
+    otherwise from the surrogate's optimization (see the module docstring) by
+    ``surrogate_gain`` (:func:`~lfexplorer.engine.analysis.worst_case_gain`, passed in by
+    its caller so that this module does not import the analysis) with ``surrogate_options``.
     """
-    from .analysis import worst_case_gain  # noqa: PLC0415 (the analysis imports this module)
 
     begin = time.perf_counter()
     horizon = check_horizon(system, horizon)
@@ -320,7 +322,7 @@ def piecewise_worst_case_gain(
     surrogate = None
     if matrices is None and reduced.blocks:
         index = reduced.longest_segment()
-        surrogate = worst_case_gain(
+        surrogate = surrogate_gain(
             reduced.segments[index],
             horizon,
             measure=measure,

@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 
+from .remedies import Remedy, advice
 from .system import UncertainSystem
 from .worstcase import WorstCaseDisturbance
 
@@ -69,6 +70,10 @@ class WorstCaseGainResult:
     stiff_solves : int
         Riccati solves too stiff to resolve as given (counted as escapes); when the result
         is not bounded because of them, the analysis was repeated with ``balance=True``.
+    remedies : tuple of Remedy
+        What to try for a bound or a tighter one, in the order ``message`` names them (empty
+        when BOUNDED); each interface says them in its own words
+        (:func:`lfexplorer.engine.remedies.rendered`).
     """
 
     gamma: float
@@ -89,6 +94,7 @@ class WorstCaseGainResult:
     optimality: float = math.nan
     system: object = field(default=None, repr=False)
     stiff_solves: int = 0
+    remedies: tuple[Remedy, ...] = ()
 
     @property
     def bounded(self) -> bool:
@@ -128,20 +134,26 @@ def judged(
         return dataclasses.replace(
             result,
             status=Status.BOUNDED,
+            remedies=(),
             message=(
                 f"{head}; proven within {100 * gap:.2f} % of the best bound of this IQC class "
                 f"(no multiplier of it certifies less than {lower:.6g})"
             ),
         )
     why = "stalled" if stalled else f"stopped after {result.evaluations} evaluations"
+    remedies = (
+        Remedy.MORE_EVALUATIONS,
+        Remedy.NEARBY_MULTIPLIERS,
+        Remedy.LARGER_GAP,
+        Remedy.OTHER_BASIS,
+    )
     return dataclasses.replace(
         result,
         status=Status.STOPPED_EARLY,
         message=(
             f"{head}, valid but maybe loose: the multiplier optimizer {why} with a proven gap "
             f"of {100 * gap:.2f} % (asked: {100 * result.optimality:.2f} %); the best bound "
-            f"of this IQC class lies in [{lower:.6g}, {gamma:.6g}]: raise max_evaluations=, "
-            "start from initial_multipliers= of a nearby case, accept a larger gap with "
-            "optimality=, or try another IQC basis"
+            f"of this IQC class lies in [{lower:.6g}, {gamma:.6g}]: {advice(*remedies)}"
         ),
+        remedies=remedies,
     )

@@ -33,12 +33,15 @@ class CascadeStart:
     riccati_solves : int
         Solves spent building it (the pair's start search and the checks on the chain).
     message : str
+    remedies : tuple of Remedy
+        The ones ``message`` names (from the pair's analysis).
     """
 
     multipliers: dict | None
     ratio: float
     riccati_solves: int
     message: str
+    remedies: tuple = ()
 
 
 def _roles(vehicles: int, system) -> list[tuple[str, int]]:
@@ -95,6 +98,7 @@ def cascade_start(scenario) -> CascadeStart:
             math.nan,
             solves,
             f"no cascade start: the pair is not certified ({pair_result.message})",
+            pair_result.remedies,
         )
     pair_roles, chain_roles = _roles(2, pair_system), _roles(scenario.vehicles, system)
     for ratio in RATIOS:

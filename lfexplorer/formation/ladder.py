@@ -57,6 +57,8 @@ class LadderStart:
     elapsed : float
         Wall time [s].
     message : str
+    remedies : tuple of Remedy
+        The ones ``message`` names (from a rung's analysis).
     """
 
     multipliers: dict | None
@@ -65,6 +67,7 @@ class LadderStart:
     riccati_solves: int
     elapsed: float
     message: str
+    remedies: tuple = ()
 
 
 def rung(scenario, vehicles: int):
@@ -103,8 +106,9 @@ def ladder_start(scenario, *, evaluations: int = RUNG_EVALUATIONS, progress=None
     begin = time.perf_counter()
     rungs, solves = [], 0
 
-    def outcome(start, ratio, message) -> LadderStart:
-        return LadderStart(start, tuple(rungs), ratio, solves, time.perf_counter() - begin, message)
+    def outcome(start, ratio, message, remedies=()) -> LadderStart:
+        elapsed = time.perf_counter() - begin
+        return LadderStart(start, tuple(rungs), ratio, solves, elapsed, message, remedies)
 
     multipliers = None
     for vehicles in range(2, scenario.vehicles):
@@ -126,6 +130,7 @@ def ladder_start(scenario, *, evaluations: int = RUNG_EVALUATIONS, progress=None
                 None,
                 math.nan,
                 f"no ladder start: the chain of {vehicles} is not certified ({result.message})",
+                result.remedies,
             )
         multipliers = result.multipliers
     system = shifted_formation(rung(scenario, scenario.vehicles)).system

@@ -36,6 +36,7 @@ from ..engine.analysis import (
     worst_case_gain,
 )
 from ..engine.piecewise_search import PiecewiseOptimum
+from ..engine.remedies import Remedy, merged
 from ..engine.system import UncertainSystem
 from ..engine.uncertainty import DelayUncertainty, DynamicUncertainty
 from .cascade import cascade_start
@@ -89,7 +90,7 @@ class Scenario:
     separation : float
         d_ref [m], > 0.
     bearing_deg : float
-        phi_ref [deg], |phi_ref| < 90.
+        phi_ref [deg], ``|phi_ref| < 90``.
     k_v : float
         Formation gain from forward error to speed [1/s], >= 0.
     k_omega : float
@@ -644,6 +645,10 @@ class FormationAnalysis:
         Without a bound, from :func:`lfexplorer.analyze` (``explain=True``): what the member
         search found (:func:`lfexplorer.montecarlo.unbounded.explain_unbounded`), also said
         in ``message``.
+    remedies : tuple of Remedy
+        What to try for a bound or a tighter one: the remedies ``message`` names, in the
+        Python API's words (each interface shows them in its own,
+        :func:`lfexplorer.engine.remedies.rendered`).
     """
 
     gamma: float
@@ -659,6 +664,7 @@ class FormationAnalysis:
     curvature: WorstCaseGainResult | None = field(default=None, repr=False)
     worst_delay_optimum: PiecewiseOptimum | None = field(default=None, repr=False)
     without_bound: object | None = field(default=None, repr=False)
+    remedies: tuple[Remedy, ...] = ()
 
     @property
     def class_lower_bound(self) -> float:
@@ -839,9 +845,12 @@ def recertify(
     return _shift_analysis(found, scenario, analysed, start)
 
 
-def _shift_analysis(found, scenario, analysed, start, note: str = "") -> FormationAnalysis:
+def _shift_analysis(
+    found, scenario, analysed, start, note: str = "", remedies: tuple = ()
+) -> FormationAnalysis:
     """The FormationAnalysis of a time-shift bound ``found`` (a ShiftedBound) of ``analysed``,
-    with ``note`` after its message; ``start`` is the analysis's start time."""
+    with ``note`` after its message (naming ``remedies``); ``start`` is the analysis's start
+    time."""
     result = found.result
     return FormationAnalysis(
         result.gamma,
@@ -856,6 +865,7 @@ def _shift_analysis(found, scenario, analysed, start, note: str = "") -> Formati
         undelayed=found.undelayed,
         curvature=found.curvature,
         worst_delay_optimum=found.refined,
+        remedies=merged(result.remedies, remedies),
     )
 
 
@@ -880,14 +890,15 @@ def _analysis(scenario, reduce, fallback, prove_gap, options, start) -> Formatio
     rate, _ = nominal_growth_rate(analysed.uncertain_system())
     if rate > UNSTABLE_RATE:
         # The nominal loop is a member of the set: no start and no basis pole can certify it.
-        # The engine's advice (enrich the IQCs, reduce the uncertainty) cannot help here.
+        # The engine's remedies (richer IQCs, less uncertainty) cannot help here.
         return dataclasses.replace(
             first,
             message=f"no bound: the nominal loop is unstable (its fastest mode grows like "
             f"e^({rate:.3g} t)), and no multiplier certifies a set with an unstable member; "
             "no other start or basis pole was tried",
+            remedies=(),
         )
-    tried = [f"basis_pole={analysed.basis_pole:g}: {first.status.value}"]
+    tried = [f"basis pole {analysed.basis_pole:g} rad/s: {first.status.value}"]
     # (scenario, ladder start, how the message says it was certified, how it says it failed)
     attempts = []
     if 3 <= analysed.vehicles < LADDER_VEHICLES:
@@ -901,17 +912,21 @@ def _analysis(scenario, reduce, fallback, prove_gap, options, start) -> Formatio
                     dataclasses.replace(analysed, basis_pole=pole),
                     False,
                     f"certified with the rotor uncertainties' IQC basis pole {pole:g} rad/s",
-                    f"basis_pole={pole:g}",
+                    f"basis pole {pole:g} rad/s",
                 )
             )
+    failed = []
     for other, ladder, certified, name in attempts:
         found = _one_analysis(scenario, other, fallback, prove_gap, options, start, ladder=ladder)
         if math.isfinite(found.gamma):
             note = certified if ladder else f"{certified}; {'; '.join(tried)}"
             return dataclasses.replace(found, message=f"{found.message} ({note})")
         tried.append(f"{name}: {found.status.value}")
+        failed.append(found.remedies)
     return dataclasses.replace(
-        first, message=f"{first.message} (also tried: {'; '.join(tried[1:])})"
+        first,
+        message=f"{first.message} (also tried: {'; '.join(tried[1:])})",
+        remedies=merged(first.remedies, *failed),
     )
 
 
@@ -927,7 +942,7 @@ def _one_analysis(
         except ShiftNotExact as exc:
             note = f" ({exc}; analysed with the delay cover IQC instead)"
         else:
-            options, started = _ladder_options(analysed, options, force=ladder)
+            options, started, remedies = _ladder_options(analysed, options, force=ladder)
             found = shifted_bound(
                 shifted,
                 analysed.max_delay,
@@ -935,18 +950,25 @@ def _one_analysis(
                 n_jobs=options.get("n_jobs"),
                 prove_gap=prove_gap,
             )
-            return _shift_analysis(found, scenario, analysed, start, started)
+            return _shift_analysis(found, scenario, analysed, start, started, remedies)
     if analysed.vehicles > 2 and options.get("initial_multipliers") is not None:
         # A warm start from a chain's certificate (e.g. the cascade's, badly scaled by design).
         options = {"balance": True, **options}
     result = _bound(analysed, options)
-    message = result.message
+    message, remedies = result.message, result.remedies
     links = analysed.vehicles > 2 and analysed.max_delay > 0
     if fallback and links and result.status == Status.NOT_ROBUSTLY_STABLE:
-        analysed, result, message = _fallbacks(analysed, result, options)
+        analysed, result, message, remedies = _fallbacks(analysed, result, options)
     elapsed = time.perf_counter() - start
     return FormationAnalysis(
-        result.gamma, result.status, message + note, elapsed, result, scenario, analysed
+        result.gamma,
+        result.status,
+        message + note,
+        elapsed,
+        result,
+        scenario,
+        analysed,
+        remedies=remedies,
     )
 
 
@@ -974,22 +996,25 @@ CHAIN_EVALUATIONS = 40
 BUDGET_VEHICLES = 6
 
 
-def _ladder_options(analysed: Scenario, options: dict, *, force: bool) -> tuple[dict, str]:
+def _ladder_options(
+    analysed: Scenario, options: dict, *, force: bool
+) -> tuple[dict, str, tuple[Remedy, ...]]:
     """``options`` with the ladder's start (:mod:`lfexplorer.formation.ladder`) for a chain of
     :data:`~lfexplorer.formation.ladder.LADDER_VEHICLES` or more vehicles (with ``force``: of
     three or more) without a start of the caller's, and the note for the message ("" without
-    it)."""
+    it) with the remedies it names."""
     user_start = any(options.get(name) is not None for name in START_OPTIONS)
     fewest = 3 if force else LADDER_VEHICLES
     if analysed.vehicles < fewest or analysed.bound == 0 or user_start:
-        return options, ""
+        return options, "", ()
     ladder = ladder_start(analysed)
     if ladder.multipliers is None:
-        return options, f" ({ladder.message}; the default start search was used)"
+        note = f" ({ladder.message}; the default start search was used)"
+        return options, note, ladder.remedies
     options = {**options, "initial_multipliers": ladder.multipliers}
     if analysed.vehicles >= BUDGET_VEHICLES:
         options.setdefault("max_evaluations", CHAIN_EVALUATIONS)
-    return options, f" ({ladder.message})"
+    return options, f" ({ladder.message})", ladder.remedies
 
 
 def _bound(analysed: Scenario, options: dict) -> WorstCaseGainResult:
@@ -1004,11 +1029,13 @@ START_OPTIONS = ("initial_multipliers", "start_multipliers")
 
 def _fallbacks(
     first_scenario: Scenario, first: WorstCaseGainResult, options: dict
-) -> tuple[Scenario, WorstCaseGainResult, str]:
+) -> tuple[Scenario, WorstCaseGainResult, str, tuple[Remedy, ...]]:
     """The attempts of :func:`analyze` after the default start search found no robustly
     stabilizing multiplier: without the non-expansiveness IQC, then (a chain) from the cascade
-    start. Returns the scenario analysed, its result and the message."""
+    start. Returns the scenario analysed, its result, the message and the remedies it
+    names."""
     analysed, result, message = first_scenario, first, first.message
+    remedies = first.remedies
     notes = [f"{first.riccati_solves} Riccati solves on the default attempt"]
     if analysed.nonexpansive:
         analysed = dataclasses.replace(analysed, nonexpansive=False)
@@ -1018,12 +1045,18 @@ def _fallbacks(
             f"{result.message} (analysed without the delays' non-expansiveness IQC: with it, "
             f"{first.message}; {first.riccati_solves} Riccati solves spent on that attempt)"
         )
+        remedies = merged(result.remedies, first.remedies)
     user_start = any(options.get(name) is not None for name in START_OPTIONS)
     if result.status != Status.NOT_ROBUSTLY_STABLE or analysed.topology != "chain" or user_start:
-        return analysed, result, message
+        return analysed, result, message, remedies
     cascade = cascade_start(first_scenario)
     if cascade.multipliers is None:
-        return analysed, result, f"{message} ({cascade.message})"
+        return (
+            analysed,
+            result,
+            f"{message} ({cascade.message})",
+            merged(remedies, cascade.remedies),
+        )
     result = _bound(
         first_scenario, {**options, "start_multipliers": cascade.multipliers, "balance": True}
     )
@@ -1031,4 +1064,4 @@ def _fallbacks(
         f"{result.message} (the default start search found no multiplier certifying robust "
         f"stability; {cascade.message}; {', '.join(notes)} before)"
     )
-    return first_scenario, result, message
+    return first_scenario, result, message, result.remedies

@@ -52,6 +52,7 @@ from ..engine.analysis import (
 from ..engine.extended import ExtendedSystem
 from ..engine.piecewise import PiecewiseExtended, nominal_worst_disturbance
 from ..engine.piecewise_search import PiecewiseOptimum, optimize_piecewise
+from ..engine.remedies import Remedy, advice, merged
 from .cells import CELL_TOLERANCE, DelayCover, DelayPoint, cover_delays
 from .shift import ShiftedFormation
 
@@ -200,11 +201,15 @@ def shifted_bound(
         message = (
             f"no bound on the follower's acceleration, which the delay cells need "
             f"({curvature.message}); the undelayed formation is bounded by "
-            f"{undelayed.gamma:.6g} m, but no guarantee over the delays is claimed: try "
-            "delay_model='cover'"
+            f"{undelayed.gamma:.6g} m, but no guarantee over the delays is claimed: "
+            f"{advice(Remedy.COVER_DELAYS)}"
         )
         failed = dataclasses.replace(
-            undelayed, gamma=math.inf, status=curvature.status, message=message
+            undelayed,
+            gamma=math.inf,
+            status=curvature.status,
+            message=message,
+            remedies=merged(curvature.remedies, (Remedy.COVER_DELAYS,)),
         )
         return ShiftedBound(failed, undelayed, curvature, None)
     labels = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal").iqc.labels
@@ -349,6 +354,7 @@ def recertified_bound(
             status=failed.status,
             message=f"the previous multipliers certify no bound on the {what} at these "
             f"values ({failed.message})",
+            remedies=failed.remedies,
         )
         return ShiftedBound(result, undelayed, curvature, None)
     iqc = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal").iqc
@@ -590,7 +596,7 @@ def _combined(
         )
         where = "" if refined is None else ", the optimum at the worst fixed delay included"
         if gap <= undelayed.optimality:
-            status = Status.BOUNDED
+            status, remedies = Status.BOUNDED, ()
             message = (
                 f"{head}; proven within {100 * gap:.2f} % of the best bound of this IQC class "
                 f"over the delays (no multiplier of it certifies less than {class_lower:.6g} "
@@ -598,20 +604,21 @@ def _combined(
             )
         else:
             status = Status.STOPPED_EARLY
+            remedies = (Remedy.MORE_EVALUATIONS, Remedy.LARGER_GAP, Remedy.OTHER_BASIS)
             message = (
                 f"{head}, valid but maybe loose: proven gap {100 * gap:.2f} % (asked: "
                 f"{100 * undelayed.optimality:.2f} %); the best bound of this IQC class over "
-                f"the delays lies in [{class_lower:.6g}, {cover.bound:.6g}] m{where}: raise "
-                "max_evaluations=, accept a larger gap with optimality=, or try another IQC "
-                "basis"
+                f"the delays lies in [{class_lower:.6g}, {cover.bound:.6g}] m{where}: "
+                f"{advice(*remedies)}"
             )
         message += f"; undelayed analysis: {undelayed.message}"
+        remedies = merged(remedies, undelayed.remedies)
     else:
-        status = Status.NOT_ROBUSTLY_STABLE
+        status, remedies = Status.NOT_ROBUSTLY_STABLE, (Remedy.COVER_DELAYS,)
         bad = [p.delay for p in cover.points if not math.isfinite(p.bound)]
         message = (
             f"the undelayed formation's multipliers certify no bound at delay(s) "
-            f"{', '.join(f'{d:.4g}' for d in bad)} s; try delay_model='cover'"
+            f"{', '.join(f'{d:.4g}' for d in bad)} s; {advice(*remedies)}"
         )
     multipliers = undelayed.multipliers
     if cover.multipliers is not None and critical > 0:
@@ -628,6 +635,7 @@ def _combined(
         multipliers=multipliers,
         status=status,
         message=message,
+        remedies=remedies,
         elapsed=elapsed,
         worst_case_disturbance=gust,
         nominal_gamma=max(p.nominal for p in cover.points),

@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass, field
 
 from ..engine.analysis import UNSTABLE_RATE, nominal_gain, nominal_growth_rate
+from ..engine.remedies import Remedy, advice
 from .member_search import MemberSearch, search_members
 
 #: A member whose linearized worst-gust deviation exceeds this many times the nominal one is
@@ -49,6 +50,8 @@ class WithoutBound:
     message : str
         What this means and which slider to move.
     search : MemberSearch
+    remedies : tuple of Remedy
+        The ones ``message`` names.
     """
 
     linear_worst: float
@@ -58,6 +61,7 @@ class WithoutBound:
     message: str
     search: MemberSearch = field(repr=False)
     growth_rate: float = math.nan
+    remedies: tuple[Remedy, ...] = ()
 
 
 def explain_unbounded(
@@ -115,9 +119,10 @@ def explain_unbounded(
             f"the worst member found drifts {linear:.3g} m, {linear / nominal:.2g} times the "
             f"nominal deviation ({found}, {search.evaluations} members searched): no member "
             "found drifts away, so the formation may be robust and only this IQC class "
-            f"certifies no bound; try basis_order=2 or another basis_pole, or move {sliders}"
+            f"certifies no bound; {advice(Remedy.SECOND_ORDER_BASIS)}, or move {sliders}"
         )
-    return WithoutBound(linear, nonlinear, nominal, diverges, message, search, rate)
+        remedies = (Remedy.SECOND_ORDER_BASIS,)
+    return WithoutBound(linear, nonlinear, nominal, diverges, message, search, rate, remedies)
 
 
 def _sliders(scenario) -> str:
