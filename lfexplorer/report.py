@@ -10,15 +10,11 @@ opens without a network. The command line (``lfexplorer report``) and the dashbo
 from __future__ import annotations
 
 import base64
-import contextlib
 import dataclasses
 import io
 import math
-import os
 import platform
 import re
-import secrets
-import shutil
 import time
 from importlib import metadata
 from pathlib import Path
@@ -29,6 +25,7 @@ from bokeh.resources import INLINE
 from panel.io.resources import set_resource_mode
 
 from . import plots
+from ._files import write_text_atomically
 from ._records import accuracy, gap, label, multiplier_summaries
 from ._validation import ArgumentError
 from .animation import replay_figure
@@ -591,7 +588,7 @@ def save_report(
         actuators=actuators,
         replay=replay,
     )
-    return _write_atomically(Path(path), html)
+    return write_text_atomically(Path(path), html)
 
 
 def replay_html(replay, *, title: str | None = None) -> str:
@@ -603,33 +600,7 @@ def replay_html(replay, *, title: str | None = None) -> str:
 
 def save_replay(path, replay, *, title: str | None = None) -> Path:
     """Write :func:`replay_html` to ``path`` atomically (as :func:`save_report`)."""
-    return _write_atomically(Path(path), replay_html(replay, title=title))
-
-
-def _write_atomically(path: Path, html: str) -> Path:
-    """Write ``html`` to a temporary file beside ``path`` and move it there."""
-    temporary = _new_temporary(path)
-    try:
-        temporary.write_text(html, encoding="utf-8")
-        if path.exists():
-            shutil.copymode(path, temporary)
-        os.replace(temporary, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            temporary.unlink()
-        raise
-    return path
-
-
-def _new_temporary(path: Path) -> Path:
-    """A new empty file beside ``path`` (created as ``open`` would: mode 0o666 less umask)."""
-    while True:
-        candidate = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
-        try:
-            os.close(os.open(candidate, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
-        except FileExistsError:
-            continue
-        return candidate
+    return write_text_atomically(Path(path), replay_html(replay, title=title))
 
 
 _PANEL_CDN = re.compile(

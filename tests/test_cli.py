@@ -11,14 +11,18 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 import warnings
 
 import numpy as np
 import pytest
 
 import lfexplorer as lf
+from lfexplorer import _files as files
 from lfexplorer import cli
 from lfexplorer.__main__ import main
+from lfexplorer.cli import commands as cli_commands
+from lfexplorer.cli.progress import elapsed, progress_bar
 from lfexplorer.engine.certificate import load_certificate
 from lfexplorer.engine.remedies import Remedy, advice
 from lfexplorer.formation.fields import MEANINGS
@@ -40,7 +44,7 @@ def cached_analysis(monkeypatch, paper_analysis):
         calls.append((scenario, starts, options))
         return paper_analysis
 
-    monkeypatch.setattr(cli, "analyze", analyze)
+    monkeypatch.setattr(cli_commands, "analyze", analyze)
     return calls
 
 
@@ -145,7 +149,7 @@ def test_progress_bar_on_a_terminal(capsys, monkeypatch):
     monkeypatch.setattr(sys, "stderr", terminal)
     assert main(["montecarlo", "--runs", "60", "--jobs", "1", "--disturbance", "random"]) == 0
     drawn = terminal.getvalue()
-    assert "\rMonte-Carlo (random) [" in drawn and "60/60 100 %" in drawn
+    assert "\rMonte-Carlo (random): 100%" in drawn and "60/60" in drawn
     assert drawn.endswith("\n")
     capsys.readouterr()
     quiet = Terminal()
@@ -155,16 +159,20 @@ def test_progress_bar_on_a_terminal(capsys, monkeypatch):
     assert quiet.getvalue() == ""
 
 
-def test_progress_bar_off_a_terminal_writes_a_line_per_tenth():
+def test_progress_bar_draws_with_tqdm_and_not_when_hidden():
     stream = io.StringIO()
-    bar = cli.ProgressBar(stream, "runs", width=10)
-    for done in range(0, 101, 5):
-        bar(done, 100)
-    bar.close()
-    lines = stream.getvalue().splitlines()
-    assert len(lines) == 11
-    assert lines[-1].startswith("runs [##########] 100/100 100 %")
-    assert "\r" not in stream.getvalue()
+    with progress_bar("runs", stream=stream) as bar:
+        for done in range(0, 101, 5):
+            bar(done, 100)
+    drawn = stream.getvalue()
+    assert drawn.startswith("\rruns:") or drawn.startswith("runs:")
+    assert "100/100" in drawn.rsplit("\r", 1)[-1]
+    with progress_bar("runs", shown=False, stream=stream) as hidden:
+        assert hidden is None
+    shown = io.StringIO()
+    with elapsed("analysis", stream=shown, interval=0.01):
+        time.sleep(0.05)
+    assert shown.getvalue().rstrip().rsplit("\r", 1)[-1].startswith("analysis ... 00:0")
 
 
 def test_montecarlo_on_a_dask_scheduler(capsys):
@@ -275,7 +283,7 @@ def test_every_plain_scenario_field_is_an_option_with_its_unit(capsys):
 @pytest.mark.xdist_group("cover-analysis")  # one worker computes paper_cover_analysis
 def test_certificates_from_analyze(capsys, tmp_path, monkeypatch, paper_cover_analysis):
     target = tmp_path / "cover.json"
-    monkeypatch.setattr(cli, "analyze", lambda scenario, *, starts: paper_cover_analysis)
+    monkeypatch.setattr(cli_commands, "analyze", lambda scenario, *, starts: paper_cover_analysis)
     code, out, err = run(capsys, "analyze", "--delay-model", "cover", "--certificate", str(target))
     assert code == cli.EXIT_OK, err
     assert f"certificate   written to {target}" in out
@@ -338,7 +346,7 @@ def test_the_cli_imports_no_panel_or_plotting_without_report():
 # ranges, choices and analysis options --------------------------------------------------------
 def test_values_outside_the_offered_ranges_warn(capsys, monkeypatch, paper_analysis):
     seen = []
-    monkeypatch.setattr(cli, "analyze", lambda s, **_: seen.append(s) or paper_analysis)
+    monkeypatch.setattr(cli_commands, "analyze", lambda s, **_: seen.append(s) or paper_analysis)
     code, out, err = run(capsys, "analyze", "--max-delay", "5", "--horizon", "50")
     assert code == cli.EXIT_OK
     assert [s.max_delay for s in seen] == [5.0]  # analysed all the same
@@ -401,7 +409,7 @@ def test_status_advice_in_the_cli_output(capsys, monkeypatch, paper_analysis):
         message=f"bound 0.45 m, valid but maybe loose: {advice(*remedies)}",
         remedies=remedies,
     )
-    monkeypatch.setattr(cli, "analyze", lambda scenario, **_: loose)
+    monkeypatch.setattr(cli_commands, "analyze", lambda scenario, **_: loose)
     _, out, _ = run(capsys, "analyze")
     (status,) = [line for line in out.splitlines() if line.startswith("status")]
     assert "raise --max-evaluations (default 600)" in status
@@ -466,7 +474,7 @@ def test_a_failed_write_keeps_the_results_and_the_old_file(
     def full(*_):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(cli.os, "replace", full)
+    monkeypatch.setattr(files.os, "replace", full)
     code, out, err = run(capsys, "analyze", "--json", "--certificate", str(target))
     assert code == cli.EXIT_FAILED
     record = json.loads(out)  # the results all the same
@@ -515,7 +523,7 @@ def cached_study(monkeypatch, small_study):
         assert scenario == small_study.scenario and disturbance == "worst-case"
         return small_study
 
-    monkeypatch.setattr(cli, "monte_carlo", monte_carlo)
+    monkeypatch.setattr(cli_commands, "monte_carlo", monte_carlo)
     return small_study
 
 
@@ -552,12 +560,11 @@ def test_report_writes_no_bokeh_warnings(capsys, tmp_path, cached_analysis, cach
 def test_a_failed_report_write_prints_the_results(
     capsys, tmp_path, monkeypatch, cached_analysis, cached_study, paper_analysis
 ):
-    from lfexplorer import report  # noqa: PLC0415
 
     def full(*_):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(report.os, "replace", full)
+    monkeypatch.setattr(files.os, "replace", full)
     target = tmp_path / "report.html"
     code, out, err = run(capsys, "report", "-o", str(target), "--runs", "10", "--json")
     assert code == cli.EXIT_FAILED

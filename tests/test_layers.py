@@ -8,7 +8,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parents[1] / "lfexplorer"
 #: Module-name prefixes (below ``lfexplorer.``) of each layer, lowest first.
 LAYERS = (
-    ("utilities", ("_validation", "_version")),
+    ("utilities", ("_validation", "_version", "_files")),
     ("engine", ("engine",)),
     ("formation", ("formation",)),
     ("montecarlo", ("montecarlo",)),

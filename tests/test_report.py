@@ -14,6 +14,7 @@ import panel as pn
 import pytest
 
 import lfexplorer as lf
+from lfexplorer import _files as files
 from lfexplorer import report
 from lfexplorer.engine.remedies import Interface, Remedy, advice
 from lfexplorer.formation.uav.params import QuadcopterParameters
@@ -126,7 +127,7 @@ def test_save_report_is_atomic(tmp_path, monkeypatch, paper_analysis):
     def interrupted(*_):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(report.os, "replace", interrupted)
+    monkeypatch.setattr(files.os, "replace", interrupted)
     with pytest.raises(OSError, match="No space"):
         report.save_report(target, lf.paper_scenario())
     assert target.read_text(encoding="utf-8") == before  # neither truncated nor partial

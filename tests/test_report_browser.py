@@ -16,6 +16,7 @@ from playwright.sync_api import sync_playwright
 
 from lfexplorer import cli
 from lfexplorer.__main__ import main
+from lfexplorer.cli import commands as cli_commands
 from lfexplorer.plots import RUN_COLOR, UPPER_COLOR
 
 pytestmark = pytest.mark.slow
@@ -52,7 +53,7 @@ def cached_analysis(monkeypatch, paper_analysis):
         assert scenario == paper_analysis.scenario
         return paper_analysis
 
-    monkeypatch.setattr(cli, "analyze", analyze)
+    monkeypatch.setattr(cli_commands, "analyze", analyze)
 
 
 def test_cli_report_opens_offline_with_both_figures(tmp_path, capsys, cached_analysis):
