@@ -25,7 +25,8 @@ from .engine.system import UncertainSystem
 from .engine.uncertainty import DelayUncertainty, DynamicUncertainty
 from .engine.worstcase import WorstCaseDisturbance
 from .formation.actuators import ActuatorPeak, actuator_peak
-from .formation.scenario import FormationAnalysis, Scenario, paper_scenario
+from .formation.analysis import FormationAnalysis
+from .formation.scenario import Scenario, paper_scenario
 from .montecarlo.extremal_member import extremal_members
 from .montecarlo.member_search import Member, MemberSearch, search_members
 from .montecarlo.replay import Replay, replay

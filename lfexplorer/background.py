@@ -23,7 +23,7 @@ import weakref
 from ._validation import integer_in_range
 
 #: Modules the fork server imports once for every child.
-PRELOAD = ["lfexplorer.formation.scenario", "lfexplorer.cache", "lfexplorer.montecarlo.study"]
+PRELOAD = ["lfexplorer.formation.analysis", "lfexplorer.cache", "lfexplorer.montecarlo.study"]
 
 _context_lock = threading.Lock()
 _context = None

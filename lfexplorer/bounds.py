@@ -1,6 +1,6 @@
 """The guaranteed bound of a scenario, and what is known where there is none.
 
-:func:`analyze` is :func:`lfexplorer.formation.scenario.analyze` (the IQC analysis), followed,
+:func:`analyze` is :func:`lfexplorer.formation.analysis.analyze` (the IQC analysis), followed,
 where it certifies no bound, by a quick search of the uncertainty set's members
 (:func:`lfexplorer.montecarlo.unbounded.explain_unbounded`): the message then says how far the
 worst member found drifts, whether one drifts away, and which slider to move. It lives above
@@ -15,8 +15,9 @@ import time
 
 from ._validation import ArgumentTypeError
 from .engine.remedies import merged
-from .formation.scenario import FormationAnalysis, Scenario
-from .formation.scenario import analyze as analyze_bound
+from .formation.analysis import FormationAnalysis
+from .formation.analysis import analyze as analyze_bound
+from .formation.scenario import Scenario
 from .montecarlo.unbounded import explain_unbounded
 
 
@@ -33,7 +34,7 @@ def analyze(scenario: Scenario, *, explain: bool = True, **options) -> Formation
         (``without_bound`` holds the numbers).
     **options
         ``reduce``, ``fallback``, ``prove_gap`` and the options of
-        :func:`lfexplorer.formation.scenario.analyze` (see there; they are checked before any
+        :func:`lfexplorer.formation.analysis.analyze` (see there; they are checked before any
         work starts).
     """
     if not isinstance(explain, bool):

@@ -28,6 +28,7 @@ from pathlib import Path
 import joblib
 
 from .bounds import analyze
+from .formation.analysis import FormationAnalysis, recertify
 from .formation.fields import (
     ALL_FIELDS,
     FIELDS,
@@ -35,7 +36,7 @@ from .formation.fields import (
     field_value,
     replace_fields,
 )
-from .formation.scenario import FormationAnalysis, Scenario, recertify
+from .formation.scenario import Scenario
 from .montecarlo.study import DEFAULT_DISTURBANCE
 
 #: Environment variable naming the cache folder.
@@ -238,7 +239,7 @@ class ResultCache:
         cold: bool = True,
     ) -> FormationAnalysis | None:
         """The bound of ``scenario`` at the multipliers of ``previous`` (a similar scenario's
-        analysis, :func:`lfexplorer.formation.scenario.recertify`), from the cache or computed
+        analysis, :func:`lfexplorer.formation.analysis.recertify`), from the cache or computed
         and stored apart from the analyses (the stored analysis of a scenario stays its own).
 
         Where ``previous`` cannot start ``scenario`` (another formation, no bound, the delay

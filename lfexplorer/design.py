@@ -49,8 +49,9 @@ from ._validation import (
 )
 from .cache import ResultCache, shared_cache
 from .formation.actuators import ActuatorPeak, actuator_peak
+from .formation.analysis import FormationAnalysis
 from .formation.fields import ALL_FIELDS, LIMIT_FIELDS, field_value, replace_fields
-from .formation.scenario import FormationAnalysis, Scenario
+from .formation.scenario import Scenario
 from .montecarlo.study import monte_carlo
 from .sweep import BACKENDS, backend_context
 

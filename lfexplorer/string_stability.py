@@ -23,14 +23,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .bounds import analyze
+from .formation.analysis import BUDGET_VEHICLES, CHAIN_EVALUATIONS, START_OPTIONS, FormationAnalysis
 from .formation.ladder import next_start
-from .formation.scenario import (
-    BUDGET_VEHICLES,
-    CHAIN_EVALUATIONS,
-    START_OPTIONS,
-    FormationAnalysis,
-    Scenario,
-)
+from .formation.scenario import Scenario
 from .montecarlo.study import MonteCarloResult, monte_carlo
 
 

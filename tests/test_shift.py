@@ -24,7 +24,7 @@ from lfexplorer.formation import (
     shifted_bound,
     shifted_formation,
 )
-from lfexplorer.formation import scenario as scenario_module
+from lfexplorer.formation import analysis as analysis_module
 from lfexplorer.formation.cells import (
     DelayPoint,
     cell_bound,
@@ -395,8 +395,8 @@ def _refuse_work(monkeypatch):
         raise AssertionError("work started before the arguments were checked")
 
     monkeypatch.setattr(shifted_bound_module, "worst_case_gains", work)
-    monkeypatch.setattr(scenario_module, "shifted_formation", work)
-    monkeypatch.setattr(scenario_module, "worst_case_gain", work)
+    monkeypatch.setattr(analysis_module, "shifted_formation", work)
+    monkeypatch.setattr(analysis_module, "worst_case_gain", work)
 
 
 @pytest.mark.parametrize(
@@ -489,7 +489,7 @@ def test_analyze_cover_takes_measure_terminal_once(monkeypatch):
         seen.append(options)
         raise AssertionError("recorded")
 
-    monkeypatch.setattr(scenario_module, "worst_case_gain", record)
+    monkeypatch.setattr(analysis_module, "worst_case_gain", record)
     with pytest.raises(AssertionError, match="recorded"):
         lf.analyze(lf.Scenario(delay_model="cover"), measure="terminal", riccati="ode")
     assert seen == [{"measure": "terminal", "riccati": "ode"}]
@@ -578,7 +578,7 @@ def test_the_first_grid_ends_exactly_at_the_longest_delay(count):
 
 @pytest.mark.slow
 def test_not_exact_falls_back_to_the_cover_with_a_note(monkeypatch):
-    from lfexplorer.formation import scenario as module
+    from lfexplorer.formation import analysis as module
 
     def refuse(_scenario):
         raise ShiftNotExact("the link delays are not exact time shifts here: test")

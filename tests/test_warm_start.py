@@ -68,8 +68,8 @@ def cells_analysis():
 def test_a_recertified_neighbour_is_as_tight_as_its_own_analysis_and_its_certificate_holds(
     cells_analysis, tmp_path
 ):
+    from lfexplorer.formation.analysis import recertify
     from lfexplorer.formation.certificate import verify_formation_certificate
-    from lfexplorer.formation.scenario import recertify
 
     moved = cells_analysis.scenario.with_values({"controller.velocity": 0.2625, "max_delay": 0.105})
     again = recertify(cells_analysis, moved)
@@ -99,7 +99,7 @@ def test_a_previous_analysis_that_cannot_start_the_scenario_is_refused(
 ):
     import dataclasses
 
-    from lfexplorer.formation.scenario import recertify
+    from lfexplorer.formation.analysis import recertify
 
     with pytest.raises(ValueError, match=match) as caught:
         recertify(cells_analysis, dataclasses.replace(cells_analysis.scenario, **change))

@@ -38,7 +38,7 @@ def _analyse_into(cache: ResultCache, scenario, n_jobs):
 
 def _warm_analysis(scenario, previous):
     from ..bounds import analyze  # noqa: PLC0415 (the fork server has it imported)
-    from ..formation.scenario import recertify  # noqa: PLC0415
+    from ..formation.analysis import recertify  # noqa: PLC0415
 
     # A provisional bound, replaced by the exact analysis: the previous certificate's
     # multipliers re-certified for these values (about a second on the paper's pair), or,

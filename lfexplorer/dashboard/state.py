@@ -7,7 +7,7 @@ A change of any scenario parameter (or of the run settings) starts a new *genera
    bound of a *containing* set (larger b or tau_max, :mod:`lfexplorer.formation.nested`) is
    shown at once as ``provisional`` — a guarantee for the values shown, labelled with the set
    it comes from. Otherwise the last exact analysis shown is re-certified for these values
-   (:func:`lfexplorer.formation.scenario.recertify`: its multipliers, a verified bound of these
+   (:func:`lfexplorer.formation.analysis.recertify`: its multipliers, a verified bound of these
    values in about a second on the paper's pair, shown as ``provisional`` too). Then the
    exact analysis runs in a child process (:mod:`lfexplorer.dashboard.jobs`); every job is
    stopped as soon as the values move on.
@@ -36,6 +36,7 @@ from ..background import JobCancelled, JobFailed
 from ..cache import ResultCache, canonical, shared_cache
 from ..design import design
 from ..engine.remedies import Interface, rendered
+from ..formation.analysis import FormationAnalysis
 from ..formation.fields import (
     ADVANCED_FIELDS,
     ALL_FIELDS,
@@ -48,7 +49,7 @@ from ..formation.fields import (
     replace_fields,
 )
 from ..formation.nested import NestedBound
-from ..formation.scenario import FormationAnalysis, Scenario, paper_scenario
+from ..formation.scenario import Scenario, paper_scenario
 from ..montecarlo.study import DEFAULT_DISTURBANCE, FIRST_CHUNK, GUST_WORDS, BoundCheck
 from ..sensitivities import sensitivity
 from .jobs import (

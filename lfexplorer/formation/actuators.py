@@ -34,6 +34,8 @@ import numpy as np
 from .._validation import ArgumentTypeError
 from ..engine.analysis import Status, WorstCaseGainResult, worst_case_gain
 from ..engine.system import UncertainSystem
+from .analysis import FormationAnalysis
+from .scenario import Scenario
 from .shift import ShiftedFormation, shifted_formation
 from .uav.batch import saturation_margin
 
@@ -171,8 +173,6 @@ def actuator_peak(
         The formation's delays are not time shifts of an undelayed one (the argument of the
         module docstring needs them).
     """
-    from .scenario import FormationAnalysis, Scenario  # noqa: PLC0415 (scenario imports us)
-
     if not isinstance(scenario, Scenario):
         raise ArgumentTypeError(
             "scenario", f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}"

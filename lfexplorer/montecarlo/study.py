@@ -70,7 +70,8 @@ from joblib import Parallel, delayed, parallel_config
 from threadpoolctl import threadpool_limits
 
 from .._validation import ArgumentError, choice, integer_in_range, worker_count
-from ..formation.scenario import Scenario, analyze
+from ..formation.analysis import analyze
+from ..formation.scenario import Scenario
 from ..formation.uav.batch import (
     MAX_STEP,
     grid_step,

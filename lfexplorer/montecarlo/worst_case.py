@@ -19,7 +19,8 @@ from enum import StrEnum
 import numpy as np
 
 from .._validation import ArgumentError
-from ..formation.scenario import Scenario, analyze
+from ..formation.analysis import analyze
+from ..formation.scenario import Scenario
 from ..formation.uav.batch import simulate_batch
 from .extremal_member import search_starts
 from .member_search import Member, MemberSearch, member_samples, search_members
