@@ -30,7 +30,8 @@ from .formation.scenario import Scenario, paper_scenario
 from .montecarlo.extremal_member import extremal_members
 from .montecarlo.member_search import Member, MemberSearch, search_members
 from .montecarlo.replay import Replay, replay
-from .montecarlo.study import BoundCheck, MonteCarloResult, RunSamples, monte_carlo
+from .montecarlo.results import BoundCheck, MonteCarloResult, RunSamples
+from .montecarlo.study import monte_carlo
 from .montecarlo.worst_case import WorstCase, WorstCaseStatus, worst_case
 from .sensitivities import FieldSensitivity, SensitivityResult, sensitivity
 from .string_stability import StringStabilityReport, string_stability

@@ -14,7 +14,7 @@ import math
 import time
 
 from ._validation import ArgumentTypeError
-from .engine.remedies import merged
+from .engine import merged
 from .formation.analysis import FormationAnalysis
 from .formation.analysis import analyze as analyze_bound
 from .formation.scenario import Scenario

@@ -37,7 +37,7 @@ from .formation.fields import (
     replace_fields,
 )
 from .formation.scenario import Scenario
-from .montecarlo.study import DEFAULT_DISTURBANCE
+from .montecarlo import DEFAULT_DISTURBANCE
 
 #: Environment variable naming the cache folder.
 CACHE_ENV = "LFEXPLORER_CACHE"

@@ -52,8 +52,8 @@ from .formation.actuators import ActuatorPeak, actuator_peak
 from .formation.analysis import FormationAnalysis
 from .formation.fields import ALL_FIELDS, LIMIT_FIELDS, field_value, replace_fields
 from .formation.scenario import Scenario
+from .montecarlo import BACKENDS, backend_context
 from .montecarlo.study import monte_carlo
-from .sweep import BACKENDS, backend_context
 
 #: The default fields of :func:`design`: the formation gains and the inner velocity loop.
 DEFAULT_OVER = ("k_v", "k_omega", "controller.velocity", "controller.velocity_integral")

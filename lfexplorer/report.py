@@ -29,8 +29,7 @@ from ._files import write_text_atomically
 from ._records import accuracy, gap, label, multiplier_summaries
 from ._validation import ArgumentError
 from .animation import replay_figure
-from .engine.analysis import ANALYSIS_DEFAULTS
-from .engine.remedies import Interface, rendered
+from .engine import ANALYSIS_DEFAULTS, Interface, rendered
 from .formation.fields import MEANINGS, field_value
 from .formation.scenario import Scenario
 

@@ -30,7 +30,7 @@ from .cache import ResultCache, shared_cache
 from .formation.analysis import FormationAnalysis
 from .formation.fields import ALL_FIELDS, LIMIT_FIELDS, MEANINGS, field_value, replace_fields
 from .formation.scenario import Scenario
-from .sweep import BACKENDS, backend_context
+from .montecarlo import BACKENDS, backend_context
 
 #: Relative step of each field (5 %: small enough for the envelope theorem, large enough that
 #: the bounds' bisection tolerance, 1e-3, stays below the difference measured).

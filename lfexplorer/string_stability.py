@@ -26,7 +26,8 @@ from .bounds import analyze
 from .formation.analysis import BUDGET_VEHICLES, CHAIN_EVALUATIONS, START_OPTIONS, FormationAnalysis
 from .formation.ladder import next_start
 from .formation.scenario import Scenario
-from .montecarlo.study import MonteCarloResult, monte_carlo
+from .montecarlo.results import MonteCarloResult
+from .montecarlo.study import monte_carlo
 
 
 @dataclass(frozen=True, eq=False)

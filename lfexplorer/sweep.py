@@ -9,36 +9,19 @@ the same cache, so a sweep computed once is there for all of them.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from joblib import Parallel, delayed, parallel_config
+from joblib import Parallel, delayed
 
 from ._validation import worker_count
 from .cache import ResultCache, shared_cache
 from .formation.fields import ALL_FIELDS, FIELDS, field_value, replace_fields
 from .formation.scenario import Scenario
-
-BACKENDS = ("loky", "threading", "dask")
-
-
-@contextlib.contextmanager
-def backend_context(backend: str, scheduler=None):
-    """joblib's ``Parallel`` runs on ``backend`` within this context; for ``"dask"`` the
-    Client of ``scheduler`` (an address, a Client, or None: a local cluster) is made current
-    and closed after if it was opened here (shared by the sweep, the sensitivities and the
-    design)."""
-    with contextlib.ExitStack() as stack:
-        if backend == "dask":
-            from .montecarlo.study import enter_dask_client  # noqa: PLC0415
-
-            enter_dask_client(stack, scheduler)
-        stack.enter_context(parallel_config(backend=backend))
-        yield
+from .montecarlo import BACKENDS, backend_context
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,7 +14,7 @@ from lfexplorer.formation.uav.batch import grid_step, saturation_margin, simulat
 from lfexplorer.formation.uav.dynamics import rotor_commands, trim_state
 from lfexplorer.formation.uav.params import QuadcopterParameters
 from lfexplorer.formation.uav.simulate import Gust, simulate
-from lfexplorer.montecarlo.study import draw_runs, step_forces
+from lfexplorer.montecarlo.sampling import draw_runs, step_forces
 
 PAIR = lf.paper_scenario()
 

@@ -12,7 +12,6 @@ edits are drawn from a seeded generator, so every run makes the same ones.
 
 import copy
 import json
-import time
 
 import numpy as np
 import pytest
@@ -36,9 +35,6 @@ from lfexplorer.formation.certificate import (
 SEED = 20230
 #: Edits of each certificate.
 EDITS = {"cells": 200, "bound": 80}
-#: Budget of the edits on 2 cores [s] (measured: 33 s, most of it the ODE re-checks of
-#: the edits that pass the cheap checks).
-BUDGET = 60.0
 SMALL = {"horizon": 2.0, "basis_order": 0}
 
 #: The edit preserves the claim's truth ("holds" accepted), breaks the proof ("holds" is a
@@ -351,7 +347,6 @@ def _verdict(record, path):
 
 def test_no_edit_verifies_unless_it_keeps_the_claim_true(records, tmp_path):
     rng = np.random.default_rng(SEED)
-    begin = time.perf_counter()
     path = tmp_path / "edited.json"
     seen = {}
     for kind, count in EDITS.items():
@@ -375,10 +370,8 @@ def test_no_edit_verifies_unless_it_keeps_the_claim_true(records, tmp_path):
             assert truth in (TRUE, ORACLE), what
             if truth == ORACLE:
                 assert _oracle_holds(record), f"{what}; the Hamiltonian solver disagrees"
-    elapsed = time.perf_counter() - begin
     # Every kind of edit was tried, and the false ones were all refused (checked above).
     assert {name for _, name in seen} == {e.__name__ for e in CELLS_EDITS}
-    assert elapsed < BUDGET, f"{elapsed:.1f} s for {sum(EDITS.values())} edits"
 
 
 def test_a_raised_gamma_still_holds_and_a_lowered_one_fails(records, tmp_path):

@@ -23,7 +23,7 @@ from lfexplorer.dashboard.state import DashboardState, dashboard_message
 from lfexplorer.engine.remedies import Remedy, advice
 from lfexplorer.formation.fields import quick_seconds
 from lfexplorer.formation.scenario import paper_scenario
-from lfexplorer.montecarlo.study import FIRST_CHUNK
+from lfexplorer.montecarlo.parallel import FIRST_CHUNK
 
 FAST = {"horizon": 10.0, "runs": 100}
 

@@ -36,6 +36,7 @@ def test_a_design_step_lowers_the_certified_drift_and_stops_when_cancelled(cache
         ("controller.velocity",),
         max_iterations=5,
         runs=20,
+        time_budget=3600.0,  # the cancel, not the clock, ends it (on a loaded machine too)
         cache=cache,
         progress=progress,
         cancel=cancel,

@@ -20,7 +20,7 @@ from lfexplorer.formation.uav.formation import transmitted
 from lfexplorer.formation.uav.simulate import Gust, simulate, simulate_formation
 from lfexplorer.formation.uav.topology import formation
 from lfexplorer.montecarlo.linear_worst import member_worst_gusts
-from lfexplorer.montecarlo.study import draw_runs, step_forces
+from lfexplorer.montecarlo.sampling import draw_runs, step_forces
 
 PAIR = lf.paper_scenario()
 RUNS = 200

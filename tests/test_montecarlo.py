@@ -15,8 +15,14 @@ from lfexplorer.engine.statespace import Realization
 from lfexplorer.formation.uav.batch import grid_step, simulate_batch
 from lfexplorer.formation.uav.simulate import Gust, simulate
 from lfexplorer.montecarlo.linear_worst import member_worst_gusts
-from lfexplorer.montecarlo.sampling import POLE_RANGE, run_generator, sample_deltas
-from lfexplorer.montecarlo.study import StudyStatus, draw_runs, step_forces
+from lfexplorer.montecarlo.results import StudyStatus
+from lfexplorer.montecarlo.sampling import (
+    POLE_RANGE,
+    draw_runs,
+    run_generator,
+    sample_deltas,
+    step_forces,
+)
 
 SCENARIO = lf.paper_scenario()
 STEP = grid_step(SCENARIO.horizon)

@@ -19,20 +19,16 @@ from lfexplorer.formation.uav.dynamics import rotor_commands, vehicle_rhs
 from lfexplorer.formation.uav.formation import formation_reference, transmitted
 from lfexplorer.formation.uav.kernel import derivative, model_arrays
 from lfexplorer.montecarlo.linear_worst import _powers_applied
+from lfexplorer.montecarlo.parallel import FIRST_CHUNK, MAX_CHUNK, chunk_bounds
+from lfexplorer.montecarlo.results import Check
 from lfexplorer.montecarlo.sampling import (
     DeltaSamples,
     _haar_orthogonal,
     draw_delta,
+    draw_runs,
     realize_deltas,
     run_generator,
     sample_delta,
-)
-from lfexplorer.montecarlo.study import (
-    FIRST_CHUNK,
-    MAX_CHUNK,
-    Check,
-    chunk_bounds,
-    draw_runs,
 )
 
 

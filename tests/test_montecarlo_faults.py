@@ -14,6 +14,7 @@ import pytest
 
 import lfexplorer as lf
 from lfexplorer.formation.uav.batch import grid_step
+from lfexplorer.montecarlo import parallel
 from lfexplorer.montecarlo import study as montecarlo
 
 SCENARIO = lf.Scenario(horizon=2.0)
@@ -97,7 +98,7 @@ def _study_chunk(seed: int):
 
 def _run(chunk):
     bounds = montecarlo.chunk_bounds(RUNS, 2, CHUNK)
-    parts, failure, rerun = montecarlo._execute(
+    parts, failure, rerun = montecarlo.run_phases(
         [(bounds, lambda: chunk)], 2, None, None, None, None, RUNS, lambda parts: None
     )
     result = montecarlo._assemble(
@@ -122,7 +123,7 @@ def test_a_chunk_that_always_kills_its_worker_leaves_the_others(calm):
     assert 0 < result.runs and missing >= CHUNK and RUNS - 1 not in result.run_index
     assert result.message.startswith(
         f"incomplete: {missing} of {RUNS} runs are missing: worker processes died in each of "
-        f"{montecarlo.ATTEMPTS} attempts"
+        f"{parallel.ATTEMPTS} attempts"
     )
     assert "TerminatedWorkerError" in result.message
     # What finished is what the undisturbed study computed for those runs.

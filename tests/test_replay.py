@@ -21,8 +21,8 @@ from lfexplorer.formation.uav.formation import formation_point
 from lfexplorer.formation.uav.simulate import Gust, simulate_formation
 from lfexplorer.montecarlo.extremal_member import path_reflection, search_starts
 from lfexplorer.montecarlo.member_search import member_samples
-from lfexplorer.montecarlo.sampling import draw_delta_parameters
-from lfexplorer.montecarlo.study import DEFAULT_DISTURBANCE, draw_runs
+from lfexplorer.montecarlo.sampling import draw_delta_parameters, draw_runs
+from lfexplorer.montecarlo.study import DEFAULT_DISTURBANCE
 
 SHORT = lf.Scenario(horizon=6.0)
 

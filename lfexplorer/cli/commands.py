@@ -19,7 +19,7 @@ from .._records import (
 )
 from .._validation import integer_in_range
 from ..bounds import analyze
-from ..engine.remedies import Interface
+from ..engine import Interface
 from ..formation.scenario import Scenario
 from ..montecarlo.study import monte_carlo
 from .options import (

@@ -13,7 +13,7 @@ import argparse
 import sys
 
 from .._validation import integer_in_range, worker_count
-from ..engine.analysis import ANALYSIS_DEFAULTS
+from ..engine import ANALYSIS_DEFAULTS
 from ..formation.fields import out_of_range
 from ..formation.scenario import Scenario, paper_scenario
 

@@ -12,8 +12,7 @@ from .._records import (
     gap,
     multiplier_summaries,
 )
-from ..engine.analysis import ANALYSIS_DEFAULTS
-from ..engine.remedies import Interface, rendered
+from ..engine import ANALYSIS_DEFAULTS, Interface, rendered
 from ..formation.scenario import Scenario
 from .options import EXIT_OK, EXIT_UNBOUNDED
 

@@ -15,9 +15,9 @@ from .._records import (
     scenario_fields,
 )
 from .._version import __version__
-from ..engine.analysis import ANALYSIS_DEFAULTS, MAX_STARTS, OPTIMIZERS
+from ..engine import ANALYSIS_DEFAULTS, MAX_STARTS, OPTIMIZERS
 from ..formation.fields import ALL_FIELDS, FORMATION_CHOICES
-from ..montecarlo.study import DEFAULT_DISTURBANCE, DISTURBANCES
+from ..montecarlo import DEFAULT_DISTURBANCE, DISTURBANCES
 from ..sensitivities import DEFAULT_STEP
 from .options import PREFIX, option_flag
 

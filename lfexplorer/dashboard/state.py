@@ -35,7 +35,7 @@ from .._validation import worker_count
 from ..background import JobCancelled, JobFailed
 from ..cache import ResultCache, canonical, shared_cache
 from ..design import design
-from ..engine.remedies import Interface, rendered
+from ..engine import Interface, rendered
 from ..formation.analysis import FormationAnalysis
 from ..formation.fields import (
     ADVANCED_FIELDS,
@@ -50,7 +50,7 @@ from ..formation.fields import (
 )
 from ..formation.nested import NestedBound
 from ..formation.scenario import Scenario, paper_scenario
-from ..montecarlo.study import DEFAULT_DISTURBANCE, FIRST_CHUNK, GUST_WORDS, BoundCheck
+from ..montecarlo import DEFAULT_DISTURBANCE, FIRST_CHUNK, GUST_WORDS, BoundCheck
 from ..sensitivities import sensitivity
 from .jobs import (
     QUICK_EVALUATIONS,

@@ -10,14 +10,24 @@ the gamma search, with :mod:`._cutting_plane`), :mod:`.piecewise` and :mod:`.pie
 :mod:`.examples` (built-in systems).
 """
 
+from .analysis import ANALYSIS_DEFAULTS, MAX_STARTS, OPTIMIZERS
 from .piecewise import PiecewiseExtended, PiecewiseSolution, PiecewiseSystem, solve_piecewise
 from .piecewise_gain import PiecewiseBound, piecewise_bound
+from .remedies import Interface, Remedy, advice, merged, rendered
 
 __all__ = [
+    "ANALYSIS_DEFAULTS",
+    "MAX_STARTS",
+    "OPTIMIZERS",
+    "Interface",
     "PiecewiseBound",
     "PiecewiseExtended",
     "PiecewiseSolution",
     "PiecewiseSystem",
+    "Remedy",
+    "advice",
+    "merged",
     "piecewise_bound",
+    "rendered",
     "solve_piecewise",
 ]

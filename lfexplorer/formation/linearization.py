@@ -17,7 +17,7 @@ from .uav.formation import (
     transmitted,
 )
 from .uav.topology import (
-    DISTURBANCES,
+    GUST_CHANNELS,
     LINK,
     ROTORS,
     Channels,
@@ -128,7 +128,7 @@ def linearize(scenario) -> LinearFormation:
     """
     trim = scenario.trim()
     form = scenario.formation
-    zeros4, zeros2 = np.zeros(ROTORS), np.zeros(DISTURBANCES)
+    zeros4, zeros2 = np.zeros(ROTORS), np.zeros(GUST_CHANNELS)
     W = slice(STATES, STATES + ROTORS)
 
     def leader(z):

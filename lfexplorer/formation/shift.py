@@ -38,7 +38,7 @@ from ..engine.piecewise import PiecewiseSystem
 from ..engine.system import UncertainSystem
 from ..engine.uncertainty import DynamicUncertainty
 from .uav.dynamics import STATES
-from .uav.topology import DISTURBANCES
+from .uav.topology import GUST_CHANNELS
 from .uav.turbulence import FILTER_STATES
 
 ROTORS = 4
@@ -485,7 +485,7 @@ def shifted_formation(scenario) -> ShiftedFormation:
     )
     gusts = None
     if scenario.gusts > 1:
-        gusts = tuple(j // DISTURBANCES for j in range(io.d.stop - io.d.start))
+        gusts = tuple(j // GUST_CHANNELS for j in range(io.d.stop - io.d.start))
     return ShiftedFormation(
         system, scenario.observed_follower, scenario.horizon, scenario.formation.parents, gusts
     )

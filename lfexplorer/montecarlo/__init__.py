@@ -9,11 +9,18 @@ analysis' multipliers), never run from here but through the scenario."""
 
 from .extremal_member import extremal_members
 from .member_search import Member, MemberSearch, search_members
+from .parallel import BACKENDS, FIRST_CHUNK, backend_context, enter_dask_client
 from .replay import Replay, replay
-from .study import BoundCheck, Check, MonteCarloResult, RunSamples, StudyStatus, monte_carlo
+from .results import GUST_WORDS, BoundCheck, Check, MonteCarloResult, RunSamples, StudyStatus
+from .study import DEFAULT_DISTURBANCE, DISTURBANCES, monte_carlo
 from .worst_case import WorstCase, WorstCaseStatus, worst_case
 
 __all__ = [
+    "BACKENDS",
+    "DEFAULT_DISTURBANCE",
+    "DISTURBANCES",
+    "FIRST_CHUNK",
+    "GUST_WORDS",
     "BoundCheck",
     "Check",
     "Member",
@@ -22,6 +29,8 @@ __all__ = [
     "Replay",
     "RunSamples",
     "StudyStatus",
+    "backend_context",
+    "enter_dask_client",
     "WorstCase",
     "WorstCaseStatus",
     "extremal_members",

@@ -18,6 +18,8 @@ are computed by doubling and then 32 at a time (a few large matrix products per 
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.linalg as sla
 
@@ -180,3 +182,23 @@ def _powers_applied(outputs, E, start, count: int) -> np.ndarray:
         applied = (outputs @ block[:, :, : n * columns]).reshape(runs, rows, n, columns)
         out[:, at : at + n] = applied.transpose(0, 2, 1, 3)
     return out
+
+
+def member_gusts(scenario, deltas, delays, step, hold=HOLD):
+    """``(forces, gains)``: each member's own worst-case gust on the linearized loop."""
+    return member_worst_gusts(
+        linearized(scenario),
+        deltas,
+        delays,
+        formation=scenario.formation,
+        observed=scenario.observed_follower,
+        horizon=scenario.horizon,
+        step=step,
+        hold=hold,
+    )
+
+
+@functools.lru_cache(maxsize=8)
+def linearized(scenario):
+    """The scenario's linear model, once per process (every chunk of a study needs it)."""
+    return scenario.linearize()

@@ -18,11 +18,16 @@ samples depend on neither the number of jobs nor the chunking.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..formation.uav.batch import (
+    grid_step,
+)
 from ..formation.uav.dynamics import MAX_ORDER
+from ..formation.uav.turbulence import white_inputs
 
 #: Size of each vehicle's uncertainty (its four rotor commands).
 CHANNELS = 4
@@ -230,3 +235,78 @@ def sample_gust(rng: np.random.Generator, horizon: float, step: float):
     duration = int(rng.integers(low, high + 1))
     start = int(rng.integers(0, steps - duration + 1))
     return start * step, duration * step, float(rng.uniform(0.0, 2.0 * np.pi))
+
+
+def draw_runs(scenario, seed: int, start: int, stop: int, *, step: float | None = None):
+    """The samples of runs ``start .. stop - 1``: ``(delays, deltas, gusts)``.
+
+    Returns
+    -------
+    delays : (runs, N - 1) ndarray
+        Link delays [s].
+    deltas : tuple of N DeltaSamples
+        The vehicles' uncertainties, the leader's first.
+    gusts : (runs, 3) ndarray
+        Step-gust start [s], duration [s], direction [rad] on the grid of ``step`` (default:
+        the simulator's step for this horizon).
+    """
+    if step is None:
+        step = grid_step(scenario.horizon)
+    N = scenario.vehicles
+    delays, deltas, gusts = [], [[] for _ in range(N)], []
+    for run in range(start, stop):
+        rng = run_generator(seed, run)
+        link = [rng.uniform(0.0, scenario.max_delay)]
+        deltas[0].append(draw_delta(rng, scenario.bound))
+        deltas[1].append(draw_delta(rng, scenario.bound))
+        gusts.append(sample_gust(rng, scenario.horizon, step))
+        for k in range(2, N):
+            link.append(rng.uniform(0.0, scenario.max_delay))
+            deltas[k].append(draw_delta(rng, scenario.bound))
+        delays.append(link)
+    samples = tuple(realize_deltas(draws) for draws in deltas)
+    delays = np.array(delays, dtype=float).reshape(-1, N - 1)
+    return delays, samples, np.array(gusts).reshape(-1, 3)
+
+
+def step_forces(gusts: np.ndarray, horizon: float, step: float) -> np.ndarray:
+    """(runs, N, 2) wind forces [N] of unit-energy step gusts ``(start, duration, direction)``."""
+    steps = round(horizon / step)
+    forces = np.zeros((len(gusts), steps, 2))
+    for r, (start, duration, direction) in enumerate(gusts):
+        first = round(start / step)
+        count = round(duration / step)
+        amplitude = 1.0 / math.sqrt(count * step)
+        forces[r, first : first + count] = amplitude * np.array(
+            [math.cos(direction), math.sin(direction)]
+        )
+    return forces
+
+
+#: The spawn key's second entry of a run's turbulence stream (apart from its other draws, so
+#: that the delays and the uncertainties of run r are the same whatever the gust model).
+TURBULENCE_STREAM = 1
+
+
+def random_forces(scenario, seed: int, start: int, gusts: np.ndarray, step: float):
+    """The random study's gust inputs of runs ``start ..`` (one per row of ``gusts``): (runs,
+    S, 2), or (runs, S, N, 2) with the wind on every vehicle.
+
+    Flat gusts: the runs' step gusts (:func:`step_forces`); with the wind on every vehicle the
+    same step blows on each, with 1/N of its energy. Dryden turbulence: a unit-energy white
+    input for each vehicle the wind pushes (the simulators put it through the filters), from
+    the run's own turbulence stream.
+    """
+    horizon, pushed = scenario.horizon, scenario.gusts
+    if scenario.gust_model == "dryden":
+        steps = round(horizon / step)
+        inputs = []
+        for run in range(start, start + len(gusts)):
+            stream = np.random.SeedSequence(seed, spawn_key=(run, TURBULENCE_STREAM))
+            inputs.append(white_inputs(np.random.default_rng(stream), steps, pushed, step))
+        inputs = np.array(inputs)
+        return inputs[:, :, 0] if pushed == 1 else inputs
+    forces = step_forces(gusts, horizon, step)
+    if pushed == 1:
+        return forces
+    return np.repeat(forces[:, :, None], pushed, axis=2) / math.sqrt(pushed)

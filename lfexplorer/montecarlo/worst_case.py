@@ -25,7 +25,8 @@ from ..formation.uav.batch import simulate_batch
 from .extremal_member import search_starts
 from .member_search import Member, MemberSearch, member_samples, search_members
 from .replay import Replay, replay
-from .study import GUST_KINDS, BoundCheck, _iqc_forces, _mirrored
+from .results import GUST_KINDS, BoundCheck
+from .study import iqc_forces, mirrored
 
 
 class WorstCaseStatus(StrEnum):
@@ -153,9 +154,9 @@ def worst_case(
     # (a star's far-side follower), the second may go farther.
     delays, deltas = member_samples(search.members, scenario)
     reaches, forces = [search.nonlinear], [search.forces]
-    iqc = _iqc_forces(analysis, scenario, search.step)
+    iqc = iqc_forces(analysis, scenario, search.step)
     if iqc is not None:
-        if _mirrored(scenario, analysis):
+        if mirrored(scenario, analysis):
             iqc = iqc * np.array([1.0, -1.0])
         driven = np.broadcast_to(iqc, search.forces.shape).copy()
         run = simulate_batch(scenario, driven, delays=delays, deltas=deltas, step=search.step)

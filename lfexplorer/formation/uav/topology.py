@@ -49,7 +49,8 @@ NAMED_TOPOLOGIES = ("chain", "star", "V")
 MAX_VEHICLES = 10
 ROTORS = 4
 LINK = 5
-DISTURBANCES = 2
+#: Force channels of one gust (world x and y) [N].
+GUST_CHANNELS = 2
 
 
 @dataclass(frozen=True)
@@ -287,25 +288,25 @@ class Channels:
     @property
     def size(self) -> int:
         """Number of outputs: ``4 N + 5 (N - 1) + 2`` (the inputs with the leader's gust only)."""
-        return ROTORS * self.vehicles + LINK * self.links + DISTURBANCES
+        return ROTORS * self.vehicles + LINK * self.links + GUST_CHANNELS
 
     @property
     def inputs(self) -> int:
         """Number of inputs: ``4 N + 5 (N - 1) + 2 gusts``."""
-        return ROTORS * self.vehicles + LINK * self.links + DISTURBANCES * self.gusts
+        return ROTORS * self.vehicles + LINK * self.links + GUST_CHANNELS * self.gusts
 
     @property
     def d(self) -> slice:
-        return slice(self.inputs - DISTURBANCES * self.gusts, self.inputs)
+        return slice(self.inputs - GUST_CHANNELS * self.gusts, self.inputs)
 
     def gust(self, vehicle: int) -> slice:
         """The columns of vehicle ``vehicle``'s gust (< ``gusts``) among the inputs."""
-        start = self.d.start + DISTURBANCES * vehicle
-        return slice(start, start + DISTURBANCES)
+        start = self.d.start + GUST_CHANNELS * vehicle
+        return slice(start, start + GUST_CHANNELS)
 
     @property
     def e(self) -> slice:
-        return slice(self.size - DISTURBANCES, self.size)
+        return slice(self.size - GUST_CHANNELS, self.size)
 
     def states(self, vehicle: int) -> slice:
         """Every state of ``vehicle``: its own, then its gust filter's."""
