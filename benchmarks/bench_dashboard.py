@@ -41,7 +41,7 @@ from _browser import (  # noqa: E402
 from playwright.sync_api import sync_playwright  # noqa: E402
 
 from lfexplorer.cache import ResultCache  # noqa: E402
-from lfexplorer.dashboard.state import values_text  # noqa: E402
+from lfexplorer.dashboard.summary import values_text  # noqa: E402
 from lfexplorer.formation.scenario import paper_scenario  # noqa: E402
 
 HANDLES = {"bound": 0, "max_delay": 1, "horizon": 2, "k_v": 3, "separation": 5}

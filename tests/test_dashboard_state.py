@@ -17,9 +17,10 @@ import pytest
 import lfexplorer as lf
 import lfexplorer.montecarlo.study as montecarlo_module
 from lfexplorer.cache import ResultCache
-from lfexplorer.dashboard import state as state_module
+from lfexplorer.dashboard import ondemand, scheduler, summary
 from lfexplorer.dashboard.jobs import shared_board
-from lfexplorer.dashboard.state import DashboardState, dashboard_message
+from lfexplorer.dashboard.state import DashboardState
+from lfexplorer.dashboard.summary import dashboard_message
 from lfexplorer.engine.remedies import Remedy, advice
 from lfexplorer.formation.fields import quick_seconds
 from lfexplorer.formation.scenario import paper_scenario
@@ -130,7 +131,7 @@ def test_the_first_cloud_shown_holds_the_first_chunks_of_both_workers(state):
     s.start()
     assert s.wait(240)
     first_time, first = next((when, study) for when, study in shown if study.partial)
-    quick = first_time - began < state_module.PARTIAL_STUDY_SECONDS
+    quick = first_time - began < scheduler.PARTIAL_STUDY_SECONDS
     assert s.first_cloud == 2 * FIRST_CHUNK  # two workers
     assert first.runs >= s.first_cloud or not quick
     assert shown[-1][1].runs == 600 and not shown[-1][1].partial
@@ -256,7 +257,7 @@ def test_a_long_path_shows_a_quick_bound_before_the_exact_one(state, cache, monk
     """From six vehicles on (here from two, so that the test is quick) a cold start first runs
     the quick pass (a small optimizer budget, no gap proof) and shows its valid bound, then
     the exact analysis, which alone is stored."""
-    monkeypatch.setattr(state_module, "QUICK_VEHICLES", 2)
+    monkeypatch.setattr(scheduler, "QUICK_VEHICLES", 2)
     board = shared_board(cache)
     acquire = board.acquire
     holder = {}
@@ -293,7 +294,7 @@ def test_a_long_path_shows_a_quick_bound_before_the_exact_one(state, cache, monk
 
 def test_the_quick_pass_says_how_long_each_part_takes():
     chain = lf.Scenario(vehicles=8)
-    message = state_module.quick_message(chain)
+    message = summary.quick_message(chain)
     assert message.startswith("running: a quick first bound of these values (a path of 8")
     assert "expect about 88 s" in message and "then the exact one (about 2.8 min more)" in message
     # Beyond the measured entries, like the cube of N from the nearest one below.
@@ -346,7 +347,7 @@ def test_advice_names_what_the_dashboard_offers():
 def test_the_v_formation_and_the_observed_follower_are_chosen(cache):
     """N up to 10, the V formation and the observed follower reach the scenario; the running
     message says how long the analysis of that path is expected to take."""
-    from lfexplorer.dashboard.state import running_message
+    from lfexplorer.dashboard.summary import running_message
 
     def chosen(**values):
         s = DashboardState(autostart=False, cache=cache, **{**FAST, **values})
@@ -397,7 +398,7 @@ def test_an_advanced_field_is_a_scenario_change_like_the_sliders(state):
     assert s.analysis.scenario.controller.velocity == 0.5
     assert s.study.scenario.controller.velocity == 0.5
     assert s.analysis.gamma < base
-    assert "velocity-loop gain = 0.5 rad/(m/s)" in state_module.values_text(s.scenario())
+    assert "velocity-loop gain = 0.5 rad/(m/s)" in summary.values_text(s.scenario())
     name, values, bounds, current = s.trend
     assert name == "controller.velocity" and current == 0.5
     assert 0.5 in values  # the stored bound of the current value, along the moved field
@@ -413,7 +414,7 @@ def _wait_for(predicate, timeout=240.0):
 
 
 def test_sensitivities_on_demand_belong_to_the_values_shown(state, monkeypatch):
-    real = state_module.sensitivity
+    real = ondemand.sensitivity
     started, finished = threading.Event(), threading.Event()
 
     def two_fields(scenario, **options):  # the real computation, on two fields only
@@ -423,7 +424,7 @@ def test_sensitivities_on_demand_belong_to_the_values_shown(state, monkeypatch):
         finally:
             finished.set()
 
-    monkeypatch.setattr(state_module, "sensitivity", two_fields)
+    monkeypatch.setattr(ondemand, "sensitivity", two_fields)
     s = state(runs=20)
     assert s.wait(240)
     s.compute_sensitivities()
@@ -447,13 +448,13 @@ def test_sensitivities_on_demand_belong_to_the_values_shown(state, monkeypatch):
 
 
 def _one_field_design(monkeypatch, max_iterations):
-    real = state_module.design
+    real = ondemand.design
 
     def velocity_only(scenario, over, **options):  # the real design, on one field
         options.update(max_iterations=max_iterations, runs=0)
         return real(scenario, ("controller.velocity",), **options)
 
-    monkeypatch.setattr(state_module, "design", velocity_only)
+    monkeypatch.setattr(ondemand, "design", velocity_only)
 
 
 def test_the_design_moves_the_sliders_to_its_result(state, monkeypatch):

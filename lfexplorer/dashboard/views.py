@@ -18,8 +18,9 @@ from panel.io.state import set_curdoc
 
 from .. import plots, report
 from ..animation import replay_figure
-from ..formation.fields import ADVANCED_FIELDS, FIELDS
-from .state import ADVANCED_PARAMETERS, FORMATION_FIELDS, DashboardState
+from ..formation.fields import ADVANCED_FIELDS, FIELDS, FORMATION_FIELDS
+from .names import ADVANCED_PARAMETERS
+from .state import DashboardState
 
 pn.extension(notifications=False)
 
