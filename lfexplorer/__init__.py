@@ -16,7 +16,7 @@ This package's namespace re-exports the public names of all of them but the inte
 from ._version import __version__
 from .bounds import analyze
 from .cache import ResultCache  # noqa: I001 (after .scenario, which it uses)
-from .design import DesignIterate, DesignResult, design
+from .design import DesignIterate, DesignResult, DesignStatus, design
 from .engine import PiecewiseSystem
 from .engine.analysis import Status, WorstCaseGainResult, nominal_gain, worst_case_gain
 from .engine.iqc import IQC, block_iqc, delay_cover
@@ -33,15 +33,16 @@ from .montecarlo.replay import Replay, replay
 from .montecarlo.results import BoundCheck, MonteCarloResult, RunSamples
 from .montecarlo.study import monte_carlo
 from .montecarlo.worst_case import WorstCase, WorstCaseStatus, worst_case
-from .sensitivities import FieldSensitivity, SensitivityResult, sensitivity
-from .string_stability import StringStabilityReport, string_stability
-from .sweep import SweepResult, sweep
+from .sensitivities import FieldSensitivity, SensitivityResult, SensitivityStatus, sensitivity
+from .string_stability import StringStabilityReport, StringStabilityStatus, string_stability
+from .sweep import SweepResult, SweepStatus, sweep
 
 __all__ = [
     "IQC",
     "ActuatorPeak",
     "DesignIterate",
     "DesignResult",
+    "DesignStatus",
     "design",
     "actuator_peak",
     "Member",
@@ -55,8 +56,10 @@ __all__ = [
     "WorstCase",
     "WorstCaseStatus",
     "SweepResult",
+    "SweepStatus",
     "FieldSensitivity",
     "SensitivityResult",
+    "SensitivityStatus",
     "FormationAnalysis",
     "Scenario",
     "analyze",
@@ -82,6 +85,7 @@ __all__ = [
     "string_stability",
     "sweep",
     "StringStabilityReport",
+    "StringStabilityStatus",
     "worst_case",
     "worst_case_gain",
 ]

@@ -37,6 +37,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 from joblib import Parallel, delayed
 
@@ -100,6 +101,16 @@ class DesignIterate:
     reason: str
 
 
+class DesignStatus(StrEnum):
+    """How a design ended (a ``str``: it compares and serializes as its value)."""
+
+    COMPLETE = "complete"
+    CANCELLED = "cancelled"
+    BUDGET = "budget"
+    NO_BOUND = "no bound"
+    INFEASIBLE_START = "infeasible start"
+
+
 @dataclass(frozen=True, eq=False)
 class DesignResult:
     """Outcome of :func:`design`.
@@ -126,7 +137,8 @@ class DesignResult:
     monte_carlo : MonteCarloResult or None
         Worst-case study of the design on the nonlinear simulator with saturation (None with
         ``runs=0``, without a bound, or cancelled).
-    status : {"complete", "cancelled", "budget", "no bound", "infeasible start"}
+    status : DesignStatus
+        "complete", "cancelled", "budget", "no bound" or "infeasible start";
         "budget": stopped by ``time_budget`` or ``max_iterations`` before the steps reached
         the grids (the design is the best found so far, still certified).
     message : str
@@ -145,11 +157,14 @@ class DesignResult:
     robust: FormationAnalysis | None = field(repr=False)
     iterates: tuple = field(repr=False)
     monte_carlo: object = field(repr=False)
-    status: str
+    status: DesignStatus
     message: str
     elapsed: float
     margin_share: float
     robustness: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "status", DesignStatus(self.status))
 
     @property
     def drift(self) -> float:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 from joblib import Parallel, delayed
@@ -83,6 +84,14 @@ class FieldSensitivity:
         return self.status != "bounded"
 
 
+class SensitivityStatus(StrEnum):
+    """How the sensitivities ended (a ``str``: it compares and serializes as its value)."""
+
+    COMPLETE = "complete"
+    NO_BOUND = "no bound"
+    FAILED = "failed"
+
+
 @dataclass(frozen=True, eq=False)
 class SensitivityResult:
     """Certified sensitivities of one scenario's bound.
@@ -98,7 +107,8 @@ class SensitivityResult:
         Relative step.
     elapsed : float
         Wall time [s].
-    status : {"complete", "no bound", "failed"}
+    status : SensitivityStatus
+        "complete", "no bound" or "failed".
         ``"no bound"``: the scenario itself is not bounded (nothing to differentiate).
     message : str
     """
@@ -108,8 +118,11 @@ class SensitivityResult:
     fields: tuple[FieldSensitivity, ...]
     step: float
     elapsed: float
-    status: str
+    status: SensitivityStatus
     message: str
+
+    def __post_init__(self):
+        object.__setattr__(self, "status", SensitivityStatus(self.status))
 
     def ranked(self) -> list[FieldSensitivity]:
         """The fields that lose the bound first, then by decreasing ``|elasticity|``."""

@@ -19,6 +19,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
@@ -28,6 +29,13 @@ from .formation.ladder import next_start
 from .formation.scenario import Scenario
 from .montecarlo.results import MonteCarloResult
 from .montecarlo.study import monte_carlo
+
+
+class StringStabilityStatus(StrEnum):
+    """How a string-stability report ended (a ``str``: it compares and serializes as its value)."""
+
+    COMPLETE = "complete"
+    NOT_BOUNDED = "not bounded"
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,7 +58,7 @@ class StringStabilityReport:
     amplification, simulated_amplification : (N - 1,) ndarray
         Each follower's guaranteed bound (simulated deviation) over that of the follower it
         follows: the amplification per link (nan for the leader's followers).
-    status : str
+    status : StringStabilityStatus
         ``"complete"``, or ``"not bounded"`` if some follower's analysis gave no finite bound.
     message : str
     elapsed : float
@@ -70,12 +78,15 @@ class StringStabilityReport:
     lower_ratio: float
     amplification: np.ndarray
     simulated_amplification: np.ndarray
-    status: str
+    status: StringStabilityStatus
     message: str
     elapsed: float
     analyses: tuple = field(repr=False)
     study: MonteCarloResult = field(repr=False)
     scenario: Scenario = field(repr=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "status", StringStabilityStatus(self.status))
 
 
 def string_stability(
@@ -83,7 +94,7 @@ def string_stability(
     *,
     runs: int = 200,
     seed: int = 0,
-    n_jobs: int = 1,
+    n_jobs: int | None = None,
     analyses=None,
     study: MonteCarloResult | None = None,
     **options,

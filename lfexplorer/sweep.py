@@ -13,6 +13,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 from joblib import Parallel, delayed
@@ -22,6 +23,13 @@ from .cache import ResultCache, shared_cache
 from .formation.fields import ALL_FIELDS, FIELDS, field_value, replace_fields
 from .formation.scenario import Scenario
 from .montecarlo import BACKENDS, backend_context
+
+
+class SweepStatus(StrEnum):
+    """How a sweep ended (a ``str``: it compares and serializes as its value)."""
+
+    COMPLETE = "complete"
+    FAILED = "failed"
 
 
 @dataclass(frozen=True, eq=False)
@@ -39,7 +47,7 @@ class SweepResult:
         '' or the error of each scenario.
     elapsed : float
         Wall time [s].
-    status : {"complete", "failed"}
+    status : SweepStatus
         ``"failed"`` when some scenario raised.
     message : str
     """
@@ -49,8 +57,11 @@ class SweepResult:
     from_cache: tuple = field(repr=False)
     errors: tuple = field(repr=False)
     elapsed: float
-    status: str
+    status: SweepStatus
     message: str
+
+    def __post_init__(self):
+        object.__setattr__(self, "status", SweepStatus(self.status))
 
     @property
     def gammas(self) -> np.ndarray:

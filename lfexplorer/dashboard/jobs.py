@@ -198,7 +198,9 @@ def shared_board(cache: ResultCache) -> JobBoard:
 _warmed: set = set()
 
 
-def warm_up(cache: ResultCache | None = None, *, runs: int = 1000, seed: int = 0, n_jobs=2):
+def warm_up(
+    cache: ResultCache | None = None, *, runs: int = 1000, seed: int = 0, n_jobs: int | None = None
+):
     """Compute the default scenario's bound and study into the cache, once per process.
 
     Called by ``app.py`` when the server starts (``panel serve app.py --warm`` runs it then;

@@ -74,7 +74,8 @@ class DashboardState(Scheduler, param.Parameterized):
     follower's stored bound, filled in by the idle prefetcher, which analyses the other
     followers before the neighbours).
 
-    Keywords: ``n_jobs`` (Monte-Carlo worker processes, default 2), ``cache`` (a
+    Keywords: ``n_jobs`` (Monte-Carlo worker processes, default None: one per core),
+    ``cache`` (a
     ResultCache; default the shared one), ``autostart`` (start at once; False: call
     :meth:`start`, as the server does when a browser has loaded the page), ``prefetch``
     (analyse the neighbours when idle).
@@ -166,7 +167,7 @@ class DashboardState(Scheduler, param.Parameterized):
     def __init__(
         self,
         *,
-        n_jobs: int = 2,
+        n_jobs: int | None = None,
         autostart: bool = True,
         cache: ResultCache | None = None,
         prefetch: bool = True,

@@ -97,10 +97,10 @@ IQC_SHARE = 0.1
 
 def monte_carlo(
     scenario,
+    *,
     runs: int = 8000,
     seed: int = 0,
-    *,
-    n_jobs: int = -1,
+    n_jobs: int | None = None,
     chunk_size: int | None = None,
     backend: str | None = None,
     scheduler=None,
@@ -122,8 +122,9 @@ def monte_carlo(
         Number of runs, >= 1.
     seed : int
         Seed of the study (>= 0); the result does not depend on ``n_jobs`` or ``chunk_size``.
-    n_jobs : int
-        joblib workers (-1: all cores).
+    n_jobs : int or None
+        joblib workers (None or -1: one per core, the default of every function of
+        lfexplorer; see :func:`lfexplorer._validation.worker_count`).
     chunk_size : int, optional
         Largest number of runs simulated together in one array (default: after the first
         chunks, about two chunks per worker, between 50 and :data:`MAX_CHUNK` runs). Each
@@ -167,6 +168,7 @@ def monte_carlo(
     runs = integer_in_range("runs", runs, low=1)
     seed = integer_in_range("seed", seed, low=0)
     workers = worker_count(n_jobs)  # checked before anything starts
+    n_jobs = -1 if n_jobs is None else n_jobs  # joblib's "one per core"
     if chunk_size is not None:
         chunk_size = integer_in_range("chunk_size", chunk_size, low=1)
     if backend is not None:
