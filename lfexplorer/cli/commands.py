@@ -192,24 +192,7 @@ def run_report(args) -> int:
         written = True
     upper = analysis.gamma
     if args.json:
-        record = {
-            "command": "report",
-            "output": str(args.output) if written else None,
-            "analysis": cli_analysis_record(analysis),
-            "monte_carlo": [monte_carlo_record(s) for s in studies],
-            "gap": [finite(gap(upper, s.lower_bound)) for s in studies],
-        }
-        if actuators is not None:
-            record["actuators"] = actuators.rows()[0]
-        if sensitivities is not None:
-            record["sensitivity"] = {
-                "status": sensitivities.status,
-                "message": sensitivities.message,
-                "fields": sensitivities.rows(),
-            }
-        if args.certificate is not None:
-            record["certificate"] = None if problem else str(args.certificate)
-        emit(record)
+        emit(_report_record(args, analysis, studies, actuators, sensitivities, written, problem))
     else:
         print(f"scenario      {scenario_line(scenario)}")
         print_analysis(analysis)
@@ -225,6 +208,28 @@ def run_report(args) -> int:
     if any(p.startswith("failed:") for p in problems):
         return EXIT_FAILED
     return exit_code(analysis)
+
+
+def _report_record(args, analysis, studies, actuators, sensitivities, written, problem) -> dict:
+    """The JSON object of ``report --json``."""
+    record = {
+        "command": "report",
+        "output": str(args.output) if written else None,
+        "analysis": cli_analysis_record(analysis),
+        "monte_carlo": [monte_carlo_record(s) for s in studies],
+        "gap": [finite(gap(analysis.gamma, s.lower_bound)) for s in studies],
+    }
+    if actuators is not None:
+        record["actuators"] = actuators.rows()[0]
+    if sensitivities is not None:
+        record["sensitivity"] = {
+            "status": sensitivities.status,
+            "message": sensitivities.message,
+            "fields": sensitivities.rows(),
+        }
+    if args.certificate is not None:
+        record["certificate"] = None if problem else str(args.certificate)
+    return record
 
 
 def run_example(args) -> int:

@@ -77,6 +77,32 @@ def build_parser() -> argparse.ArgumentParser:
         "Run the IQC analysis and the Monte-Carlo study and write one HTML file that opens "
         "offline (all JavaScript and CSS inline).",
     )
+    worst = _add_worst_case(command)
+    for sub in (analyze_, mc, report, worst):
+        _add_scenario_options(sub)
+    _add_monte_carlo_options(mc, runs=8000, disturbances=DISTURBANCES)
+    _add_monte_carlo_options(report, runs=1000, disturbances=(*DISTURBANCES, "both"))
+    _add_outputs(report, analyze_)
+    verify = _add_verify(command)
+    _add_sweep(command)
+    _add_sensitivity(command)
+    _add_design(command)
+    verify.add_argument("--json", action="store_true", help="print one JSON object to stdout")
+    for sub in (analyze_, mc, report, worst):
+        _add_analysis_options(sub)
+        sub.add_argument("--json", action="store_true", help="print one JSON object to stdout")
+        sub.add_argument(
+            "--progress",
+            action=argparse.BooleanOptionalAction,
+            default=None,
+            help="progress on stderr (default: when stderr is a terminal and not --json)",
+        )
+    _add_example(commands)
+    return parser
+
+
+def _add_worst_case(command) -> argparse.ArgumentParser:
+    """The ``worst-case`` command and its own options (``command`` adds a sub-parser)."""
     worst = command(
         "worst-case",
         "the worst member found, replayed on the nonlinear vehicles and animated (HTML)",
@@ -95,10 +121,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="the HTML file of the animation to write (default: none, print only)",
     )
-    for sub in (analyze_, mc, report, worst):
-        _add_scenario_options(sub)
-    _add_monte_carlo_options(mc, runs=8000, disturbances=DISTURBANCES)
-    _add_monte_carlo_options(report, runs=1000, disturbances=(*DISTURBANCES, "both"))
+    return worst
+
+
+def _add_outputs(report: argparse.ArgumentParser, analyze_: argparse.ArgumentParser) -> None:
+    """The report's ``--sensitivity`` and ``--output``; both commands' ``--certificate``."""
     report.add_argument(
         "--sensitivity",
         action="store_true",
@@ -121,6 +148,10 @@ def build_parser() -> argparse.ArgumentParser:
             help="also write the bound's certificate as JSON (re-check it with "
             "'lfexplorer verify PATH')",
         )
+
+
+def _add_verify(command) -> argparse.ArgumentParser:
+    """The ``verify`` command and its certificate argument."""
     verify = command(
         "verify",
         "re-check a certificate file independently (scipy's ODE solver)",
@@ -133,21 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
         "claim whose re-check fails numerically); 2: the file is malformed.",
     )
     verify.add_argument("path", type=Path, metavar="PATH", help="the certificate (JSON)")
-    _add_sweep(command)
-    _add_sensitivity(command)
-    _add_design(command)
-    verify.add_argument("--json", action="store_true", help="print one JSON object to stdout")
-    for sub in (analyze_, mc, report, worst):
-        _add_analysis_options(sub)
-        sub.add_argument("--json", action="store_true", help="print one JSON object to stdout")
-        sub.add_argument(
-            "--progress",
-            action=argparse.BooleanOptionalAction,
-            default=None,
-            help="progress on stderr (default: when stderr is a terminal and not --json)",
-        )
-    _add_example(commands)
-    return parser
+    return verify
 
 
 def _add_analysis_options(parser: argparse.ArgumentParser) -> None:
