@@ -10,13 +10,12 @@ import lfexplorer as lf
 from lfexplorer.cli import main
 from lfexplorer.engine.certificate import (
     CertificateError,
-    Verdict,
     claim_record,
     load_certificate,
     save_record,
-    verify_certificate,
 )
 from lfexplorer.engine.examples import actuator_delay_loop
+from lfexplorer.engine.verification import Verdict, verify_certificate
 from lfexplorer.formation.certificate import (
     formation_consistency,
     shift_certificate_record,
@@ -181,7 +180,7 @@ def test_a_broken_process_pool_does_not_decide_the_verdict(cells_path, monkeypat
     from concurrent.futures import Future
     from concurrent.futures.process import BrokenProcessPool
 
-    from lfexplorer.engine import certificate as engine_certificate
+    from lfexplorer.engine import verification as engine_certificate
 
     class BrokenPool:
         def __init__(self, **_):

@@ -11,8 +11,8 @@ import pytest
 import scipy.linalg as sla
 
 import lfexplorer as lf
-from lfexplorer.engine.certificate import Verdict
 from lfexplorer.engine.statespace import Realization
+from lfexplorer.engine.verification import Verdict
 from lfexplorer.formation.certificate import verify_formation_certificate
 from lfexplorer.formation.uav.batch import grid_step, simulate_batch
 from lfexplorer.formation.uav.dynamics import STATES, mixer

@@ -19,7 +19,6 @@ MAX_FUNCTION_LINES = 80
 LONG_MODULES = {
     "dashboard/views.py",
     "design.py",
-    "engine/certificate.py",
     "formation/cells.py",
     "formation/shifted_bound.py",
     "report.py",

@@ -127,7 +127,6 @@ class Scheduler(OnDemand, Prefetch):
             mc_total=self.runs,
             first_bound_seconds=math.nan,
             waited_seconds=math.nan,
-            analysis_seconds=math.nan,
             analysis_message="looking for a stored bound of these values ...",
             mc_message=f"running: 0 of {self.runs} runs",
             prefetching="",
@@ -341,7 +340,6 @@ class Scheduler(OnDemand, Prefetch):
             analysis_state="finished",
             analysis_running=False,
             waited_seconds=waited,
-            analysis_seconds=waited,
             first_bound_seconds=waited if math.isnan(first) else first,
             analysis_message=f"{dashboard_message(result)} {note}".strip(),
         ):

@@ -141,7 +141,6 @@ class DashboardState(Scheduler, param.Parameterized):
     generation = param.Integer(0)
     first_bound_seconds = param.Number(math.nan, doc="wall time until a valid bound [s]")
     waited_seconds = param.Number(math.nan, doc="wall time until the exact bound [s]")
-    analysis_seconds = param.Number(math.nan, doc="alias of waited_seconds")
     moved = param.String("bound", doc="the field changed last")
     trend = param.Parameter(None, doc="(field, values, bounds) stored along `moved`")
     prefetching = param.String("", doc="what the idle prefetcher analyses")

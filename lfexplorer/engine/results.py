@@ -103,7 +103,7 @@ class WorstCaseGainResult:
     def save_certificate(self, path):
         """Write the certificate as JSON (see :mod:`lfexplorer.engine.certificate`); re-check
         it with ``lfexplorer verify PATH`` or
-        :func:`lfexplorer.engine.certificate.verify_certificate`.
+        :func:`lfexplorer.engine.verification.verify_certificate`.
 
         Returns the path. Raises ValueError for a result without a finite bound or of a
         piecewise system.

@@ -16,7 +16,7 @@ single-claim bound of a formation (kind "bound") carries the scenario's fields t
    :data:`PROOF_OPTIONS`);
 2. (delay-cells) that every claim has the certificate's horizon, measure and uncertainty
    set, and the cells cover ``[0, tau_max]`` with a claim at both ends of each
-   (:func:`~lfexplorer.engine.certificate.verify_certificate`);
+   (:func:`~lfexplorer.engine.verification.verify_certificate`);
 3. that T, b, tau_max and the observed follower are the analysed scenario's, the measure
    terminal;
 4. (delay-cells) that every fixed-delay system is
@@ -37,7 +37,6 @@ import numpy as np
 from ..engine.certificate import (
     Certificate,
     CertificateError,
-    Verification,
     certificate_record,
     claim_record,
     delay_cells_record,
@@ -45,10 +44,9 @@ from ..engine.certificate import (
     load_system,
     system_hash,
     system_record,
-    uncertainty_set,
-    verify_certificate,
 )
 from ..engine.piecewise import PiecewiseSystem
+from ..engine.verification import Verification, uncertainty_set, verify_certificate
 from .scenario import Scenario
 from .shift import ShiftedFormation, shifted_formation
 from .uav.params import ControllerGains, QuadcopterParameters
@@ -204,7 +202,7 @@ def verify_formation_certificate(certificate, *, n_jobs: int | None = None) -> V
 
     "delay-cells" certificates and "bound" certificates that name a scenario get every check
     of the module docstring; a "bound" certificate without a scenario is a claim about its
-    system only (:func:`lfexplorer.engine.certificate.verify_certificate`), and says so.
+    system only (:func:`lfexplorer.engine.verification.verify_certificate`), and says so.
 
     Parameters
     ----------

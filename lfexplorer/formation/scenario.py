@@ -104,9 +104,8 @@ class Scenario:
         How :func:`analyze` treats the link delays. ``"shift"`` (default): exactly, as time
         shifts of each follower's own time frame, the observed link's delay range covered by
         cells (:mod:`lfexplorer.formation`). ``"cover"``: as operators inside the delay IQCs
-        above (``delay_cover``, ``delay_basis_*``, ``nonexpansive``), the first release's
-        analysis, kept for comparison; it is also used, with a note, where the shift is not
-        exact.
+        above (``delay_cover``, ``delay_basis_*``, ``nonexpansive``), a coarser bound; it is
+        also used, with a note, where the shift is not exact.
     wind : {"leader", "all"}
         Which vehicles the wind pushes: the leader only (the paper's), or every vehicle, each
         with its own gust ``d_k`` (2 components [N]); the gusts are independent and share the

@@ -1,6 +1,7 @@
 """The lower bound from below: sampled members of the uncertainty set run on the nonlinear
-simulator (:mod:`.study`, the draws in :mod:`.sampling`), each driven by its own worst-case
-gust on the linearized loop (:mod:`.linear_worst`), and the search for the worst members
+simulator (:mod:`.study`, its result types in :mod:`.results`, the draws in :mod:`.sampling`,
+the parallel execution shared with the services in :mod:`.parallel`), each driven by its own
+worst-case gust on the linearized loop (:mod:`.linear_worst`), and the search for the worst members
 (:mod:`.member_search`), started from members built from a bound's extremal signals
 (:mod:`.extremal_member`); one run replayed with every vehicle's trajectory (:mod:`.replay`)
 and the worst member found, replayed (:mod:`.worst_case`). Built on

@@ -35,7 +35,7 @@ costs about 1.5 ms a run on the paper's pair with worst-case gusts (the compiled
 0.61 s for 50 / 100 / 200 / 400 runs in one process. The result never depends on the chunks nor on
 the number of jobs: every run is fixed by the seed and its index. On the paper's scenario
 (1000 worst-case runs, seed 0, T = 20 s) the lower bound is 0.450044 m (run 540) at the
-default RK4 step of 0.025 s and at 0.0125 s (the step of earlier versions) alike, to 4e-8;
+default RK4 step of 0.025 s and at half that step alike, to 4e-8;
 the IQC runs' own bound moves by 4e-5 relative, since their disturbance is a zero-order hold
 on the step grid (0.446194 m vs 0.446211 m).
 
@@ -46,10 +46,8 @@ after :data:`ATTEMPTS` attempts the result holds every finished chunk, with stat
 
 **Threads.** In this process (``n_jobs=1`` or the threading backend) BLAS is limited to one
 thread while the chunks run: its threads only compete with the chunks for the cores (loky
-workers get one thread each from joblib). That ``n_jobs=2`` once ran no faster than
-``n_jobs=1`` came from the chunks: two jobs got chunks half as large, whose per-run cost was
-then almost twice as high (numpy's overhead); the simulator's cost now depends much less on
-the chunk size, and the chunk schedule gives each worker large chunks after its first.
+workers get one thread each from joblib). The chunk schedule gives each worker large chunks
+after its first: small chunks cost more per run (numpy's overhead).
 """
 
 from __future__ import annotations

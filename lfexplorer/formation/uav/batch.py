@@ -38,8 +38,8 @@ member worst (4 runs)  5.2e-9      6.9e-8      1.2e-6
 (fourth order: x16 per doubling of the step). Step gusts, which start and stop within 0.2 s,
 are the hardest; the worst-case gusts of the default study are held over 0.05 s (whole steps
 on both grids, so the same signal) and their runs are accurate to 1e-7. The tests check 5e-6
-with step gusts. Doubling the step from the 0.0125 s of earlier versions halved the cost; the
-lower bounds move by the integration error (see :mod:`lfexplorer.montecarlo.study`). Disturbances
+with step gusts. Halving the step doubles the cost; the lower bounds move by the integration
+error only (see :mod:`lfexplorer.montecarlo.study`). Disturbances
 are constant within each step (gust edges on the step grid, worst-case signals as a
 zero-order hold), so RK4 keeps its fourth order.
 """
