@@ -368,7 +368,8 @@ def test_the_v_formation_and_the_observed_follower_are_chosen(cache):
 def test_the_idle_state_bounds_the_other_followers_first(state, cache):
     """The followers table fills in: the prefetcher analyses every other follower before the
     sliders' neighbours, and each follower's bound is its own stored analysis."""
-    from lfexplorer.dashboard.views import followers_text, report_html
+    from lfexplorer.dashboard.panels import followers_text
+    from lfexplorer.dashboard.views import report_html
 
     s = state(vehicles=3, topology="star", horizon=3.0, runs=20, prefetch=True)
     assert s.wait(240)

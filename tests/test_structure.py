@@ -17,10 +17,8 @@ MAX_FUNCTION_LINES = 80
 
 #: Modules still over the limit (path below lfexplorer/).
 LONG_MODULES = {
-    "dashboard/views.py",
     "design.py",
     "formation/cells.py",
-    "formation/shifted_bound.py",
     "report.py",
 }
 #: Functions still over the limit (path below lfexplorer/, qualified name).

@@ -25,14 +25,10 @@ from .cascade import cascade_start
 from .cells import DelayCell, DelayCover
 from .fields import differs_in_numbers_only
 from .ladder import LADDER_VEHICLES, ladder_start
+from .recertified import RECERTIFY_EVALUATIONS, recertified_bound
 from .scenario import Scenario
 from .shift import ShiftNotExact, shifted_formation
-from .shifted_bound import (
-    RECERTIFY_EVALUATIONS,
-    checked_options,
-    recertified_bound,
-    shifted_bound,
-)
+from .shifted_bound import checked_options, shifted_bound
 
 
 @dataclass(frozen=True, eq=False)
@@ -220,13 +216,13 @@ def recertify(
     ``scenario`` may differ from ``previous.scenario`` in its numeric fields only (the sliders'
     and the vehicle's and controller's parameters; b on the same side of 0), and ``previous``
     must be a time-shift analysis with a bound. The bound is certified for ``scenario``'s own
-    values (:func:`~lfexplorer.formation.shifted_bound.recertified_bound`); it is close to
+    values (:func:`~lfexplorer.formation.recertified.recertified_bound`); it is close to
     :func:`analyze`'s for a small change of the values and may be looser, or absent, after a
     large one. The status is that of a bound whose gap is not proven (usually "optimizer
     stopped early"). ``tolerance`` is the relative accuracy of each gamma search (default
     :data:`RECERTIFY_TOLERANCE`, finer than :func:`analyze`'s 1e-3: differences of nearby
     bounds, e.g. :func:`lfexplorer.sensitivity`'s, stay above it). ``evaluations`` (default
-    :data:`~lfexplorer.formation.shifted_bound.RECERTIFY_EVALUATIONS`) is the number of
+    :data:`~lfexplorer.formation.recertified.RECERTIFY_EVALUATIONS`) is the number of
     optimizer evaluations that move the undelayed multipliers first (0: one gamma search at
     ``previous``'s; as tight after a slider step, and about 0.15 s faster on the paper's pair).
 
