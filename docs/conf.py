@@ -17,6 +17,7 @@ from __future__ import annotations
 import enum
 import importlib
 import inspect
+import re
 import sys
 from pathlib import Path
 
@@ -108,12 +109,41 @@ def _directive(full_name: str, obj: object) -> str:
     return f".. autodata:: {full_name}\n   :no-value:\n"
 
 
-def _section(title: str, entries: list[tuple[str, object]], package: str) -> list[str]:
-    lines = [title, "-" * len(title), "", ".. autosummary::", ""]
-    lines += [f"   {name}" for name, _ in entries]
+def _comment_of(package: str, name: str) -> str:
+    """The ``#:`` comment above ``name``'s assignment in one of ``package``'s modules ("" if
+    none): a constant's documentation (an int or a dict has no docstring of its own)."""
+    folder = Path(importlib.import_module(package).__file__).parent
+    pattern = re.compile(rf"((?:^#:.*\n)+){re.escape(name)}\s*[:=]", re.M)
+    for path in sorted(folder.rglob("*.py")):
+        found = pattern.search(path.read_text())
+        if found:
+            return " ".join(line[2:].strip() for line in found.group(1).splitlines())
+    return ""
+
+
+def _constant(full_name: str, obj: object, package: str) -> list[str]:
+    """A constant as a plain ``py:data`` entry: its value and its ``#:`` comment."""
+    value = repr(obj)
+    lines = [f".. py:data:: {full_name}"]
+    if len(value) <= 80 and "\n" not in value:
+        lines.append(f"   :value: {value}")
     lines.append("")
-    for name, obj in entries:
+    comment = _comment_of(package, full_name.rsplit(".", 1)[1])
+    if comment:
+        lines += [f"   {comment}", ""]
+    return lines
+
+
+def _section(title: str, entries: list[tuple[str, object]], package: str) -> list[str]:
+    documented = [(n, o) for n, o in entries if inspect.isclass(o) or callable(o)]
+    constants = [(n, o) for n, o in entries if not (inspect.isclass(o) or callable(o))]
+    lines = [title, "-" * len(title), ""]
+    if documented:
+        lines += [".. autosummary::", "", *(f"   {name}" for name, _ in documented), ""]
+    for name, obj in documented:
         lines += [_directive(f"{package}.{name}", obj), ""]
+    for name, obj in constants:
+        lines += _constant(f"{package}.{name}", obj, package)
     return lines
 
 

@@ -8,8 +8,8 @@ multipliers), :mod:`.extended` (the extended system and its Riccati data), :mod:
 the gamma search, with :mod:`._cutting_plane`), :mod:`.piecewise` and :mod:`.piecewise_gain`
 (piecewise-constant systems), :mod:`.results` (the result and its status), :mod:`.remedies`
 (what to try when a bound is missing or loose, in each interface's words),
-:mod:`.certificate` (certificates written and re-checked) and :mod:`.examples` (built-in
-systems). What the other layers use is exported here.
+:mod:`.certificate` (certificates written and read), :mod:`.verification` (their independent
+re-check) and :mod:`.examples` (built-in systems). What the other layers use is exported here.
 """
 
 from .analysis import ANALYSIS_DEFAULTS, MAX_STARTS, OPTIMIZERS

@@ -22,6 +22,7 @@ from ._parameters import Coordinates
 from .gamma_search import Evaluation, GammaSearch
 from .outcomes import Search, StartFailure
 
+#: The multiplier optimizers of :func:`~lfexplorer.engine.analysis.worst_case_gain`.
 OPTIMIZERS = ("cutting-plane", "cobyla", "cobyqa", "nelder-mead")
 
 
