@@ -9,20 +9,15 @@ opens without a network. The command line (``lfexplorer report``) and the dashbo
 
 from __future__ import annotations
 
-import base64
 import dataclasses
-import io
 import math
 import platform
-import re
 import time
 from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 import panel as pn
-from bokeh.resources import INLINE
-from panel.io.resources import set_resource_mode
 
 from . import plots
 from ._files import write_text_atomically
@@ -32,6 +27,7 @@ from .animation import replay_figure
 from .engine import ANALYSIS_DEFAULTS, Interface, rendered
 from .formation.fields import MEANINGS, field_value
 from .formation.scenario import Scenario
+from .standalone import standalone_html
 
 #: Packages whose versions the report lists.
 PACKAGES = ("lfexplorer", "numpy", "scipy", "numba", "control", "panel", "holoviews", "bokeh")
@@ -546,15 +542,7 @@ def report_html(
         actuators=actuators,
         replay=replay,
     )
-    return _standalone(layout, "lfexplorer report")
-
-
-def _standalone(layout, title: str) -> str:
-    """``layout`` as one HTML document with every script and stylesheet inline."""
-    buffer = io.StringIO()
-    with set_resource_mode("inline"):
-        layout.save(buffer, resources=INLINE, title=title)
-    return _inline_panel_stylesheets(buffer.getvalue())
+    return standalone_html(layout, "lfexplorer report")
 
 
 def save_report(
@@ -594,29 +582,9 @@ def replay_html(replay, *, title: str | None = None) -> str:
     """A standalone HTML page of the animated ``replay`` (Bokeh's scripts inline: it plays
     offline)."""
     figure = pn.pane.Bokeh(replay_figure(replay, title=title))
-    return _standalone(pn.Column(figure), "lfexplorer worst case")
+    return standalone_html(pn.Column(figure), "lfexplorer worst case")
 
 
 def save_replay(path, replay, *, title: str | None = None) -> Path:
     """Write :func:`replay_html` to ``path`` atomically (as :func:`save_report`)."""
     return write_text_atomically(Path(path), replay_html(replay, title=title))
-
-
-_PANEL_CDN = re.compile(
-    r"https://cdn\.holoviz\.org/panel/[^/\"']+/dist/([^\"'?\s]+)(\?v=[^\"'\s]*)?"
-)
-
-
-def _inline_panel_stylesheets(html: str) -> str:
-    """Replace the links to Panel's CDN that ``save`` leaves in the document (Panel issues
-    #6759, #7073) by ``data:`` URIs of the same files shipped with the installed Panel."""
-    dist = Path(pn.__file__).parent / "dist"
-
-    def local(match):
-        path = dist / match.group(1)
-        if not path.is_file():
-            return match.group(0)
-        encoded = base64.b64encode(path.read_bytes()).decode("ascii")
-        return f"data:text/css;base64,{encoded}"
-
-    return _PANEL_CDN.sub(local, html)

@@ -16,7 +16,10 @@ LAYERS = (
         "services",
         ("bounds", "cache", "sweep", "sensitivities", "design", "string_stability", "background"),
     ),
-    ("interfaces", ("cli", "report", "plots", "animation", "_records", "dashboard", "__main__")),
+    (
+        "interfaces",
+        ("cli", "report", "standalone", "plots", "animation", "_records", "dashboard", "__main__"),
+    ),
 )
 
 

@@ -19,7 +19,6 @@ MAX_FUNCTION_LINES = 80
 LONG_MODULES = {
     "design.py",
     "formation/cells.py",
-    "report.py",
 }
 #: Functions still over the limit (path below lfexplorer/, qualified name).
 LONG_FUNCTIONS = {
