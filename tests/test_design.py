@@ -137,7 +137,7 @@ def test_the_cover_model_is_refused():
     ],
 )
 def test_a_poll_moves_every_field_at_least_one_grid_step(name, value, expected):
-    from lfexplorer.design import FIRST_STEP, _poll  # noqa: PLC0415 (the search's step rule)
+    from lfexplorer.design.search import FIRST_STEP, _poll  # noqa: PLC0415 (the search's step rule)
 
     start = PAIR.with_values({name: value})
     field = lf.formation.fields.ALL_FIELDS[name]

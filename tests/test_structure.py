@@ -17,14 +17,13 @@ MAX_FUNCTION_LINES = 80
 
 #: Modules still over the limit (path below lfexplorer/).
 LONG_MODULES = {
-    "design.py",
     "formation/cells.py",
 }
 #: Functions still over the limit (path below lfexplorer/, qualified name).
 LONG_FUNCTIONS = {
     ("animation.py", "replay_figure"),
     ("dashboard/scheduler.py", "Scheduler._run_study"),
-    ("design.py", "design"),
+    ("design/search.py", "design"),
     ("engine/piecewise_gain.py", "piecewise_worst_case_gain"),
     ("formation/cells.py", "cover_delays"),
     ("formation/certificate.py", "_delay_cells"),
