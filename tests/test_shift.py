@@ -25,13 +25,8 @@ from lfexplorer.formation import (
     shifted_formation,
 )
 from lfexplorer.formation import analysis as analysis_module
-from lfexplorer.formation.cells import (
-    DelayPoint,
-    cell_bound,
-    evaluate_delay,
-    first_grid,
-    nominal_curve,
-)
+from lfexplorer.formation.cells import evaluate_delay, first_grid
+from lfexplorer.formation.cover import DelayPoint, cell_bound, nominal_curve
 from lfexplorer.formation.uav.dynamics import STATES
 from lfexplorer.montecarlo.linear_worst import member_worst_gusts
 from lfexplorer.montecarlo.sampling import run_generator, sample_deltas

@@ -16,9 +16,7 @@ MAX_MODULE_LINES = 600
 MAX_FUNCTION_LINES = 80
 
 #: Modules still over the limit (path below lfexplorer/).
-LONG_MODULES = {
-    "formation/cells.py",
-}
+LONG_MODULES: set[str] = set()
 #: Functions still over the limit (path below lfexplorer/, qualified name).
 LONG_FUNCTIONS = {
     ("animation.py", "replay_figure"),

@@ -6,7 +6,8 @@ bounds of containing sets (:mod:`.nested`) and the formation's certificates
 (:mod:`.certificate`).
 """
 
-from .cells import DelayCell, DelayCover, DelayPoint, cover_delays
+from .cells import cover_delays
+from .cover import DelayCell, DelayCover, DelayPoint
 from .shift import ShiftedFormation, ShiftNotExact, shift_preconditions, shifted_formation
 from .shifted_bound import ShiftedBound, shifted_bound
 

@@ -22,7 +22,7 @@ from ..engine.analysis import (
 from ..engine.piecewise_search import PiecewiseOptimum
 from ..engine.remedies import Remedy, merged
 from .cascade import cascade_start
-from .cells import DelayCell, DelayCover
+from .cover import DelayCell, DelayCover
 from .fields import differs_in_numbers_only
 from .ladder import LADDER_VEHICLES, ladder_start
 from .recertified import RECERTIFY_EVALUATIONS, recertified_bound

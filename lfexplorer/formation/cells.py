@@ -1,4 +1,4 @@
-r"""A guaranteed bound over a range of link delays, from bounds at fixed delays.
+"""A guaranteed bound over a range of link delays, from bounds at fixed delays.
 
 At a fixed delay tau the observed follower's deviation is bounded exactly in its own time
 frame (:mod:`lfexplorer.formation.shift`). Between two delays ``a < b`` (a *cell*, width
@@ -8,7 +8,7 @@ frame (:mod:`lfexplorer.formation.shift`). Between two delays ``a < b`` (a *cell
 ``lambda = (b - tau) / h``, plus the linear-interpolation error of y on ``[T - b, T - a]``,
 which is at most ``h^2 / 8 max_t ||y''(t)||``. So over the cell
 
-.. math:: \|\delta_E(T)\| \le \max(\gamma(a), \gamma(b)) + \tfrac{h^2}{8}\, \kappa,
+.. math:: \\|\\delta_E(T)\\| \\le \\max(\\gamma(a), \\gamma(b)) + \tfrac{h^2}{8}\\, \\kappa,
 
 with ``gamma(a)``, ``gamma(b)`` the fixed-delay bounds and ``kappa`` a guaranteed bound on
 ``||y''(t)||`` for every ``t <= T`` (the undelayed formation with output y'' — it has no
@@ -23,7 +23,6 @@ import dataclasses
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -36,7 +35,6 @@ from .._validation import (
     real_in_range,
 )
 from ..engine.extended import ExtendedSystem
-from ..engine.gramian import finite_gramian
 from ..engine.optimizer import initial_matrices
 from ..engine.piecewise import (
     PiecewiseExtended,
@@ -44,6 +42,7 @@ from ..engine.piecewise import (
     solve_piecewise,
 )
 from ..engine.piecewise_gain import piecewise_bound
+from .cover import DelayCell, DelayCover, DelayPoint, cell_bound, nominal_curve
 from .shift import ShiftedFormation
 
 #: Default relative cost of the cells: split until every cell's bound is within this of the
@@ -72,113 +71,6 @@ COARSE_VEHICLES = 6
 #: one so far: a cell's bound is the larger of its ends' (plus the curvature term), so such a
 #: delay's bound only has to be certified below it, not found to the search's tolerance.
 COARSE_TOLERANCE = 0.01
-
-
-@dataclass(frozen=True)
-class DelayPoint:
-    """A fixed delay of the observed link and its bounds.
-
-    Attributes
-    ----------
-    delay : float
-        tau [s].
-    bound : float
-        Guaranteed bound [m] at this exact delay (inf if not certified).
-    nominal : float
-        The exact gain [m] of the nominal loop at this delay (a lower bound of ``bound``).
-    solves : int
-        Piecewise Riccati solves used.
-    lower : float
-        A level [m] at which the Riccati equation escapes for the multipliers used (nan if
-        none was seen): ``bound`` is accurate to ``bound / lower - 1`` for them.
-    """
-
-    delay: float
-    bound: float
-    nominal: float
-    solves: int = 0
-    lower: float = math.nan
-
-
-@dataclass(frozen=True)
-class DelayCell:
-    """A range of the observed link's delay and the guaranteed bound over all of it.
-
-    Attributes
-    ----------
-    low, high : float
-        The delay interval [s].
-    bound : float
-        Guaranteed bound [m] for every delay in ``[low, high]``:
-        ``max(end bounds) + (high - low)^2 / 8 * curvature``.
-    ends : (float, float)
-        The fixed-delay bounds at ``low`` and ``high`` [m].
-    """
-
-    low: float
-    high: float
-    bound: float
-    ends: tuple
-
-    @property
-    def width(self) -> float:
-        return self.high - self.low
-
-
-@dataclass(frozen=True, eq=False)
-class DelayCover:
-    """The cells that cover ``[0, max_delay]`` and what they cost.
-
-    Attributes
-    ----------
-    points : tuple of DelayPoint
-        Every fixed delay evaluated, in increasing delay.
-    cells : tuple of DelayCell
-        Consecutive cells from 0 to ``max_delay``.
-    curvature : float
-        kappa [m/s^2]: the bound on the follower's acceleration part of ``delta_E``.
-    bound : float
-        The largest cell bound [m] (the guarantee over the whole range).
-    split_cost : float
-        ``bound / max(point bounds) - 1``: what covering the range costs beyond the worst
-        fixed delay evaluated.
-    elapsed : float
-        Wall time [s].
-    solves : int
-        Piecewise Riccati solves in total.
-    nominal_curve : ((K,) ndarray, (K,) ndarray)
-        Delays [s] on a uniform grid over the range and the exact nominal gain [m] at each:
-        what the bound is compared with when it is drawn against the delay.
-    multipliers : tuple of ndarray or None
-        The multiplier matrices (in the IQC's order) that certify every fixed delay but 0
-        when they were rescaled (``polish``), or when the time-shift analysis evaluated the
-        cells again with the worst delay's optimized multipliers; None: the ones passed in
-        certify them all.
-        Delay 0 is always the undelayed analysis's.
-    """
-
-    points: tuple
-    cells: tuple
-    curvature: float
-    bound: float
-    split_cost: float
-    elapsed: float
-    solves: int
-    nominal_curve: tuple = ()
-    multipliers: tuple | None = None
-
-    @property
-    def worst_cell(self) -> DelayCell:
-        return max(self.cells, key=lambda cell: cell.bound)
-
-    @property
-    def worst_point(self) -> DelayPoint:
-        return max(self.points, key=lambda point: point.bound)
-
-
-def cell_bound(low: float, high: float, bound_low: float, bound_high: float, curvature: float):
-    """``max(bound_low, bound_high) + (high - low)^2 / 8 * curvature`` (see the module)."""
-    return max(bound_low, bound_high) + (high - low) ** 2 / 8.0 * curvature
 
 
 def evaluate_delay(
@@ -606,46 +498,6 @@ class _ExtendedAtDelay:
             self.kinds[kind] = PiecewiseExtended.build(system, "terminal")
             return self.kinds[kind]
         return dataclasses.replace(self.kinds[kind], durations=system.durations)
-
-
-def nominal_curve(shifted, max_delay: float, count: int) -> np.ndarray:
-    """The exact nominal gain [m] at ``count`` delays evenly spaced on ``[0, max_delay]``.
-
-    What :func:`~lfexplorer.engine.piecewise.nominal_terminal_gain` gives at each delay,
-    from four Gramians instead of two per delay: with ``delta`` the grid step, the formation's
-    ``W(T - tau)`` is stepped down the grid by ``W(t + delta) = E W(t) E^T + W(delta)`` and the
-    frozen formation's ``W(tau)``, ``e^{A tau}`` up it the same way.
-    """
-    T = shifted.horizon
-    system, frozen = shifted.system, shifted.frozen()
-    C = frozen.C_e
-    if shifted.own_gust.size:  # three segments a delay: the gains one by one
-        delays = np.linspace(0.0, max_delay, count) if count > 1 else np.zeros(1)
-        return np.array([nominal_terminal_gain(shifted.piecewise_at(t))[0] for t in delays])
-    if count == 1 or max_delay == 0:
-        return np.full(count, nominal_terminal_gain(shifted.piecewise_at(0.0))[0])
-    step = max_delay / (count - 1)
-    W1_step, E1_step = finite_gramian(system.A, system.B_d, step)
-    W2_step, E2_step = finite_gramian(frozen.A, frozen.B_d, step)
-    if max_delay < T:
-        W1, _ = finite_gramian(system.A, system.B_d, T - max_delay)
-    else:
-        W1 = np.zeros_like(W1_step)
-    # W1[k] = W(T - k step) of the formation, k = count - 1 ... 0.
-    first = [None] * count
-    first[-1] = W1
-    for k in range(count - 2, -1, -1):
-        W1 = E1_step @ W1 @ E1_step.T + W1_step
-        first[k] = W1
-    gains = np.empty(count)
-    W2, E2 = np.zeros_like(W2_step), np.eye(W2_step.shape[0])
-    for k in range(count):
-        W = E2 @ first[k] @ E2.T + W2
-        top = np.linalg.eigvalsh(C @ (0.5 * (W + W.T)) @ C.T)[-1]
-        gains[k] = math.sqrt(max(float(top), 0.0))
-        W2 = E2_step @ W2 @ E2_step.T + W2_step
-        E2 = E2_step @ E2
-    return gains
 
 
 def polish_multipliers(

@@ -20,7 +20,8 @@ from ..engine.analysis import (
     worst_case_gains,
 )
 from ..engine.extended import ExtendedSystem
-from .cells import CELL_TOLERANCE, DelayPoint, cover_delays
+from .cells import CELL_TOLERANCE, cover_delays
+from .cover import DelayPoint
 from .shift import ShiftedFormation
 from .shifted_bound import (
     CURVATURE_OPTIMALITY,

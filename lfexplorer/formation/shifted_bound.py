@@ -53,7 +53,8 @@ from ..engine.extended import ExtendedSystem
 from ..engine.piecewise import PiecewiseExtended, nominal_worst_disturbance
 from ..engine.piecewise_search import PiecewiseOptimum, optimize_piecewise
 from ..engine.remedies import Remedy, advice, merged
-from .cells import CELL_TOLERANCE, DelayCover, DelayPoint, cover_delays
+from .cells import CELL_TOLERANCE, cover_delays
+from .cover import DelayCover, DelayPoint
 from .shift import ShiftedFormation
 
 #: Relative accuracy of the curvature bound (it only sets how finely cells must be split).
