@@ -98,6 +98,7 @@ def explain_unbounded(
         + (f", {nonlinear:.3g} m on the nonlinear simulator" if math.isfinite(nonlinear) else "")
         + f"; nominal {nominal:.3g} m"
     )
+    remedies: tuple[Remedy, ...] = ()  # moving the sliders back is said in the message
     if unstable:
         message = (
             f"the formation is unstable at these values even without uncertainty: the nominal "
