@@ -40,6 +40,12 @@ class Remedy(Enum):
         return WORDS[self][interface]
 
 
+#: A warm start is offered by the Python API only: the CLI and the dashboard say so alike.
+_PYTHON_ONLY_MULTIPLIERS = (
+    "start from the multipliers of a nearby case (Python API only: "
+    "lfexplorer.analyze(..., initial_multipliers=...))"
+)
+
 #: Each remedy in the words of each interface. The Python words are the ones the library's
 #: messages contain; the others replace them where the message is shown.
 WORDS: dict[Remedy, dict[Interface, str]] = {
@@ -53,14 +59,8 @@ WORDS: dict[Remedy, dict[Interface, str]] = {
     },
     Remedy.NEARBY_MULTIPLIERS: {
         Interface.PYTHON: "start from initial_multipliers= of a nearby case",
-        Interface.CLI: (
-            "start from the multipliers of a nearby case (Python API only: "
-            "lfexplorer.analyze(..., initial_multipliers=...))"
-        ),
-        Interface.DASHBOARD: (
-            "start from the multipliers of a nearby case (Python API only: "
-            "lfexplorer.analyze(..., initial_multipliers=...))"
-        ),
+        Interface.CLI: _PYTHON_ONLY_MULTIPLIERS,
+        Interface.DASHBOARD: _PYTHON_ONLY_MULTIPLIERS,
     },
     Remedy.LARGER_GAP: {
         Interface.PYTHON: "accept a larger gap with optimality=",

@@ -121,13 +121,11 @@ def run_phases(phases, n_jobs, backend, scheduler, progress, cancel, total, repo
     """
     parts, done, failure, rerun = [], 0, None, 0
     with contextlib.ExitStack() as stack:
-        if backend == "dask":
-            enter_dask_client(stack, scheduler)
-        elif backend == "threading" or n_jobs == 1:
+        if backend == "threading" or (backend != "dask" and n_jobs == 1):
             # In this process: BLAS threads would only compete with the chunks (loky workers
             # get one thread each from joblib).
             stack.enter_context(threadpool_limits(limits=1, user_api="blas"))
-        stack.enter_context(parallel_config(backend=backend or "loky"))
+        stack.enter_context(backend_context(backend or "loky", scheduler))
         for bounds, make_chunk in phases:
             pending = list(bounds)
             if cancel is not None and cancel.is_set():
