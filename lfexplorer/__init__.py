@@ -33,7 +33,13 @@ from .montecarlo.replay import Replay, replay
 from .montecarlo.results import BoundCheck, MonteCarloResult, RunSamples
 from .montecarlo.study import monte_carlo
 from .montecarlo.worst_case import WorstCase, WorstCaseStatus, worst_case
-from .sensitivities import FieldSensitivity, SensitivityResult, SensitivityStatus, sensitivity
+from .sensitivities import (
+    FieldSensitivity,
+    FieldStatus,
+    SensitivityResult,
+    SensitivityStatus,
+    sensitivity,
+)
 from .string_stability import StringStabilityReport, StringStabilityStatus, string_stability
 from .sweep import SweepResult, SweepStatus, sweep
 
@@ -58,6 +64,7 @@ __all__ = [
     "SweepResult",
     "SweepStatus",
     "FieldSensitivity",
+    "FieldStatus",
     "SensitivityResult",
     "SensitivityStatus",
     "FormationAnalysis",

@@ -38,6 +38,16 @@ from .montecarlo import BACKENDS, backend_context
 DEFAULT_STEP = 0.05
 
 
+class FieldStatus(StrEnum):
+    """Whether one field's neighbours are bounded (a ``str``: it compares and serializes as its
+    value)."""
+
+    BOUNDED = "bounded"
+    LOSES_BELOW = "loses the bound below"
+    LOSES_ABOVE = "loses the bound above"
+    LOSES_BOTH = "loses the bound on both sides"
+
+
 @dataclass(frozen=True)
 class FieldSensitivity:
     """The certified bound one step either side of one field's value.
@@ -61,8 +71,8 @@ class FieldSensitivity:
     elasticity : float
         ``d ln gamma / d ln p = p / gamma * d gamma / d p``: the bound's relative change per
         relative change of the field (nan where p = 0 or the derivative is nan).
-    status : str
-        ``"bounded"`` or ``"loses the bound below"`` / ``"above"`` / ``"on both sides"``.
+    status : FieldStatus
+        Bounded on both sides, or on which side the bound is lost.
     message : str
     """
 
@@ -75,13 +85,16 @@ class FieldSensitivity:
     bound_above: float
     derivative: float
     elasticity: float
-    status: str
+    status: FieldStatus
     message: str
+
+    def __post_init__(self):
+        object.__setattr__(self, "status", FieldStatus(self.status))
 
     @property
     def loses_bound(self) -> bool:
         """Whether no bound was certified on one side at least."""
-        return self.status != "bounded"
+        return self.status != FieldStatus.BOUNDED
 
 
 class SensitivityStatus(StrEnum):
@@ -159,8 +172,8 @@ def _finite(value: float):
 
 def sensitivity(
     scenario: Scenario,
-    fields=None,
     *,
+    fields=None,
     step: float = DEFAULT_STEP,
     n_jobs: int | None = None,
     backend: str = "loky",
@@ -334,21 +347,23 @@ def _entry(scenario, gamma, name, below, above, bounds) -> FieldSensitivity:
     lost_above = above is not None and math.isinf(high)
     if lost_below or lost_above:
         status = (
-            "loses the bound on both sides"
+            FieldStatus.LOSES_BOTH
             if lost_below and lost_above
-            else f"loses the bound {'below' if lost_below else 'above'}"
+            else FieldStatus.LOSES_BELOW
+            if lost_below
+            else FieldStatus.LOSES_ABOVE
         )
         derivative = math.nan
     else:
-        status = "bounded"
+        status = FieldStatus.BOUNDED
         (p0, g0), (p1, g1) = points[0], points[-1]
         derivative = (g1 - g0) / (p1 - p0) if p1 != p0 else math.nan
     elasticity = derivative * value / gamma if value != 0 else math.nan
     field = ALL_FIELDS.get(name)
     label = field.label if field is not None else name
-    if status == "bounded" and math.isfinite(elasticity):
+    if status == FieldStatus.BOUNDED and math.isfinite(elasticity):
         message = f"{label}: {elasticity:+.3g} % of the bound per % of the field"
-    elif status == "bounded":
+    elif status == FieldStatus.BOUNDED:
         message = f"{label}: {derivative:+.3g} m per unit"
     else:
         sides = [f"{v:g}" for v, lost in ((below, lost_below), (above, lost_above)) if lost]

@@ -291,7 +291,7 @@ def test_certificates_from_analyze(capsys, tmp_path, monkeypatch, paper_cover_an
     # What was written is the analysis's certificate, complete (structure and hashes are
     # checked on loading). The ODE re-check of this 72-state Riccati equation takes 18 s on
     # 2 cores at T = 8 s; `verify` itself is tested on a small loop in test_certificate.py, on
-    # the chain of three in test_formations.py, and on the paper bound by
+    # the chain of three in test_n_vehicles.py, and on the paper bound by
     # benchmarks/bench_optimality.py --verify.
     record = json.loads(target.read_text())
     assert record["gamma"] == paper_cover_analysis.gamma

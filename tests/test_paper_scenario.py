@@ -11,7 +11,7 @@ import lfexplorer as lf
 from lfexplorer.formation.uav.reference_members import late_gust_member
 
 #: Reference runs (about 3 s each). The tight comparison with the bound is the worst-case
-#: Monte-Carlo's (test_montecarlo), on the batched simulator checked against this one.
+#: Monte-Carlo's (test_montecarlo_study), on the batched simulator checked against this one.
 MEMBERS = 24
 
 

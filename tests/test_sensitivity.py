@@ -27,7 +27,9 @@ def short():
 
 
 def test_each_neighbour_is_certified_and_the_elasticity_is_the_optimal_bounds(short, cache):
-    result = lf.sensitivity(short, ("controller.velocity", "k_v"), step=0.1, n_jobs=2, cache=cache)
+    result = lf.sensitivity(
+        short, fields=("controller.velocity", "k_v"), step=0.1, n_jobs=2, cache=cache
+    )
     assert result.status == "complete", result.message
     velocity, k_v = result.fields
     assert velocity.below == pytest.approx(0.225) and velocity.above == pytest.approx(0.275)
@@ -72,7 +74,7 @@ def test_a_side_without_a_bound_is_named(short, cache, monkeypatch):
         return original(cache, scenario, base)
 
     monkeypatch.setattr(sensitivity_module, "_neighbour_bound", fake)
-    result = lf.sensitivity(short, ["k_v"], n_jobs=1, backend="threading", cache=cache)
+    result = lf.sensitivity(short, fields=["k_v"], n_jobs=1, backend="threading", cache=cache)
     (entry,) = result.fields
     assert entry.status == "loses the bound above" and entry.loses_bound
     assert math.isnan(entry.elasticity) and math.isinf(entry.bound_above)
@@ -104,7 +106,7 @@ def test_a_side_the_model_refuses_is_left_out(cache):
 def test_bad_arguments_are_refused_before_any_work(options, error, match, cache):
     fields = options.pop("fields", ("k_v",))
     with pytest.raises(error, match=match):
-        lf.sensitivity(lf.paper_scenario(), fields, cache=cache, **options)
+        lf.sensitivity(lf.paper_scenario(), fields=fields, cache=cache, **options)
     assert not list(cache.location.rglob("output.pkl"))  # nothing was analysed
 
 
@@ -126,11 +128,11 @@ def test_the_command_line_prints_the_ranked_fields_as_json(tmp_path, capsys):
 
 
 def test_a_dask_cluster_gives_the_local_sensitivities(short, tmp_path, dask_client):
-    local = lf.sensitivity(short, ("k_v",), n_jobs=1, cache=ResultCache(tmp_path / "local"))
+    local = lf.sensitivity(short, fields=("k_v",), n_jobs=1, cache=ResultCache(tmp_path / "local"))
     base = local.base  # the same base certificate for both: the neighbours then agree exactly
     remote = lf.sensitivity(
         short,
-        ("k_v",),
+        fields=("k_v",),
         backend="dask",
         scheduler=dask_client,
         cache=ResultCache(tmp_path / "remote"),

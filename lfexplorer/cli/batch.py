@@ -86,7 +86,7 @@ def run_sensitivity(args) -> int:
         with progress_bar("sensitivity", shown=not args.json) as bar:
             result = sensitivity(
                 scenario,
-                args.fields,
+                fields=args.fields,
                 step=args.step,
                 n_jobs=args.n_jobs,
                 backend=args.backend,

@@ -35,7 +35,7 @@ class Remedy(Enum):
     COVER_DELAYS = "the delay cover IQC"
     SECOND_ORDER_BASIS = "a second-order IQC basis"
 
-    def words(self, interface: Interface = Interface.PYTHON) -> str:
+    def words(self, *, interface: Interface = Interface.PYTHON) -> str:
         """This remedy as ``interface`` says it (an imperative phrase)."""
         return WORDS[self][interface]
 
@@ -143,5 +143,7 @@ def rendered(
         defaults).
     """
     for remedy in remedies:
-        message = message.replace(remedy.words(), remedy.words(interface).format(**defaults))
+        message = message.replace(
+            remedy.words(), remedy.words(interface=interface).format(**defaults)
+        )
     return message
