@@ -22,28 +22,19 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Mapping
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from .._validation import (
-    ArgumentError,
-    ArgumentTypeError,
-    choice,
-    integer_in_range,
-    real_in_range,
-)
 from ..engine.extended import ExtendedSystem
-from ..engine.optimizer import initial_matrices
 from ..engine.piecewise import (
     PiecewiseExtended,
     nominal_terminal_gain,
     solve_piecewise,
 )
 from ..engine.piecewise_gain import piecewise_bound
+from ._cell_arguments import checked_cover_arguments, checked_multipliers
 from .cover import DelayCell, DelayCover, DelayPoint, cell_bound, nominal_curve
-from .shift import ShiftedFormation
 
 #: Default relative cost of the cells: split until every cell's bound is within this of the
 #: largest fixed-delay bound.
@@ -214,183 +205,205 @@ def cover_delays(
         certificate 4x longer, 2.7 s against 0.6 s, for 6 solves saved).
     """
     begin = time.perf_counter()
-    if not isinstance(shifted, ShiftedFormation):
-        raise ArgumentTypeError(
-            "shifted",
-            f"shifted must be a ShiftedFormation (e.g. shifted_formation(scenario)); got "
-            f"{type(shifted).__name__}",
-        )
-    max_delay = real_in_range("max_delay", max_delay, low=0.0, high=shifted.horizon, low_open=True)
-    curvature = real_in_range("curvature", curvature, low=0.0)
-    if not isinstance(first, DelayPoint):
-        raise ArgumentTypeError(
-            "first", f"first must be a DelayPoint (the undelayed bound); got {first!r}"
-        )
-    if first.delay != 0.0:
-        raise ArgumentError(
-            "first", f"first must be the bound at delay 0; its delay is {first.delay:g}"
-        )
-    cell_tolerance = real_in_range("cell_tolerance", cell_tolerance, low=0.0, low_open=True)
-    tolerance = real_in_range("tolerance", tolerance, low=0.0, high=0.5, low_open=True)
-    max_points = integer_in_range("max_points", max_points, low=2)
-    choice("search", search, ("model", "bisection"))
+    max_delay, curvature, cell_tolerance, tolerance, max_points = checked_cover_arguments(
+        shifted, max_delay, curvature, first, cell_tolerance, tolerance, max_points, search
+    )
     if coarse is None:
         coarse = len(shifted.system.blocks) >= COARSE_VEHICLES
-    extended = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal")
-    multipliers = checked_multipliers(extended.iqc, multipliers)
-    M = extended.iqc.multiplier(multipliers)
-    ratio = first.bound / first.nominal if first.nominal > 0 else 1.0
-    scale = max(first.bound, 1e-12)
-    # A first grid fine enough that a cell costs ~4 x the tolerance where the bound is largest.
-    width = (
-        math.sqrt(8.0 * 4.0 * cell_tolerance * scale / curvature) if curvature > 0 else max_delay
+    run = _CoverRun(
+        shifted, multipliers, first, hints, tolerance=tolerance, search=search, coarse=coarse
     )
-    count = max(1, min(max_points // 2, math.ceil(max_delay / width)))
-    points = {0.0: first}
-    solves, rescaled = 0, None
-    guide = _Hints(hints, ratio)
-    built = _ExtendedAtDelay(shifted)
-
-    def evaluate(tau, *, guess=None, spread=None):
-        nonlocal solves
-        expected = ratio
-        if guess is None:
-            expected, spread = _guess(points, tau, guide)
-        point = evaluate_delay(
-            shifted,
-            tau,
-            M,
-            ratio=expected,
-            tolerance=tolerance,
-            guess=guess,
-            spread=spread,
-            search=search,
-            extended=built(tau),
-            below=_largest(points, tau) if coarse else None,
-        )
-        solves += point.solves
-        points[tau] = point
-        return point
-
-    def polished_at(point):
-        """Polish at ``point``: the level reached if the multipliers changed, else None."""
-        nonlocal solves, multipliers, M, rescaled
-        found, spent, kept, level = polish_multipliers(
-            shifted, point, multipliers, tolerance=tolerance, extended=built(point.delay)
-        )
-        solves += spent
-        if not kept:
-            return None
-        multipliers = found
-        M = extended.iqc.multiplier(multipliers)
-        rescaled = multipliers
-        return level
-
+    count = _first_count(first, max_delay, curvature, cell_tolerance, max_points)
     grid = first_grid(max_delay, count)
     # The longest delay first: the bound is largest there, and the polish is done there before
     # the other delays are evaluated (with the polished multipliers, once).
-    last = evaluate(grid[-1])
-    if alternative is not None:
-        other = checked_multipliers(extended.iqc, alternative)
-        point = evaluate_delay(
-            shifted,
-            grid[-1],
-            extended.iqc.multiplier(other),
-            ratio=ratio,
-            tolerance=tolerance,
-            guess=last.bound if math.isfinite(last.bound) else None,
-            spread=POLISHED_SPREAD,
-            search=search,
-            extended=built(grid[-1]),
-        )
-        solves += point.solves
-        if point.bound < last.bound:
-            points[grid[-1]] = last = point
-            multipliers, M, rescaled = other, extended.iqc.multiplier(other), other
-    if polish and math.isfinite(last.bound):
-        level = polished_at(last)
-        if level is not None:
-            # The Riccati equation exists at that level with the new multipliers: start there.
-            evaluate(grid[-1], guess=level / (1 + POLISHED_SPREAD), spread=POLISHED_SPREAD)
-    if optimize_longest is not None and math.isfinite(points[grid[-1]].bound):
-        found = optimize_longest(points[grid[-1]], list(multipliers))
-        if found is not None:
-            points[grid[-1]], multipliers = found[0], list(found[1])
-            M = extended.iqc.multiplier(multipliers)
-            rescaled = multipliers
-    todo = grid[:-1] if math.isfinite(last.bound) else []
-    first_round = True
-    while True:
-        for tau in todo[: max(0, max_points - len(points))]:
-            evaluate(tau)
-        cells = _cells(points, curvature)
-        if progress is not None:
-            progress(len(points), cells)
-        best = max(p.bound for p in points.values())
-        if not math.isfinite(best):
-            break
-        worst = max(points.values(), key=lambda p: p.bound)
-        if first_round and polish and worst.delay not in (0.0, grid[-1]):
-            # The first grid's worst delay is not the longest: polish there too, and evaluate
-            # every delay but 0 again with the rescaled matrices.
-            if polished_at(worst) is not None:
-                before = {tau: p for tau, p in points.items() if tau > 0}
-                for tau in sorted(before):
-                    evaluate(tau, guess=before[tau].bound, spread=REPOLISHED_SPREAD)
-                cells = _cells(points, curvature)
-                best = max(p.bound for p in points.values())
-                if not math.isfinite(best):
-                    break
-        first_round = False
-        target = (1.0 + cell_tolerance) * best
-        todo = [0.5 * (c.low + c.high) for c in cells if c.bound > target]
-        if not todo or len(points) >= max_points:
-            break
-    cells = _cells(points, curvature)
-    ordered = tuple(points[tau] for tau in sorted(points))
-    grid = np.linspace(0.0, max_delay, NOMINAL_POINTS)
-    with threadpool_limits(limits=1, user_api="blas"):
-        nominal = nominal_curve(shifted, max_delay, NOMINAL_POINTS)
-    best = max(p.bound for p in ordered)
-    bound = max(c.bound for c in cells)
-    return DelayCover(
-        points=ordered,
-        cells=tuple(cells),
+    last = run.start_at_longest(grid[-1], alternative, polish, optimize_longest)
+    run.refine(
+        grid[:-1] if math.isfinite(last.bound) else [],
+        longest=grid[-1],
         curvature=curvature,
-        bound=bound,
-        split_cost=bound / best - 1.0 if math.isfinite(bound) else math.inf,
-        elapsed=time.perf_counter() - begin,
-        solves=solves,
-        nominal_curve=(grid, nominal),
-        multipliers=None if rescaled is None else tuple(rescaled),
+        cell_tolerance=cell_tolerance,
+        max_points=max_points,
+        polish=polish,
+        progress=progress,
     )
+    return run.cover(max_delay, curvature, begin)
+
+
+def _first_count(
+    first: DelayPoint, max_delay: float, curvature: float, cell_tolerance: float, max_points: int
+) -> int:
+    """The number of cells of the first grid over ``[0, max_delay]`` [s]: fine enough that a
+    cell costs ~4 x ``cell_tolerance`` where the bound is largest (``first.bound`` [m] the
+    scale), at most half of ``max_points``."""
+    scale = max(first.bound, 1e-12)
+    width = (
+        math.sqrt(8.0 * 4.0 * cell_tolerance * scale / curvature) if curvature > 0 else max_delay
+    )
+    return max(1, min(max_points // 2, math.ceil(max_delay / width)))
+
+
+class _CoverRun:
+    """The fixed delays of one :func:`cover_delays` evaluated so far, and the multipliers.
+
+    ``points`` maps each delay [s] evaluated to its :class:`DelayPoint`; ``solves`` counts
+    the piecewise Riccati solves; ``multipliers`` (and ``M``, their multiplier matrix) are
+    the ones every next delay is evaluated with, ``rescaled`` the same once they differ from
+    the ones passed in (None until then).
+    """
+
+    def __init__(self, shifted, multipliers, first, hints, *, tolerance, search, coarse):
+        self.shifted = shifted
+        self.extended = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal")
+        self.multipliers = checked_multipliers(self.extended.iqc, multipliers)
+        self.M = self.extended.iqc.multiplier(self.multipliers)
+        self.ratio = first.bound / first.nominal if first.nominal > 0 else 1.0
+        self.points = {0.0: first}
+        self.solves, self.rescaled = 0, None
+        self.guide = _Hints(hints, self.ratio)
+        self.built = _ExtendedAtDelay(shifted)
+        self.tolerance, self.search, self.coarse = tolerance, search, coarse
+
+    def use(self, multipliers) -> None:
+        """Evaluate every next delay with ``multipliers`` (matrices in the IQC's order)."""
+        self.multipliers = multipliers
+        self.M = self.extended.iqc.multiplier(multipliers)
+        self.rescaled = multipliers
+
+    def evaluate(self, tau: float, *, guess=None, spread=None) -> DelayPoint:
+        """The fixed-delay bound at ``tau`` [s] (stored in ``points``); without ``guess``, the
+        search starts where the delays evaluated so far (or the hints) place it."""
+        expected = self.ratio
+        if guess is None:
+            expected, spread = _guess(self.points, tau, self.guide)
+        point = evaluate_delay(
+            self.shifted,
+            tau,
+            self.M,
+            ratio=expected,
+            tolerance=self.tolerance,
+            guess=guess,
+            spread=spread,
+            search=self.search,
+            extended=self.built(tau),
+            below=_largest(self.points, tau) if self.coarse else None,
+        )
+        self.solves += point.solves
+        self.points[tau] = point
+        return point
+
+    def polished_at(self, point: DelayPoint) -> float | None:
+        """Polish at ``point``: the level reached if the multipliers changed, else None."""
+        found, spent, kept, level = polish_multipliers(
+            self.shifted,
+            point,
+            self.multipliers,
+            tolerance=self.tolerance,
+            extended=self.built(point.delay),
+        )
+        self.solves += spent
+        if not kept:
+            return None
+        self.use(found)
+        return level
+
+    def start_at_longest(self, longest, alternative, polish, optimize_longest) -> DelayPoint:
+        """Evaluate the longest delay ``longest`` [s], then with ``alternative`` (kept if its
+        bound is smaller), polish there and run ``optimize_longest`` (see
+        :func:`cover_delays`). Returns the longest delay's point before the polish."""
+        last = self.evaluate(longest)
+        if alternative is not None:
+            other = checked_multipliers(self.extended.iqc, alternative)
+            point = evaluate_delay(
+                self.shifted,
+                longest,
+                self.extended.iqc.multiplier(other),
+                ratio=self.ratio,
+                tolerance=self.tolerance,
+                guess=last.bound if math.isfinite(last.bound) else None,
+                spread=POLISHED_SPREAD,
+                search=self.search,
+                extended=self.built(longest),
+            )
+            self.solves += point.solves
+            if point.bound < last.bound:
+                self.points[longest] = last = point
+                self.use(other)
+        if polish and math.isfinite(last.bound):
+            level = self.polished_at(last)
+            if level is not None:
+                # The Riccati equation exists at that level with the new multipliers: start
+                # there.
+                self.evaluate(longest, guess=level / (1 + POLISHED_SPREAD), spread=POLISHED_SPREAD)
+        if optimize_longest is not None and math.isfinite(self.points[longest].bound):
+            found = optimize_longest(self.points[longest], list(self.multipliers))
+            if found is not None:
+                self.points[longest] = found[0]
+                self.use(list(found[1]))
+        return last
+
+    def refine(
+        self, todo, *, longest, curvature, cell_tolerance, max_points, polish, progress
+    ) -> None:
+        """Evaluate the delays ``todo`` [s], then split every cell whose bound exceeds the
+        largest point bound by more than ``cell_tolerance`` at its midpoint, round after
+        round, until none does or ``max_points`` delays are evaluated (see
+        :func:`cover_delays` for the other arguments; ``longest`` is ``max_delay``)."""
+        first_round = True
+        while True:
+            for tau in todo[: max(0, max_points - len(self.points))]:
+                self.evaluate(tau)
+            cells = _cells(self.points, curvature)
+            if progress is not None:
+                progress(len(self.points), cells)
+            best = max(p.bound for p in self.points.values())
+            if not math.isfinite(best):
+                return
+            worst = max(self.points.values(), key=lambda p: p.bound)
+            if first_round and polish and worst.delay not in (0.0, longest):
+                # The first grid's worst delay is not the longest: polish there too, and
+                # evaluate every delay but 0 again with the rescaled matrices.
+                if self.polished_at(worst) is not None:
+                    before = {tau: p for tau, p in self.points.items() if tau > 0}
+                    for tau in sorted(before):
+                        self.evaluate(tau, guess=before[tau].bound, spread=REPOLISHED_SPREAD)
+                    cells = _cells(self.points, curvature)
+                    best = max(p.bound for p in self.points.values())
+                    if not math.isfinite(best):
+                        return
+            first_round = False
+            target = (1.0 + cell_tolerance) * best
+            todo = [0.5 * (c.low + c.high) for c in cells if c.bound > target]
+            if not todo or len(self.points) >= max_points:
+                return
+
+    def cover(self, max_delay: float, curvature: float, begin: float) -> DelayCover:
+        """The :class:`DelayCover` of the delays evaluated, with the nominal curve over
+        ``[0, max_delay]`` [s]; ``begin`` is when the cover started (``time.perf_counter``)."""
+        cells = _cells(self.points, curvature)
+        ordered = tuple(self.points[tau] for tau in sorted(self.points))
+        grid = np.linspace(0.0, max_delay, NOMINAL_POINTS)
+        with threadpool_limits(limits=1, user_api="blas"):
+            nominal = nominal_curve(self.shifted, max_delay, NOMINAL_POINTS)
+        best = max(p.bound for p in ordered)
+        bound = max(c.bound for c in cells)
+        return DelayCover(
+            points=ordered,
+            cells=tuple(cells),
+            curvature=curvature,
+            bound=bound,
+            split_cost=bound / best - 1.0 if math.isfinite(bound) else math.inf,
+            elapsed=time.perf_counter() - begin,
+            solves=self.solves,
+            nominal_curve=(grid, nominal),
+            multipliers=None if self.rescaled is None else tuple(self.rescaled),
+        )
 
 
 def first_grid(max_delay: float, count: int) -> list[float]:
     """The ``count`` delays ``max_delay * i / count``, i = 1 .. count, the last exactly
     ``max_delay`` (``max_delay * count / count`` can be one ulp short: 0.7 with 3 cells)."""
     return [max_delay * i / count for i in range(1, count)] + [max_delay]
-
-
-def checked_multipliers(iqc, multipliers) -> list[np.ndarray]:
-    """``multipliers`` (a sequence in the IQC's order) as float matrices after checking
-    their number, shapes, finiteness and that they are positive semidefinite (an indefinite
-    matrix is no IQC: the bound would be no bound)."""
-    if isinstance(multipliers, Mapping) or not hasattr(multipliers, "__len__"):
-        raise ArgumentTypeError(
-            "multipliers",
-            f"multipliers must be a sequence of matrices in the IQC's order {list(iqc.labels)}; "
-            f"got {type(multipliers).__name__}",
-        )
-    if len(multipliers) != len(iqc.labels):
-        raise ArgumentError(
-            "multipliers",
-            f"multipliers must hold {len(iqc.labels)} matrices (one per label "
-            f"{list(iqc.labels)}); got {len(multipliers)}",
-        )
-    initial_matrices(iqc, dict(zip(iqc.labels, multipliers, strict=True)), name="multipliers")
-    # As given (not symmetrized): the bounds must hold for the matrices a certificate stores.
-    return [np.asarray(X, dtype=float) for X in multipliers]
 
 
 class _Hints:

@@ -304,12 +304,55 @@ def _single_claim(claim, analysed: Scenario, delay_model: str) -> str | None:
 
 
 def _delay_cells(certificate: Certificate, analysed: Scenario, delay_model: str) -> str | None:
+    """Why a delay-cells certificate is no proof about ``analysed`` (steps 3 to 5 of the
+    module docstring), or None."""
     record = certificate.record
     if delay_model != "shift":
         return (
             "delay cells are a proof of the time shift; this analysis's delay_model is "
             f"{delay_model!r}"
         )
+    observed, bound, base = _delay_cells_base(record)
+    failure = _delay_cells_problem(certificate, analysed, base, observed, bound)
+    if failure is not None:
+        return failure
+    try:
+        gusts = shifted_formation(analysed).gusts  # which vehicle each gust pushes
+        shifted = ShiftedFormation(
+            base, observed, analysed.horizon, analysed.formation.parents, gusts
+        )
+    except (TypeError, ValueError) as error:
+        return f"the base system is not a formation whose delays are exact time shifts: {error}"
+    if bool(record.get("own_gust_frame", False)) != bool(shifted.own_gust.size):
+        return (
+            "the certificate's own_gust_frame does not say whether the scenario's observed "
+            "follower has its own gust"
+        )
+    failure = _rebuilt_from_base(certificate, shifted)
+    if failure is not None:
+        return failure
+    try:
+        linearized = shifted_formation(analysed).system
+    except ValueError as error:
+        return f"the scenario's link delays are not exact time shifts: {error}"
+    return _difference(
+        "the base system",
+        base,
+        linearized,
+        "the scenario's undelayed linearization",
+        LINEARIZATION_TOLERANCE,
+    )
+
+
+def _delay_cells_base(record: dict):
+    """``(observed, bound, base)`` of a delay-cells record: the observed follower, the
+    uncertainty bound b and the undelayed formation's system, checked against its hash.
+
+    Raises
+    ------
+    CertificateError
+        When one of them is missing or malformed, or the base does not match its hash.
+    """
     observed = record.get("observed")
     if isinstance(observed, bool) or not isinstance(observed, int):
         raise CertificateError(f"observed must be a vehicle index (an integer); got {observed!r}")
@@ -326,6 +369,15 @@ def _delay_cells(certificate: Certificate, analysed: Scenario, delay_model: str)
             "base_sha256 does not match the base system's matrices and blocks: the file was "
             "edited after it was written"
         )
+    return observed, bound, base
+
+
+def _delay_cells_problem(
+    certificate: Certificate, analysed: Scenario, base, observed: int, bound: float
+) -> str | None:
+    """Why the delay cells are not about the analysed scenario's problem (its T, tau_max, b,
+    observed follower, the terminal measure and the vehicles' uncertainty set), or None."""
+    record = certificate.record
     for name, stored, wanted in (
         ("horizon", record["horizon"], analysed.horizon),
         ("max_delay", record["max_delay"], analysed.max_delay),
@@ -345,18 +397,13 @@ def _delay_cells(certificate: Certificate, analysed: Scenario, delay_model: str)
         return (
             f"the base system's blocks are not the vehicles' uncertainties of bound b = {bound!r}"
         )
-    try:
-        gusts = shifted_formation(analysed).gusts  # which vehicle each gust pushes
-        shifted = ShiftedFormation(
-            base, observed, analysed.horizon, analysed.formation.parents, gusts
-        )
-    except (TypeError, ValueError) as error:
-        return f"the base system is not a formation whose delays are exact time shifts: {error}"
-    if bool(record.get("own_gust_frame", False)) != bool(shifted.own_gust.size):
-        return (
-            "the certificate's own_gust_frame does not say whether the scenario's observed "
-            "follower has its own gust"
-        )
+    return None
+
+
+def _rebuilt_from_base(certificate: Certificate, shifted: ShiftedFormation) -> str | None:
+    """How a claim's system differs from the one rebuilt from the base (every fixed delay's
+    frozen system, the curvature's ``C_m A^2`` output) beyond :data:`REBUILD_TOLERANCE`, or
+    None."""
     for k, (delay, claim) in enumerate(certificate.points):
         try:
             expected = shifted.at_delay(delay)
@@ -376,25 +423,12 @@ def _delay_cells(certificate: Certificate, analysed: Scenario, delay_model: str)
         )
         if failure is not None:
             return failure
-    failure = _difference(
+    return _difference(
         "the curvature claim's system",
         certificate.curvature.system,
         shifted.derivative_system(2),
         "the base system with output C_m A^2 (the observed follower's acceleration part)",
         REBUILD_TOLERANCE,
-    )
-    if failure is not None:
-        return failure
-    try:
-        linearized = shifted_formation(analysed).system
-    except ValueError as error:
-        return f"the scenario's link delays are not exact time shifts: {error}"
-    return _difference(
-        "the base system",
-        base,
-        linearized,
-        "the scenario's undelayed linearization",
-        LINEARIZATION_TOLERANCE,
     )
 
 

@@ -379,47 +379,64 @@ def shift_preconditions(
     _check_layout(system, vehicles)
     gusts = _checked_gusts(gusts, system, vehicles)
     width = system.states // vehicles
-
-    def block(k: int) -> slice:
-        return slice(width * k, width * (k + 1))
-
-    def reads(i: int, k: int) -> bool:
-        return i == k or (i >= 1 and parents[i - 1] == k)
-
     owners = np.zeros(system.n_d, dtype=int) if gusts is None else np.asarray(gusts)
+    return (
+        _disturbance_failure(system, owners, vehicles, width)
+        or _coupling_failure(system, parents, vehicles, width)
+        or _uncertainty_failure(system, vehicles, width)
+        or _readout_failure(system, parents, observed, vehicles, width)
+        or _derivative_failure(system, owners, observed, width)
+    )
+
+
+def _disturbance_failure(system, owners: np.ndarray, vehicles: int, width: int) -> str | None:
+    """Precondition 1 of :func:`shift_preconditions`: where a column of ``d`` enters a vehicle
+    other than its owner (``owners``: (n_d,) vehicle indices), through ``B_d`` or ``D_vd``."""
     for k in range(1, vehicles):
         foreign = owners != k
-        if np.any(system.B_d[block(k)][:, foreign]):
+        if np.any(system.B_d[_states(k, width)][:, foreign]):
             return f"the disturbance enters follower {k}, downstream of a delayed link"
         if np.any(system.D_vd[_rotors(k)][:, foreign]):
             return (
                 f"the disturbance reaches follower {k}'s uncertainty input v_{k} (D_vd), "
                 "downstream of a delayed link"
             )
-    if np.any(system.B_d[block(0)][:, owners != 0]) or np.any(
+    if np.any(system.B_d[_states(0, width)][:, owners != 0]) or np.any(
         system.D_vd[_rotors(0)][:, owners != 0]
     ):
         return "a follower's gust enters the leader"
+    return None
+
+
+def _coupling_failure(system, parents, vehicles: int, width: int) -> str | None:
+    """Precondition 2 of :func:`shift_preconditions`: where a vehicle's states (``A``) or
+    uncertainty input (``C_v``) read a vehicle other than itself and its parent."""
     for i in range(vehicles):
         for k in range(vehicles):
-            if reads(i, k):
+            if i == k or (i >= 1 and parents[i - 1] == k):
                 continue
-            if np.any(system.A[block(i), block(k)]):
+            if np.any(system.A[_states(i, width), _states(k, width)]):
                 return (
                     f"vehicle {k}'s state reaches vehicle {i}, which does not follow it: a "
                     "delay would sit in a feedback loop (or be bypassed)"
                 )
-            if np.any(system.C_v[_rotors(i), block(k)]):
+            if np.any(system.C_v[_rotors(i), _states(k, width)]):
                 return (
                     f"vehicle {k}'s state reaches vehicle {i}'s uncertainty input v_{i} (C_v), "
                     f"and vehicle {i} does not follow vehicle {k}: a delay would sit in a "
                     "feedback loop (or be bypassed)"
                 )
+    return None
+
+
+def _uncertainty_failure(system, vehicles: int, width: int) -> str | None:
+    """Precondition 3 of :func:`shift_preconditions`: where ``w_k`` enters another vehicle's
+    states (``B_w``) or uncertainty input (``D_vw``)."""
     for i in range(vehicles):
         for k in range(vehicles):
             if i == k:
                 continue
-            if np.any(system.B_w[block(i), _rotors(k)]):
+            if np.any(system.B_w[_states(i, width), _rotors(k)]):
                 return (
                     f"vehicle {k}'s uncertainty output w_{k} enters vehicle {i}'s states "
                     "(B_w): each vehicle's Delta must act on that vehicle alone"
@@ -429,9 +446,15 @@ def shift_preconditions(
                     f"vehicle {k}'s uncertainty output w_{k} reaches vehicle {i}'s uncertainty "
                     "input (D_vw): each vehicle's Delta must act on that vehicle alone"
                 )
+    return None
+
+
+def _readout_failure(system, parents, observed: int, vehicles: int, width: int) -> str | None:
+    """Precondition 4 of :func:`shift_preconditions`: where ``e`` reads a vehicle other than
+    the observed follower and its parent (``C_e``), or has feedthrough."""
     parent = parents[observed - 1]
     for k in range(vehicles):
-        if k not in (observed, parent) and np.any(system.C_e[:, block(k)]):
+        if k not in (observed, parent) and np.any(system.C_e[:, _states(k, width)]):
             return (
                 f"e reads vehicle {k}'s states (C_e), but only the observed follower "
                 f"{observed} and the vehicle it follows ({parent}) can be read out by the shift"
@@ -442,8 +465,15 @@ def shift_preconditions(
             "e has feedthrough (D_ew or D_ed nonzero): the deviation at T must be read from "
             "the states alone"
         )
+    return None
+
+
+def _derivative_failure(system, owners: np.ndarray, observed: int, width: int) -> str | None:
+    """Precondition 5 of :func:`shift_preconditions`: whether the observed follower's part of
+    ``e`` has feedthrough (from the inputs its delay moves) in its first or second
+    derivative."""
     part = np.zeros_like(system.C_e)
-    part[:, block(observed)] = system.C_e[:, block(observed)]
+    part[:, _states(observed, width)] = system.C_e[:, _states(observed, width)]
     # The follower's own gust drives a part of delta_E that does not move with its delay.
     ahead = np.ones(system.B.shape[1], dtype=bool)
     ahead[system.n_w + np.flatnonzero(owners == observed)] = False

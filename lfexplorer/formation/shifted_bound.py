@@ -156,6 +156,42 @@ def shifted_bound(
     if max_delay == 0:
         (undelayed,) = worst_case_gains([(shifted.system, horizon, options)], n_jobs=n_jobs)
         return ShiftedBound(undelayed, undelayed, None, None)
+    undelayed, curvature = _undelayed_and_curvature(shifted, options, n_jobs)
+    failed = _unbounded(undelayed, curvature)
+    if failed is not None:
+        return failed
+    labels = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal").iqc.labels
+    matrices = [undelayed.multipliers[label] for label in labels]
+    first = DelayPoint(0.0, undelayed.gamma, undelayed.nominal_gamma, lower=undelayed.lower_gamma)
+    tolerance = float(options.get("tolerance", 1e-3))
+    cells = _Cells(shifted, max_delay, curvature.gamma, first, cell_tolerance, tolerance)
+    if not prove_gap:
+        cover = cells(matrices, hints=cover_hints)
+        result = _combined(shifted, undelayed, curvature, cover, None, time.perf_counter() - begin)
+        skipped = (
+            f"{result.message} (a provisional bound: the optimizer at the worst fixed delay, "
+            "which proves the formation's gap, was not run)"
+        )
+        return ShiftedBound(_with_message(result, skipped), undelayed, curvature, cover)
+    optimizer = dict(
+        optimality=undelayed.optimality,
+        tolerance=tolerance,
+        balance=bool(options.get("balance", False)),
+        max_evaluations=max(REFINE_EVALUATIONS, int(options.get("max_evaluations", 0)) // 15),
+    )
+    cover, refined = _proven_cover(shifted, cells, matrices, undelayed, optimizer, cover_hints)
+    return ShiftedBound(
+        _combined(shifted, undelayed, curvature, cover, refined, time.perf_counter() - begin),
+        undelayed,
+        curvature,
+        cover,
+        refined,
+    )
+
+
+def _curvature_options(options: dict) -> dict:
+    """The options of the curvature analysis beside the undelayed analysis of ``options``
+    (checked, see :func:`checked_options`)."""
     curvature_options = dict(
         measure="terminal",
         tolerance=CURVATURE_TOLERANCE,
@@ -172,19 +208,33 @@ def shifted_bound(
         # certification phase.
         optimality=CURVATURE_OPTIMALITY,
     )
-    derivative = shifted.derivative_system(2)  # same blocks, so the same multiplier labels
     # A warm start of the undelayed analysis (a similar case's multipliers) is a warm start
     # of the curvature's too, whether they run side by side or one after the other.
     if options.get("initial_multipliers") is not None:
         curvature_options["initial_multipliers"] = options["initial_multipliers"]
+    return curvature_options
+
+
+def _undelayed_and_curvature(shifted: ShiftedFormation, options: dict, n_jobs):
+    """``(undelayed, curvature)``: the analysis of the undelayed formation with ``options``
+    and the curvature bound kappa (its ``derivative_system(2)``), side by side in two
+    processes where possible (see the module docstring)."""
+    horizon = shifted.horizon
+    curvature_options = _curvature_options(options)
+    derivative = shifted.derivative_system(2)  # same blocks, so the same multiplier labels
     if _one_process(n_jobs):
         (undelayed,) = worst_case_gains([(shifted.system, horizon, options)], n_jobs=1)
         (curvature,) = worst_case_gains([(derivative, horizon, curvature_options)], n_jobs=1)
-    else:
-        undelayed, curvature = worst_case_gains(
-            [(shifted.system, horizon, options), (derivative, horizon, curvature_options)],
-            n_jobs=n_jobs,
-        )
+        return undelayed, curvature
+    return worst_case_gains(
+        [(shifted.system, horizon, options), (derivative, horizon, curvature_options)],
+        n_jobs=n_jobs,
+    )
+
+
+def _unbounded(undelayed, curvature) -> ShiftedBound | None:
+    """The result when the undelayed analysis or the curvature found no bound (no cells
+    then), or None when both are bounded."""
     if not undelayed.bounded:
         return ShiftedBound(
             _with_message(undelayed, f"{undelayed.message} (the undelayed formation)"),
@@ -207,39 +257,44 @@ def shifted_bound(
             remedies=merged(curvature.remedies, (Remedy.COVER_DELAYS,)),
         )
         return ShiftedBound(failed, undelayed, curvature, None)
-    labels = ExtendedSystem.build(shifted.system.without_trivial_blocks(), "terminal").iqc.labels
-    matrices = [undelayed.multipliers[label] for label in labels]
-    first = DelayPoint(0.0, undelayed.gamma, undelayed.nominal_gamma, lower=undelayed.lower_gamma)
-    tolerance = float(options.get("tolerance", 1e-3))
+    return None
 
-    def cells(multipliers, **choices) -> DelayCover:
+
+@dataclass(frozen=True, eq=False)
+class _Cells:
+    """The cells over ``[0, max_delay]`` [s] for given multipliers: ``cells(multipliers,
+    **choices)`` is :func:`~lfexplorer.formation.cells.cover_delays` with ``curvature``
+    (kappa [m/s^2]), ``first`` (the undelayed bound) and the accuracies fixed."""
+
+    shifted: ShiftedFormation
+    max_delay: float
+    curvature: float
+    first: DelayPoint
+    cell_tolerance: float
+    tolerance: float
+
+    def __call__(self, multipliers, **choices) -> DelayCover:
         return cover_delays(
-            shifted,
-            max_delay,
+            self.shifted,
+            self.max_delay,
             multipliers,
-            curvature.gamma,
-            first=first,
-            cell_tolerance=cell_tolerance,
+            self.curvature,
+            first=self.first,
+            cell_tolerance=self.cell_tolerance,
             # The cells compare fixed-delay bounds with each other: ten times finer than the
             # optimizer's tolerance, so that bisection noise does not decide a comparison.
-            tolerance=0.1 * tolerance,
+            tolerance=0.1 * self.tolerance,
             **choices,
         )
 
-    if not prove_gap:
-        cover = cells(matrices, hints=cover_hints)
-        result = _combined(shifted, undelayed, curvature, cover, None, time.perf_counter() - begin)
-        skipped = (
-            f"{result.message} (a provisional bound: the optimizer at the worst fixed delay, "
-            "which proves the formation's gap, was not run)"
-        )
-        return ShiftedBound(_with_message(result, skipped), undelayed, curvature, cover)
-    optimizer = dict(
-        optimality=undelayed.optimality,
-        tolerance=tolerance,
-        balance=bool(options.get("balance", False)),
-        max_evaluations=max(REFINE_EVALUATIONS, int(options.get("max_evaluations", 0)) // 15),
-    )
+
+def _proven_cover(
+    shifted: ShiftedFormation, cells: _Cells, matrices, undelayed, optimizer: dict, hints
+) -> tuple[DelayCover, PiecewiseOptimum | None]:
+    """``(cover, refined)``: the cells with the optimizer (keywords ``optimizer`` of
+    :func:`optimum_at`) run at the longest delay before the other delays, again at the worst
+    fixed delay if that is another one, and the cells evaluated again with its multipliers
+    where that is worth it (:func:`_worth_new_cells`)."""
     at_longest = []
 
     def optimize_longest(point, start):
@@ -254,9 +309,9 @@ def shifted_bound(
             return None
         return DelayPoint(point.delay, found.gamma, point.nominal), found.matrices
 
-    cover = cells(matrices, hints=cover_hints, optimize_longest=optimize_longest)
+    cover = cells(matrices, hints=hints, optimize_longest=optimize_longest)
     refined = at_longest[0] if at_longest else None
-    if refined is None or cover.worst_point.delay != max_delay:
+    if refined is None or cover.worst_point.delay != cells.max_delay:
         # The worst fixed delay is another one: the optimizer there proves the gap.
         refined = worst_delay_optimum(shifted, cover, matrices, **optimizer) or refined
     if refined is not None and _worth_new_cells(cover, refined, undelayed):
@@ -268,13 +323,7 @@ def shifted_bound(
             cover = dataclasses.replace(again, multipliers=tuple(refined.matrices), **spent)
         else:
             cover = dataclasses.replace(cover, **spent)
-    return ShiftedBound(
-        _combined(shifted, undelayed, curvature, cover, refined, time.perf_counter() - begin),
-        undelayed,
-        curvature,
-        cover,
-        refined,
-    )
+    return cover, refined
 
 
 def worst_delay_optimum(
