@@ -18,7 +18,7 @@ from lfexplorer.formation.uav.batch import grid_step, simulate_batch
 from lfexplorer.formation.uav.dynamics import STATES, mixer
 from lfexplorer.formation.uav.formation import transmitted
 from lfexplorer.formation.uav.simulate import Gust, simulate, simulate_formation
-from lfexplorer.formation.uav.topology import formation
+from lfexplorer.formation.uav.topology import build_formation
 from lfexplorer.montecarlo.linear_worst import member_worst_gusts
 from lfexplorer.montecarlo.sampling import draw_runs, step_forces
 
@@ -35,18 +35,18 @@ def test_star_formation_points_are_distinct_and_chain_is_an_echelon():
         points = trim.vehicles[:, :2]
         gaps = np.linalg.norm(points[:, None] - points[None, :], axis=2)
         assert gaps[~np.eye(8, dtype=bool)].min() >= 2.0 - 1e-12  # d_ref apart at least
-    star = formation("star", 5, 2.0, math.radians(45.0))
+    star = build_formation("star", 5, 2.0, math.radians(45.0))
     assert star.parents == (0, 0, 0, 0)
     assert star.separations == (2.0, 2.0, 4.0, 4.0)
     assert np.allclose(np.degrees(star.bearings), [45.0, -45.0, 45.0, -45.0])
-    chain = formation("chain", 4, 2.0, 0.5)
+    chain = build_formation("chain", 4, 2.0, 0.5)
     assert chain.parents == (0, 1, 2) and chain.path(3) == (0, 1, 2, 3)
 
 
 def test_named_trees_and_the_sibling_rule():
     """The V formation is two echelon wings; a tree's j-th follower of one vehicle keeps
     (ceil(j/2) d_ref, +-phi_ref) on its parent's side first; chain and star are that rule."""
-    vee = formation("V", 7, 2.0, math.radians(30.0))
+    vee = build_formation("V", 7, 2.0, math.radians(30.0))
     assert vee.parents == (0, 0, 1, 2, 3, 4)
     assert vee.separations == (2.0,) * 6
     assert np.allclose(np.degrees(vee.bearings), [30.0, -30.0] * 3)

@@ -43,8 +43,8 @@ from .uav.topology import (
     NAMED_TOPOLOGIES,
     ROTORS,
     Formation,
+    build_formation,
     checked_parents,
-    formation,
     named_parents,
 )
 
@@ -235,7 +235,7 @@ class Scenario:
         geometry = None
         if self.geometry is not None:
             geometry = tuple((d, math.radians(phi)) for d, phi in self.geometry)
-        return formation(
+        return build_formation(
             self.topology,
             self.vehicles,
             self.separation,

@@ -200,7 +200,7 @@ def tree_geometry(parents: tuple, separation: float, bearing: float) -> tuple[tu
     return tuple(separations), tuple(bearings)
 
 
-def formation(
+def build_formation(
     topology: str,
     vehicles: int,
     separation: float,
