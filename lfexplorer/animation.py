@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import secrets
+from typing import NamedTuple
 
 import numpy as np
 from bokeh.layouts import column, row
@@ -144,15 +145,56 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
         The heading (default: the replay's summary).
     """
     data = frame_data(replay, frames)
+    bound = replay.bound if math.isfinite(replay.bound) else 0.0
+    # One tag for this figure's slider and vehicles: a page may still hold a replaced one's.
+    tag = secrets.token_hex(6)
+    sources = _sources(replay, data, bound, tag)
+    plan_size = min(480, width // 2 - 20)
+    plan = _plan_view(data, replay.vehicles, bound, sources, plan_size)
+    force_plot, distance_plot, spans = _time_plots(
+        replay, data, sources.frames, bound, width - plan_size - 20, plan_size // 2
+    )
+    slider, button = _controls(plan, sources, spans, replay.vehicles, bound, width, tag)
+    heading = Div(
+        text=f"<b>{_escape(title or replay.summary())}</b><br>{_escape(_caption(replay))}",
+        width=width,
+        name="lf-replay-caption",
+    )
+    return column(
+        heading,
+        row(plan, column(force_plot, distance_plot)),
+        row(button, slider),
+        name="lf-replay",
+    )
+
+
+class _Sources(NamedTuple):
+    """The data sources of a replay figure: every frame, and what the slider's callback moves
+    to the current frame."""
+
+    #: Every frame's columns (:func:`frame_data`).
+    frames: ColumnDataSource
+    #: Each vehicle's position ``x``, ``y`` [m], its ``color`` and ``name``.
+    now: ColumnDataSource
+    #: Each vehicle's trail ``xs``, ``ys`` [m] up to the frame, and its ``color``.
+    trails: ColumnDataSource
+    #: The observed follower's formation point ``x``, ``y`` [m] and the bound ``r`` [m].
+    target: ColumnDataSource
+    #: The gust arrow on each pushed vehicle, from ``x0``, ``y0`` to ``x1``, ``y1`` [m].
+    gust: ColumnDataSource
+    #: Vehicles the gust pushes (the arrows).
+    pushed: int
+
+
+def _sources(replay, data: dict, bound: float, tag: str) -> _Sources:
+    """The figure's sources at the first frame of ``data`` (:func:`frame_data`), ``bound``
+    [m] the circle's radius, ``tag`` the one of the vehicles' source."""
     frames_source = ColumnDataSource(data, name="lf-replay-frames")
     n, observed = replay.vehicles, replay.observed
-    bound = replay.bound if math.isfinite(replay.bound) else 0.0
     names = ["leader"] + [f"follower {k}" for k in range(1, n)]
     colors = [LEADER_COLOR] + [
         OBSERVED_COLOR if k == observed else FOLLOWER_COLOR for k in range(1, n)
     ]
-    # One tag for this figure's slider and vehicles: a page may still hold a replaced one's.
-    tag = secrets.token_hex(6)
     now = ColumnDataSource(
         {
             "x": [data[f"x{k}"][0] for k in range(n)],
@@ -180,8 +222,12 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
             "y1": [data[f"y{k}"][0] + data[f"ay{k}"][0] for k in range(pushed)],
         }
     )
+    return _Sources(frames_source, now, trails, target, gust, pushed)
 
-    plan_size = min(480, width // 2 - 20)
+
+def _plan_ranges(data: dict, n: int, bound: float):
+    """``(x_range, y_range)`` [m] of the plan view: a square holding every vehicle's and the
+    formation point's positions of ``data`` with the bound's circle, for ``n`` vehicles."""
     xs = np.concatenate([data[f"x{k}"] for k in range(n)] + [data["px"]])
     ys = np.concatenate([data[f"y{k}"] for k in range(n)] + [data["py"]])
     pad = max(bound, 0.3) + 0.3
@@ -189,12 +235,19 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
     y_range = (float(ys.min()) - pad, float(ys.max()) + pad)
     half = max(x_range[1] - x_range[0], y_range[1] - y_range[0]) / 2
     mid_x, mid_y = sum(x_range) / 2, sum(y_range) / 2
+    return (mid_x - half, mid_x + half), (mid_y - half, mid_y + half)
+
+
+def _plan_view(data: dict, n: int, bound: float, sources: _Sources, size: int):
+    """The plan view, ``size`` px square: the vehicles of ``n`` with their trails, the
+    formation point with the circle of ``bound`` [m] (none at 0) and the gust arrows."""
+    x_range, y_range = _plan_ranges(data, n, bound)
     plan = figure(
         title="Plan view (mission-plan frame, leader nominally at 0)",
-        x_range=(mid_x - half, mid_x + half),
-        y_range=(mid_y - half, mid_y + half),
-        width=plan_size,
-        height=plan_size,
+        x_range=x_range,
+        y_range=y_range,
+        width=size,
+        height=size,
         match_aspect=True,
         x_axis_label="x along the plan [m]",
         y_axis_label="y [m]",
@@ -202,13 +255,15 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
         output_backend="canvas",
         name="lf-replay-plan",
     )
-    plan.multi_line("xs", "ys", source=trails, line_color="color", line_alpha=0.5, line_width=2)
+    plan.multi_line(
+        "xs", "ys", source=sources.trails, line_color="color", line_alpha=0.5, line_width=2
+    )
     if bound > 0:
         plan.circle(
             "x",
             "y",
             radius="r",
-            source=target,
+            source=sources.target,
             fill_alpha=0.08,
             fill_color=BOUND_COLOR,
             line_color=BOUND_COLOR,
@@ -218,15 +273,17 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
     plan.scatter(
         "x",
         "y",
-        source=target,
+        source=sources.target,
         marker="cross",
         size=14,
         line_width=2,
         color=BOUND_COLOR,
         legend_label="formation point",
     )
-    plan.scatter("x", "y", source=now, color="color", size=14, legend_label="vehicles")
-    plan.text("x", "y", text="name", source=now, x_offset=8, y_offset=-6, text_font_size="9pt")
+    plan.scatter("x", "y", source=sources.now, color="color", size=14, legend_label="vehicles")
+    plan.text(
+        "x", "y", text="name", source=sources.now, x_offset=8, y_offset=-6, text_font_size="9pt"
+    )
     plan.add_layout(
         Arrow(
             end=VeeHead(size=10, fill_color=GUST_COLOR, line_color=GUST_COLOR),
@@ -234,20 +291,24 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
             y_start="y0",
             x_end="x1",
             y_end="y1",
-            source=gust,
+            source=sources.gust,
             line_color=GUST_COLOR,
             line_width=3,
         )
     )
     plan.legend.location = "top_left"
     plan.legend.background_fill_alpha = 0.6
+    return plan
 
-    side = width - plan_size - 20
-    spans = []
+
+def _time_plots(replay, data: dict, frames_source, bound: float, width: int, height: int):
+    """``(force_plot, distance_plot, spans)``: the gust's ``|F(t)|`` [N] and
+    ``||delta_E(t)||`` [m] with the bound at T (none at 0), ``width`` by ``height`` px each,
+    and the spans that mark the current time on both."""
     force_plot = figure(
         title="Gust on the leader" if replay.forces.ndim == 2 else "Strongest gust on a vehicle",
-        width=side,
-        height=plan_size // 2,
+        width=width,
+        height=height,
         x_axis_label="t [s]",
         y_axis_label="|F(t)| [N]",
         tools="pan,wheel_zoom,reset",
@@ -256,8 +317,8 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
     force_plot.line("t", "force", source=frames_source, color=GUST_COLOR, line_width=2)
     distance_plot = figure(
         title="Deviation of the observed follower",
-        width=side,
-        height=plan_size // 2,
+        width=width,
+        height=height,
         x_axis_label="t [s]",
         y_axis_label="||δE(t)|| [m]",
         tools="pan,wheel_zoom,reset",
@@ -276,11 +337,19 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
             legend_label=f"bound at T {bound:.3f} m",
         )
         distance_plot.legend.location = "top_left"
+    spans = []
     for plot in (force_plot, distance_plot):
         span = Span(location=0.0, dimension="height", line_color="black", line_dash="dashed")
         plot.add_layout(span)
         spans.append(span)
+    return force_plot, distance_plot, spans
 
+
+def _controls(plan, sources: _Sources, spans, n: int, bound: float, width: int, tag: str):
+    """``(slider, button)``: the time slider (tagged ``tag``) whose callback moves the glyphs
+    of ``sources`` and the ``spans`` and writes the clock on ``plan``, and the Play / Pause
+    button that advances it on a timer; ``n`` vehicles, ``bound`` [m], ``width`` [px] of the
+    layout."""
     clock = Label(
         x=10,
         y=10,
@@ -293,7 +362,7 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
     plan.add_layout(clock)
     slider = Slider(
         start=0,
-        end=len(data["t"]) - 1,
+        end=len(sources.frames.data["t"]) - 1,
         value=0,
         step=1,
         title="frame",
@@ -306,15 +375,15 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
     update = CustomJS(
         args=dict(
             slider=slider,
-            frames=frames_source,
-            now=now,
-            trails=trails,
-            target=target,
-            gust=gust,
+            frames=sources.frames,
+            now=sources.now,
+            trails=sources.trails,
+            target=sources.target,
+            gust=sources.gust,
             spans=spans,
             clock=clock,
             vehicles=n,
-            pushed=pushed,
+            pushed=sources.pushed,
             radius=bound,
         ),
         code=_UPDATE,
@@ -324,17 +393,7 @@ def replay_figure(replay, *, width: int = 1100, frames: int = FRAMES, title: str
         "button_click",
         CustomJS(args=dict(button=button, slider=slider, interval=FRAME_MS), code=_PLAY),
     )
-    heading = Div(
-        text=f"<b>{_escape(title or replay.summary())}</b><br>{_escape(_caption(replay))}",
-        width=width,
-        name="lf-replay-caption",
-    )
-    return column(
-        heading,
-        row(plan, column(force_plot, distance_plot)),
-        row(button, slider),
-        name="lf-replay",
-    )
+    return slider, button
 
 
 def _caption(replay) -> str:

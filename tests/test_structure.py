@@ -19,7 +19,6 @@ MAX_FUNCTION_LINES = 80
 LONG_MODULES: set[str] = set()
 #: Functions still over the limit (path below lfexplorer/, qualified name).
 LONG_FUNCTIONS = {
-    ("animation.py", "replay_figure"),
     ("dashboard/scheduler.py", "Scheduler._run_study"),
     ("design/search.py", "design"),
     ("engine/piecewise_gain.py", "piecewise_worst_case_gain"),
