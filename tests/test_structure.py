@@ -21,7 +21,6 @@ LONG_MODULES: set[str] = set()
 LONG_FUNCTIONS = {
     ("dashboard/scheduler.py", "Scheduler._run_study"),
     ("design/search.py", "design"),
-    ("engine/piecewise_gain.py", "piecewise_worst_case_gain"),
     ("formation/cells.py", "cover_delays"),
     ("formation/certificate.py", "_delay_cells"),
     ("formation/shift.py", "shift_preconditions"),

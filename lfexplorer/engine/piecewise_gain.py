@@ -332,15 +332,7 @@ def piecewise_worst_case_gain(
             **surrogate_options,
         )
         if not surrogate.bounded:
-            return dataclasses.replace(
-                surrogate,
-                message=(
-                    f"{surrogate.message} (on the time-invariant surrogate, segment {index} "
-                    "over the whole horizon, that chooses the multipliers)"
-                ),
-                elapsed=time.perf_counter() - begin,
-                nominal_gamma=nominal,
-            )
+            return _unbounded_surrogate(surrogate, index, begin, nominal)
         matrices = [surrogate.multipliers[label] for label in extended.iqc.labels]
     elif matrices is None:
         matrices = []
@@ -351,51 +343,12 @@ def piecewise_worst_case_gain(
     )
     optimum = None
     if surrogate is not None and math.isfinite(found.upper):
-        # The surrogate's multipliers are verified on the piecewise equation; the optimizer on
-        # the piecewise system itself then lowers the bound where it can and proves its gap.
-        optimum = optimize_piecewise(
-            extended,
-            nominal,
-            matrices,
-            bound=found.upper,
-            tolerance=tolerance,
-            optimality=surrogate_options["optimality"],
-            max_evaluations=max(PIECEWISE_EVALUATIONS, surrogate_options["max_evaluations"] // 15),
-            balance=balance,
+        matrices, found, optimum = _optimized(
+            extended, nominal, matrices, found, tolerance, balance, surrogate_options
         )
-        if optimum.gamma < found.upper:
-            matrices = optimum.matrices
-            M = extended.iqc.multiplier(matrices)
-            found = piecewise_bound(
-                extended, M, floor=nominal, hint=optimum.gamma, tolerance=tolerance
-            )
-            found = dataclasses.replace(found, upper=min(found.upper, optimum.gamma))
-    multipliers = {}
-    for label, X in zip(extended.iqc.labels, matrices, strict=True):
-        X = np.array(X, dtype=float)
-        X.setflags(write=False)
-        multipliers[label] = X
-    how = (
-        "the multipliers given (used as they are: no optimization, no optimality gap claimed)"
-        if surrogate is None
-        else f"multipliers optimized on segment {reduced.longest_segment()} as a time-invariant "
-        f"surrogate (its bound {surrogate.gamma:.6g}), then on the piecewise system"
-    )
-    if math.isfinite(found.upper):
-        status = Status.BOUNDED
-        message = (
-            f"worst-case gain <= {found.upper:.6g} over T = {horizon:g} s "
-            f"({reduced.describe()}), with {how}"
-        )
-    elif found.search is Search.R_INDEFINITE:
-        status = Status.R_NOT_NEGATIVE_DEFINITE
-        message = f"R is not negative definite on some segment with {how}"
-    else:
-        status = Status.NOT_ROBUSTLY_STABLE
-        message = (
-            f"not robustly stable with {how}: the piecewise Riccati equation escapes; pass "
-            "initial_multipliers= that certify the piecewise system, or enrich the IQCs"
-        )
+    multipliers = _frozen(extended.iqc.labels, matrices)
+    how = _how(reduced, surrogate)
+    status, message = _status(found, horizon, reduced, how)
     signal = None
     if disturbance and measure == "terminal" and math.isfinite(found.upper):
         signal = nominal_worst_disturbance(reduced)
@@ -426,3 +379,82 @@ def piecewise_worst_case_gain(
         return result
     judgement = judged(result, reduced)
     return dataclasses.replace(judgement, message=f"{judgement.message}, with {how}")
+
+
+def _unbounded_surrogate(surrogate, index: int, begin: float, nominal: float):
+    """The result where the surrogate (segment ``index`` over the whole horizon) has no bound:
+    the surrogate's, its message saying so, timed from ``begin`` (``time.perf_counter``), with
+    the piecewise system's ``nominal`` gain."""
+    return dataclasses.replace(
+        surrogate,
+        message=(
+            f"{surrogate.message} (on the time-invariant surrogate, segment {index} "
+            "over the whole horizon, that chooses the multipliers)"
+        ),
+        elapsed=time.perf_counter() - begin,
+        nominal_gamma=nominal,
+    )
+
+
+def _optimized(extended, nominal, matrices, found, tolerance, balance, surrogate_options):
+    """``(matrices, found, optimum)`` after the optimizer on the piecewise system itself,
+    started from the surrogate's ``matrices`` whose bound ``found`` (a :class:`PiecewiseBound`)
+    the piecewise equation verified: it lowers the bound where it can and proves its gap.
+    ``matrices`` and ``found`` are the optimum's where its bound is lower, else as given."""
+    optimum = optimize_piecewise(
+        extended,
+        nominal,
+        matrices,
+        bound=found.upper,
+        tolerance=tolerance,
+        optimality=surrogate_options["optimality"],
+        max_evaluations=max(PIECEWISE_EVALUATIONS, surrogate_options["max_evaluations"] // 15),
+        balance=balance,
+    )
+    if optimum.gamma < found.upper:
+        matrices = optimum.matrices
+        M = extended.iqc.multiplier(matrices)
+        found = piecewise_bound(extended, M, floor=nominal, hint=optimum.gamma, tolerance=tolerance)
+        found = dataclasses.replace(found, upper=min(found.upper, optimum.gamma))
+    return matrices, found, optimum
+
+
+def _frozen(labels, matrices) -> dict:
+    """Each IQC's multiplier matrix by label, as a read-only float array."""
+    multipliers = {}
+    for label, X in zip(labels, matrices, strict=True):
+        X = np.array(X, dtype=float)
+        X.setflags(write=False)
+        multipliers[label] = X
+    return multipliers
+
+
+def _how(reduced: PiecewiseSystem, surrogate) -> str:
+    """Where the multipliers come from, in words (``surrogate`` None: they were given)."""
+    return (
+        "the multipliers given (used as they are: no optimization, no optimality gap claimed)"
+        if surrogate is None
+        else f"multipliers optimized on segment {reduced.longest_segment()} as a time-invariant "
+        f"surrogate (its bound {surrogate.gamma:.6g}), then on the piecewise system"
+    )
+
+
+def _status(found: PiecewiseBound, horizon: float, reduced: PiecewiseSystem, how: str):
+    """``(status, message)`` of the bound ``found`` over ``horizon`` [s], the multipliers'
+    origin ``how`` (:func:`_how`) in the message."""
+    if math.isfinite(found.upper):
+        status = Status.BOUNDED
+        message = (
+            f"worst-case gain <= {found.upper:.6g} over T = {horizon:g} s "
+            f"({reduced.describe()}), with {how}"
+        )
+    elif found.search is Search.R_INDEFINITE:
+        status = Status.R_NOT_NEGATIVE_DEFINITE
+        message = f"R is not negative definite on some segment with {how}"
+    else:
+        status = Status.NOT_ROBUSTLY_STABLE
+        message = (
+            f"not robustly stable with {how}: the piecewise Riccati equation escapes; pass "
+            "initial_multipliers= that certify the piecewise system, or enrich the IQCs"
+        )
+    return status, message
