@@ -20,7 +20,6 @@ LONG_MODULES: set[str] = set()
 #: Functions still over the limit (path below lfexplorer/, qualified name).
 LONG_FUNCTIONS = {
     ("dashboard/scheduler.py", "Scheduler._run_study"),
-    ("design/search.py", "design"),
     ("formation/cells.py", "cover_delays"),
     ("formation/certificate.py", "_delay_cells"),
     ("formation/shift.py", "shift_preconditions"),

@@ -36,7 +36,9 @@ import dataclasses
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from joblib import Parallel, delayed
 
@@ -53,7 +55,7 @@ from ..formation.analysis import FormationAnalysis
 from ..formation.fields import ALL_FIELDS, LIMIT_FIELDS, field_value, replace_fields
 from ..formation.scenario import Scenario
 from ..montecarlo import BACKENDS, backend_context
-from ..montecarlo.study import monte_carlo
+from ._assembly import designed_result, unsearched_result
 from .results import DesignIterate, DesignResult
 
 #: The default fields of :func:`design`: the formation gains and the inner velocity loop.
@@ -150,6 +152,99 @@ def design(
         An argument of the wrong type or out of range (named in the message).
     """
     begin = time.perf_counter()
+    checked = _checked_arguments(
+        scenario,
+        over,
+        limits,
+        margin_share=margin_share,
+        robustness=robustness,
+        max_iterations=max_iterations,
+        time_budget=time_budget,
+        runs=runs,
+        backend=backend,
+    )
+    names = checked.names
+    workers = worker_count(n_jobs)
+    cache = shared_cache() if cache is None else cache
+    settings = (checked.margin_share, checked.robustness, checked.robust_of)
+    iterates: list[DesignIterate] = []
+
+    report = progress or (lambda *_: None)
+    with (
+        backend_context(backend, scheduler),
+        Parallel(n_jobs=-1 if n_jobs is None else n_jobs, return_as="list") as parallel,
+    ):
+        base, peak, robust = _started(parallel, cache, scenario, checked.robust_of, n_jobs)
+        if peak is None:
+            return unsearched_result(
+                begin,
+                scenario,
+                names,
+                base,
+                iterates,
+                "no bound",
+                f"no design: the starting scenario has no bound ({base.message})",
+                settings,
+            )
+        iterates.append(_start_iterate(scenario, names, base, peak, robust))
+        report(0, base.gamma, f"start: {base.gamma:.4f} m")
+        problem = _feasibility(peak, robust, checked.margin_share)
+        if problem:
+            return unsearched_result(
+                begin,
+                scenario,
+                names,
+                base,
+                iterates,
+                "infeasible start",
+                f"no design: the starting scenario does not meet the constraints ({problem})",
+                settings,
+                peak,
+                robust,
+            )
+        start = _Point(scenario, base, peak, robust)
+        current, status = _search(
+            parallel, workers, cache, start, checked, settings, begin, cancel, report, iterates
+        )
+    return designed_result(
+        begin,
+        scenario,
+        current,
+        names,
+        base,
+        iterates,
+        status,
+        settings,
+        runs=checked.runs,
+        seed=seed,
+        cache=cache,
+        n_jobs=n_jobs,
+        polish=polish,
+    )
+
+
+class _Arguments(NamedTuple):
+    """The arguments of :func:`design` once checked."""
+
+    #: The designed fields.
+    names: tuple[str, ...]
+    #: Each designed field's allowed ``(low, high)``.
+    ranges: dict
+    margin_share: float
+    robustness: float
+    max_iterations: int
+    #: [s]
+    time_budget: float
+    runs: int
+    #: The function scenario -> its robustness check's scenario (:func:`_robust_scenario`).
+    robust_of: Callable[[Scenario], Scenario]
+
+
+def _checked_arguments(
+    scenario, over, limits, *, margin_share, robustness, max_iterations, time_budget, runs, backend
+) -> _Arguments:
+    """The arguments of :func:`design` checked, in the order they are named there (raises
+    :class:`TypeError` or :class:`ValueError` naming the first one wrong)."""
     if not isinstance(scenario, Scenario):
         raise ArgumentTypeError(
             "scenario", f"scenario must be an lfexplorer.Scenario; got {type(scenario).__name__}"
@@ -172,107 +267,80 @@ def design(
             f"analysis's multipliers); got {scenario.delay_model!r}",
         )
     robust_of = _robust_scenario(scenario, robustness)  # checks b * robustness < 1
-    workers = worker_count(n_jobs)
-    cache = shared_cache() if cache is None else cache
-    settings = (margin_share, robustness, robust_of)
-    iterates: list[DesignIterate] = []
-
-    report = progress or (lambda *_: None)
-    with (
-        backend_context(backend, scheduler),
-        Parallel(n_jobs=-1 if n_jobs is None else n_jobs, return_as="list") as parallel,
-    ):
-        base = cache.analysis(scenario, n_jobs=n_jobs)
-        if not math.isfinite(base.gamma):
-            return _unsearched(
-                begin,
-                scenario,
-                names,
-                base,
-                iterates,
-                "no bound",
-                f"no design: the starting scenario has no bound ({base.message})",
-                settings,
-            )
-        peak, robust = parallel(
-            [
-                delayed(actuator_peak)(scenario, analysis=base, n_jobs=1),
-                delayed(cache.analysis)(robust_of(scenario), n_jobs=1),
-            ]
-        )
-        iterates.append(
-            DesignIterate(
-                0,
-                _values(scenario, names),
-                base.gamma,
-                peak.peak,
-                robust.gamma,
-                True,
-                "the starting design",
-            )
-        )
-        report(0, base.gamma, f"start: {base.gamma:.4f} m")
-        problem = _feasibility(peak, robust, margin_share)
-        if problem:
-            return _unsearched(
-                begin,
-                scenario,
-                names,
-                base,
-                iterates,
-                "infeasible start",
-                f"no design: the starting scenario does not meet the constraints ({problem})",
-                settings,
-                peak,
-                robust,
-            )
-        current = _Point(scenario, base, peak, robust)
-        steps = dict.fromkeys(names, math.log1p(FIRST_STEP))
-        # Time the design's study and the result's assembly take, with room to spare.
-        reserve = FINAL_RESERVE + runs * 0.01
-        status, iteration, last_poll = "complete", 0, 0.0
-        while True:
-            if cancel is not None and cancel.is_set():
-                status = "cancelled"
-                break
-            candidates = _poll(current.scenario, names, steps, ranges)
-            if not candidates:
-                break
-            elapsed = time.perf_counter() - begin
-            if iteration >= max_iterations or elapsed + last_poll + reserve > time_budget:
-                status = "budget"
-                break
-            iteration += 1
-            poll_began = time.perf_counter()
-            accepted, evaluated = _one_poll(
-                parallel, workers, cache, candidates, current, settings, iteration, names
-            )
-            iterates.extend(evaluated)
-            if accepted is None:
-                for name in steps:
-                    steps[name] /= 2
-                message = f"poll {iteration}: no feasible improvement, steps halved"
-            else:
-                name, current = accepted
-                steps[name] = min(2 * steps[name], math.log1p(LARGEST_STEP))
-                message = f"poll {iteration}: {name} -> {field_value(current.scenario, name):g}"
-            last_poll = time.perf_counter() - poll_began
-            report(iteration, current.analysis.gamma, message)
-    return _designed(
-        begin,
-        scenario,
-        current,
-        names,
-        base,
-        iterates,
-        status,
-        settings,
-        runs=runs,
-        seed=seed,
-        cache=cache,
-        n_jobs=n_jobs,
-        polish=polish,
+    return _Arguments(
+        names, ranges, margin_share, robustness, max_iterations, time_budget, runs, robust_of
     )
+
+
+def _started(parallel, cache, scenario, robust_of, n_jobs):
+    """``(analysis, peak, robust)`` of the starting design: its analysis, then side by side
+    its guaranteed rotor-command peak and its robustness check's analysis (both None where
+    the analysis has no bound)."""
+    base = cache.analysis(scenario, n_jobs=n_jobs)
+    if not math.isfinite(base.gamma):
+        return base, None, None
+    peak, robust = parallel(
+        [
+            delayed(actuator_peak)(scenario, analysis=base, n_jobs=1),
+            delayed(cache.analysis)(robust_of(scenario), n_jobs=1),
+        ]
+    )
+    return base, peak, robust
+
+
+def _start_iterate(scenario, names, base, peak, robust) -> DesignIterate:
+    """The starting design's row (iteration 0, accepted): its ``names``' values, the drift of
+    its analysis ``base``, its rotor-command ``peak`` and ``robust`` check's bound."""
+    return DesignIterate(
+        0,
+        _values(scenario, names),
+        base.gamma,
+        peak.peak,
+        robust.gamma,
+        True,
+        "the starting design",
+    )
+
+
+def _search(parallel, workers, cache, current, checked, settings, begin, cancel, report, iterates):
+    """The pattern search from the design ``current`` (a :class:`_Point`), polls until the
+    steps fall below the grids, ``cancel`` is set or the budget of ``checked`` (from
+    ``begin``, ``time.perf_counter``) is spent; each poll's iterates appended to ``iterates``
+    and reported. Returns ``(current, status)``: the design reached and "complete",
+    "cancelled" or "budget"."""
+    names, max_iterations, time_budget = checked.names, checked.max_iterations, checked.time_budget
+    steps = dict.fromkeys(names, math.log1p(FIRST_STEP))
+    # Time the design's study and the result's assembly take, with room to spare.
+    reserve = FINAL_RESERVE + checked.runs * 0.01
+    status, iteration, last_poll = "complete", 0, 0.0
+    while True:
+        if cancel is not None and cancel.is_set():
+            status = "cancelled"
+            break
+        candidates = _poll(current.scenario, names, steps, checked.ranges)
+        if not candidates:
+            break
+        elapsed = time.perf_counter() - begin
+        if iteration >= max_iterations or elapsed + last_poll + reserve > time_budget:
+            status = "budget"
+            break
+        iteration += 1
+        poll_began = time.perf_counter()
+        accepted, evaluated = _one_poll(
+            parallel, workers, cache, candidates, current, settings, iteration, names
+        )
+        iterates.extend(evaluated)
+        if accepted is None:
+            for name in steps:
+                steps[name] /= 2
+            message = f"poll {iteration}: no feasible improvement, steps halved"
+        else:
+            name, current = accepted
+            steps[name] = min(2 * steps[name], math.log1p(LARGEST_STEP))
+            message = f"poll {iteration}: {name} -> {field_value(current.scenario, name):g}"
+        last_poll = time.perf_counter() - poll_began
+        report(iteration, current.analysis.gamma, message)
+    return current, status
 
 
 def _one_poll(parallel, workers, cache, candidates, current, settings, iteration, names):
@@ -465,104 +533,3 @@ def _constraints(cache, point, current: _Point, margin_share, robust_of):
     if robust is None or not math.isfinite(robust.gamma):
         robust = cache.analysis(robust_of(point), n_jobs=1)  # before calling it infeasible
     return peak, robust, _feasibility(peak, robust, margin_share)
-
-
-def _unsearched(
-    begin, start, names, base, iterates, status, message, settings, peak=None, robust=None
-):
-    """The DesignResult of a start that could not be searched from (no bound, infeasible)."""
-    margin_share, robustness, _ = settings
-    return DesignResult(
-        start=start,
-        scenario=start,
-        over=names,
-        analysis=base,
-        start_drift=base.gamma,
-        peak=peak,
-        robust=robust,
-        iterates=tuple(iterates),
-        monte_carlo=None,
-        status=status,
-        message=message,
-        elapsed=time.perf_counter() - begin,
-        margin_share=margin_share,
-        robustness=robustness,
-    )
-
-
-def _designed(
-    begin,
-    start,
-    current,
-    names,
-    base,
-    iterates,
-    status,
-    settings,
-    *,
-    runs,
-    seed,
-    cache,
-    n_jobs,
-    polish,
-):
-    """The DesignResult of a search that ended at ``current`` (a _Point): the optional cold
-    analysis, the design's Monte-Carlo and the summary."""
-    margin_share, robustness, _ = settings
-    start_drift = base.gamma
-    designed = current.scenario
-    analysis = current.analysis
-    if polish and status != "cancelled":  # its own optimizer, with its gap (up to a minute)
-        cold = cache.analysis(designed, n_jobs=n_jobs)
-        if cold.gamma <= analysis.gamma:
-            analysis = cold
-    peak, robust = current.peak, current.robust  # certified for the design already
-    study = None
-    if runs and math.isfinite(analysis.gamma) and status != "cancelled":
-        study = monte_carlo(
-            designed,
-            runs=runs,
-            seed=seed,
-            disturbance="worst-case",
-            analysis=analysis,
-            n_jobs=-1 if n_jobs is None else n_jobs,
-        )
-    elapsed = time.perf_counter() - begin
-    change = 1.0 - analysis.gamma / start_drift
-    moved = ", ".join(
-        f"{name} {field_value(start, name):g} -> {field_value(designed, name):g}"
-        for name in names
-        if field_value(start, name) != field_value(designed, name)
-    )
-    text = (
-        f"certified drift {start_drift:.4f} -> {analysis.gamma:.4f} m ({100 * change:.1f} % "
-        f"lower) in {elapsed:.0f} s, {sum(1 for it in iterates if it.iteration)} candidates"
-        + (f" ({moved})" if moved else " (no feasible improvement on the start)")
-        + f"; rotor-command peak {peak.peak:.3g} N of the {peak.margin:.3g} N margin; bound at "
-        f"{robustness:g} x b and tau_max {robust.gamma:.4f} m"
-    )
-    if study is not None:
-        check = study.against(analysis.gamma)
-        text += f"; worst-case Monte-Carlo ({study.runs} runs): {check.message}"
-        if study.saturated_runs:
-            text += f"; {study.saturated_runs} runs saturated a rotor"
-    if status == "cancelled":
-        text = "cancelled: best design so far: " + text
-    elif status == "budget":
-        text = "stopped by the budget: " + text
-    return DesignResult(
-        start=start,
-        scenario=designed,
-        over=names,
-        analysis=analysis,
-        start_drift=start_drift,
-        peak=peak,
-        robust=robust,
-        iterates=tuple(iterates),
-        monte_carlo=study,
-        status=status,
-        message=text,
-        elapsed=elapsed,
-        margin_share=margin_share,
-        robustness=robustness,
-    )
