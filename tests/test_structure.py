@@ -19,7 +19,6 @@ MAX_FUNCTION_LINES = 80
 LONG_MODULES: set[str] = set()
 #: Functions still over the limit (path below lfexplorer/, qualified name).
 LONG_FUNCTIONS = {
-    ("dashboard/scheduler.py", "Scheduler._run_study"),
     ("formation/cells.py", "cover_delays"),
     ("formation/certificate.py", "_delay_cells"),
     ("formation/shift.py", "shift_preconditions"),

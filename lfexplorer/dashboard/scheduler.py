@@ -374,8 +374,38 @@ class Scheduler(OnDemand, Prefetch):
 
     # The Monte-Carlo study -------------------------------------------------------------------
     def _run_study(self, scenario: Scenario, generation: int, cancel: threading.Event):
+        """Run the Monte-Carlo study of ``scenario`` for ``generation`` (its progress and
+        partial studies shown while it runs) and show its result; ``cancel`` stops it."""
         if not self._current(generation):
             return
+        progress, partial = self._study_callbacks(generation)
+        if self.cache.study_in_progress(scenario, runs=self.runs, seed=self.seed):
+            self._publish(
+                generation,
+                mc_message=(
+                    "running: the same study is running for another session (or since the "
+                    "server started); its runs appear when it finishes"
+                ),
+            )
+        try:
+            with self._study_lock:
+                if not self._current(generation):
+                    return
+                result = self._computed_study(scenario, generation, cancel, progress, partial)
+        except Exception as error:  # noqa: BLE001
+            self._publish(
+                generation,
+                mc_state="failed",
+                mc_running=False,
+                mc_message=f"Monte-Carlo failed: {error}",
+            )
+            return
+        self._finish_study(result, generation, cancel)
+
+    def _study_callbacks(self, generation: int):
+        """``(progress, partial)``: the study's ``progress(done, total)``, which shows the
+        runs done, and ``on_partial(result)``, which shows a partial study at most every
+        :data:`PARTIAL_STUDY_SECONDS` (the message says how far it is meanwhile)."""
 
         def progress(done, total):
             self._publish(
@@ -407,45 +437,34 @@ class Scheduler(OnDemand, Prefetch):
             elif self._publish(generation, study=result, mc_message=message):
                 shown[0] = now
 
-        if self.cache.study_in_progress(scenario, runs=self.runs, seed=self.seed):
-            self._publish(
-                generation,
-                mc_message=(
-                    "running: the same study is running for another session (or since the "
-                    "server started); its runs appear when it finishes"
-                ),
-            )
-        try:
-            with self._study_lock:
-                if not self._current(generation):
-                    return
-                result = self.cache.study(
-                    scenario,
-                    runs=self.runs,
-                    seed=self.seed,
-                    n_jobs=self.n_jobs,
-                    progress=progress,
-                    cancel=cancel,
-                    # A chunk costs about 1.5 ms a run alone, 3-5 times that beside an analysis
-                    # (the workers are niced): 4-5 chunks after the two first ones, none above
-                    # 400 runs (a superseded study stops between chunks: within about 2 s).
-                    chunk_size=min(400, max(100, math.ceil(self.runs / 5))),
-                    on_partial=partial,
-                    # The worst-case runs take the stored analysis, or the one this state is
-                    # computing anyway (in a child process), never a second one in this
-                    # server's process.
-                    analysis=self.cache.cached_analysis(scenario)
-                    or functools.partial(self._analysis_of, generation, cancel),
-                    worker_niceness=STUDY_NICENESS,
-                )
-        except Exception as error:  # noqa: BLE001
-            self._publish(
-                generation,
-                mc_state="failed",
-                mc_running=False,
-                mc_message=f"Monte-Carlo failed: {error}",
-            )
-            return
+        return progress, partial
+
+    def _computed_study(self, scenario: Scenario, generation: int, cancel, progress, partial):
+        """The study of ``scenario`` from the cache (run in worker processes unless stored),
+        with the callbacks of :meth:`_study_callbacks`."""
+        return self.cache.study(
+            scenario,
+            runs=self.runs,
+            seed=self.seed,
+            n_jobs=self.n_jobs,
+            progress=progress,
+            cancel=cancel,
+            # A chunk costs about 1.5 ms a run alone, 3-5 times that beside an analysis
+            # (the workers are niced): 4-5 chunks after the two first ones, none above
+            # 400 runs (a superseded study stops between chunks: within about 2 s).
+            chunk_size=min(400, max(100, math.ceil(self.runs / 5))),
+            on_partial=partial,
+            # The worst-case runs take the stored analysis, or the one this state is
+            # computing anyway (in a child process), never a second one in this
+            # server's process.
+            analysis=self.cache.cached_analysis(scenario)
+            or functools.partial(self._analysis_of, generation, cancel),
+            worker_niceness=STUDY_NICENESS,
+        )
+
+    def _finish_study(self, result, generation: int, cancel: threading.Event):
+        """Show the finished (or cancelled, or incomplete) study ``result`` of ``generation``,
+        then its worst run's replay unless one is shown already."""
         # "incomplete": worker processes died and some runs are missing (the message says
         # how many): a failure of this study, not a cancellation.
         state = {"complete": "finished", "cancelled": "cancelled"}.get(result.status, "failed")
