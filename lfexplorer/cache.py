@@ -235,7 +235,7 @@ class ResultCache:
         scenario: Scenario,
         previous: FormationAnalysis,
         *,
-        n_jobs: int | None = 1,
+        n_jobs: int | None = None,
         cold: bool = True,
     ) -> FormationAnalysis | None:
         """The bound of ``scenario`` at the multipliers of ``previous`` (a similar scenario's
@@ -244,9 +244,9 @@ class ResultCache:
 
         Where ``previous`` cannot start ``scenario`` (another formation, no bound, the delay
         cover model) or its multipliers certify no bound there, it is :meth:`analysis` (cold,
-        with its fallbacks; ``n_jobs`` processes). With ``cold=False`` it is then the
-        re-certification without a bound, or None where ``previous`` cannot start it (a
-        search that moves on rather than wait for a cold analysis, :func:`lfexplorer.design`).
+        with its fallbacks; ``n_jobs`` processes, None: one per CPU). With ``cold=False`` it is
+        then the re-certification without a bound, or None where ``previous`` cannot start it
+        (a search that moves on rather than wait for a cold analysis, :func:`lfexplorer.design`).
         """
         found = None
         if start_multipliers(previous, scenario) is not None:

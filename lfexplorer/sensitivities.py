@@ -250,7 +250,7 @@ def sensitivity(
                 tasks.append((name, side, replace_fields(scenario, {name: value})))
     bounds: dict = {}
     errors: list[str] = []
-    with backend_context(backend, scheduler):
+    with backend_context(backend, scheduler=scheduler):
         outputs = Parallel(n_jobs=-1 if n_jobs is None else n_jobs, return_as="generator")(
             delayed(_neighbour_bound)(cache, neighbour, base) for _, _, neighbour in tasks
         )
@@ -329,7 +329,7 @@ def _neighbour_bound(cache: ResultCache, scenario: Scenario, base: FormationAnal
     """``(gamma, error)`` of ``scenario`` at ``base``'s multipliers (cold if they certify
     nothing there)."""
     try:
-        return cache.recertified(scenario, base).gamma, ""
+        return cache.recertified(scenario, base, n_jobs=1).gamma, ""
     except Exception as error:  # noqa: BLE001 (reported per neighbour, the others go on)
         return math.nan, f"{type(error).__name__}: {error}"
 

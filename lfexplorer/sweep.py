@@ -176,7 +176,7 @@ def sweep(
     if todo:
         # One process per analysis when several run at once; all CPUs for a single one.
         inner = None if len(todo) == 1 else 1
-        with backend_context(backend, scheduler):
+        with backend_context(backend, scheduler=scheduler):
             jobs = 1 if len(todo) == 1 else n_jobs if n_jobs is not None else -1
             outputs = Parallel(n_jobs=jobs, return_as="generator")(
                 delayed(_one)(cache, scenarios[i], inner) for i in todo

@@ -33,7 +33,7 @@ def test_a_design_step_lowers_the_certified_drift_and_stops_when_cancelled(cache
 
     result = lf.design(
         PAIR,
-        ("controller.velocity",),
+        over=("controller.velocity",),
         max_iterations=5,
         runs=20,
         time_budget=3600.0,  # the cancel, not the clock, ends it (on a loaded machine too)
@@ -59,7 +59,7 @@ def test_the_actuator_constraint_refuses_a_gain_the_rotors_cannot_follow(cache):
     """With a thrust-to-weight ratio of 1.17 the margin is 0.42 N: the start's guaranteed peak
     (0.367 N) fits, the velocity gain 0.31's (0.484 N) does not, although its drift is lower."""
     weak = PAIR.with_values({"vehicle.thrust_to_weight": 1.17})
-    result = lf.design(weak, ("controller.velocity",), max_iterations=1, runs=20, cache=cache)
+    result = lf.design(weak, over=("controller.velocity",), max_iterations=1, runs=20, cache=cache)
     assert result.status == "budget"
     assert result.scenario == weak and result.values == {"controller.velocity": 0.25}
     (up,) = [it for it in result.iterates if it.values["controller.velocity"] == 0.31]

@@ -145,7 +145,7 @@ def run_design(args) -> int:
     try:
         result = design(
             scenario,
-            DEFAULT_OVER if args.over is None else tuple(args.over),
+            over=DEFAULT_OVER if args.over is None else tuple(args.over),
             margin_share=args.margin_share,
             robustness=args.robustness,
             time_budget=args.time_budget,

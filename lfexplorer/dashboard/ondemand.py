@@ -204,7 +204,7 @@ class OnDemand:
         try:
             found = design(
                 scenario,
-                DESIGN_FIELDS,
+                over=DESIGN_FIELDS,
                 time_budget=time_budget,
                 runs=runs,
                 n_jobs=self.n_jobs,

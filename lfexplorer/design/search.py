@@ -84,8 +84,8 @@ class _Point:
 
 def design(
     scenario: Scenario,
-    over=DEFAULT_OVER,
     *,
+    over=DEFAULT_OVER,
     limits: dict | None = None,
     margin_share: float = 1.0,
     robustness: float = 1.25,
@@ -171,7 +171,7 @@ def design(
 
     report = progress or (lambda *_: None)
     with (
-        backend_context(backend, scheduler),
+        backend_context(backend, scheduler=scheduler),
         Parallel(n_jobs=-1 if n_jobs is None else n_jobs, return_as="list") as parallel,
     ):
         base, peak, robust = _started(parallel, cache, scenario, checked.robust_of, n_jobs)

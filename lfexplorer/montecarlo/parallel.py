@@ -125,7 +125,7 @@ def run_phases(phases, n_jobs, backend, scheduler, progress, cancel, total, repo
             # In this process: BLAS threads would only compete with the chunks (loky workers
             # get one thread each from joblib).
             stack.enter_context(threadpool_limits(limits=1, user_api="blas"))
-        stack.enter_context(backend_context(backend or "loky", scheduler))
+        stack.enter_context(backend_context(backend or "loky", scheduler=scheduler))
         for bounds, make_chunk in phases:
             pending = list(bounds)
             if cancel is not None and cancel.is_set():
@@ -226,7 +226,7 @@ def _dask_client(scheduler):
 
 
 @contextlib.contextmanager
-def backend_context(backend: str, scheduler=None):
+def backend_context(backend: str, *, scheduler=None):
     """joblib's ``Parallel`` runs on ``backend`` within this context; for ``"dask"`` the
     Client of ``scheduler`` (an address, a Client, or None: a local cluster) is made current
     and closed after if it was opened here (the Monte-Carlo study's backends, shared by the
