@@ -17,22 +17,39 @@ from ._version import __version__
 from .bounds import analyze
 from .cache import ResultCache  # noqa: I001 (after .scenario, which it uses)
 from .design import DesignIterate, DesignResult, DesignStatus, design
-from .engine import PiecewiseSystem
-from .engine.analysis import Status, WorstCaseGainResult, nominal_gain, worst_case_gain
-from .engine.iqc import IQC, block_iqc, delay_cover
-from .engine.riccati import RiccatiData, RiccatiSolution, solve_rde
-from .engine.system import UncertainSystem
-from .engine.uncertainty import DelayUncertainty, DynamicUncertainty
-from .engine.worstcase import WorstCaseDisturbance
-from .formation.actuators import ActuatorPeak, actuator_peak
-from .formation.analysis import FormationAnalysis
-from .formation.scenario import Scenario, paper_scenario
-from .montecarlo.extremal_member import extremal_members
-from .montecarlo.member_search import Member, MemberSearch, search_members
-from .montecarlo.replay import Replay, replay
-from .montecarlo.results import BoundCheck, MonteCarloResult, RunSamples
-from .montecarlo.study import monte_carlo
-from .montecarlo.worst_case import WorstCase, WorstCaseStatus, worst_case
+from .engine import (
+    IQC,
+    DelayUncertainty,
+    DynamicUncertainty,
+    PiecewiseSystem,
+    RiccatiData,
+    RiccatiSolution,
+    Status,
+    UncertainSystem,
+    WorstCaseDisturbance,
+    WorstCaseGainResult,
+    block_iqc,
+    delay_cover,
+    nominal_gain,
+    solve_rde,
+    worst_case_gain,
+)
+from .formation import ActuatorPeak, FormationAnalysis, Scenario, actuator_peak, paper_scenario
+from .montecarlo import (
+    BoundCheck,
+    Member,
+    MemberSearch,
+    MonteCarloResult,
+    Replay,
+    RunSamples,
+    WorstCase,
+    WorstCaseStatus,
+    extremal_members,
+    monte_carlo,
+    replay,
+    search_members,
+    worst_case,
+)
 from .sensitivities import (
     FieldSensitivity,
     FieldStatus,

@@ -17,8 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .formation.fields import MEANINGS, PARAMETER_MEANINGS, Meaning, field_value
-from .formation.scenario import Scenario
+from .formation import MEANINGS, PARAMETER_MEANINGS, Meaning, Scenario, field_value
 
 _PLAIN = (bool, int, float, str)
 

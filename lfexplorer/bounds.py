@@ -15,10 +15,9 @@ import time
 
 from ._validation import ArgumentTypeError
 from .engine import merged
-from .formation.analysis import FormationAnalysis
-from .formation.analysis import analyze as analyze_bound
-from .formation.scenario import Scenario
-from .montecarlo.unbounded import explain_unbounded
+from .formation import FormationAnalysis, Scenario
+from .formation import analyze as analyze_bound
+from .montecarlo import explain_unbounded
 
 
 def analyze(scenario: Scenario, *, explain: bool = True, **options) -> FormationAnalysis:

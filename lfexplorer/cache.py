@@ -28,15 +28,16 @@ from pathlib import Path
 import joblib
 
 from .bounds import analyze
-from .formation.analysis import FormationAnalysis, recertify
-from .formation.fields import (
+from .formation import (
     ALL_FIELDS,
     FIELDS,
+    FormationAnalysis,
+    Scenario,
     differs_in_numbers_only,
     field_value,
+    recertify,
     replace_fields,
 )
-from .formation.scenario import Scenario
 from .montecarlo import DEFAULT_DISTURBANCE
 
 #: Environment variable naming the cache folder.
@@ -95,13 +96,13 @@ def _recertified(scenario: Scenario, start: str, version: str, previous=None):
 
 
 def _actuator_peak(scenario: Scenario, version: str, analysis=None):
-    from .formation.actuators import actuator_peak  # noqa: PLC0415
+    from .formation import actuator_peak  # noqa: PLC0415
 
     return actuator_peak(scenario, analysis=analysis, n_jobs=1)
 
 
 def _worst_case(scenario: Scenario, version: str, analysis=None):
-    from .montecarlo.worst_case import worst_case  # noqa: PLC0415
+    from .montecarlo import worst_case  # noqa: PLC0415
 
     if analysis is not None and analysis.scenario != scenario:  # of the unrounded values
         analysis = None
@@ -132,7 +133,7 @@ def start_multipliers(previous: FormationAnalysis, scenario: Scenario) -> dict |
 def _study(
     scenario, runs, seed, disturbance, version, n_jobs=None, progress=None, cancel=None, extra=None
 ):
-    from .montecarlo.study import monte_carlo  # noqa: PLC0415 (keeps this module light)
+    from .montecarlo import monte_carlo  # noqa: PLC0415 (keeps this module light)
 
     result = monte_carlo(
         scenario,
@@ -269,7 +270,7 @@ class ResultCache:
         See
         :mod:`lfexplorer.formation.nested`. Never computes.
         """
-        from .formation.nested import NESTED_FIELDS, best_nested  # noqa: PLC0415
+        from .formation import NESTED_FIELDS, best_nested  # noqa: PLC0415
 
         grids = []
         for name in NESTED_FIELDS:

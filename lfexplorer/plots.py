@@ -27,7 +27,7 @@ import math
 import holoviews as hv
 import numpy as np
 
-from .formation.fields import ALL_FIELDS
+from .formation import ALL_FIELDS
 
 hv.extension("bokeh", logo=False)
 

@@ -25,8 +25,7 @@ from ._records import accuracy, gap, label, multiplier_summaries
 from ._validation import ArgumentError
 from .animation import replay_figure
 from .engine import ANALYSIS_DEFAULTS, Interface, rendered
-from .formation.fields import MEANINGS, field_value
-from .formation.scenario import Scenario
+from .formation import MEANINGS, Scenario, field_value
 from .standalone import standalone_html
 
 #: Packages whose versions the report lists.

@@ -28,9 +28,15 @@ from joblib import Parallel, delayed
 
 from ._validation import ArgumentError, ArgumentTypeError, real_in_range, worker_count
 from .cache import ResultCache, shared_cache
-from .formation.analysis import FormationAnalysis
-from .formation.fields import ALL_FIELDS, LIMIT_FIELDS, MEANINGS, field_value, replace_fields
-from .formation.scenario import Scenario
+from .formation import (
+    ALL_FIELDS,
+    LIMIT_FIELDS,
+    MEANINGS,
+    FormationAnalysis,
+    Scenario,
+    field_value,
+    replace_fields,
+)
 from .montecarlo import BACKENDS, backend_context
 
 #: Relative step of each field (5 %: small enough for the envelope theorem, large enough that

@@ -24,11 +24,15 @@ from enum import StrEnum
 import numpy as np
 
 from .bounds import analyze
-from .formation.analysis import BUDGET_VEHICLES, CHAIN_EVALUATIONS, START_OPTIONS, FormationAnalysis
-from .formation.ladder import next_start
-from .formation.scenario import Scenario
-from .montecarlo.results import MonteCarloResult
-from .montecarlo.study import monte_carlo
+from .formation import (
+    BUDGET_VEHICLES,
+    CHAIN_EVALUATIONS,
+    START_OPTIONS,
+    FormationAnalysis,
+    Scenario,
+    next_start,
+)
+from .montecarlo import MonteCarloResult, monte_carlo
 
 
 class StringStabilityStatus(StrEnum):

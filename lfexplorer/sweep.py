@@ -20,8 +20,7 @@ from joblib import Parallel, delayed
 
 from ._validation import worker_count
 from .cache import ResultCache, shared_cache
-from .formation.fields import ALL_FIELDS, FIELDS, field_value, replace_fields
-from .formation.scenario import Scenario
+from .formation import ALL_FIELDS, FIELDS, Scenario, field_value, replace_fields
 from .montecarlo import BACKENDS, backend_context
 
 

@@ -74,6 +74,71 @@ def _violations(root: Path = PACKAGE) -> list[str]:
     return wrong
 
 
+def _public_names(package: Path) -> set[str]:
+    """The names a package's ``__init__`` lists in ``__all__``."""
+    tree = ast.parse((package / "__init__.py").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", "") == "__all__":
+            return {element.value for element in node.value.elts}
+    return set()
+
+
+def _reaching_in(root: Path = PACKAGE) -> list[str]:
+    """Imports from another layer that pass by its package: of a submodule of
+    ``lfexplorer.<package>``, or of a name that package does not list in ``__all__``."""
+    wrong = []
+    for path in sorted(root.rglob("*.py")):
+        module = ".".join(path.relative_to(root).with_suffix("").parts).removesuffix(".__init__")
+        rank = _layer(module)
+        if rank is None:
+            continue
+        parts = list(path.relative_to(root).with_suffix("").parts)
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            if node.level:
+                base = parts[: len(parts) - node.level] + (node.module or "").split(".")
+            elif (node.module or "").startswith("lfexplorer."):
+                base = node.module.split(".")[1:]
+            else:
+                continue
+            base = [part for part in base if part]
+            package = root / base[0] if base else root
+            if not base or _layer(base[0]) in (None, rank) or not package.is_dir():
+                continue
+            where = f"lfexplorer.{module}:{node.lineno}"
+            if len(base) > 1:
+                wrong.append(f"{where} imports lfexplorer.{'.'.join(base)}, not its package")
+                continue
+            hidden = sorted(a.name for a in node.names if a.name not in _public_names(package))
+            if hidden:
+                wrong.append(f"{where} imports {hidden} that lfexplorer.{base[0]} does not export")
+    return wrong
+
+
+def test_other_layers_are_reached_through_their_packages():
+    """What a layer takes from another one is exported by that layer's package (its
+    ``__init__`` and ``__all__``): no module reaches into another layer's submodules."""
+    assert not _reaching_in(), "\n".join(_reaching_in())
+
+
+def test_the_reach_check_sees_an_import_past_the_package(tmp_path):
+    root = tmp_path / "lfexplorer"
+    (root / "engine").mkdir(parents=True)
+    (root / "engine" / "__init__.py").write_text("from .analysis import gain\n__all__ = ['gain']\n")
+    (root / "engine" / "analysis.py").write_text("def gain(): ...\ndef _inner(): ...\n")
+    (root / "formation").mkdir()
+    (root / "formation" / "__init__.py").write_text("")
+    (root / "formation" / "good.py").write_text("from ..engine import gain\n")
+    (root / "formation" / "bad.py").write_text(
+        "def f():\n    from ..engine.analysis import gain\nfrom lfexplorer.engine import _inner\n"
+    )
+    assert _reaching_in(root) == [
+        "lfexplorer.formation.bad:3 imports ['_inner'] that lfexplorer.engine does not export",
+        "lfexplorer.formation.bad:2 imports lfexplorer.engine.analysis, not its package",
+    ]
+
+
 def test_every_module_has_a_layer():
     for path in PACKAGE.rglob("*.py"):
         module = ".".join(path.relative_to(PACKAGE).with_suffix("").parts)

@@ -11,7 +11,7 @@ from .._records import (
     monte_carlo_record,
 )
 from .._validation import worker_count
-from ..formation.fields import field_value, out_of_range
+from ..formation import field_value, out_of_range
 from .options import EXIT_FAILED, EXIT_OK, EXIT_UNBOUNDED, BadInput, batch_inputs, checked_scenario
 from .output import cli_message, emit, finite_or_none, metres_text
 from .parser import SWEEP_ALIASES

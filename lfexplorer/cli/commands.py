@@ -20,8 +20,8 @@ from .._records import (
 from .._validation import integer_in_range
 from ..bounds import analyze
 from ..engine import Interface
-from ..formation.scenario import Scenario
-from ..montecarlo.study import monte_carlo
+from ..formation import Scenario
+from ..montecarlo import monte_carlo
 from .options import (
     BOTH,
     EXIT_BAD_INPUT,
@@ -90,8 +90,8 @@ def run_analyze(args) -> int:
 
 
 def run_verify(args) -> int:
-    from ..engine.certificate import CertificateError  # noqa: PLC0415
-    from ..formation.certificate import verify_formation_certificate  # noqa: PLC0415
+    from ..engine import CertificateError  # noqa: PLC0415
+    from ..formation import verify_formation_certificate  # noqa: PLC0415
 
     try:
         verification = verify_formation_certificate(args.path)
@@ -165,7 +165,7 @@ def run_report(args) -> int:
             sensitivities = sensitivity(scenario, base=analysis, progress=bar)
     actuators = None
     if math.isfinite(analysis.gamma) and analysis.delay_model == "shift":
-        from ..formation.actuators import actuator_peak  # noqa: PLC0415
+        from ..formation import actuator_peak  # noqa: PLC0415
 
         actuators = actuator_peak(scenario, analysis=analysis)
     first, replay = studies[0], None
@@ -233,8 +233,10 @@ def _report_record(args, analysis, studies, actuators, sensitivities, written, p
 
 
 def run_example(args) -> int:
-    from ..engine.analysis import worst_case_gain  # noqa: PLC0415
-    from ..engine.examples import actuator_delay_loop  # noqa: PLC0415
+    from ..engine import (
+        actuator_delay_loop,  # noqa: PLC0415
+        worst_case_gain,  # noqa: PLC0415
+    )
 
     start = time.perf_counter()
     try:
@@ -271,7 +273,7 @@ def run_example(args) -> int:
 
 
 def run_worst_case(args) -> int:
-    from ..montecarlo.worst_case import worst_case  # noqa: PLC0415
+    from ..montecarlo import worst_case  # noqa: PLC0415
 
     scenario = checked_scenario(args)
     try:

@@ -14,8 +14,7 @@ import sys
 
 from .._validation import integer_in_range, worker_count
 from ..engine import ANALYSIS_DEFAULTS
-from ..formation.fields import out_of_range
-from ..formation.scenario import Scenario, paper_scenario
+from ..formation import Scenario, out_of_range, paper_scenario
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_UNBOUNDED = 0, 1, 2, 3
 PREFIX = "scenario_"

@@ -13,7 +13,7 @@ from .._records import (
     multiplier_summaries,
 )
 from ..engine import ANALYSIS_DEFAULTS, Interface, rendered
-from ..formation.scenario import Scenario
+from ..formation import Scenario
 from .options import EXIT_OK, EXIT_UNBOUNDED
 
 

@@ -16,7 +16,7 @@ from .._records import (
 )
 from .._version import __version__
 from ..engine import ANALYSIS_DEFAULTS, MAX_STARTS, OPTIMIZERS
-from ..formation.fields import ALL_FIELDS, FORMATION_CHOICES
+from ..formation import ALL_FIELDS, FORMATION_CHOICES
 from ..montecarlo import DEFAULT_DISTURBANCE, DISTURBANCES
 from ..sensitivities import DEFAULT_STEP
 from .options import PREFIX, option_flag

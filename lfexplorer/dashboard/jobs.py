@@ -38,7 +38,7 @@ def _analyse_into(cache: ResultCache, scenario, n_jobs):
 
 def _warm_analysis(scenario, previous):
     from ..bounds import analyze  # noqa: PLC0415 (the fork server has it imported)
-    from ..formation.analysis import recertify  # noqa: PLC0415
+    from ..formation import recertify  # noqa: PLC0415
 
     # A provisional bound, replaced by the exact analysis: the previous certificate's
     # multipliers re-certified for these values (about a second on the paper's pair), or,
@@ -208,7 +208,7 @@ def warm_up(
     stored or in progress. Returns at once; the work runs in the background and is shared
     with the sessions that ask for the same results meanwhile.
     """
-    from ..formation.scenario import paper_scenario  # noqa: PLC0415
+    from ..formation import paper_scenario  # noqa: PLC0415
 
     cache = cache if cache is not None else shared_cache()
     with _boards_lock:

@@ -8,13 +8,14 @@ import logging
 
 import param
 
-from ..formation.fields import (
+from ..formation import (
     ADVANCED_FIELDS,
     FIELDS,
     FORMATION_FIELDS,
+    Scenario,
     field_value,
+    paper_scenario,
 )
-from ..formation.scenario import Scenario, paper_scenario
 
 #: The fields the dashboard's design moves (its sliders and advanced sliders).
 DESIGN_FIELDS = ("k_v", "k_omega", "controller.velocity", "controller.velocity_integral")

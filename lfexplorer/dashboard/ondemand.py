@@ -10,10 +10,7 @@ import time
 
 from ..background import JobCancelled, JobFailed
 from ..design import design
-from ..formation.fields import (
-    ALL_FIELDS,
-)
-from ..formation.scenario import Scenario
+from ..formation import ALL_FIELDS, Scenario
 from ..sensitivities import sensitivity
 from .jobs import (
     start_worst_case,

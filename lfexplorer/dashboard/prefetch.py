@@ -10,13 +10,7 @@ import math
 
 from ..background import JobCancelled, JobFailed
 from ..cache import canonical
-from ..formation.fields import (
-    ALL_FIELDS,
-    FIELDS,
-    field_value,
-    replace_fields,
-)
-from ..formation.scenario import Scenario
+from ..formation import ALL_FIELDS, FIELDS, Scenario, field_value, replace_fields
 
 #: Steps either side of the current value drawn in the bound-vs-parameter plot.
 TREND_STEPS = 10

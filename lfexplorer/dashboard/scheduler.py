@@ -12,11 +12,7 @@ import time
 
 from .._validation import worker_count
 from ..background import JobCancelled, JobFailed
-from ..formation.analysis import FormationAnalysis
-from ..formation.fields import (
-    ALL_FIELDS,
-)
-from ..formation.scenario import Scenario
+from ..formation import ALL_FIELDS, FormationAnalysis, Scenario
 from ..montecarlo import FIRST_CHUNK
 from .jobs import (
     QUICK_EVALUATIONS,

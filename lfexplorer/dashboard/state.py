@@ -29,14 +29,14 @@ import time
 import param
 
 from ..cache import ResultCache, canonical, shared_cache
-from ..formation.fields import (
+from ..formation import (
     FIELDS,
     FORMATION_CHOICES,
     FORMATION_FIELDS,
+    NestedBound,
+    Scenario,
     replace_fields,
 )
-from ..formation.nested import NestedBound
-from ..formation.scenario import Scenario
 from ..montecarlo import DEFAULT_DISTURBANCE, GUST_WORDS, BoundCheck
 from .jobs import (
     shared_board,

@@ -8,13 +8,7 @@ from __future__ import annotations
 import math
 
 from ..engine import Interface, rendered
-from ..formation.fields import (
-    ADVANCED_FIELDS,
-    FIELDS,
-    expected_seconds,
-    field_value,
-    quick_seconds,
-)
+from ..formation import ADVANCED_FIELDS, FIELDS, expected_seconds, field_value, quick_seconds
 from ..montecarlo import BoundCheck
 from .names import _defaults
 

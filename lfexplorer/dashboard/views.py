@@ -9,7 +9,7 @@ import numpy as np
 import panel as pn
 
 from .. import plots, report
-from ..formation.fields import ADVANCED_FIELDS, FIELDS, FORMATION_FIELDS
+from ..formation import ADVANCED_FIELDS, FIELDS, FORMATION_FIELDS
 from .names import ADVANCED_PARAMETERS
 from .panels import Design, Followers, Sensitivities, WorstCase, shown_upper, with_bound
 from .redraws import RENDERING, watcher

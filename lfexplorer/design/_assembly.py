@@ -7,8 +7,8 @@ from __future__ import annotations
 import math
 import time
 
-from ..formation.fields import field_value
-from ..montecarlo.study import monte_carlo
+from ..formation import field_value
+from ..montecarlo import monte_carlo
 from .results import DesignResult
 
 

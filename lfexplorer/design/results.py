@@ -9,10 +9,7 @@ import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 
-from ..formation.actuators import ActuatorPeak
-from ..formation.analysis import FormationAnalysis
-from ..formation.fields import field_value
-from ..formation.scenario import Scenario
+from ..formation import ActuatorPeak, FormationAnalysis, Scenario, field_value
 
 
 @dataclass(frozen=True)

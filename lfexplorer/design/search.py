@@ -50,10 +50,16 @@ from .._validation import (
     worker_count,
 )
 from ..cache import ResultCache, shared_cache
-from ..formation.actuators import ActuatorPeak, actuator_peak
-from ..formation.analysis import FormationAnalysis
-from ..formation.fields import ALL_FIELDS, LIMIT_FIELDS, field_value, replace_fields
-from ..formation.scenario import Scenario
+from ..formation import (
+    ALL_FIELDS,
+    LIMIT_FIELDS,
+    ActuatorPeak,
+    FormationAnalysis,
+    Scenario,
+    actuator_peak,
+    field_value,
+    replace_fields,
+)
 from ..montecarlo import BACKENDS, backend_context
 from ._assembly import designed_result, unsearched_result
 from .results import DesignIterate, DesignResult

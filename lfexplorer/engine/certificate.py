@@ -336,7 +336,7 @@ def system_record(system) -> dict:
     }
 
 
-def load_system(data, where: str = ""):
+def load_system(data, *, where: str = ""):
     """The system of :func:`system_record`'s dict (CertificateError naming ``where`` if it is
     malformed)."""
     if not isinstance(data, dict):
@@ -344,7 +344,7 @@ def load_system(data, where: str = ""):
     if "segments" in data:
         try:
             segments = [
-                load_system(segment, f"{where}segments[{k}].")
+                load_system(segment, where=f"{where}segments[{k}].")
                 for k, segment in enumerate(data["segments"])
             ]
             return PiecewiseSystem(segments, data["durations"], data.get("active"))
@@ -370,7 +370,7 @@ def _load_claim(record: dict, where: str) -> Claim:
         raise CertificateError(f"{where}measure must be 'terminal' or 'energy'; got {measure!r}")
     if "system" not in record:
         raise CertificateError(f"{where}system is missing")
-    system = load_system(record["system"], where)
+    system = load_system(record["system"], where=where)
     if record.get("system_sha256") != system_hash(system):
         raise CertificateError(
             f"{where}system_sha256 does not match the system's matrices and blocks: the file "

@@ -14,7 +14,7 @@ from .._validation import (
     integer_in_range,
     real_in_range,
 )
-from ..engine.optimizer import initial_matrices
+from ..engine import initial_matrices
 from .cover import DelayPoint
 from .shift import ShiftedFormation
 

@@ -32,8 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._validation import ArgumentTypeError
-from ..engine.analysis import Status, WorstCaseGainResult, worst_case_gain
-from ..engine.system import UncertainSystem
+from ..engine import Status, UncertainSystem, WorstCaseGainResult, worst_case_gain
 from .analysis import FormationAnalysis
 from .scenario import Scenario
 from .shift import ShiftedFormation, shifted_formation

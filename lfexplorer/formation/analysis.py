@@ -12,15 +12,16 @@ import time
 from dataclasses import dataclass, field
 
 from .._validation import ArgumentError, ArgumentTypeError, real_in_range
-from ..engine.analysis import (
+from ..engine import (
     UNSTABLE_RATE,
+    PiecewiseOptimum,
+    Remedy,
     Status,
     WorstCaseGainResult,
+    merged,
     nominal_growth_rate,
     worst_case_gain,
 )
-from ..engine.piecewise_search import PiecewiseOptimum
-from ..engine.remedies import Remedy, merged
 from .cascade import cascade_start
 from .cover import DelayCell, DelayCover
 from .fields import differs_in_numbers_only
@@ -117,7 +118,7 @@ class FormationAnalysis:
         scenario's fields, so that ``lfexplorer verify PATH`` re-linearizes the scenario and
         checks that the claims are about it. Raises ValueError without a bound.
         """
-        from ..engine.certificate import save_record
+        from ..engine import save_record
         from .certificate import bound_certificate_record, shift_certificate_record
 
         if self.cover is not None:

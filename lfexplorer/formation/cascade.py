@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from ..engine.analysis import robustly_stable, worst_case_gain
+from ..engine import robustly_stable, worst_case_gain
 
 #: Ratios r tried in turn; the first that certifies the chain's robust stability is used
 #: (measured on the default chains of 3-5 vehicles: 0.1 fails, 0.03 to 0.001 work).

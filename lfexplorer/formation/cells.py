@@ -26,13 +26,13 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ..engine.extended import ExtendedSystem
-from ..engine.piecewise import (
+from ..engine import (
+    ExtendedSystem,
     PiecewiseExtended,
     nominal_terminal_gain,
+    piecewise_bound,
     solve_piecewise,
 )
-from ..engine.piecewise_gain import piecewise_bound
 from ._cell_arguments import checked_cover_arguments, checked_multipliers
 from .cover import DelayCell, DelayCover, DelayPoint, cell_bound, nominal_curve
 

@@ -34,9 +34,11 @@ import math
 
 import numpy as np
 
-from ..engine.certificate import (
+from ..engine import (
     Certificate,
     CertificateError,
+    PiecewiseSystem,
+    Verification,
     certificate_record,
     claim_record,
     delay_cells_record,
@@ -44,9 +46,9 @@ from ..engine.certificate import (
     load_system,
     system_hash,
     system_record,
+    uncertainty_set,
+    verify_certificate,
 )
-from ..engine.piecewise import PiecewiseSystem
-from ..engine.verification import Verification, uncertainty_set, verify_certificate
 from .scenario import Scenario
 from .shift import ShiftedFormation, shifted_formation
 from .uav.params import ControllerGains, QuadcopterParameters
@@ -361,7 +363,7 @@ def _delay_cells_base(record: dict):
         raise CertificateError(f"bound must be a finite number; got {bound!r}")
     if "base" not in record:
         raise CertificateError("base (the undelayed formation's system) is missing")
-    base = load_system(record["base"], "base.")
+    base = load_system(record["base"], where="base.")
     if isinstance(base, PiecewiseSystem):
         raise CertificateError("base must be a time-invariant system, not a piecewise one")
     if record.get("base_sha256") != system_hash(base):

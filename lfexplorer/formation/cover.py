@@ -11,10 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..engine.gramian import finite_gramian
-from ..engine.piecewise import (
-    nominal_terminal_gain,
-)
+from ..engine import finite_gramian, nominal_terminal_gain
 
 
 @dataclass(frozen=True)

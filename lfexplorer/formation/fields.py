@@ -28,7 +28,7 @@ from .._validation import (
     integer_in_range,
     real_in_range,
 )
-from ..engine.uncertainty import DELAY_COVERS
+from ..engine import DELAY_COVERS
 from .uav.params import ControllerGains, QuadcopterParameters
 from .uav.topology import MAX_VEHICLES, TOPOLOGIES
 from .uav.turbulence import TURBULENCE_LEVELS

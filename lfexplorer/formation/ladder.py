@@ -26,8 +26,7 @@ import math
 import time
 from dataclasses import dataclass
 
-from ..engine.analysis import robustly_stable, worst_case_gain
-from ..engine.results import WorstCaseGainResult
+from ..engine import WorstCaseGainResult, robustly_stable, worst_case_gain
 from .shift import shifted_formation
 
 #: Multiplier evaluations of each rung's optimizer (a rung only has to start the next).

@@ -9,8 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..engine.system import UncertainSystem
-from ..engine.uncertainty import DelayUncertainty, DynamicUncertainty
+from ..engine import DelayUncertainty, DynamicUncertainty, UncertainSystem
 from .uav.dynamics import STATE_NAMES, STATES
 from .uav.formation import (
     LINK_NAMES,

@@ -14,7 +14,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from ..engine.analysis import Status
+from ..engine import Status
 from .fields import FIELDS
 
 #: The fields whose larger values contain the smaller ones' uncertainty sets.

@@ -16,10 +16,7 @@ from .._validation import (
     ArgumentError,
     integer_in_range,
 )
-from ..engine.analysis import (
-    worst_case_gains,
-)
-from ..engine.extended import ExtendedSystem
+from ..engine import ExtendedSystem, worst_case_gains
 from .cells import CELL_TOLERANCE, cover_delays
 from .cover import DelayPoint
 from .shift import ShiftedFormation

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._validation import ArgumentError, ArgumentTypeError, integer_in_range, real_in_range
-from ..engine.system import UncertainSystem
+from ..engine import UncertainSystem
 from .fields import MEANINGS, field_value, replace_fields
 from .linearization import LinearFormation, Trim, linearize, uncertain_system
 from .uav.dynamics import level_thrust, trim_state, vehicle_rhs

@@ -34,9 +34,7 @@ from numbers import Integral
 import numpy as np
 
 from .._validation import ArgumentError, ArgumentTypeError, integer_in_range, real_in_range
-from ..engine.piecewise import PiecewiseSystem
-from ..engine.system import UncertainSystem
-from ..engine.uncertainty import DynamicUncertainty
+from ..engine import DynamicUncertainty, PiecewiseSystem, UncertainSystem
 from .uav.dynamics import STATES
 from .uav.topology import GUST_CHANNELS
 from .uav.turbulence import FILTER_STATES

@@ -42,17 +42,21 @@ from .._validation import (
     real_in_range,
     worker_count,
 )
-from ..engine.analysis import (
+from ..engine import (
     MAX_STARTS,
+    ExtendedSystem,
+    PiecewiseExtended,
+    PiecewiseOptimum,
+    Remedy,
     Status,
     WorstCaseGainResult,
+    advice,
+    merged,
+    nominal_worst_disturbance,
+    optimize_piecewise,
     worst_case_gain,
     worst_case_gains,
 )
-from ..engine.extended import ExtendedSystem
-from ..engine.piecewise import PiecewiseExtended, nominal_worst_disturbance
-from ..engine.piecewise_search import PiecewiseOptimum, optimize_piecewise
-from ..engine.remedies import Remedy, advice, merged
 from .cells import CELL_TOLERANCE, cover_delays
 from .cover import DelayCover, DelayPoint
 from .shift import ShiftedFormation

@@ -14,6 +14,7 @@ from .parallel import BACKENDS, FIRST_CHUNK, backend_context, enter_dask_client
 from .replay import Replay, replay
 from .results import GUST_WORDS, BoundCheck, Check, MonteCarloResult, RunSamples, StudyStatus
 from .study import DEFAULT_DISTURBANCE, DISTURBANCES, monte_carlo
+from .unbounded import explain_unbounded
 from .worst_case import WorstCase, WorstCaseStatus, worst_case
 
 __all__ = [
@@ -30,10 +31,11 @@ __all__ = [
     "Replay",
     "RunSamples",
     "StudyStatus",
-    "backend_context",
-    "enter_dask_client",
     "WorstCase",
     "WorstCaseStatus",
+    "backend_context",
+    "enter_dask_client",
+    "explain_unbounded",
     "extremal_members",
     "monte_carlo",
     "replay",

@@ -21,10 +21,8 @@ import math
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..engine.piecewise import PiecewiseExtended
-from ..engine.piecewise_search import PiecewiseSearch
-from ..formation.shift import shifted_formation
-from ..formation.uav.dynamics import MAX_ORDER, mixer
+from ..engine import PiecewiseExtended, PiecewiseSearch
+from ..formation import MAX_ORDER, mixer, shifted_formation
 from .member_search import Member
 from .sampling import CHANNELS, DeltaParameters
 

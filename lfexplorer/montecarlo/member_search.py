@@ -22,7 +22,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from .._validation import ArgumentError, ArgumentTypeError, integer_in_range
-from ..formation.uav.batch import grid_step, simulate_batch, stable_step
+from ..formation import grid_step, simulate_batch, stable_step
 from .linear_worst import HOLD, member_worst_gusts
 from .sampling import POLE_RANGE, DeltaSamples, draw_delta_parameters, run_generator
 

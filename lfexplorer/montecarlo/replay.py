@@ -16,9 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..formation.uav.batch import grid_step, simulate_batch
-from ..formation.uav.dynamics import ANGLES, STATES
-from ..formation.uav.turbulence import filtered_forces
+from ..formation import ANGLES, STATES, filtered_forces, grid_step, simulate_batch
 
 
 @dataclass(frozen=True, eq=False)

@@ -12,9 +12,7 @@ from enum import StrEnum
 import numpy as np
 
 from .._validation import ArgumentError
-from ..formation.uav.batch import (
-    saturated,
-)
+from ..formation import saturated
 from .linear_worst import HOLD, member_gusts
 from .replay import Replay, replay
 from .sampling import (

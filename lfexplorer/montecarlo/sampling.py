@@ -23,11 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..formation.uav.batch import (
-    grid_step,
-)
-from ..formation.uav.dynamics import MAX_ORDER
-from ..formation.uav.turbulence import white_inputs
+from ..formation import MAX_ORDER, grid_step, white_inputs
 
 #: Size of each vehicle's uncertainty (its four rotor commands).
 CHANNELS = 4

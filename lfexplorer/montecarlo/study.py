@@ -61,10 +61,10 @@ import time
 import numpy as np
 
 from .._validation import choice, integer_in_range, worker_count
-from ..formation.analysis import analyze
-from ..formation.scenario import Scenario
-from ..formation.uav.batch import (
+from ..formation import (
     MAX_STEP,
+    Scenario,
+    analyze,
     grid_step,
     saturated,
     saturation_margin,

@@ -14,8 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from ..engine.analysis import UNSTABLE_RATE, nominal_gain, nominal_growth_rate
-from ..engine.remedies import Remedy, advice
+from ..engine import UNSTABLE_RATE, Remedy, advice, nominal_gain, nominal_growth_rate
 from .member_search import MemberSearch, search_members
 
 #: A member whose linearized worst-gust deviation exceeds this many times the nominal one is

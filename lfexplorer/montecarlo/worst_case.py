@@ -19,9 +19,7 @@ from enum import StrEnum
 import numpy as np
 
 from .._validation import ArgumentError
-from ..formation.analysis import analyze
-from ..formation.scenario import Scenario
-from ..formation.uav.batch import simulate_batch
+from ..formation import Scenario, analyze, simulate_batch
 from .extremal_member import search_starts
 from .member_search import Member, MemberSearch, member_samples, search_members
 from .replay import Replay, replay

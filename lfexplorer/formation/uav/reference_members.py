@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from ...engine.statespace import Realization
+from ...engine import Realization
 from .simulate import Gust, simulate
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ..._validation import real_in_range
-from ...engine.statespace import static
+from ...engine import static
 from .dynamics import STATES, rotor_commands, vehicle_rhs
 from .formation import transmitted
 
