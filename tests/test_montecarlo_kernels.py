@@ -16,7 +16,7 @@ from scipy.stats import ortho_group
 import lfexplorer as lf
 from lfexplorer.formation.uav.batch import STATES, WIDTH, _systems, grid_step
 from lfexplorer.formation.uav.dynamics import rotor_commands, vehicle_rhs
-from lfexplorer.formation.uav.formation import formation_reference, transmitted
+from lfexplorer.formation.uav.formation_law import formation_reference, transmitted
 from lfexplorer.formation.uav.kernel import derivative, model_arrays
 from lfexplorer.montecarlo.linear_worst import _powers_applied
 from lfexplorer.montecarlo.parallel import FIRST_CHUNK, MAX_CHUNK, chunk_bounds

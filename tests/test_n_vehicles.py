@@ -16,7 +16,7 @@ from lfexplorer.engine.verification import Verdict
 from lfexplorer.formation.certificate import verify_formation_certificate
 from lfexplorer.formation.uav.batch import grid_step, simulate_batch
 from lfexplorer.formation.uav.dynamics import STATES, mixer
-from lfexplorer.formation.uav.formation import transmitted
+from lfexplorer.formation.uav.formation_law import transmitted
 from lfexplorer.formation.uav.simulate import Gust, simulate, simulate_formation
 from lfexplorer.formation.uav.topology import build_formation
 from lfexplorer.montecarlo.linear_worst import member_worst_gusts

@@ -8,7 +8,7 @@ from scipy.integrate import solve_ivp
 
 import lfexplorer as lf
 from lfexplorer.formation.uav.dynamics import STATES
-from lfexplorer.formation.uav.formation import transmitted
+from lfexplorer.formation.uav.formation_law import transmitted
 from lfexplorer.formation.uav.reference_members import random_delta
 from lfexplorer.formation.uav.simulate import Gust, simulate
 

@@ -17,7 +17,7 @@ from lfexplorer.animation import FRAMES, frame_data, frame_indices, replay_figur
 from lfexplorer.engine.statespace import Realization
 from lfexplorer.formation.uav.batch import grid_step, simulate_batch, stable_step
 from lfexplorer.formation.uav.dynamics import mixer
-from lfexplorer.formation.uav.formation import formation_point
+from lfexplorer.formation.uav.formation_law import formation_point
 from lfexplorer.formation.uav.simulate import Gust, simulate_formation
 from lfexplorer.montecarlo.extremal_member import path_reflection, search_starts
 from lfexplorer.montecarlo.member_search import member_samples

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..engine import DelayUncertainty, DynamicUncertainty, UncertainSystem
 from .uav.dynamics import STATE_NAMES, STATES
-from .uav.formation import (
+from .uav.formation_law import (
     LINK_NAMES,
     transmitted,
 )

@@ -2,7 +2,7 @@
 :mod:`.linearization`, the analysis of its bound in :mod:`.analysis`).
 
 Quadcopters (:mod:`lfexplorer.formation.uav.dynamics`), the formation law
-(:mod:`lfexplorer.formation.uav.formation`), and the uncertainties:
+(:mod:`lfexplorer.formation.uav.formation_law`), and the uncertainties:
 
 * ``Delta_i``, one per vehicle: its rotor thrust commands carry a relative LTI
   uncertainty — the rotors receive ``f_cmd + Delta_i (f_cmd - f_trim)`` with
@@ -32,7 +32,7 @@ from ..engine import UncertainSystem
 from .fields import MEANINGS, field_value, replace_fields
 from .linearization import LinearFormation, Trim, linearize, uncertain_system
 from .uav.dynamics import level_thrust, trim_state, vehicle_rhs
-from .uav.formation import (
+from .uav.formation_law import (
     formation_deviation,
     formation_point,
     formation_reference,

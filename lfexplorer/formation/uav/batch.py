@@ -53,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .dynamics import READ, STATES, WIDTH
-from .formation import formation_point
+from .formation_law import formation_point
 from .turbulence import filtered_forces
 
 #: Largest RK4 step [s] (see the module docstring).

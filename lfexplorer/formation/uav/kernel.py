@@ -6,7 +6,7 @@ each vehicle's plan-frame position and heading at its delayed times (see
 formation). Its right-hand side, :func:`derivative`, computes for one run what
 :func:`lfexplorer.formation.uav.dynamics.rotor_commands`,
 :func:`~lfexplorer.formation.uav.dynamics.vehicle_rhs` and
-:func:`lfexplorer.formation.uav.formation.formation_reference` compute, every vehicle fed by its
+:func:`lfexplorer.formation.uav.formation_law.formation_reference` compute, every vehicle fed by its
 undelayed parent, with each vehicle's uncertainty ``[xi'; w] = [[A, B], [C, D]] [xi; v]``.
 
 The functions are compiled by numba and cached on disk: the first use after an install

@@ -18,7 +18,7 @@ from scipy.integrate import solve_ivp
 from ..._validation import real_in_range
 from ...engine import static
 from .dynamics import STATES, rotor_commands, vehicle_rhs
-from .formation import transmitted
+from .formation_law import transmitted
 
 
 @dataclass(frozen=True)
