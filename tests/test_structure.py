@@ -28,7 +28,6 @@ LONG_FUNCTIONS = {
     ("formation/shift.py", "shift_preconditions"),
     ("formation/shifted_bound.py", "shifted_bound"),
     ("formation/uav/batch.py", "simulate_batch"),
-    ("formation/uav/kernel.py", "derivative"),
     ("montecarlo/study.py", "monte_carlo"),
     ("montecarlo/study.py", "_assemble"),
     ("montecarlo/worst_case.py", "worst_case"),

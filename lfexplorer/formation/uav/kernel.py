@@ -59,6 +59,137 @@ CONSTANTS = 21
 OFFSET_X, OFFSET_Y, TAN_BEARING, TURN_GAIN = range(4)
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+#: The parts of :func:`derivative`, inlined into it by numba: called, they would cost it 30 %
+#: more. Its loops over the vehicles stay in it: a part looping over them itself costs 10 %
+#: (the reference counts of its array arguments are then kept around the loop).
+_inlined = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+
+
+@_inlined
+def _follower_reference(z, trig, n, P, geometry, constants, reference):
+    """Follower ``n``'s ``[speed [m/s], yaw rate [rad/s], altitude [m], pitch feed-forward
+    [rad]]`` references into ``reference`` (4,), from its parent ``P``'s formation point
+    ``F = p_parent - R(psi_parent) offset`` (``geometry`` its (4,) row) and its error
+    ``R(psi)^T (F - p)``."""
+    spp, cpp = trig[P, 2], trig[P, 5]
+    s, c = trig[n, 2], trig[n, 5]
+    bx, by = geometry[OFFSET_X], geometry[OFFSET_Y]
+    dx = z[P, 0] - z[n, 0] - (cpp * bx - spp * by)
+    dy = z[P, 1] - z[n, 1] - (spp * bx + cpp * by)
+    e_forward = c * dx + s * dy
+    e_lateral = c * dy - s * dx
+    cos_beta = cpp * c + spp * s  # beta = psi_parent - psi
+    sin_beta = spp * c - cpp * s
+    v_parent = cpp * z[P, 3] + spp * z[P, 4]  # the parent's forward speed
+    speed = v_parent * (cos_beta + sin_beta * geometry[TAN_BEARING])
+    speed += constants[K_V] * e_forward
+    turn = v_parent * sin_beta * geometry[TURN_GAIN] + constants[K_OMEGA] * e_lateral
+    reference[0] = speed
+    reference[1] = turn
+    reference[2] = z[P, 2]
+    reference[3] = math.atan2(constants[DRAG] * speed * abs(speed), constants[WEIGHT])
+
+
+@_inlined
+def _cascade(x, trig, reference, constants, o):
+    """``(wrench, speed)``: the ``(thrust [N], tau_x, tau_y, tau_z [N m])`` the cascade asks
+    for (:func:`lfexplorer.formation.uav.dynamics.rotor_commands`) and the airspeed [m/s] of
+    one vehicle, from its state ``x`` (WIDTH,), its ``trig`` row (6,) and its ``reference``
+    row (4,); its velocity-error integrals' derivatives into ``o`` (WIDTH,)."""
+    sp, cf, ct, cp = trig[2], trig[3], trig[4], trig[5]
+    vx, vy, vz = x[3], x[4], x[5]
+    forward = cp * vx + sp * vy
+    lateral = cp * vy - sp * vx
+    speed_ref, omega_ref, h_ref, pitch_ff = reference
+    wn2, damping = constants[ATTITUDE_SQUARED], constants[ATTITUDE_DAMPING]
+    k, k_i = constants[VELOCITY], constants[VELOCITY_INTEGRAL]
+    roll_cmd = k * lateral - k_i * x[17]
+    pitch_cmd = pitch_ff + k * (speed_ref - forward) + k_i * x[16]
+    tau_x = constants[J_X] * (wn2 * (roll_cmd - x[6]) - damping * x[9])
+    tau_y = constants[J_Y] * (wn2 * (pitch_cmd - x[7]) - damping * x[10])
+    tau_z = constants[J_Z] * constants[YAW_RATE] * (omega_ref - x[11])
+    climb = constants[ALTITUDE] * (h_ref - x[2]) - constants[CLIMB] * vz
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+    # Drag along z is compensated too: the vertical loop sees a double integrator.
+    thrust = constants[MASS] * (constants[GRAVITY] + climb) + constants[DRAG] * speed * vz
+    thrust /= ct * cf
+    o[16] = speed_ref - forward
+    o[17] = -lateral
+    return (thrust, tau_x, tau_y, tau_z), speed
+
+
+@_inlined
+def _uncertainty_input(x, wrench, inverse_mixer, trim_commands, constants, u, demanded):
+    """The uncertainty's input ``u = [xi; v]`` (7,) of one vehicle: its states ``xi`` from
+    ``x`` (WIDTH,) and the rotor command deviations ``v`` [N] of ``wrench = (thrust, tau_x,
+    tau_y, tau_z)``, saturated; ``demanded`` (4,) gets ``v`` before the saturation."""
+    thrust, tau_x, tau_y, tau_z = wrench
+    for i in range(MAX_ORDER):
+        u[i] = x[STATES + i]
+    for j in range(4):
+        v = (
+            inverse_mixer[j, 0] * thrust
+            + inverse_mixer[j, 1] * tau_x
+            + inverse_mixer[j, 2] * tau_y
+            + inverse_mixer[j, 3] * tau_z
+            - trim_commands[j]
+        )
+        demanded[j] = v
+        u[MAX_ORDER + j] = min(max(v, constants[LOW_COMMAND]), constants[HIGH_COMMAND])
+
+
+@_inlined
+def _uncertainty_and_rotor_lag(x, system, u, trim_commands, constants, o):
+    """One vehicle's ``[xi'; w] = [[A, B], [C, D]] [xi; v]`` (``system`` (7, 7), ``u`` (7,)):
+    ``xi'`` into ``o`` (WIDTH,), and its rotor thrusts' lag behind ``v + w + trim``."""
+    for i in range(MAX_ORDER):
+        y = 0.0
+        for j in range(7):
+            y += system[i, j] * u[j]
+        o[STATES + i] = y
+    for j in range(4):
+        w = 0.0
+        for i in range(7):
+            w += system[MAX_ORDER + j, i] * u[i]
+        command = u[MAX_ORDER + j] + w + trim_commands[j]
+        o[12 + j] = (command - x[12 + j]) * constants[INVERSE_LAG]
+
+
+@_inlined
+def _rigid_body(x, trig, speed, mixer, constants, o):
+    """One vehicle's kinematics into ``o`` (WIDTH,), at airspeed ``speed`` [m/s]: position,
+    velocity (thrust along the body z axis and drag; without the wind), Euler angle and body
+    rate derivatives."""
+    sf, st, sp = trig[0], trig[1], trig[2]
+    cf, ct, cp = trig[3], trig[4], trig[5]
+    vx, vy, vz = x[3], x[4], x[5]
+    p, q, r = x[9], x[10], x[11]
+    lift = (x[12] + x[13] + x[14] + x[15]) / constants[MASS]
+    drag = constants[FRICTION] * speed
+    o[0] = vx - constants[PLAN_SPEED]
+    o[1] = vy
+    o[2] = vz
+    o[3] = lift * (cp * st * cf + sp * sf) - drag * vx
+    o[4] = lift * (sp * st * cf - cp * sf) - drag * vy
+    o[5] = lift * (ct * cf) - drag * vz - constants[GRAVITY]
+    # Euler angle rates of the body rates.
+    turning = q * sf + r * cf
+    o[6] = p + st / ct * turning
+    o[7] = q * cf - r * sf
+    o[8] = turning / ct
+    # Body rates: J w' = tau - w x J w.
+    Jx, Jy, Jz = constants[J_X], constants[J_Y], constants[J_Z]
+    for i in range(3):
+        torque = (
+            mixer[1 + i, 0] * x[12]
+            + mixer[1 + i, 1] * x[13]
+            + mixer[1 + i, 2] * x[14]
+            + mixer[1 + i, 3] * x[15]
+        )
+        o[9 + i] = torque
+    o[9] = (o[9] - (Jz - Jy) * q * r) / Jx
+    o[10] = (o[10] - (Jx - Jz) * p * r) / Jy
+    o[11] = (o[11] - (Jy - Jx) * p * q) / Jz
 
 
 @_jit
@@ -86,107 +217,16 @@ def derivative(z, push, systems, model, scratch, out):
             trig[n, 3 + i] = math.cos(z[n, 6 + i])
     references[0] = leader
     for n in range(1, N):
-        # Formation point F = p_parent - R(psi_parent) offset, error R(psi)^T (F - p).
-        P = parent[n]
-        spp, cpp = trig[P, 2], trig[P, 5]
-        s, c = trig[n, 2], trig[n, 5]
-        bx, by = geometry[n, OFFSET_X], geometry[n, OFFSET_Y]
-        dx = z[P, 0] - z[n, 0] - (cpp * bx - spp * by)
-        dy = z[P, 1] - z[n, 1] - (spp * bx + cpp * by)
-        e_forward = c * dx + s * dy
-        e_lateral = c * dy - s * dx
-        cos_beta = cpp * c + spp * s  # beta = psi_parent - psi
-        sin_beta = spp * c - cpp * s
-        v_parent = cpp * z[P, 3] + spp * z[P, 4]  # the parent's forward speed
-        speed = v_parent * (cos_beta + sin_beta * geometry[n, TAN_BEARING])
-        speed += constants[K_V] * e_forward
-        turn = v_parent * sin_beta * geometry[n, TURN_GAIN] + constants[K_OMEGA] * e_lateral
-        references[n, 0] = speed
-        references[n, 1] = turn
-        references[n, 2] = z[P, 2]
-        references[n, 3] = math.atan2(constants[DRAG] * speed * abs(speed), constants[WEIGHT])
-
-    wn2, damping = constants[ATTITUDE_SQUARED], constants[ATTITUDE_DAMPING]
-    k, k_i = constants[VELOCITY], constants[VELOCITY_INTEGRAL]
+        _follower_reference(z, trig, n, parent[n], geometry[n], constants, references[n])
     for n in range(N):
-        x, o = z[n], out[n]
-        sf, st, sp = trig[n, 0], trig[n, 1], trig[n, 2]
-        cf, ct, cp = trig[n, 3], trig[n, 4], trig[n, 5]
-        vx, vy, vz = x[3], x[4], x[5]
-        p, q, r = x[9], x[10], x[11]
-        forward = cp * vx + sp * vy
-        lateral = cp * vy - sp * vx
-        speed_ref, omega_ref, h_ref, pitch_ff = references[n]
-        # The cascade (lfexplorer.formation.uav.dynamics.rotor_commands).
-        roll_cmd = k * lateral - k_i * x[17]
-        pitch_cmd = pitch_ff + k * (speed_ref - forward) + k_i * x[16]
-        tau_x = constants[J_X] * (wn2 * (roll_cmd - x[6]) - damping * p)
-        tau_y = constants[J_Y] * (wn2 * (pitch_cmd - x[7]) - damping * q)
-        tau_z = constants[J_Z] * constants[YAW_RATE] * (omega_ref - r)
-        climb = constants[ALTITUDE] * (h_ref - x[2]) - constants[CLIMB] * vz
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        tilt = ct * cf
-        # Drag along z is compensated too: the vertical loop sees a double integrator.
-        thrust = constants[MASS] * (constants[GRAVITY] + climb) + constants[DRAG] * speed * vz
-        thrust /= tilt
-        for i in range(MAX_ORDER):
-            u[i] = x[STATES + i]
-        for j in range(4):  # the rotor command deviations v, saturated
-            v = (
-                inverse_mixer[j, 0] * thrust
-                + inverse_mixer[j, 1] * tau_x
-                + inverse_mixer[j, 2] * tau_y
-                + inverse_mixer[j, 3] * tau_z
-                - trim_commands[j]
-            )
-            demanded[n, j] = v
-            u[MAX_ORDER + j] = min(max(v, constants[LOW_COMMAND]), constants[HIGH_COMMAND])
-        # The uncertainty: [xi'; w] = [[A, B], [C, D]] [xi; v]; rotor lags behind v + w + trim.
-        system = systems[n]
-        for i in range(MAX_ORDER):
-            y = 0.0
-            for j in range(7):
-                y += system[i, j] * u[j]
-            o[STATES + i] = y
-        for j in range(4):
-            w = 0.0
-            for i in range(7):
-                w += system[MAX_ORDER + j, i] * u[i]
-            command = u[MAX_ORDER + j] + w + trim_commands[j]
-            o[12 + j] = (command - x[12 + j]) * constants[INVERSE_LAG]
-        # Kinematics; thrust along the body z axis, drag and the wind.
-        lift = (x[12] + x[13] + x[14] + x[15]) / constants[MASS]
-        drag = constants[FRICTION] * speed
-        o[0] = vx - constants[PLAN_SPEED]
-        o[1] = vy
-        o[2] = vz
-        o[3] = lift * (cp * st * cf + sp * sf) - drag * vx
-        o[4] = lift * (sp * st * cf - cp * sf) - drag * vy
-        o[5] = lift * tilt - drag * vz - constants[GRAVITY]
-        if n < push.shape[0]:
+        x, o, angles = z[n], out[n], trig[n]
+        wrench, speed = _cascade(x, angles, references[n], constants, o)
+        _uncertainty_input(x, wrench, inverse_mixer, trim_commands, constants, u, demanded[n])
+        _uncertainty_and_rotor_lag(x, systems[n], u, trim_commands, constants, o)
+        _rigid_body(x, angles, speed, mixer, constants, o)
+        if n < push.shape[0]:  # the wind
             o[3] += push[n, 0]
             o[4] += push[n, 1]
-        # Euler angle rates of the body rates.
-        turning = q * sf + r * cf
-        o[6] = p + st / ct * turning
-        o[7] = q * cf - r * sf
-        o[8] = turning / ct
-        # Body rates: J w' = tau - w x J w.
-        Jx, Jy, Jz = constants[J_X], constants[J_Y], constants[J_Z]
-        for i in range(3):
-            torque = (
-                mixer[1 + i, 0] * x[12]
-                + mixer[1 + i, 1] * x[13]
-                + mixer[1 + i, 2] * x[14]
-                + mixer[1 + i, 3] * x[15]
-            )
-            o[9 + i] = torque
-        o[9] = (o[9] - (Jz - Jy) * q * r) / Jx
-        o[10] = (o[10] - (Jx - Jz) * p * r) / Jy
-        o[11] = (o[11] - (Jy - Jx) * p * q) / Jz
-        # Velocity-error integrals.
-        o[16] = speed_ref - forward
-        o[17] = -lateral
 
 
 @_jit
