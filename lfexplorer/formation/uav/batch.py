@@ -190,30 +190,9 @@ def simulate_batch(
         (``states``, ``demands``: a replay; a study needs only the deviations). The
         deviations are the same to the bit either way.
     """
-    horizon = scenario.horizon
-    step = grid_step(horizon) if step is None else step
-    steps = round(horizon / step)
-    if steps < 1 or abs(steps * step - horizon) > 1e-9 * horizon:
-        raise ValueError(
-            f"step must divide the horizon {horizon:g} s into whole steps; got {step:g} s"
-        )
+    step, steps, delays, deltas = _checked_inputs(scenario, forces, delays, deltas, step)
     runs = forces.shape[0]
     N = scenario.vehicles
-    shape = (runs, steps, 2) if scenario.gusts == 1 else (runs, steps, N, 2)
-    if forces.shape != shape:
-        raise ValueError(
-            f"forces must have shape {shape} (wind={scenario.wind!r}); got {forces.shape}"
-        )
-    delays = np.asarray(delays, dtype=float)
-    if N == 2 and delays.shape == (runs,):
-        delays = delays[:, None]
-    if delays.shape != (runs, N - 1):
-        raise ValueError(f"delays must have shape ({runs}, {N - 1}); got {delays.shape}")
-    deltas = tuple(deltas)
-    if len(deltas) != N or any(d.runs != runs for d in deltas):
-        raise ValueError(
-            f"deltas must be {N} DeltaSamples of {runs} runs each; got {[d.runs for d in deltas]}"
-        )
     # Imported on first use: numba takes 0.2 s to import, which lfexplorer alone does not need.
     from .kernel import integrate, model_arrays  # noqa: PLC0415
 
@@ -254,13 +233,7 @@ def simulate_batch(
         slopes,
         demands,
     )
-    read = values.transpose(1, 0, 2, 3)  # (N, runs, M, 3)
-    deviations = np.empty((runs, N - 1, len(recorded), 2))
-    for k in range(1, N):
-        separation, bearing = form.geometry(k)
-        point = formation_point(read[form.parent(k)], separation, bearing)
-        nominal = scenario.deviation(trim.vehicles[form.parent(k)], trim.vehicles[k], follower=k)
-        deviations[:, k - 1] = read[k][..., :2] - point - nominal
+    deviations = _follower_deviations(scenario, trim, values)
     run = BatchRun(
         times, deviations, scenario.observed_follower, peaks, saturation_margin(scenario)
     )
@@ -274,6 +247,54 @@ def simulate_batch(
         states=_hermite(states, slopes, moments, step, rest),
         demands=_linear(demands, moments, step),
     )
+
+
+def _checked_inputs(scenario, forces, delays, deltas, step):
+    """:func:`simulate_batch`'s inputs checked against each other: ``(step, steps, delays,
+    deltas)``, the RK4 step [s] (:func:`grid_step` of the horizon if None) and the number of
+    steps over the horizon, the delays as a float (runs, N - 1) array and the deltas as a
+    tuple. Raises ValueError naming the input whose shape does not fit."""
+    horizon = scenario.horizon
+    step = grid_step(horizon) if step is None else step
+    steps = round(horizon / step)
+    if steps < 1 or abs(steps * step - horizon) > 1e-9 * horizon:
+        raise ValueError(
+            f"step must divide the horizon {horizon:g} s into whole steps; got {step:g} s"
+        )
+    runs = forces.shape[0]
+    N = scenario.vehicles
+    shape = (runs, steps, 2) if scenario.gusts == 1 else (runs, steps, N, 2)
+    if forces.shape != shape:
+        raise ValueError(
+            f"forces must have shape {shape} (wind={scenario.wind!r}); got {forces.shape}"
+        )
+    delays = np.asarray(delays, dtype=float)
+    if N == 2 and delays.shape == (runs,):
+        delays = delays[:, None]
+    if delays.shape != (runs, N - 1):
+        raise ValueError(f"delays must have shape ({runs}, {N - 1}); got {delays.shape}")
+    deltas = tuple(deltas)
+    if len(deltas) != N or any(d.runs != runs for d in deltas):
+        raise ValueError(
+            f"deltas must be {N} DeltaSamples of {runs} runs each; got {[d.runs for d in deltas]}"
+        )
+    return step, steps, delays, deltas
+
+
+def _follower_deviations(scenario, trim, values) -> np.ndarray:
+    """``delta_k(t)`` (runs, N - 1, M, 2) [m] of every follower from the kernel's delayed reads
+    ``values`` (runs, N, M, 3) of X, Y and heading: its position less its formation point
+    behind its parent, less the same at trim."""
+    N, form = scenario.vehicles, scenario.formation
+    runs, _, points, _ = values.shape
+    read = values.transpose(1, 0, 2, 3)  # (N, runs, M, 3)
+    deviations = np.empty((runs, N - 1, points, 2))
+    for k in range(1, N):
+        separation, bearing = form.geometry(k)
+        point = formation_point(read[form.parent(k)], separation, bearing)
+        nominal = scenario.deviation(trim.vehicles[form.parent(k)], trim.vehicles[k], follower=k)
+        deviations[:, k - 1] = read[k][..., :2] - point - nominal
+    return deviations
 
 
 def undelayed_forces(forces: np.ndarray, lags: np.ndarray, step: float) -> np.ndarray:
