@@ -57,6 +57,7 @@ import functools
 import math
 import threading
 import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -185,59 +186,21 @@ def monte_carlo(
 
     if backend == "dask":
         workers = DASK_WORKERS
-    chunk = functools.partial(
-        _simulate_chunk,
+    held = {}  # the IQC runs' gust, once known (the result keeps it for replays)
+    phases = _phases(
         scenario,
         seed,
-        total=runs,
-        disturbance=disturbance,
-        iqc_signal=None,
+        runs,
+        disturbance,
+        searched=searched,
+        analysis=analysis,
+        cancel=cancel,
+        held=held,
         step=step,
         stride=stride,
+        workers=workers,
+        chunk_size=chunk_size,
     )
-    iqc_runs = math.ceil(IQC_SHARE * runs) if disturbance == "worst-case" else 0
-    held = {}  # the IQC runs' gust, once known (the result keeps it for replays)
-    if disturbance == "search":
-        searched_chunk = None
-        if searched is not None:
-            searched_chunk = functools.partial(
-                _search_chunk, scenario, *searched, step=step, stride=stride
-            )
-        phases = [(chunk_bounds(runs, workers, chunk_size), lambda: searched_chunk)]
-    elif iqc_runs == 0:
-        phases = [(chunk_bounds(runs, workers, chunk_size), lambda: chunk)]
-    else:
-        # Without the analysis at hand, the runs driven by its worst case come last, so that the
-        # others start at once while it is computed (in a thread, or by ``analysis()``).
-        pending = Pending(analyze, scenario) if analysis is None else None
-
-        def iqc_chunk():
-            if pending is not None:
-                found = pending.result(cancel)
-            else:
-                found = analysis() if callable(analysis) else analysis
-            if found is None:
-                return None  # cancelled while the analysis ran
-            signal = iqc_forces(found, scenario, step)
-            if signal is not None and mirrored(scenario, found):
-                signal = signal * np.array([1.0, -1.0])
-            held["iqc"] = signal
-            return functools.partial(chunk, iqc_signal=signal)
-
-        if analysis is not None and not callable(analysis):
-            # Known already: every chunk drives its share of the runs with it (the IQC runs
-            # are the first ones), in one schedule. Two phases would leave a worker idle
-            # while the last chunk of the first phase runs.
-            driven = iqc_chunk()
-            phases = [(chunk_bounds(runs, workers, chunk_size), lambda: driven)]
-        else:
-            others = chunk_bounds(runs - iqc_runs, workers, chunk_size)
-            others = [(a + iqc_runs, b + iqc_runs) for a, b in others]
-            largest = max((b - a for a, b in others), default=FIRST_CHUNK)
-            phases = [
-                (others, lambda: chunk),
-                (chunk_bounds(iqc_runs, workers, largest, first=largest), iqc_chunk),
-            ]
     start = time.perf_counter()
     largest = max(b - a for bounds, _ in phases for a, b in bounds)
 
@@ -257,6 +220,87 @@ def monte_carlo(
         phases, n_jobs, backend, scheduler, progress, cancel, runs, report
     )
     return assemble(parts, failure, rerun)
+
+
+def _phases(
+    scenario,
+    seed,
+    runs,
+    disturbance,
+    *,
+    searched,
+    analysis,
+    cancel,
+    held,
+    step,
+    stride,
+    workers,
+    chunk_size,
+):
+    """The study's phases for :func:`~lfexplorer.montecarlo.parallel.run_phases`: a list of
+    ``(bounds, make_chunk)``, the ``(start, stop)`` of each phase's chunks and the callable
+    that returns their runner (None to stop the study there), for ``workers`` workers and at
+    most ``chunk_size`` runs a chunk. ``searched`` is the search mode's ``(delays, deltas)``
+    (None: cancelled); ``held["iqc"]`` gets the IQC runs' gust once known."""
+    chunk = functools.partial(
+        _simulate_chunk,
+        scenario,
+        seed,
+        total=runs,
+        disturbance=disturbance,
+        iqc_signal=None,
+        step=step,
+        stride=stride,
+    )
+    iqc_runs = math.ceil(IQC_SHARE * runs) if disturbance == "worst-case" else 0
+    if disturbance == "search":
+        searched_chunk = None
+        if searched is not None:
+            searched_chunk = functools.partial(
+                _search_chunk, scenario, *searched, step=step, stride=stride
+            )
+        return [(chunk_bounds(runs, workers, chunk_size), lambda: searched_chunk)]
+    if iqc_runs == 0:
+        return [(chunk_bounds(runs, workers, chunk_size), lambda: chunk)]
+    iqc_chunk = _iqc_chunk_maker(scenario, chunk, analysis, cancel, held, step)
+    if analysis is not None and not callable(analysis):
+        # Known already: every chunk drives its share of the runs with it (the IQC runs
+        # are the first ones), in one schedule. Two phases would leave a worker idle
+        # while the last chunk of the first phase runs.
+        driven = iqc_chunk()
+        return [(chunk_bounds(runs, workers, chunk_size), lambda: driven)]
+    others = chunk_bounds(runs - iqc_runs, workers, chunk_size)
+    others = [(a + iqc_runs, b + iqc_runs) for a, b in others]
+    largest = max((b - a for a, b in others), default=FIRST_CHUNK)
+    return [
+        (others, lambda: chunk),
+        (chunk_bounds(iqc_runs, workers, largest, first=largest), iqc_chunk),
+    ]
+
+
+def _iqc_chunk_maker(scenario, chunk, analysis, cancel, held, step):
+    """The ``make_chunk`` of the worst-case runs driven by the IQC analysis's worst-case gust:
+    ``chunk`` with that gust (None if the study was cancelled while the analysis ran).
+
+    Without the analysis at hand, the runs driven by its worst case come last, so that the
+    others start at once while it is computed: in a thread started here (``analysis`` None),
+    or by ``analysis()``."""
+    pending = Pending(analyze, scenario) if analysis is None else None
+
+    def iqc_chunk():
+        if pending is not None:
+            found = pending.result(cancel)
+        else:
+            found = analysis() if callable(analysis) else analysis
+        if found is None:
+            return None  # cancelled while the analysis ran
+        signal = iqc_forces(found, scenario, step)
+        if signal is not None and mirrored(scenario, found):
+            signal = signal * np.array([1.0, -1.0])
+        held["iqc"] = signal
+        return functools.partial(chunk, iqc_signal=signal)
+
+    return iqc_chunk
 
 
 def mirrored(scenario, analysis) -> bool:
@@ -397,39 +441,15 @@ def _assemble(
     failure=None,
     rerun=0,
 ):
+    """The :class:`MonteCarloResult` of the finished chunks ``parts`` (those of
+    :func:`_simulated_part`, in any order) of a study of ``runs`` runs, ``elapsed`` [s] so far;
+    ``failure`` why runs are missing (None: complete or cancelled), ``rerun`` how many chunks
+    were run again."""
     parts = sorted(parts, key=lambda p: int(p["run_index"][0]))
-    N, observed = scenario.vehicles, scenario.observed_follower
-    if parts:
-        index = np.concatenate([p["run_index"] for p in parts])
-        deviation = np.concatenate([p["deviation"] for p in parts])
-        followers = np.concatenate([p["followers"] for p in parts])
-        times = parts[0]["times"]
-        history = np.concatenate([p["history"] for p in parts])
-        gusts = np.concatenate([p["gusts"] for p in parts])
-        samples = RunSamples(
-            np.concatenate([p["delays"] for p in parts]),
-            tuple(DeltaSamples.stack([p["deltas"][i] for p in parts]) for i in range(N)),
-            gusts[:, 0],
-            gusts[:, 1],
-            gusts[:, 2],
-            np.concatenate([p["kind"] for p in parts]),
-            observed,
-        )
-        prediction = np.concatenate([p["prediction"] for p in parts])
-        peaks = np.concatenate([p["peaks"] for p in parts])
-    else:
-        index = np.zeros(0, dtype=int)
-        deviation, times, history = np.zeros((0, 2)), np.zeros(0), np.zeros((0, 0))
-        followers = np.zeros((0, N - 1, 2))
-        empty = tuple(DeltaSamples.from_draws([]) for _ in range(N))
-        nothing = np.zeros(0)
-        samples = RunSamples(
-            np.zeros((0, N - 1)), empty, nothing, nothing, nothing, nothing.astype(int), observed
-        )
-        prediction = nothing
-        peaks = np.zeros((0, N))
+    gathered = _gathered(parts, scenario.vehicles, scenario.observed_follower)
+    index, samples, peaks = gathered.index, gathered.samples, gathered.peaks
     margin = saturation_margin(scenario)
-    norms = np.linalg.norm(deviation, axis=1)
+    norms = np.linalg.norm(gathered.deviation, axis=1)
     diverged = int(np.count_nonzero(~np.isfinite(norms)))
     norms = np.where(np.isfinite(norms), norms, -np.inf)  # a diverged run bounds nothing
     if norms.size and diverged < norms.size:
@@ -450,47 +470,33 @@ def _assemble(
         if failure
         else StudyStatus.CANCELLED
     )
-    if norms.size:
-        message = (
-            f"{index.size} of {runs} runs in {elapsed:.1f} s; largest ||delta_E(T)|| = "
-            f"{lower:.4f} m (run {worst_run})"
-        )
-    else:
-        message = f"none of the {runs} runs finished"
-    if failure:
-        message = f"incomplete: {failure}; {message}"
-    elif partial and norms.size:
-        message = "cancelled: " + message
-    elif partial:
-        message = f"cancelled before any of the {runs} runs finished"
-    if rerun:
-        message += f"; {rerun} chunks run again after worker processes died"
-    if diverged:
-        message += (
-            f"; {diverged} runs diverged in the simulator (not counted): a bug to report, or a "
-            "member too fast for the step (max_step)"
-        )
-    count = int(saturated(peaks, margin).sum())
-    if count:
-        message += (
-            f"; {count} runs drove a rotor command to its limit (margin {margin:.3g} N): "
-            "there the nonlinear vehicle saturates and the linear guarantee does not describe it"
-        )
+    message = _message(
+        runs,
+        index.size,
+        lower,
+        worst_run,
+        elapsed,
+        failure=failure,
+        rerun=rerun,
+        diverged=diverged,
+        saturated_runs=int(saturated(peaks, margin).sum()),
+        margin=margin,
+    )
     return MonteCarloResult(
         scenario=scenario,
         seed=seed,
         requested_runs=runs,
         disturbance=disturbance,
-        deviation=deviation,
-        follower_deviation=followers,
-        times=times,
-        history=history,
+        deviation=gathered.deviation,
+        follower_deviation=gathered.followers,
+        times=gathered.times,
+        history=gathered.history,
         run_index=index,
         samples=samples,
         lower_bound=lower,
         worst_run=worst_run,
         lower_bound_by_kind=by_kind,
-        linear_prediction=prediction,
+        linear_prediction=gathered.prediction,
         elapsed=elapsed,
         chunk_elapsed=tuple(float(p["elapsed"]) for p in parts),
         chunk_size=chunk_size,
@@ -502,3 +508,92 @@ def _assemble(
         command_peaks=peaks,
         saturation_margin=margin,
     )
+
+
+class _Gathered(NamedTuple):
+    """The finished runs of a study's chunks, in run order (R runs, N vehicles, M times)."""
+
+    index: np.ndarray  #: (R,) int, the runs' indices
+    deviation: np.ndarray  #: (R, 2) ``delta_E(T)`` [m]
+    followers: np.ndarray  #: (R, N - 1, 2) every follower's ``delta_k(T)`` [m]
+    times: np.ndarray  #: (M,) the history's times [s]
+    history: np.ndarray  #: (R, M) ``||delta_E(t)||`` [m]
+    samples: RunSamples  #: what the runs drew
+    prediction: np.ndarray  #: (R,) the linearized loop's figure [m] (nan where none)
+    peaks: np.ndarray  #: (R, N) the demanded rotor command peaks [N]
+
+
+def _gathered(parts, N: int, observed: int) -> _Gathered:
+    """The runs of ``parts`` (sorted by their first run) joined (empty arrays without any)."""
+    if not parts:
+        empty = tuple(DeltaSamples.from_draws([]) for _ in range(N))
+        nothing = np.zeros(0)
+        samples = RunSamples(
+            np.zeros((0, N - 1)), empty, nothing, nothing, nothing, nothing.astype(int), observed
+        )
+        return _Gathered(
+            index=np.zeros(0, dtype=int),
+            deviation=np.zeros((0, 2)),
+            followers=np.zeros((0, N - 1, 2)),
+            times=np.zeros(0),
+            history=np.zeros((0, 0)),
+            samples=samples,
+            prediction=nothing,
+            peaks=np.zeros((0, N)),
+        )
+    gusts = np.concatenate([p["gusts"] for p in parts])
+    samples = RunSamples(
+        np.concatenate([p["delays"] for p in parts]),
+        tuple(DeltaSamples.stack([p["deltas"][i] for p in parts]) for i in range(N)),
+        gusts[:, 0],
+        gusts[:, 1],
+        gusts[:, 2],
+        np.concatenate([p["kind"] for p in parts]),
+        observed,
+    )
+    return _Gathered(
+        index=np.concatenate([p["run_index"] for p in parts]),
+        deviation=np.concatenate([p["deviation"] for p in parts]),
+        followers=np.concatenate([p["followers"] for p in parts]),
+        times=parts[0]["times"],
+        history=np.concatenate([p["history"] for p in parts]),
+        samples=samples,
+        prediction=np.concatenate([p["prediction"] for p in parts]),
+        peaks=np.concatenate([p["peaks"] for p in parts]),
+    )
+
+
+def _message(
+    runs, done, lower, worst_run, elapsed, *, failure, rerun, diverged, saturated_runs, margin
+) -> str:
+    """The study's summary: ``done`` of ``runs`` runs in ``elapsed`` [s] and the largest
+    ``||delta_E(T)||`` ``lower`` [m] (run ``worst_run``); why it stopped early (``failure``, else
+    cancelled); the ``rerun`` chunks run again, the ``diverged`` runs and the
+    ``saturated_runs`` that drove a rotor command to its limit (``margin`` [N])."""
+    partial = done < runs
+    if done:
+        message = (
+            f"{done} of {runs} runs in {elapsed:.1f} s; largest ||delta_E(T)|| = "
+            f"{lower:.4f} m (run {worst_run})"
+        )
+    else:
+        message = f"none of the {runs} runs finished"
+    if failure:
+        message = f"incomplete: {failure}; {message}"
+    elif partial and done:
+        message = "cancelled: " + message
+    elif partial:
+        message = f"cancelled before any of the {runs} runs finished"
+    if rerun:
+        message += f"; {rerun} chunks run again after worker processes died"
+    if diverged:
+        message += (
+            f"; {diverged} runs diverged in the simulator (not counted): a bug to report, or a "
+            "member too fast for the step (max_step)"
+        )
+    if saturated_runs:
+        message += (
+            f"; {saturated_runs} runs drove a rotor command to its limit (margin {margin:.3g} N): "
+            "there the nonlinear vehicle saturates and the linear guarantee does not describe it"
+        )
+    return message
