@@ -27,7 +27,6 @@ LONG_FUNCTIONS = {
     ("formation/certificate.py", "_delay_cells"),
     ("formation/shift.py", "shift_preconditions"),
     ("formation/shifted_bound.py", "shifted_bound"),
-    ("montecarlo/worst_case.py", "worst_case"),
 }
 
 

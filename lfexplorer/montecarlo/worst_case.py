@@ -149,21 +149,7 @@ def worst_case(
         seed=seed,
         starts=starts,
     )
-    # Each kept member with its own worst gust (the search's runs) and with the analysis's
-    # worst-case gust: where the nonlinear vehicles drift another way than the linearized loop
-    # (a star's far-side follower), the second may go farther.
-    delays, deltas = member_samples(search.members, scenario)
-    reaches, forces = [search.nonlinear], [search.forces]
-    iqc = iqc_forces(analysis, scenario, search.step)
-    if iqc is not None:
-        if mirrored(scenario, analysis):
-            iqc = iqc * np.array([1.0, -1.0])
-        driven = np.broadcast_to(iqc, search.forces.shape).copy()
-        run = simulate_batch(scenario, driven, delays=delays, deltas=deltas, step=search.step)
-        reaches.append(np.linalg.norm(run.final, axis=1))
-        forces.append(driven)
-    reaches = np.where(np.isfinite(reaches), reaches, -np.inf)
-    kind, best = np.unravel_index(int(np.argmax(reaches)), reaches.shape)
+    kind, best, forces, deltas = _farthest(scenario, analysis, search)
     member = search.members[best]
     bound = float(analysis.gamma)
     # The member's own worst gust is the largest any unit gust (held over the step) gives on
@@ -172,7 +158,7 @@ def worst_case(
     gust = GUST_KINDS[2] if kind else GUST_KINDS[1]
     shown = replay(
         scenario,
-        forces[kind][best],
+        forces,
         delays=member.delays,
         deltas=tuple(d.take(slice(best, best + 1)) for d in deltas),
         step=search.step,
@@ -213,3 +199,25 @@ def worst_case(
         message=message,
         elapsed=elapsed,
     )
+
+
+def _farthest(scenario, analysis, search):
+    """``(kind, best, forces, deltas)``: the kept member ``best`` of ``search`` whose nonlinear
+    run goes farthest, with its own worst gust (``kind`` 0) or with the analysis's worst-case
+    gust (1), ``forces`` that gust [N] and ``deltas`` the kept members' uncertainties.
+
+    Where the nonlinear vehicles drift another way than the linearized loop (a star's far-side
+    follower), the analysis's gust may go farther than the member's own."""
+    delays, deltas = member_samples(search.members, scenario)
+    reaches, forces = [search.nonlinear], [search.forces]
+    iqc = iqc_forces(analysis, scenario, search.step)
+    if iqc is not None:
+        if mirrored(scenario, analysis):
+            iqc = iqc * np.array([1.0, -1.0])
+        driven = np.broadcast_to(iqc, search.forces.shape).copy()
+        run = simulate_batch(scenario, driven, delays=delays, deltas=deltas, step=search.step)
+        reaches.append(np.linalg.norm(run.final, axis=1))
+        forces.append(driven)
+    reaches = np.where(np.isfinite(reaches), reaches, -np.inf)
+    kind, best = np.unravel_index(int(np.argmax(reaches)), reaches.shape)
+    return kind, best, forces[kind][best], deltas
