@@ -1,9 +1,7 @@
 """Module and function sizes: one job per module, functions a reader can hold in mind.
 
 A module has at most :data:`MAX_MODULE_LINES` lines and a function at most
-:data:`MAX_FUNCTION_LINES` lines of code (its docstring left out). What is still over is listed
-below, to be split next: the test fails when anything else grows over a limit, and when a
-listed one has come under it (strike it from the list then), so the lists only shrink.
+:data:`MAX_FUNCTION_LINES` lines of code (its docstring left out).
 """
 
 from __future__ import annotations
@@ -14,17 +12,6 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parents[1] / "lfexplorer"
 MAX_MODULE_LINES = 600
 MAX_FUNCTION_LINES = 80
-
-#: Modules still over the limit (path below lfexplorer/).
-LONG_MODULES: set[str] = set()
-#: Functions still over the limit (path below lfexplorer/, qualified name).
-LONG_FUNCTIONS = {
-    ("formation/uav/batch.py", "simulate_batch"),
-    ("formation/uav/kernel.py", "derivative"),
-    ("montecarlo/study.py", "monte_carlo"),
-    ("montecarlo/study.py", "_assemble"),
-    ("montecarlo/worst_case.py", "worst_case"),
-}
 
 
 def _code_lines(function: ast.FunctionDef) -> int:
@@ -54,17 +41,22 @@ def _sizes():
     return modules, functions
 
 
-def test_no_new_module_or_function_over_the_limits():
+def test_no_module_or_function_over_the_limits():
     modules, functions = _sizes()
-    long_modules = {name for name, lines in modules.items() if lines > MAX_MODULE_LINES}
-    long_functions = {key for key, lines in functions.items() if lines > MAX_FUNCTION_LINES}
-    assert long_modules <= LONG_MODULES, sorted(long_modules - LONG_MODULES)
-    assert long_functions <= LONG_FUNCTIONS, sorted(long_functions - LONG_FUNCTIONS)
+    long_modules = {name: lines for name, lines in modules.items() if lines > MAX_MODULE_LINES}
+    long_functions = {
+        f"{path}: {name}": lines
+        for (path, name), lines in functions.items()
+        if lines > MAX_FUNCTION_LINES
+    }
+    assert not long_modules, f"over {MAX_MODULE_LINES} lines: {long_modules}"
+    assert not long_functions, f"over {MAX_FUNCTION_LINES} lines of code: {long_functions}"
 
 
-def test_the_lists_of_what_is_still_long_are_up_to_date():
-    modules, functions = _sizes()
-    shrunk = sorted(name for name in LONG_MODULES if modules.get(name, 0) <= MAX_MODULE_LINES)
-    assert not shrunk, f"now within {MAX_MODULE_LINES} lines: strike {shrunk} from LONG_MODULES"
-    done = sorted(key for key in LONG_FUNCTIONS if functions.get(key, 0) <= MAX_FUNCTION_LINES)
-    assert not done, f"now within {MAX_FUNCTION_LINES} lines: strike {done} from LONG_FUNCTIONS"
+def test_the_size_check_counts_code_lines_without_the_docstring():
+    tree = ast.parse(
+        'def f():\n    """Doc\n    string."""\n    a = 1\n\n    return a\n'
+        "class C:\n    def m(self):\n        pass\n"
+    )
+    sizes = {name: _code_lines(node) for name, node in _functions(tree)}
+    assert sizes == {"f": 3, "C.m": 1}
