@@ -156,7 +156,7 @@ def test_the_default_chunks_of_the_dashboards_study():
     max_step=st.floats(1e-3, 1.0),
 )
 def test_the_grid_step_divides_the_horizon_into_whole_steps(horizon, max_step):
-    step = grid_step(horizon, max_step)
+    step = grid_step(horizon, max_step=max_step)
     steps = round(horizon / step)
     assert steps >= 1
     assert abs(steps * step - horizon) <= 1e-9 * horizon

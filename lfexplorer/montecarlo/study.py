@@ -175,12 +175,12 @@ def monte_carlo(
     choice("disturbance", disturbance, DISTURBANCES)
     history_points = integer_in_range("history_points", history_points, low=2)
     worker_niceness = integer_in_range("worker_niceness", worker_niceness, low=0, high=19)
-    step = grid_step(scenario.horizon, max_step)
+    step = grid_step(scenario.horizon, max_step=max_step)
     searched = None
     if disturbance == "search":
         searched = _searched(scenario, runs, seed, analysis, cancel)
         if searched is not None:  # a fitted member's fast pole may need a shorter step
-            step = stable_step(scenario.horizon, searched[1], max_step)
+            step = stable_step(scenario.horizon, searched[1], max_step=max_step)
     steps = round(scenario.horizon / step)
     stride = max(1, steps // (history_points - 1))
 

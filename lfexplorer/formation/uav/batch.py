@@ -126,7 +126,7 @@ def saturated(command_peaks: np.ndarray, margin: float) -> np.ndarray:
 STABLE_STEP_POLE = 1.3
 
 
-def stable_step(horizon: float, deltas, max_step: float = MAX_STEP) -> float:
+def stable_step(horizon: float, deltas, *, max_step: float = MAX_STEP) -> float:
     """:func:`grid_step` of the horizon, smaller where a member's uncertainty has a pole above
     ``STABLE_STEP_POLE / max_step`` (52 rad/s: a fitted member of the search may have one) so
     that RK4 stays within its stability interval for every run of the batch.
@@ -143,10 +143,10 @@ def stable_step(horizon: float, deltas, max_step: float = MAX_STEP) -> float:
     fastest = max((float(p.max()) for p in poles if p.size), default=0.0)
     if fastest * max_step > STABLE_STEP_POLE:
         max_step = STABLE_STEP_POLE / fastest
-    return grid_step(horizon, max_step)
+    return grid_step(horizon, max_step=max_step)
 
 
-def grid_step(horizon: float, max_step: float = MAX_STEP) -> float:
+def grid_step(horizon: float, *, max_step: float = MAX_STEP) -> float:
     """The largest step <= ``max_step`` that divides ``horizon`` into whole steps [s]."""
     if not (isinstance(max_step, int | float) and math.isfinite(max_step) and max_step > 0):
         raise ValueError(f"max_step must be a positive number of seconds; got {max_step!r}")
