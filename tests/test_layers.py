@@ -31,18 +31,13 @@ def _layer(module: str) -> int | None:
     return None
 
 
-def _imports(path: Path, root: Path = PACKAGE):
-    """``(line, module)`` of every lfexplorer module the file imports (below ``lfexplorer.``),
-    relative imports resolved; ``from . import name`` counts as importing ``package.name`` if
-    that is a module, else the package."""
+def _from_imports(path: Path, root: Path = PACKAGE):
+    """``(node, base)`` of every ``from ... import`` of an lfexplorer module in the file (at
+    the top or inside a function), ``base`` the imported-from module's name below
+    ``lfexplorer`` as a list of parts (relative imports resolved; ``[]``: the package)."""
     parts = list(path.relative_to(root).with_suffix("").parts)
     package = parts[:-1]  # a package's __init__ lives in the package itself
     for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.Import):
-            for alias in node.names:
-                if alias.name.startswith("lfexplorer."):
-                    yield node.lineno, alias.name.removeprefix("lfexplorer.")
-            continue
         if not isinstance(node, ast.ImportFrom):
             continue
         if node.level:
@@ -53,6 +48,19 @@ def _imports(path: Path, root: Path = PACKAGE):
             base = [part for part in base if part]
         else:
             continue
+        yield node, base
+
+
+def _imports(path: Path, root: Path = PACKAGE):
+    """``(line, module)`` of every lfexplorer module the file imports (below ``lfexplorer.``),
+    relative imports resolved; ``from . import name`` counts as importing ``package.name`` if
+    that is a module, else the package."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.startswith("lfexplorer."):
+                    yield node.lineno, alias.name.removeprefix("lfexplorer.")
+    for node, base in _from_imports(path, root):
         for alias in node.names:
             candidate = root.joinpath(*base, alias.name)
             is_module = candidate.with_suffix(".py").exists() or candidate.is_dir()
@@ -92,17 +100,7 @@ def _reaching_in(root: Path = PACKAGE) -> list[str]:
         rank = _layer(module)
         if rank is None:
             continue
-        parts = list(path.relative_to(root).with_suffix("").parts)
-        for node in ast.walk(ast.parse(path.read_text())):
-            if not isinstance(node, ast.ImportFrom):
-                continue
-            if node.level:
-                base = parts[: len(parts) - node.level] + (node.module or "").split(".")
-            elif (node.module or "").startswith("lfexplorer."):
-                base = node.module.split(".")[1:]
-            else:
-                continue
-            base = [part for part in base if part]
+        for node, base in _from_imports(path, root):
             package = root / base[0] if base else root
             if not base or _layer(base[0]) in (None, rank) or not package.is_dir():
                 continue
