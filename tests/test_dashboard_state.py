@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import lfexplorer as lf
-import lfexplorer.montecarlo.study as montecarlo_module
+import lfexplorer.montecarlo as montecarlo_module
 from lfexplorer.cache import ResultCache
 from lfexplorer.dashboard import ondemand, scheduler, summary
 from lfexplorer.dashboard.jobs import shared_board
@@ -421,7 +421,7 @@ def test_sensitivities_on_demand_belong_to_the_values_shown(state, monkeypatch):
     def two_fields(scenario, **options):  # the real computation, on two fields only
         started.set()
         try:
-            return real(scenario, ("controller.velocity", "k_v"), **options)
+            return real(scenario, fields=("controller.velocity", "k_v"), **options)
         finally:
             finished.set()
 
@@ -451,9 +451,9 @@ def test_sensitivities_on_demand_belong_to_the_values_shown(state, monkeypatch):
 def _one_field_design(monkeypatch, max_iterations):
     real = ondemand.design
 
-    def velocity_only(scenario, over, **options):  # the real design, on one field
+    def velocity_only(scenario, *, over, **options):  # the real design, on one field
         options.update(max_iterations=max_iterations, runs=0)
-        return real(scenario, ("controller.velocity",), **options)
+        return real(scenario, over=("controller.velocity",), **options)
 
     monkeypatch.setattr(ondemand, "design", velocity_only)
 
