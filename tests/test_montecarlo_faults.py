@@ -14,7 +14,7 @@ import pytest
 
 import lfexplorer as lf
 from lfexplorer.formation.uav.batch import grid_step
-from lfexplorer.montecarlo import parallel
+from lfexplorer.montecarlo import assembly, parallel
 from lfexplorer.montecarlo import study as montecarlo
 
 SCENARIO = lf.Scenario(horizon=2.0)
@@ -101,7 +101,7 @@ def _run(chunk):
     parts, failure, rerun = montecarlo.run_phases(
         [(bounds, lambda: chunk)], 2, None, None, None, None, RUNS, lambda parts: None
     )
-    result = montecarlo._assemble(
+    result = assembly.assembled(
         SCENARIO, 4, RUNS, "random", parts, 1.0, CHUNK, 2, "loky", failure, rerun
     )
     return result, rerun

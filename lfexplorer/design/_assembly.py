@@ -13,14 +13,14 @@ from .results import DesignResult
 
 
 def unsearched_result(
-    begin, start, names, base, iterates, status, message, settings, peak=None, robust=None
+    begin, start, base, iterates, status, message, checked, peak=None, robust=None
 ):
-    """The DesignResult of a start that could not be searched from (no bound, infeasible)."""
-    margin_share, robustness, _ = settings
+    """The DesignResult of a start that could not be searched from (no bound, infeasible);
+    ``checked`` the design's checked arguments."""
     return DesignResult(
         start=start,
         scenario=start,
-        over=names,
+        over=checked.names,
         analysis=base,
         start_drift=base.gamma,
         peak=peak,
@@ -30,8 +30,8 @@ def unsearched_result(
         status=status,
         message=message,
         elapsed=time.perf_counter() - begin,
-        margin_share=margin_share,
-        robustness=robustness,
+        margin_share=checked.margin_share,
+        robustness=checked.robustness,
     )
 
 
@@ -39,21 +39,20 @@ def designed_result(
     begin,
     start,
     current,
-    names,
     base,
     iterates,
     status,
-    settings,
+    checked,
     *,
-    runs,
     seed,
     cache,
     n_jobs,
     polish,
 ):
     """The DesignResult of a search that ended at ``current`` (a _Point): the optional cold
-    analysis, the design's Monte-Carlo and the summary."""
-    margin_share, robustness, _ = settings
+    analysis, the design's Monte-Carlo and the summary; ``checked`` the design's checked
+    arguments."""
+    names, runs, robustness = checked.names, checked.runs, checked.robustness
     start_drift = base.gamma
     designed = current.scenario
     analysis = current.analysis
@@ -108,6 +107,6 @@ def designed_result(
         status=status,
         message=text,
         elapsed=elapsed,
-        margin_share=margin_share,
+        margin_share=checked.margin_share,
         robustness=robustness,
     )

@@ -172,7 +172,6 @@ def design(
     names = checked.names
     workers = worker_count(n_jobs)
     cache = shared_cache() if cache is None else cache
-    settings = (checked.margin_share, checked.robustness, checked.robust_of)
     iterates: list[DesignIterate] = []
 
     report = progress or (lambda *_: None)
@@ -185,12 +184,11 @@ def design(
             return unsearched_result(
                 begin,
                 scenario,
-                names,
                 base,
                 iterates,
                 "no bound",
                 f"no design: the starting scenario has no bound ({base.message})",
-                settings,
+                checked,
             )
         iterates.append(_start_iterate(scenario, names, base, peak, robust))
         report(0, base.gamma, f"start: {base.gamma:.4f} m")
@@ -199,29 +197,26 @@ def design(
             return unsearched_result(
                 begin,
                 scenario,
-                names,
                 base,
                 iterates,
                 "infeasible start",
                 f"no design: the starting scenario does not meet the constraints ({problem})",
-                settings,
+                checked,
                 peak,
                 robust,
             )
         start = _Point(scenario, base, peak, robust)
         current, status = _search(
-            parallel, workers, cache, start, checked, settings, begin, cancel, report, iterates
+            parallel, workers, cache, start, checked, begin, cancel, report, iterates
         )
     return designed_result(
         begin,
         scenario,
         current,
-        names,
         base,
         iterates,
         status,
-        settings,
-        runs=checked.runs,
+        checked,
         seed=seed,
         cache=cache,
         n_jobs=n_jobs,
@@ -308,7 +303,7 @@ def _start_iterate(scenario, names, base, peak, robust) -> DesignIterate:
     )
 
 
-def _search(parallel, workers, cache, current, checked, settings, begin, cancel, report, iterates):
+def _search(parallel, workers, cache, current, checked, begin, cancel, report, iterates):
     """The pattern search from the design ``current`` (a :class:`_Point`), polls until the
     steps fall below the grids, ``cancel`` is set or the budget of ``checked`` (from
     ``begin``, ``time.perf_counter``) is spent; each poll's iterates appended to ``iterates``
@@ -333,7 +328,7 @@ def _search(parallel, workers, cache, current, checked, settings, begin, cancel,
         iteration += 1
         poll_began = time.perf_counter()
         accepted, evaluated = _one_poll(
-            parallel, workers, cache, candidates, current, settings, iteration, names
+            parallel, workers, cache, candidates, current, checked, iteration
         )
         iterates.extend(evaluated)
         if accepted is None:
@@ -349,14 +344,14 @@ def _search(parallel, workers, cache, current, checked, settings, begin, cancel,
     return current, status
 
 
-def _one_poll(parallel, workers, cache, candidates, current, settings, iteration, names):
+def _one_poll(parallel, workers, cache, candidates, current, checked, iteration):
     """Evaluate poll ``iteration``: every candidate's drift side by side, then the constraints
     of the improving ones, best first, ``workers`` at a time, until one is feasible.
 
     Returns ``(accepted, iterates)``: ``(name, _Point)`` of the accepted candidate or None,
     and a DesignIterate per candidate, in order.
     """
-    margin_share, _, robust_of = settings
+    margin_share, robust_of, names = checked.margin_share, checked.robust_of, checked.names
     drifts = parallel(delayed(_drift)(cache, point, current) for _, _, point in candidates)
     rows = {}
     improving = []

@@ -1,5 +1,6 @@
 """The lower bound from below: sampled members of the uncertainty set run on the nonlinear
-simulator (:mod:`.study`, its result types in :mod:`.results`, the draws in :mod:`.sampling`,
+simulator (:mod:`.study`, its result types in :mod:`.results` and their assembly from the
+chunks in :mod:`.assembly`, the draws in :mod:`.sampling`,
 the parallel execution shared with the services in :mod:`.parallel`), each driven by its own
 worst-case gust on the linearized loop (:mod:`.linear_worst`), and the search for the worst members
 (:mod:`.member_search`), started from members built from a bound's extremal signals
